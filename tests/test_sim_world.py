@@ -191,7 +191,7 @@ def test_simulation_section_defaults_and_overrides():
     ({"camera": {"frame_drop": 1.5}}, "simulation.camera.frame_drop"),
     ({"events": [{"at": 1}]}, "simulation.events[0]"),
     ({"events": [{"at": 1, "kill": "robot9"}]}, "simulation.events[0].kill"),
-    ({"camera_rate_hz": 200, "physics_rate_hz": 100}, "simulation.camera_rate_hz"),
+    ({"camera_rate_hz": 100, "physics_rate_hz": 50}, "simulation.camera_rate_hz"),
 ])
 def test_bad_simulation_keys_are_named(data, key):
     with pytest.raises(InputError) as err:

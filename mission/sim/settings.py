@@ -7,7 +7,7 @@ frame W (x north, y west, z up), angles nowhere. Example with every key::
     simulation:
       seed: 0                    # random seed of gusts, GPS noise, camera noise, frame drops
       duration_margin: 3.0       # s flown after the plan's last sample (hold at the end)
-      physics_rate_hz: 100       # integration rate of the vehicle + rope + litter dynamics
+      physics_rate_hz: 50        # integration rate of the vehicle + rope + litter dynamics
       camera_rate_hz: 30         # robot 1's RGB-D frame rate
       wind:
         velocity: [1.0, 0.0, 0.0]  # steady wind, m/s, world frame (blowing towards +x)
@@ -135,7 +135,7 @@ class Event:
 class SimSettings:
     seed: int = 0
     duration_margin: float = 3.0
-    physics_rate_hz: float = 100.0
+    physics_rate_hz: float = 50.0
     camera_rate_hz: float = 30.0
     wind: WindSettings = field(default_factory=WindSettings)
     current: np.ndarray = field(default_factory=lambda: np.zeros(3))
@@ -173,7 +173,7 @@ def parse_simulation(data: Any, source: str | Path | None = None, path: str = "s
     with Section(data, path, source) as sim:
         seed = sim.number("seed", 0, min=0, max=2**63 - 1, integer=True)
         margin = sim.number("duration_margin", 3.0, min=0.0, max=600.0)
-        physics = sim.number("physics_rate_hz", 100.0, min=20.0, max=2000.0)
+        physics = sim.number("physics_rate_hz", 50.0, min=50.0, max=2000.0)
         camera_rate = sim.number("camera_rate_hz", 30.0, min=1.0, max=120.0)
         if camera_rate > physics:
             raise sim.error("camera_rate_hz", f"must be <= physics_rate_hz ({physics:g}), got {camera_rate:g}")

@@ -1,0 +1,118 @@
+"""The simulated world: two PX4 vehicles coupled by the rope, wind, GPS errors and the litter.
+
+Pure stepping (no I/O, no clock): `World.step(dt)` advances everything by dt seconds. Positions are in
+the world frame W (x north, y west, z up, origin at the RTK base; the water surface is z = 0). Each
+vehicle's `mission.sim.px4.Px4Vehicle` works in its local NED frame; here every EKF origin is the
+base at water level, so W -> NED is n = x, e = -y, d = -z and yaw_NED = -ψ (DESIGN.md §2). (The
+MAVLink mock exercises distinct EKF origins; the fast simulation has no link to get them wrong on.)
+
+Per step, in this order:
+  1. wind gusts and GPS error processes advance; each vehicle's estimator bias is its GPS error
+     (PX4 flies its estimate onto the setpoint, so the true vehicle is off by minus the error);
+  2. the rope (catenary through the current attachment points, `rope_coupling`) gives the end forces;
+  3. each vehicle steps its PX4 mode logic + point-mass dynamics under rope force + wind drag;
+  4. the rope is re-solved at the new attachments (for the camera, the litter and the record);
+  5. the litter drifts (downwash of both vehicles, wind, current) and may be caught by the hooks.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from mission.sim.disturbances import Gps, Wind
+from mission.sim.dynamics import VehicleModel, VehicleParams
+from mission.sim.litter import Litter
+from mission.sim.px4 import Px4Vehicle
+from mission.sim.rope_coupling import RopeState, attachment_point, rope_state
+from mission.sim.settings import ROBOTS, SimSettings
+
+_FLIP = np.array([1.0, -1.0, -1.0])   # W <-> NED with a common origin (an involution)
+
+
+def world_to_ned(v: np.ndarray) -> np.ndarray:
+    return np.asarray(v, float) * _FLIP
+
+
+ned_to_world = world_to_ned
+
+
+class World:
+    """Everything physical. The vehicles start at `starts` (W), motors off; the ground/water is z = 0."""
+
+    def __init__(self, settings: SimSettings, starts: dict[str, np.ndarray], litter_position: np.ndarray,
+                 rope_length: float, rope_mass: float, hook_length: float, attach_offset: float,
+                 robot_mass: float, rng: np.random.Generator):
+        self.settings = settings
+        self.rope_length, self.rope_mass = float(rope_length), float(rope_mass)
+        self.hook_length, self.attach_offset = float(hook_length), float(attach_offset)
+        self.t = 0.0
+        # One integration sub-step per physics step (thrust lag 80 ms, so ≤ 20 ms steps stay accurate).
+        params = VehicleParams(mass_kg=robot_mass, drag_coeff=settings.wind.drag,
+                               max_substep=min(1.0 / settings.physics_rate_hz, 0.02) + 1e-9)
+        self.vehicles: dict[str, Px4Vehicle] = {}
+        for robot in ROBOTS:
+            p = np.asarray(starts[robot], float).copy()
+            model = VehicleModel(params, position_ned=world_to_ned(p), yaw=0.0, ground_down=0.0)
+            self.vehicles[robot] = Px4Vehicle(model=model)
+        self.wind = Wind(settings.wind, rng)
+        self.gps = {robot: Gps(settings.gps[robot], rng) for robot in ROBOTS}
+        self.litter = Litter(litter_position, settings.litter, settings.downwash, settings.capture, settings.current,
+                             hook_length)
+        self._apply_estimates()
+        self.rope: RopeState = self._solve_rope()
+
+    # -- true state, world frame --------------------------------------------------------------------
+    def position(self, robot: str) -> np.ndarray:
+        return ned_to_world(self.vehicles[robot].model.state().position)
+
+    def velocity(self, robot: str) -> np.ndarray:
+        return ned_to_world(self.vehicles[robot].model.state().velocity)
+
+    def yaw(self, robot: str) -> float:
+        return -self.vehicles[robot].model.state().yaw
+
+    def roll(self, robot: str) -> float:
+        return self.vehicles[robot].model.state().attitude()[0]
+
+    def body_up(self, robot: str) -> np.ndarray:
+        """z_B in W: along the thrust (vertical when the motors are off)."""
+        a = self.vehicles[robot].model.state().thrust_accel
+        n = float(np.linalg.norm(a))
+        return np.array([0.0, 0.0, 1.0]) if n < 1e-6 else ned_to_world(-a) / n
+
+    def attachment(self, robot: str) -> np.ndarray:
+        return attachment_point(self.position(robot), self.body_up(robot), self.attach_offset)
+
+    def estimated_position(self, robot: str) -> np.ndarray:
+        """What the robot's own EKF (GPS) says, world frame."""
+        return self.position(robot) + self.gps[robot].error
+
+    # -- stepping -----------------------------------------------------------------------------------
+    def _apply_estimates(self) -> None:
+        for robot, veh in self.vehicles.items():
+            veh.model.position_bias = world_to_ned(self.gps[robot].error)
+            veh.model.wind_velocity = world_to_ned(self.wind.velocity)
+
+    def _solve_rope(self) -> RopeState:
+        return rope_state(self.attachment("robot1"), self.attachment("robot2"), self.rope_length, self.rope_mass,
+                          self.settings.rope)
+
+    def step(self, dt: float) -> bool:
+        """Advance by dt [s]; True at the step where the litter is caught."""
+        self.wind.step(dt)
+        for g in self.gps.values():
+            g.step(dt)
+        self._apply_estimates()
+        # (A caught item's weight is neglected, as in the paper: the rope's 0.25 kg dominates.)
+        forces = {"robot1": self.rope.f1, "robot2": self.rope.f2}
+        for robot, veh in self.vehicles.items():
+            veh.step(dt, world_to_ned(forces[robot]))
+        self.rope = self._solve_rope()
+        robots = np.stack([self.position(r) for r in ROBOTS])
+        caught = self.litter.step(self.t, dt, robots, self.wind.velocity, self.rope.points)
+        self.t += dt
+        return caught
+
+    @property
+    def separation(self) -> float:
+        return float(np.linalg.norm(self.position("robot1") - self.position("robot2")))
+

@@ -1,0 +1,218 @@
+"""The flight log of one run: an MCAP file with JSON channels that Foxglove opens directly.
+
+    with FlightLog(cfg.log_dir, prefix="robot1") as log:       # logs/robot1-20261214T154217Z.mcap
+        log.log("telemetry", now, {"position": [x, y, z], "flight_mode": "OFFBOARD", ...})
+
+- One channel per topic, message encoding ``json``, with a JSON Schema (``jsonschema`` encoding)
+  inferred from the topic's first record (or given with `schema=`), so Foxglove's plots and
+  message paths know the fields. ``t`` (s, wall clock) becomes the MCAP log/publish time in ns.
+- Crash safety: the writer is chunked; every `flush_interval` s (default 0.5 s), and at once for
+  the urgent topics (state changes, events/aborts), the open chunk is closed, written and the file
+  flushed to the OS. A crash or SIGKILL of the process therefore loses at most the records of the
+  last `flush_interval` s (an OS crash or power loss can lose more: no fsync at every flush, which
+  would wear a Pi's SD card; `fsync_interval` sets a slower fsync). A truncated log has no summary:
+  mcap's readers and Foxglove read it linearly up to the last complete chunk (``mcap recover``
+  from the mcap CLI rewrites it with an index).
+- One file per run, never overwritten: given a directory, the name is
+  ``<prefix>-<UTC time>.mcap``; an existing name gets ``-1``, ``-2``, ... (the file is opened with
+  O_EXCL, so two runners cannot share one).
+- The writer does not consult the clock for record times (those are arguments); the flush schedule
+  uses `time.monotonic` (an I/O shell concern, not the core's).
+
+Requires mcap >= 1.6 (``Writer.flush``).
+"""
+from __future__ import annotations
+
+import datetime as _dt
+import json
+import math
+import os
+import time
+from pathlib import Path
+from typing import Any, Callable, Iterable, Optional
+
+import numpy as np
+from mcap.writer import CompressionType, Writer
+
+#: Topics whose records are flushed to the file at once (rare and important).
+URGENT_TOPICS = frozenset({"state", "events"})
+
+
+def _jsonable(value: Any) -> Any:
+    """numpy scalars/arrays, tuples and enums -> plain JSON; NaN/inf -> None (JSON has no NaN)."""
+    if isinstance(value, dict):
+        return {str(k): _jsonable(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_jsonable(v) for v in value]
+    if isinstance(value, np.ndarray):
+        return _jsonable(value.tolist())
+    if isinstance(value, (bool, np.bool_)):
+        return bool(value)
+    if isinstance(value, (int, np.integer)):
+        return int(value)
+    if isinstance(value, (float, np.floating)):
+        f = float(value)
+        return f if math.isfinite(f) else None
+    if isinstance(value, str) or value is None:
+        return value
+    if hasattr(value, "value") and isinstance(getattr(value, "value"), (str, int)):  # enums
+        return value.value
+    if isinstance(value, Path):
+        return str(value)
+    raise TypeError(f"cannot log a {type(value).__name__} as JSON")
+
+
+def infer_schema(record: Any) -> dict:
+    """A JSON Schema describing `record` (already JSON-able): types of its fields, recursively.
+
+    Numbers and strings may also be null (NaN is logged as null; readings can be missing); fields
+    that are None in the first record may later hold anything, so they get no type.
+    """
+    if isinstance(record, dict):
+        return {"type": "object", "properties": {k: infer_schema(v) for k, v in record.items()}}
+    if isinstance(record, list):
+        return {"type": "array", "items": infer_schema(record[0])} if record else {"type": "array"}
+    if isinstance(record, bool):
+        return {"type": "boolean"}
+    if isinstance(record, (int, float)):
+        return {"type": ["number", "null"]}
+    if isinstance(record, str):
+        return {"type": ["string", "null"]}
+    return {}
+
+
+def run_log_path(directory: Path, prefix: str, wall_time: float) -> Path:
+    """``<directory>/<prefix>-YYYYmmddTHHMMSSZ.mcap`` for the UTC time `wall_time` (unix s)."""
+    stamp = _dt.datetime.fromtimestamp(wall_time, _dt.timezone.utc).strftime("%Y%m%dT%H%M%SZ")
+    return Path(directory) / f"{prefix}-{stamp}.mcap"
+
+
+def _open_exclusive(path: Path):
+    """Open `path` for writing without ever replacing a file: on a clash try path-1, path-2, ..."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    stem, suffix = path.stem, path.suffix or ".mcap"
+    for i in range(0, 10000):
+        candidate = path if i == 0 else path.with_name(f"{stem}-{i}{suffix}")
+        try:
+            return candidate, open(candidate, "xb")
+        except FileExistsError:
+            continue
+    raise FileExistsError(f"no free log name next to {path}")
+
+
+class FlightLog:
+    """MCAP flight log writer (context manager). Not thread-safe: log from one thread (the loop)."""
+
+    def __init__(self, path: str | Path, *, prefix: str = "run", flush_interval: float = 0.5,
+                 fsync_interval: Optional[float] = 5.0, metadata: Optional[dict] = None,
+                 monotonic: Callable[[], float] = time.monotonic, wall_time: Optional[float] = None):
+        """`path`: a directory (a timestamped file is created in it) or a ``.mcap`` file name."""
+        path = Path(path)
+        if path.suffix != ".mcap":
+            path = run_log_path(path, prefix, time.time() if wall_time is None else wall_time)
+        self.path, self._file = _open_exclusive(path)
+        self._writer = Writer(self._file, chunk_size=256 * 1024, compression=CompressionType.ZSTD)
+        self._writer.start(profile="", library="litter-rope flightlog")
+        self._channels: dict[str, int] = {}
+        self._flush_interval = flush_interval
+        self._fsync_interval = fsync_interval
+        self._monotonic = monotonic
+        self._last_flush = self._last_fsync = monotonic()
+        self._pending = 0
+        self._closed = False
+        if metadata:
+            self.metadata("run", metadata)
+
+    # -- writing -------------------------------------------------------------------------------
+    def channel(self, topic: str, schema: Optional[dict] = None, example: Any = None) -> int:
+        """The channel id of `topic`, registering it (with `schema` or one inferred from `example`)."""
+        if topic in self._channels:
+            return self._channels[topic]
+        if schema is None:
+            schema = infer_schema(_jsonable(example) if example is not None else {})
+        schema = {"$schema": "https://json-schema.org/draft/2020-12/schema", "title": topic, **schema}
+        sid = self._writer.register_schema(name=topic, encoding="jsonschema",
+                                           data=json.dumps(schema).encode())
+        cid = self._writer.register_channel(topic=topic, message_encoding="json", schema_id=sid)
+        self._channels[topic] = cid
+        return cid
+
+    def log(self, topic: str, t: float, record: dict) -> None:
+        """Write one record on `topic` at wall time `t` (s since the unix epoch)."""
+        if self._closed:
+            raise ValueError("flight log is closed")
+        data = _jsonable(record)
+        cid = self.channel(topic, example=data)
+        ns = int(round(t * 1e9))
+        self._writer.add_message(channel_id=cid, log_time=ns, publish_time=ns,
+                                 data=json.dumps(data, separators=(",", ":")).encode())
+        self._pending += 1
+        if topic in URGENT_TOPICS:
+            self.flush()
+        else:
+            self.maybe_flush()
+
+    def log_many(self, t: float, records: Iterable[tuple[str, dict]]) -> None:
+        """Write (topic, record) pairs, e.g. a runner `Decision.log`, all at time t."""
+        for topic, record in records:
+            self.log(topic, t, record)
+
+    def metadata(self, name: str, data: dict) -> None:
+        """A key/value metadata record (values become strings), e.g. the config and the plan digest."""
+        self._writer.add_metadata(name, {str(k): str(v) for k, v in data.items()})
+        self.flush()
+
+    def maybe_flush(self) -> None:
+        """Flush when `flush_interval` has passed; the shell may call it when idle."""
+        if self._pending and self._monotonic() - self._last_flush >= self._flush_interval:
+            self.flush()
+
+    def flush(self) -> None:
+        """Close the open chunk and hand everything to the OS (survives a kill of this process)."""
+        if self._closed:
+            return
+        self._writer.flush()
+        self._pending = 0
+        now = self._monotonic()
+        self._last_flush = now
+        if self._fsync_interval is not None and now - self._last_fsync >= self._fsync_interval:
+            os.fsync(self._file.fileno())
+            self._last_fsync = now
+
+    def close(self) -> None:
+        """Write the summary (index, statistics) and close the file."""
+        if self._closed:
+            return
+        self._closed = True
+        try:
+            self._writer.finish()
+            self._file.flush()
+            os.fsync(self._file.fileno())
+        finally:
+            self._file.close()
+
+    def __enter__(self) -> "FlightLog":
+        return self
+
+    def __exit__(self, exc_type, exc, tb) -> None:
+        self.close()
+
+
+def read_records(path: str | Path) -> Iterable[tuple[str, float, dict]]:
+    """(topic, t s, record) of a flight log in file order, also of one cut short by a crash.
+
+    Uses mcap's linear reader (a truncated file has no summary to seek with) and stops at the end
+    of the last complete record.
+    """
+    from mcap.exceptions import EndOfFile
+    from mcap.reader import NonSeekingReader
+
+    with open(path, "rb") as f:
+        try:
+            for _schema, channel, message in NonSeekingReader(f).iter_messages(log_time_order=False):
+                yield channel.topic, message.log_time * 1e-9, json.loads(message.data)
+        except EndOfFile:
+            return
+
+
+__all__ = ["FlightLog", "URGENT_TOPICS", "infer_schema", "read_records", "run_log_path"]

@@ -1,0 +1,319 @@
+"""Typed, versioned messages of the link: frozen dataclasses <-> JSON bytes.
+
+Every message is one JSON object ``{"type": <name>, "v": <schema version>, ...fields}``, UTF-8, no
+NaN/Infinity. `from_bytes` checks the type tag, the version and every field (type, shape, range,
+finiteness) and raises `MessageError` naming the field; unknown extra fields are ignored, so a
+newer sender may add optional fields without breaking older receivers (a breaking change bumps
+``v``, and a receiver refuses versions it does not speak).
+
+Units and frames: SI; positions/velocities in the WORLD frame W (x north, y west, z up, metres,
+m/s, origin at the RTK base); yaw ψ in radians in W (from north, counter-clockwise about up);
+times ``t`` / ``issued_at`` / ``t0`` in Unix seconds (the robots' clocks are GPS-disciplined).
+
+Plans and commands travel signed (see `mission.link.auth`); the other messages are unsigned
+telemetry: a forged pose can at worst freeze the servo, which the runner's safety rules handle.
+
+The plan digest is ``sha256(canonical JSON of the plan dict)`` with sorted keys and no
+whitespace (`plan_digest`), the same formula as `planner.plan.Plan.digest()`; robots acknowledge a
+plan by it and report it in their `State`.
+"""
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import json
+import math
+import numbers
+from dataclasses import dataclass, field
+from typing import Any, ClassVar
+
+SCHEMA_VERSION = 1
+
+#: Runner states (mission.runner_core.RunnerState values) as they appear in Pose/State.
+#: Not enforced here: the link carries whatever the runner reports.
+COMMAND_KINDS = ("prepare", "start", "abort")
+
+
+class MessageError(ValueError):
+    """A message that cannot be decoded; `field` names the offending field ("" for the whole)."""
+
+    def __init__(self, message: str, field: str = "", type_name: str = ""):
+        self.field, self.message, self.type_name = field, message, type_name
+        where = ".".join(p for p in (type_name, field) if p)
+        super().__init__(f"{where}: {message}" if where else message)
+
+
+def canonical_json(obj: Any) -> bytes:
+    """Sorted keys, no whitespace, UTF-8, NaN refused: the byte form hashes are taken of."""
+    return json.dumps(obj, sort_keys=True, separators=(",", ":"), allow_nan=False,
+                      ensure_ascii=False).encode()
+
+
+def plan_digest(plan: dict) -> str:
+    """sha256 hex of the plan's canonical JSON (64 lowercase hex characters)."""
+    return hashlib.sha256(canonical_json(plan)).hexdigest()
+
+
+# -- field checks (raise MessageError naming the field) ---------------------------------------------
+def _num(v: Any, name: str, *, lo: float | None = None, hi: float | None = None) -> float:
+    if isinstance(v, bool) or not isinstance(v, numbers.Real):
+        raise MessageError(f"must be a number, got {v!r}", name)
+    v = float(v)
+    if not math.isfinite(v):
+        raise MessageError(f"must be finite, got {v!r}", name)
+    if lo is not None and v < lo or hi is not None and v > hi:
+        raise MessageError(f"must be in [{lo}, {hi}], got {v!r}", name)
+    return v
+
+
+def _int(v: Any, name: str, *, lo: int | None = None) -> int:
+    if isinstance(v, bool) or not isinstance(v, numbers.Integral):
+        raise MessageError(f"must be an integer, got {v!r}", name)
+    v = int(v)
+    if lo is not None and v < lo:
+        raise MessageError(f"must be >= {lo}, got {v!r}", name)
+    return v
+
+
+def _vec(v: Any, name: str, n: int = 3) -> tuple[float, ...]:
+    if isinstance(v, (str, bytes, dict)) or not hasattr(v, "__len__") or len(v) != n:
+        raise MessageError(f"must be a list of {n} numbers, got {v!r}", name)
+    return tuple(_num(x, f"{name}[{i}]") for i, x in enumerate(v))
+
+
+def _str(v: Any, name: str, *, choices: tuple[str, ...] | None = None, max_len: int = 512) -> str:
+    if not isinstance(v, str):
+        raise MessageError(f"must be a string, got {v!r}", name)
+    if len(v) > max_len:
+        raise MessageError(f"longer than {max_len} characters", name)
+    if choices is not None and v not in choices:
+        raise MessageError(f"must be one of {', '.join(choices)}, got {v!r}", name)
+    return v
+
+
+def _bool(v: Any, name: str) -> bool:
+    if not isinstance(v, bool):
+        raise MessageError(f"must be true or false, got {v!r}", name)
+    return v
+
+
+def _robot(v: Any, name: str = "robot") -> int:
+    v = _int(v, name)
+    if v not in (1, 2):
+        raise MessageError(f"must be 1 or 2, got {v!r}", name)
+    return v
+
+
+def _digest(v: Any, name: str) -> str:
+    v = _str(v, name)
+    if len(v) != 64 or any(c not in "0123456789abcdef" for c in v):
+        raise MessageError("must be 64 lowercase hex characters (sha256)", name)
+    return v
+
+
+def _opt(check, v, name, **kw):
+    return None if v is None else check(v, name, **kw)
+
+
+class _Message:
+    """Shared JSON (de)serialisation. Subclasses set TYPE and implement `_check()`."""
+
+    TYPE: ClassVar[str] = ""
+
+    def __post_init__(self) -> None:
+        try:
+            self._check()
+        except MessageError as exc:
+            raise MessageError(exc.message, exc.field, self.TYPE) from None
+
+    def _set(self, name: str, value: Any) -> None:
+        object.__setattr__(self, name, value)
+
+    def _check(self) -> None:  # pragma: no cover - overridden
+        raise NotImplementedError
+
+    def to_dict(self) -> dict:
+        d = {"type": self.TYPE, "v": SCHEMA_VERSION}
+        for f in dataclasses.fields(self):
+            value = getattr(self, f.name)
+            d[f.name] = list(value) if isinstance(value, tuple) else value
+        return d
+
+    def to_bytes(self) -> bytes:
+        return json.dumps(self.to_dict(), separators=(",", ":"), allow_nan=False).encode()
+
+    @classmethod
+    def from_dict(cls, d: Any):
+        if not isinstance(d, dict):
+            raise MessageError(f"must be a JSON object, got {type(d).__name__}", "", cls.TYPE)
+        if d.get("type") != cls.TYPE:
+            raise MessageError(f"expected a {cls.TYPE!r} message, got type {d.get('type')!r}", "type", cls.TYPE)
+        v = d.get("v")
+        if v != SCHEMA_VERSION:
+            raise MessageError(f"unsupported schema version {v!r} (this software speaks {SCHEMA_VERSION})",
+                               "v", cls.TYPE)
+        kwargs = {}
+        for f in dataclasses.fields(cls):
+            if f.name in d:
+                kwargs[f.name] = d[f.name]
+            elif f.default is dataclasses.MISSING and f.default_factory is dataclasses.MISSING:
+                raise MessageError("missing (required)", f.name, cls.TYPE)
+        return cls(**kwargs)
+
+    @classmethod
+    def from_bytes(cls, data: bytes | bytearray | memoryview):
+        try:
+            d = json.loads(bytes(data))
+        except (UnicodeDecodeError, json.JSONDecodeError) as exc:
+            raise MessageError(f"not valid JSON: {exc}", "", cls.TYPE) from None
+        except RecursionError:
+            raise MessageError("not valid JSON: nested too deeply", "", cls.TYPE) from None
+        return cls.from_dict(d)
+
+
+@dataclass(frozen=True)
+class Pose(_Message):
+    """A robot's pose, published at 50 Hz by each robot. World frame, SI."""
+
+    TYPE: ClassVar[str] = "pose"
+    robot: int
+    t: float                       #: Unix time of the measurement, s
+    position: tuple[float, ...]    #: world frame, m
+    velocity: tuple[float, ...]    #: world frame, m/s
+    yaw: float                     #: world yaw ψ, rad
+    state: str = ""                #: runner state (RunnerState value)
+    mode: str = ""                 #: autopilot flight mode as MAVSDK names it
+
+    def _check(self) -> None:
+        self._set("robot", _robot(self.robot))
+        self._set("t", _num(self.t, "t"))
+        self._set("position", _vec(self.position, "position"))
+        self._set("velocity", _vec(self.velocity, "velocity"))
+        self._set("yaw", _num(self.yaw, "yaw"))
+        self._set("state", _str(self.state, "state", max_len=64))
+        self._set("mode", _str(self.mode, "mode", max_len=64))
+
+
+@dataclass(frozen=True)
+class Correction(_Message):
+    """Shape-servo correction Δp from robot 1 to robot 2 at 30 Hz (world frame, m).
+
+    `seq` increases by one per message (gaps = losses); `frozen` = robot 1 holds its corrections
+    (e.g. perception lost the rope), so robot 2 must not extrapolate."""
+
+    TYPE: ClassVar[str] = "correction"
+    t: float
+    seq: int
+    dp: tuple[float, ...]
+    frozen: bool = False
+
+    def _check(self) -> None:
+        self._set("t", _num(self.t, "t"))
+        self._set("seq", _int(self.seq, "seq", lo=0))
+        self._set("dp", _vec(self.dp, "dp"))
+        self._set("frozen", _bool(self.frozen, "frozen"))
+
+
+@dataclass(frozen=True)
+class State(_Message):
+    """A robot's mission state: published on every change and at >= 1 Hz as a heartbeat.
+
+    `reason`: why the last abort / refusal happened ("" if none). `plan_digest`: digest of the plan
+    the runner holds (None before one). `gps_fix`: fix type by its config name
+    (mission.observation.GPS_FIX_TYPES: "no_gps", "no_fix", "fix_2d", "fix_3d", "fix_dgps",
+    "rtk_float", "rtk_fixed"; "" unknown). `battery_percent`: 0..100 (None unknown). `t0`: the
+    start time of the plan being executed (Unix s) or None."""
+
+    TYPE: ClassVar[str] = "state"
+    robot: int
+    t: float
+    state: str
+    reason: str = ""
+    plan_digest: str | None = None
+    gps_fix: str = ""
+    battery_percent: float | None = None
+    flight_mode: str = ""
+    armed: bool = False
+    t0: float | None = None
+
+    def _check(self) -> None:
+        self._set("robot", _robot(self.robot))
+        self._set("t", _num(self.t, "t"))
+        self._set("state", _str(self.state, "state", max_len=64))
+        self._set("reason", _str(self.reason, "reason"))
+        self._set("plan_digest", _opt(_digest, self.plan_digest, "plan_digest"))
+        self._set("gps_fix", _str(self.gps_fix, "gps_fix", max_len=64))
+        self._set("battery_percent", _opt(_num, self.battery_percent, "battery_percent", lo=0.0, hi=100.0))
+        self._set("flight_mode", _str(self.flight_mode, "flight_mode", max_len=64))
+        self._set("armed", _bool(self.armed, "armed"))
+        self._set("t0", _opt(_num, self.t0, "t0"))
+
+
+@dataclass(frozen=True)
+class Command(_Message):
+    """A ground command, signed. `t0` (Unix s) is required for "start" and absent otherwise.
+
+    `counter` is the ground's monotonic counter (replay protection), `issued_at` the ground's Unix
+    time when it was signed (freshness), `plan_digest` the plan the ground means (prepare/start: a
+    robot holding another plan must refuse), `reason` a free text shown in the robots' logs."""
+
+    TYPE: ClassVar[str] = "command"
+    kind: str
+    counter: int
+    issued_at: float
+    t0: float | None = None
+    plan_digest: str | None = None
+    reason: str = ""
+
+    def _check(self) -> None:
+        self._set("kind", _str(self.kind, "kind", choices=COMMAND_KINDS))
+        self._set("plan_digest", _opt(_digest, self.plan_digest, "plan_digest"))
+        self._set("counter", _int(self.counter, "counter", lo=0))
+        self._set("issued_at", _num(self.issued_at, "issued_at"))
+        self._set("t0", _opt(_num, self.t0, "t0"))
+        self._set("reason", _str(self.reason, "reason"))
+        if self.kind == "start" and self.t0 is None:
+            raise MessageError("required for a start command", "t0")
+        if self.kind != "start" and self.t0 is not None:
+            raise MessageError(f"only a start command has t0, this is {self.kind!r}", "t0")
+
+
+@dataclass(frozen=True)
+class PlanMessage(_Message):
+    """A plan as pushed by the ground, signed: the plan dict (format "litter-plan/1", DESIGN §8),
+    its digest (`plan_digest`) and the ground's counter (a robot keeps only the newest)."""
+
+    TYPE: ClassVar[str] = "plan"
+    counter: int
+    digest: str
+    plan: dict = field(default_factory=dict)
+
+    def _check(self) -> None:
+        self._set("counter", _int(self.counter, "counter", lo=0))
+        self._set("digest", _digest(self.digest, "digest"))
+        if not isinstance(self.plan, dict):
+            raise MessageError(f"must be a JSON object, got {type(self.plan).__name__}", "plan")
+
+    @classmethod
+    def create(cls, counter: int, plan: dict) -> "PlanMessage":
+        """The message for `plan` with its digest computed."""
+        return cls(counter=counter, digest=plan_digest(plan), plan=plan)
+
+    def digest_matches(self) -> bool:
+        """Whether `digest` is the digest of `plan` (integrity beyond the signature)."""
+        return plan_digest(self.plan) == self.digest
+
+
+@dataclass(frozen=True)
+class PlanAck(_Message):
+    """A robot's acknowledgement of an accepted plan, by digest (and the counter it came with)."""
+
+    TYPE: ClassVar[str] = "plan_ack"
+    robot: int
+    digest: str
+    counter: int | None = None
+
+    def _check(self) -> None:
+        self._set("robot", _robot(self.robot))
+        self._set("digest", _digest(self.digest, "digest"))
+        self._set("counter", _opt(_int, self.counter, "counter", lo=0))

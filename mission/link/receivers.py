@@ -1,0 +1,155 @@
+"""Robot-side checks of what the ground sends: `PlanReceiver` and `CommandReceiver`. Pure: bytes
+(and, for commands, the current time) in, a `Verdict` out; no I/O besides one log line per decision.
+
+A refused message never changes what the receiver holds: the previous plan stays, the runner keeps
+flying it safely. Each refusal is logged with its cause (unsigned, bad signature, replayed, older,
+stale, malformed, invalid plan) and what is kept.
+
+Plans, in order: signature (auth.verify) -> message schema and version -> duplicate of the held
+plan (same counter and digest: ignored quietly) -> replay guard (counter newer than the held one)
+-> digest of the plan dict -> plan format "litter-plan/1" -> `parse(plan_dict, source)`
+(default: `planner.plan.Plan.from_dict`; an InputError/ValueError refuses the plan).
+
+Commands: signature -> schema -> freshness (issued at most `max_age_s` ago and at most
+`max_future_s` ahead of this clock) -> replay guard. Exception, for safety: an authentic, fresh
+**abort** is accepted even if its counter is not the newest (two ground processes may sign out of
+order, and a hold must never be refused); the only harm a replayed abort can do is a hold.
+"""
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass
+from typing import Any, Callable
+
+from . import keys
+from .auth import AuthError, ReplayGuard, verify
+from .messages import Command, MessageError, PlanMessage
+
+log = logging.getLogger(__name__)
+
+PLAN_FORMAT = "litter-plan/1"
+
+
+@dataclass(frozen=True)
+class Verdict:
+    accepted: bool
+    reason: str = ""                     #: why it was refused ("" when accepted)
+    message: Any = None                  #: the decoded PlanMessage / Command when it got that far
+    duplicate: bool = False              #: an identical re-delivery of what is held (not an attack)
+
+
+def default_plan_parser(plan: dict, source: str | None = None) -> Any:
+    """`planner.plan.Plan.from_dict(plan, source)`; the plain dict while that module is absent."""
+    try:
+        from planner.plan import Plan
+    except ImportError:  # pragma: no cover - only before planner/plan.py exists
+        return plan
+    return Plan.from_dict(plan, source=source)
+
+
+class PlanReceiver:
+    """Holds the newest authentic, valid plan: `plan` (parsed), `message` (PlanMessage), `signed`
+    (the wire bytes, re-served to late joiners), `digest`, `counter`."""
+
+    def __init__(self, key: bytes, prefix: str, parse: Callable[[dict, str | None], Any] | None = default_plan_parser):
+        self.key, self.key_expr = key, keys.plan(prefix)
+        self.parse = parse
+        self.guard = ReplayGuard()
+        self.plan: Any = None
+        self.message: PlanMessage | None = None
+        self.signed: bytes | None = None
+
+    @property
+    def digest(self) -> str | None:
+        return self.message.digest if self.message else None
+
+    @property
+    def counter(self) -> int | None:
+        return self.message.counter if self.message else None
+
+    def _held(self) -> str:
+        if self.message is None:
+            return "no plan held"
+        return f"keeping plan {self.message.digest[:12]} (counter {self.message.counter})"
+
+    def _refuse(self, reason: str, source: str, message: Any = None, quiet: bool = False) -> Verdict:
+        # Older plans served by a peer's cache are normal after a restart: not worth a warning.
+        level = logging.DEBUG if quiet else logging.WARNING
+        log.log(level, "refused a plan (%s): %s; %s", source, reason, self._held())
+        return Verdict(False, reason, message)
+
+    def offer(self, data: bytes, source: str = "put") -> Verdict:
+        """Check a signed plan message; on success it becomes the held plan."""
+        try:
+            payload = verify(self.key, self.key_expr, data)
+        except AuthError as exc:
+            return self._refuse(exc.reason, source)
+        try:
+            msg = PlanMessage.from_bytes(payload)
+        except MessageError as exc:
+            return self._refuse(f"malformed: {exc}", source)
+        held = self.message
+        if held is not None and msg.counter == held.counter and msg.digest == held.digest:
+            log.debug("plan %s (counter %d) delivered again (%s)", msg.digest[:12], msg.counter, source)
+            return Verdict(False, "duplicate of the held plan", msg, duplicate=True)
+        reason = self.guard.check(msg.counter)
+        if reason is not None:
+            return self._refuse(reason, source, msg, quiet=source == "query")
+        if not msg.digest_matches():
+            return self._refuse("digest does not match the plan content", source, msg)
+        fmt = msg.plan.get("format")
+        if fmt != PLAN_FORMAT:
+            return self._refuse(f"plan format {fmt!r} not supported (this runner reads {PLAN_FORMAT!r})", source, msg)
+        try:
+            plan = self.parse(msg.plan, f"plan {msg.digest[:12]}") if self.parse is not None else msg.plan
+        except ValueError as exc:  # planner.validate.InputError is a ValueError
+            return self._refuse(f"invalid plan: {exc}", source, msg)
+        self.guard.accept(msg.counter)
+        self.plan, self.message, self.signed = plan, msg, bytes(data)
+        log.info("accepted plan %s (counter %d, %s)", msg.digest[:12], msg.counter, source)
+        return Verdict(True, "", msg)
+
+
+class CommandReceiver:
+    """Checks signed commands; `accepted` lists nothing — the caller acts on each accepted Verdict."""
+
+    def __init__(self, key: bytes, prefix: str, max_age_s: float = 10.0, max_future_s: float = 2.0):
+        self.key, self.key_expr = key, keys.command(prefix)
+        self.max_age_s, self.max_future_s = max_age_s, max_future_s
+        self.guard = ReplayGuard()
+        self._aborts: set[int] = set()
+
+    def _refuse(self, reason: str, message: Any = None) -> Verdict:
+        log.warning("refused a command%s: %s", f" {message.kind!r}" if message is not None else "", reason)
+        return Verdict(False, reason, message)
+
+    def offer(self, data: bytes, now: float) -> Verdict:
+        """Check a signed command received at Unix time `now` (s)."""
+        try:
+            payload = verify(self.key, self.key_expr, data)
+        except AuthError as exc:
+            return self._refuse(exc.reason)
+        try:
+            cmd = Command.from_bytes(payload)
+        except MessageError as exc:
+            return self._refuse(f"malformed: {exc}")
+        age = now - cmd.issued_at
+        if age > self.max_age_s:
+            return self._refuse(f"stale: issued {age:.1f} s ago (limit {self.max_age_s:g} s)", cmd)
+        if -age > self.max_future_s:
+            return self._refuse(f"issued {-age:.1f} s in the future (clocks of ground and robot disagree?)", cmd)
+        if cmd.kind == "abort":
+            if cmd.counter in self._aborts:
+                return self._refuse(f"replayed (counter {cmd.counter} already accepted)", cmd)
+            self._aborts.add(cmd.counter)
+            if self.guard.check(cmd.counter) is None:
+                self.guard.accept(cmd.counter)
+            log.warning("abort command accepted (counter %d): %s", cmd.counter, cmd.reason or "no reason given")
+            return Verdict(True, "", cmd)
+        reason = self.guard.check(cmd.counter)
+        if reason is not None:
+            return self._refuse(reason, cmd)
+        self.guard.accept(cmd.counter)
+        log.info("%s command accepted (counter %d)%s", cmd.kind, cmd.counter,
+                 f", t0 = {cmd.t0:.3f}" if cmd.t0 is not None else "")
+        return Verdict(True, "", cmd)

@@ -1,0 +1,442 @@
+"""`Link`: one Zenoh session of a node (ground, robot1, robot2) bridged to asyncio.
+
+Zenoh has no asyncio API: its callbacks run in Zenoh's own threads. Every callback here only
+decodes the sample and hands the result to the event loop with ``loop.call_soon_threadsafe``; all
+state lives in the loop thread. The session is always closed on exit of ``async with`` (a process
+with an open Zenoh session hangs at exit).
+
+    async with Link(settings, node="robot1") as link:
+        peer = link.poses(2)                  # Subscription[Pose]: .latest, .age(), async for
+        link.publish_pose(Pose(...))
+        link.alive                            # {"ground", "robot2"}: nodes whose token is seen
+
+Delivery classes:
+- poses, corrections: express, drop under congestion (the newest sample is what matters);
+- state, acks: reliable, dropped only under congestion;
+- plans, commands: signed bytes (mission.link.auth), put with CongestionControl.BLOCK.
+
+Plan delivery survives late joiners and restarts: every node holding a signed plan serves it with
+a queryable on ``{prefix}/ground/plan`` (the ground after a push, each robot after accepting one:
+the bytes are the ground's signed message, so a robot re-serving it cannot alter it). A robot asks
+for it (`follow_plans`) when it opens and whenever a node joins; replies and puts go through the
+same `PlanReceiver`, which keeps only the newest authentic plan.
+"""
+from __future__ import annotations
+
+import asyncio
+import collections
+import logging
+import threading
+import time
+from typing import Any, Callable, Generic, Iterable, TypeVar
+
+import zenoh
+
+from . import keys
+from .messages import Correction, MessageError, Pose, PlanAck, State
+from .settings import LinkSettings
+
+log = logging.getLogger(__name__)
+T = TypeVar("T")
+
+NODES = ("ground", "robot1", "robot2")
+
+
+class LinkError(RuntimeError):
+    """The Zenoh session could not be opened (bad endpoint, port in use...)."""
+
+
+class _RateLimitedLog:
+    """Log a recurring problem once, then at most every `period_s` with a count (50 Hz streams)."""
+
+    def __init__(self, period_s: float = 5.0):
+        self.period_s = period_s
+        self._last: dict[str, float] = {}
+        self._count: collections.Counter = collections.Counter()
+
+    def warning(self, key: str, msg: str, *args: Any) -> None:
+        now = time.monotonic()
+        self._count[key] += 1
+        last = self._last.get(key)
+        if last is None or now - last >= self.period_s:
+            n = self._count[key]
+            suffix = f" ({n} times since the last report)" if n > 1 else ""
+            log.warning(msg + suffix, *args)
+            self._last[key] = now
+            self._count[key] = 0
+
+
+class Subscription(Generic[T]):
+    """Latest value + bounded queue of the messages of one subscription (loop thread only).
+
+    - `latest`, `received_at` (time.monotonic() of arrival), `age()`, `count`, `rejected`;
+    - ``async for msg in sub`` / ``await sub.next(timeout)`` yield every message, oldest first; when
+      the consumer lags by more than `maxsize` messages the oldest are dropped (`dropped`);
+    - ``await sub.wait_for(pred, timeout)`` returns the first queued message satisfying `pred`."""
+
+    def __init__(self, key_expr: str, maxsize: int = 256):
+        self.key_expr = key_expr
+        self.latest: T | None = None
+        self.received_at: float | None = None
+        self.received_wall: float | None = None
+        self.count = 0
+        self.rejected = 0
+        self.dropped = 0
+        self._queue: collections.deque[T] = collections.deque()
+        self._maxsize = maxsize
+        self._event = asyncio.Event()
+        self._closed = False
+        self._undeclare: Callable[[], None] | None = None
+        self._listeners: list[Callable[[T], None]] = []
+
+    # called in the loop thread
+    def _deliver(self, msg: T) -> None:
+        if self._closed:
+            return
+        self.latest, self.received_at, self.received_wall = msg, time.monotonic(), time.time()
+        self.count += 1
+        if len(self._queue) >= self._maxsize:
+            self._queue.popleft()
+            self.dropped += 1
+        self._queue.append(msg)
+        self._event.set()
+        for fn in list(self._listeners):
+            try:
+                fn(msg)
+            except Exception:  # a faulty listener must not break the link
+                log.exception("listener of %s failed", self.key_expr)
+
+    def on_message(self, fn: Callable[[T], None]) -> None:
+        """Also call `fn(msg)` in the loop thread for each message."""
+        self._listeners.append(fn)
+
+    def age(self, now: float | None = None) -> float | None:
+        """Seconds since the last message arrived (None before the first)."""
+        if self.received_at is None:
+            return None
+        return (time.monotonic() if now is None else now) - self.received_at
+
+    def clock_offset(self) -> float | None:
+        """Sender's clock minus ours (s) from the latest message's `t` (Unix s), latency included
+        (~1 ms on a LAN): what the runner's clock-skew rule compares with its bound."""
+        t = getattr(self.latest, "t", None)
+        if t is None or self.received_wall is None:
+            return None
+        return t - self.received_wall
+
+    def drain(self) -> list[T]:
+        """All queued messages, oldest first, removed from the queue."""
+        out = list(self._queue)
+        self._queue.clear()
+        self._event.clear()
+        return out
+
+    async def next(self, timeout: float | None = None) -> T:
+        """The next queued message; asyncio.TimeoutError after `timeout` s."""
+        while not self._queue:
+            if self._closed:
+                raise StopAsyncIteration
+            self._event.clear()
+            if timeout is None:
+                await self._event.wait()
+            else:
+                await asyncio.wait_for(self._event.wait(), timeout)
+        msg = self._queue.popleft()
+        if not self._queue:
+            self._event.clear()
+        return msg
+
+    async def wait_for(self, predicate: Callable[[T], bool], timeout: float) -> T:
+        """The first message (queued or future) with `predicate(msg)`; TimeoutError otherwise."""
+        deadline = time.monotonic() + timeout
+        while True:
+            remaining = deadline - time.monotonic()
+            if remaining <= 0 and not self._queue:
+                raise asyncio.TimeoutError
+            msg = await self.next(max(remaining, 0.0))
+            if predicate(msg):
+                return msg
+
+    def __aiter__(self):
+        return self
+
+    async def __anext__(self) -> T:
+        return await self.next()
+
+    def close(self) -> None:
+        self._closed = True
+        self._event.set()
+        if self._undeclare is not None:
+            undeclare, self._undeclare = self._undeclare, None
+            try:
+                undeclare()
+            except zenoh.ZError:
+                pass
+
+
+class Link:
+    """A node's Zenoh session (async context manager). `node` is "ground", "robot1" or "robot2".
+
+    Opening declares the node's liveliness token ``{prefix}/alive/{node}`` and starts watching the
+    others' (`alive`, `on_alive_change`)."""
+
+    def __init__(self, settings: LinkSettings, node: str):
+        if node not in NODES:
+            raise ValueError(f"node must be one of {', '.join(NODES)}, got {node!r}")
+        self.settings, self.node, self.prefix = settings, node, settings.prefix
+        self.session: zenoh.Session | None = None
+        self.loop: asyncio.AbstractEventLoop | None = None
+        self.alive: set[str] = set()
+        self._alive_callbacks: list[Callable[[str, bool], None]] = []
+        self._publishers: dict[str, zenoh.Publisher] = {}
+        self._subscriptions: list[Subscription] = []
+        self._entities: list[Any] = []
+        self._served_plan: bytes | None = None
+        self._plan_queryable = None
+        self._bad = _RateLimitedLog()
+
+    # -- lifetime ----------------------------------------------------------------------------------
+    async def __aenter__(self) -> "Link":
+        self.loop = asyncio.get_running_loop()
+        config = self.settings.to_zenoh_config()
+        try:
+            # blocks up to scouting/delay while the configured peers connect: keep it off the loop
+            self.session = await _in_thread(zenoh.open, config)
+        except zenoh.ZError as exc:
+            raise LinkError(f"cannot open the Zenoh session of {self.node} "
+                            f"(listen {list(self.settings.listen)}, connect {list(self.settings.connect)}): {exc}") from None
+        try:
+            lv = self.session.liveliness()
+            self._entities.append(lv.declare_token(keys.alive(self.prefix, self.node)))
+            self._entities.append(lv.declare_subscriber(
+                keys.alive_all(self.prefix), zenoh.handlers.Callback(self._on_liveliness), history=True))
+        except BaseException:
+            self._close_session()
+            raise
+        return self
+
+    async def __aexit__(self, *exc) -> None:
+        self._close_session()
+
+    def _close_session(self) -> None:
+        session, self.session = self.session, None
+        if session is None:
+            return
+        for sub in self._subscriptions:
+            sub._undeclare = None
+            sub.close()
+        try:
+            session.close()  # undeclares everything declared by it
+        except zenoh.ZError as exc:  # pragma: no cover - nothing left to do
+            log.debug("closing the zenoh session: %s", exc)
+        self._publishers.clear()
+        self._entities.clear()
+
+    def _require(self) -> zenoh.Session:
+        if self.session is None:
+            raise LinkError("the link is not open (use `async with Link(...)`)")
+        return self.session
+
+    def _to_loop(self, fn: Callable, *args: Any) -> None:
+        """From a Zenoh thread: run fn(*args) in the loop thread (dropped once the loop is gone)."""
+        loop = self.loop
+        if loop is None or self.session is None:
+            return
+        try:
+            loop.call_soon_threadsafe(fn, *args)
+        except RuntimeError:  # loop closed while Zenoh was still delivering
+            pass
+
+    # -- liveliness --------------------------------------------------------------------------------
+    def _on_liveliness(self, sample: zenoh.Sample) -> None:
+        node = str(sample.key_expr).rsplit("/", 1)[-1]
+        self._to_loop(self._alive_changed, node, sample.kind == zenoh.SampleKind.PUT)
+
+    def _alive_changed(self, node: str, alive: bool) -> None:
+        if node == self.node:
+            return
+        if alive == (node in self.alive):
+            return
+        (self.alive.add if alive else self.alive.discard)(node)
+        log.info("%s %s", node, "joined" if alive else "left")
+        for fn in list(self._alive_callbacks):
+            try:
+                fn(node, alive)
+            except Exception:
+                log.exception("liveliness callback failed")
+
+    def on_alive_change(self, fn: Callable[[str, bool], None]) -> None:
+        """Call `fn(node, alive)` in the loop thread when another node joins (True) or leaves."""
+        self._alive_callbacks.append(fn)
+
+    async def wait_alive(self, nodes: Iterable[str], timeout: float) -> set[str]:
+        """Wait until all `nodes` are alive; returns the ones still missing at the timeout."""
+        nodes = set(nodes)
+        deadline = time.monotonic() + timeout
+        while not nodes <= self.alive and time.monotonic() < deadline:
+            await asyncio.sleep(0.01)
+        return nodes - self.alive
+
+    # -- publishing --------------------------------------------------------------------------------
+    def _publisher(self, key_expr: str, *, realtime: bool) -> zenoh.Publisher:
+        pub = self._publishers.get(key_expr)
+        if pub is None:
+            session = self._require()
+            if realtime:
+                pub = session.declare_publisher(key_expr, congestion_control=zenoh.CongestionControl.DROP,
+                                                priority=zenoh.Priority.REAL_TIME, express=True)
+            else:
+                pub = session.declare_publisher(key_expr, congestion_control=zenoh.CongestionControl.DROP,
+                                                priority=zenoh.Priority.DATA_HIGH)
+            self._publishers[key_expr] = pub
+        return pub
+
+    def publish_pose(self, pose: Pose) -> None:
+        self._publisher(keys.pose(self.prefix, pose.robot), realtime=True).put(pose.to_bytes())
+
+    def publish_correction(self, correction: Correction) -> None:
+        self._publisher(keys.correction(self.prefix), realtime=True).put(correction.to_bytes())
+
+    def publish_state(self, state: State) -> None:
+        self._publisher(keys.state(self.prefix, state.robot), realtime=False).put(state.to_bytes())
+
+    def publish_ack(self, ack: PlanAck) -> None:
+        self._publisher(keys.ack(self.prefix, ack.robot), realtime=False).put(ack.to_bytes())
+
+    def put_signed(self, key_expr: str, data: bytes) -> None:
+        """Publish signed bytes reliably (blocks rather than drops under congestion)."""
+        self._require().put(key_expr, data, congestion_control=zenoh.CongestionControl.BLOCK,
+                            priority=zenoh.Priority.INTERACTIVE_HIGH)
+
+    def send_command(self, signed: bytes) -> None:
+        """Publish a signed Command (see mission.ground.sign_command)."""
+        self.put_signed(keys.command(self.prefix), signed)
+
+    # -- subscribing -------------------------------------------------------------------------------
+    def subscribe(self, key_expr: str, decode: Callable[[bytes], T], *, check: Callable[[T], str | None] | None = None,
+                  maxsize: int = 256) -> Subscription[T]:
+        """Subscribe to `key_expr`; each payload is decoded in Zenoh's thread, then delivered in the
+        loop. Undecodable payloads (and those for which `check` returns a reason) are dropped with a
+        rate-limited warning naming the key and the cause."""
+        session = self._require()
+        sub: Subscription[T] = Subscription(key_expr, maxsize)
+
+        def on_sample(sample: zenoh.Sample) -> None:
+            key = str(sample.key_expr)
+            try:
+                msg = decode(sample.payload.to_bytes())
+                reason = check(msg) if check is not None else None
+            except (MessageError, ValueError) as exc:
+                reason = str(exc)
+            if reason is not None:
+                self._to_loop(self._reject, sub, key, reason)
+                return
+            self._to_loop(sub._deliver, msg)
+
+        zsub = session.declare_subscriber(key_expr, zenoh.handlers.Callback(on_sample))
+        sub._undeclare = zsub.undeclare
+        self._subscriptions.append(sub)
+        return sub
+
+    def _reject(self, sub: Subscription, key: str, reason: str) -> None:
+        sub.rejected += 1
+        self._bad.warning(key, "dropped a message on %s: %s", key, reason)
+
+    def poses(self, robot: int) -> Subscription[Pose]:
+        return self.subscribe(keys.pose(self.prefix, robot), Pose.from_bytes, check=_robot_is(robot))
+
+    def states(self, robot: int) -> Subscription[State]:
+        return self.subscribe(keys.state(self.prefix, robot), State.from_bytes, check=_robot_is(robot))
+
+    def acks(self, robot: int) -> Subscription[PlanAck]:
+        return self.subscribe(keys.ack(self.prefix, robot), PlanAck.from_bytes, check=_robot_is(robot))
+
+    def corrections(self) -> Subscription[Correction]:
+        return self.subscribe(keys.correction(self.prefix), Correction.from_bytes)
+
+    def commands_raw(self) -> Subscription[bytes]:
+        """Signed command bytes, to be checked by a `CommandReceiver`."""
+        return self.subscribe(keys.command(self.prefix), bytes)
+
+    # -- plans ------------------------------------------------------------------------------------
+    def serve_plan(self, signed: bytes) -> None:
+        """Answer plan queries with `signed` from now on (declares the queryable once)."""
+        self._served_plan = bytes(signed)
+        if self._plan_queryable is None:
+            key_expr = keys.plan(self.prefix)
+
+            def on_query(query: zenoh.Query) -> None:
+                data = self._served_plan
+                if data is not None:
+                    query.reply(key_expr, data)
+
+            self._plan_queryable = self._require().declare_queryable(key_expr, zenoh.handlers.Callback(on_query))
+            self._entities.append(self._plan_queryable)
+
+    def offer_plan(self, signed: bytes) -> None:
+        """Ground: serve `signed` to late joiners and put it to everyone listening now."""
+        self.serve_plan(signed)
+        self.put_signed(keys.plan(self.prefix), signed)
+
+    def query_plan(self, on_reply: Callable[[bytes, str], None], timeout: float = 2.0) -> None:
+        """Ask every node serving a plan; `on_reply(bytes, "query")` runs in the loop per reply."""
+        def on_zreply(reply: zenoh.Reply) -> None:
+            if reply.ok is not None:
+                self._to_loop(on_reply, reply.ok.payload.to_bytes(), "query")
+
+        self._require().get(keys.plan(self.prefix), zenoh.handlers.Callback(on_zreply), timeout=timeout,
+                            consolidation=zenoh.ConsolidationMode.NONE)
+
+    def follow_plans(self, receiver, robot: int | None = None,
+                     on_plan: Callable[[Any], None] | None = None) -> Subscription[bytes]:
+        """Robot: feed every plan (puts, and replies to queries sent now and on each join) to
+        `receiver` (a `PlanReceiver`). On acceptance: serve the signed bytes to others, publish a
+        PlanAck when `robot` is given, and call `on_plan(receiver.plan)`."""
+        def offer(data: bytes, source: str) -> None:
+            verdict = receiver.offer(data, source=source)
+            if verdict.duplicate and robot is not None and source == "put":
+                # the ground re-sent what we hold (e.g. it restarted): acknowledge again
+                self.publish_ack(PlanAck(robot, receiver.digest, receiver.counter))
+            if not verdict.accepted:
+                return
+            self.serve_plan(data)
+            if robot is not None:
+                self.publish_ack(PlanAck(robot, verdict.message.digest, verdict.message.counter))
+            if on_plan is not None:
+                on_plan(receiver.plan)
+
+        sub = self.subscribe(keys.plan(self.prefix), bytes)
+        sub.on_message(lambda data: offer(data, "put"))
+        self.on_alive_change(lambda node, alive: alive and self.session is not None and self.query_plan(offer))
+        self.query_plan(offer)
+        return sub
+
+
+async def _in_thread(fn: Callable[..., T], *args: Any) -> T:
+    """fn(*args) in a short-lived thread of its own (unlike asyncio.to_thread, no executor thread
+    is left behind when the call is over)."""
+    loop = asyncio.get_running_loop()
+    future: asyncio.Future = loop.create_future()
+
+    def run() -> None:
+        try:
+            result = fn(*args)
+        except BaseException as exc:  # noqa: BLE001 - re-raised in the loop
+            loop.call_soon_threadsafe(lambda: future.done() or future.set_exception(exc))
+        else:
+            loop.call_soon_threadsafe(lambda: future.done() or future.set_result(result))
+
+    thread = threading.Thread(target=run, name=f"open-{getattr(fn, '__name__', 'call')}", daemon=True)
+    thread.start()
+    try:
+        return await future
+    finally:
+        thread.join(timeout=0.1)
+
+
+def _robot_is(robot: int) -> Callable[[Any], str | None]:
+    def check(msg: Any) -> str | None:
+        if msg.robot != robot:
+            return f"robot field is {msg.robot}, but the key belongs to robot{robot}"
+        return None
+    return check

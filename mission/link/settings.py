@@ -1,0 +1,173 @@
+"""`link:` section of a robot or ground config -> `LinkSettings` -> `zenoh.Config`.
+
+    link:
+      prefix: litter                  # key prefix; each robot pair on a shared network has its own
+      listen: [tcp/0.0.0.0:7447]      # endpoints this node listens on
+      connect: [tcp/192.168.1.11:7447, tcp/192.168.1.12:7447]   # endpoints of the other nodes
+      key_file: /etc/litter/link.key  # shared HMAC key (relative: to the config file's folder)
+      generate_key: false             # simulation only: create key_file on first use
+      command_max_age_s: 10           # a robot refuses commands issued longer ago than this
+      lease_ms: 1000                  # a frozen peer is detected after ~this long
+      multicast_scouting: false       # true only on a trusted LAN; endpoints stay explicit
+      tls:                            # optional; then use tls/HOST:PORT endpoints
+        root_ca: ca.pem               # CA that signed the other nodes' certificates
+        cert: node.pem                # this node's certificate (mutual TLS when cert+key given)
+        key: node-key.pem
+
+Zenoh configuration built (DESIGN §7): mode peer, explicit listen/connect endpoints, multicast
+scouting off unless asked, gossip on (so peers learn of each other through any connection),
+``transport/link/tx/lease`` = lease_ms, timestamping on, and a connect retry period capped at 1 s
+so a restarted peer is reconnected within about a second.
+"""
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from planner.validate import InputError, Section
+
+from . import keys
+
+PROTOCOLS = ("tcp", "udp", "tls", "quic", "ws", "unixsock-stream")
+
+
+@dataclass(frozen=True)
+class TlsSettings:
+    root_ca: Path
+    cert: Path | None = None
+    key: Path | None = None
+
+
+@dataclass(frozen=True)
+class LinkSettings:
+    prefix: str = "litter"
+    listen: tuple[str, ...] = ()
+    connect: tuple[str, ...] = ()
+    key_file: Path | None = None
+    generate_key: bool = False
+    command_max_age_s: float = 10.0
+    lease_ms: int = 1000
+    multicast_scouting: bool = False
+    tls: TlsSettings | None = None
+    #: Zenoh's wait for the configured peers when opening (scouting/delay), ms.
+    open_delay_ms: int = 500
+    extra: dict = field(default_factory=dict)
+
+    # -- parsing -------------------------------------------------------------------------------
+    @classmethod
+    def from_section(cls, section: Section) -> "LinkSettings":
+        """Parse a `link:` mapping; errors name the file and the key (``link.connect[1]``)."""
+        base = Path(section.source).parent if section.source else Path.cwd()
+        prefix = section.string("prefix", "litter")
+        try:
+            keys.check_prefix(prefix)
+        except ValueError as exc:
+            raise section.error("prefix", str(exc)) from None
+        listen = _endpoints(section, "listen")
+        connect = _endpoints(section, "connect")
+        if not listen and not connect:
+            raise section.error(None, "needs at least one endpoint in listen or connect")
+        key_file = section.string("key_file", None)
+        generate_key = section.boolean("generate_key", False)
+        if key_file is None:
+            raise section.error("key_file", "missing (required): the shared HMAC key file of ground and robots")
+        tls = None
+        if section.has("tls"):
+            with section.section("tls") as t:
+                root_ca = _file(t, "root_ca", base, required=True)
+                cert = _file(t, "cert", base)
+                key = _file(t, "key", base)
+                if (cert is None) != (key is None):
+                    raise t.error("cert" if cert is None else "key", "cert and key go together")
+            tls = TlsSettings(root_ca, cert, key)
+        uses_tls = any(e.startswith("tls/") or e.startswith("quic/") for e in listen + connect)
+        if uses_tls and tls is None:
+            raise section.error("tls", "tls/ or quic/ endpoints need a tls: section (root_ca, cert, key)")
+        settings = cls(
+            prefix=prefix,
+            listen=listen,
+            connect=connect,
+            key_file=_resolve(base, key_file),
+            generate_key=generate_key,
+            command_max_age_s=section.number("command_max_age_s", 10.0, min=1.0, max=300.0),
+            lease_ms=section.number("lease_ms", 1000, min=100, max=60000, integer=True),
+            multicast_scouting=section.boolean("multicast_scouting", False),
+            tls=tls,
+            open_delay_ms=section.number("open_delay_ms", 500, min=0, max=10000, integer=True),
+        )
+        section.done()
+        return settings
+
+    # -- zenoh ---------------------------------------------------------------------------------
+    def to_zenoh_config(self):
+        """The `zenoh.Config` of this node."""
+        import zenoh
+
+        c = zenoh.Config()
+
+        def put(key: str, value) -> None:
+            c.insert_json5(key, json.dumps(value))
+
+        put("mode", "peer")
+        put("listen/endpoints", list(self.listen))
+        put("connect/endpoints", list(self.connect))
+        put("connect/retry", {"period_init_ms": 250, "period_max_ms": 1000, "period_increase_factor": 2})
+        put("scouting/multicast/enabled", self.multicast_scouting)
+        put("scouting/gossip/enabled", True)
+        put("scouting/delay", self.open_delay_ms)
+        put("transport/link/tx/lease", self.lease_ms)
+        put("timestamping/enabled", True)
+        if self.tls is not None:
+            put("transport/link/tls/root_ca_certificate", str(self.tls.root_ca))
+            if self.tls.cert is not None:
+                put("transport/link/tls/listen_certificate", str(self.tls.cert))
+                put("transport/link/tls/listen_private_key", str(self.tls.key))
+                put("transport/link/tls/connect_certificate", str(self.tls.cert))
+                put("transport/link/tls/connect_private_key", str(self.tls.key))
+                put("transport/link/tls/enable_mtls", True)
+        for key, value in self.extra.items():
+            put(key, value)
+        return c
+
+    def load_key(self) -> bytes:
+        """The shared key (generated first when `generate_key`); `KeyFileError` names the file."""
+        from .auth import KeyFileError, load_key
+
+        if self.key_file is None:
+            raise KeyFileError("link.key_file is not set")
+        return load_key(self.key_file, create=self.generate_key)
+
+
+def _resolve(base: Path, value: str) -> Path:
+    p = Path(value).expanduser()
+    return p if p.is_absolute() else (base / p)
+
+
+def _file(section: Section, key: str, base: Path, required: bool = False) -> Path | None:
+    value = section.string(key) if required else section.string(key, None)
+    if value is None:
+        return None
+    path = _resolve(base, value)
+    if not path.is_file():
+        raise section.error(key, f"file not found: {path}")
+    return path
+
+
+def _endpoints(section: Section, key: str) -> tuple[str, ...]:
+    values = section.sequence(key, [])
+    out = []
+    for i, e in enumerate(values):
+        where = f"{key}[{i}]"
+        if not isinstance(e, str):
+            raise section.error(where, f"must be a string like tcp/127.0.0.1:7447, got {e!r}")
+        proto, sep, addr = e.partition("/")
+        if not sep or proto not in PROTOCOLS or not addr:
+            raise section.error(where, f"must look like PROTOCOL/ADDRESS:PORT with PROTOCOL one of "
+                                       f"{', '.join(PROTOCOLS)}, got {e!r}")
+        if proto != "unixsock-stream":
+            host, colon, port = addr.split("#")[0].rpartition(":")
+            if not colon or not host or not port.isdigit() or not 0 <= int(port) <= 65535:
+                raise section.error(where, f"needs HOST:PORT with a port 0-65535, got {e!r}")
+        out.append(e)
+    return tuple(out)

@@ -1,0 +1,114 @@
+"""Link messages: JSON round trips, and malformed input rejected with the field named."""
+import hashlib
+import json
+import math
+
+import numpy as np
+import pytest
+
+from mission.link.messages import (SCHEMA_VERSION, Command, Correction, MessageError, PlanAck, PlanMessage, Pose,
+                                   State, canonical_json, plan_digest)
+
+D = "ab" * 32
+
+EXAMPLES = [
+    Pose(robot=1, t=1.7e9, position=[1.0, -2.5, 3.25], velocity=np.array([0.1, 0.0, -0.2]), yaw=-1.5,
+         state="executing", mode="OFFBOARD"),
+    Correction(t=1.7e9 + 0.5, seq=42, dp=(0.01, -0.02, 0.0), frozen=True),
+    State(robot=2, t=5.0, state="aborted", reason="peer silent 2.0 s", plan_digest=D, gps_fix="rtk_fixed",
+          battery_percent=87.5, flight_mode="HOLD", armed=True, t0=3.0),
+    Command(kind="start", counter=10**15, issued_at=1.7e9, t0=1.7e9 + 5, plan_digest=D, reason="go"),
+    Command(kind="abort", counter=3, issued_at=2.0),
+    PlanMessage(counter=7, digest=D, plan={"format": "litter-plan/1", "t": [0.0, 0.1]}),
+    PlanAck(robot=1, digest=D, counter=7),
+]
+
+
+@pytest.mark.parametrize("msg", EXAMPLES, ids=lambda m: type(m).__name__)
+def test_round_trip_is_exact(msg):
+    data = msg.to_bytes()
+    assert type(msg).from_bytes(data) == msg
+    d = json.loads(data)
+    assert d["type"] == type(msg).TYPE and d["v"] == SCHEMA_VERSION
+
+
+def test_numpy_inputs_become_plain_json_numbers():
+    p = Pose(robot=np.int64(2), t=np.float32(1.5), position=np.arange(3.0), velocity=[0, 0, 0], yaw=0)
+    d = json.loads(p.to_bytes())
+    assert d["robot"] == 2 and d["position"] == [0.0, 1.0, 2.0] and isinstance(d["t"], float)
+
+
+def _pose_dict(**changes):
+    d = json.loads(EXAMPLES[0].to_bytes())
+    d.update(changes)
+    return json.dumps(d).encode()
+
+
+@pytest.mark.parametrize("changes, field", [
+    ({"position": [1.0, 2.0]}, "position"),
+    ({"position": [1.0, "x", 2.0]}, "position[1]"),
+    ({"velocity": "fast"}, "velocity"),
+    ({"yaw": None}, "yaw"),
+    ({"robot": 3}, "robot"),
+    ({"robot": True}, "robot"),
+    ({"t": "now"}, "t"),
+    ({"v": 2}, "v"),
+    ({"type": "state"}, "type"),
+])
+def test_malformed_pose_names_the_field(changes, field):
+    with pytest.raises(MessageError) as err:
+        Pose.from_bytes(_pose_dict(**changes))
+    assert err.value.field == field
+    assert f"pose.{field}" in str(err.value)
+
+
+def test_missing_field_and_non_finite_and_not_json():
+    d = json.loads(EXAMPLES[0].to_bytes())
+    del d["yaw"]
+    with pytest.raises(MessageError, match="yaw: missing"):
+        Pose.from_bytes(json.dumps(d).encode())
+    # Python's json writes NaN although JSON has none: a receiver must still refuse it
+    with pytest.raises(MessageError, match="t: must be finite"):
+        Pose.from_bytes(_pose_dict(t=math.nan))
+    for junk in (b"\xff\xfe", b"{not json", b"[1, 2]", b"null"):
+        with pytest.raises(MessageError):
+            Pose.from_bytes(junk)
+    with pytest.raises(MessageError, match="position\\[2\\]: must be finite"):
+        Pose(robot=1, t=0, position=[0, 0, math.inf], velocity=[0, 0, 0], yaw=0)
+
+
+def test_unknown_extra_fields_are_ignored_for_forward_compatibility():
+    assert Pose.from_bytes(_pose_dict(new_optional_field=1)) == EXAMPLES[0]
+
+
+def test_command_rules():
+    with pytest.raises(MessageError, match="t0: required for a start"):
+        Command(kind="start", counter=1, issued_at=0.0)
+    with pytest.raises(MessageError, match="t0: only a start command"):
+        Command(kind="prepare", counter=1, issued_at=0.0, t0=5.0)
+    with pytest.raises(MessageError, match="kind: must be one of"):
+        Command(kind="land", counter=1, issued_at=0.0)
+    with pytest.raises(MessageError, match="counter: must be >= 0"):
+        Command(kind="abort", counter=-1, issued_at=0.0)
+    with pytest.raises(MessageError, match="plan_digest: must be 64"):
+        Command(kind="prepare", counter=1, issued_at=0.0, plan_digest="abc")
+
+
+def test_state_ranges():
+    with pytest.raises(MessageError, match="battery_percent"):
+        State(robot=1, t=0, state="ready", battery_percent=120)
+    with pytest.raises(MessageError, match="plan_digest"):
+        State(robot=1, t=0, state="ready", plan_digest="Z" * 64)
+
+
+def test_plan_digest_is_sha256_of_canonical_json():
+    plan = {"b": [1.5, 2], "a": {"y": "é", "x": 1}}
+    # by hand: sorted keys at every level, no whitespace, UTF-8
+    expected = hashlib.sha256('{"a":{"x":1,"y":"é"},"b":[1.5,2]}'.encode()).hexdigest()
+    assert plan_digest(plan) == expected
+    assert canonical_json(plan) == '{"a":{"x":1,"y":"é"},"b":[1.5,2]}'.encode()
+    msg = PlanMessage.create(5, plan)
+    assert msg.digest == expected and msg.digest_matches()
+    assert not PlanMessage(5, expected, {**plan, "b": [1.5, 3]}).digest_matches()
+    with pytest.raises(ValueError):
+        plan_digest({"x": math.nan})

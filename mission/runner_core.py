@@ -1,0 +1,487 @@
+"""The pure core of one robot's mission runner: `RunnerCore.tick(now, observation) -> Decision`.
+
+No I/O, no clock, no asyncio: `now` (s, shared wall clock) and everything observed come in as
+arguments, the decision goes out as data. The async shell (mission/runner.py) calls `tick` at the
+setpoint rate, then, in this order: sends `decision.setpoint` (world frame → the vehicle's NED via
+its EKF origin) if not None, runs `decision.actions` in order, publishes the events with
+``publish=True`` on the link, and writes `decision.log` to the flight log. The in-process fast
+simulation drives the same core with simulated dynamics.
+
+Frames: world W (x north, y west, z up; yaw ψ from north, CCW about up), metres, radians.
+
+States (string values are what is published and logged)::
+
+    waiting_autopilot ──(connected, telemetry flowing, EKF origin known, GPS fix >= gps_fix_min)──▶
+    waiting_plan ──(plan accepted: inside the geofence, robots never closer than min_separation)──▶
+    waiting_takeoff ──(prepare, pilot has taken off, checks pass; action start_offboard)──▶
+    transit ──(start pose reached: trapezoidal speed-limited straight line, yaw slewed)──▶
+    ready ──(start(t0) accepted; at now >= t0)──▶ executing ──(t - t0 >= plan duration)──▶ finished
+
+    finished holds the last planned pose (plus the last correction) in offboard until the pilots
+    take over to land. From any state: abort → aborted (action hold if we were commanding);
+    pilot mode switch or disarm while commanding → passive: no setpoint ever again in this run, no
+    mode change by us (never fight the pilot), an abort is published so the peer holds.
+    aborted, passive and finished are final for the run: restart `mission run` for another run.
+
+Auto take-off (`auto_takeoff`, simulation only): in waiting_takeoff the core asks for arm + takeoff
+(repeated every `takeoff_retry` s while not in the air); otherwise it never arms or takes off.
+
+Corrections (executing only) go through `mission.setpoints.CorrectionFilter`: clamped in size and
+rate, stale ones decay to zero at the rate limit, frozen (held) while the peer is silent. In
+finished the last applied correction is held. Transit and ready fly the plan's start pose without
+corrections.
+"""
+from __future__ import annotations
+
+import enum
+import math
+from dataclasses import dataclass, field
+from typing import Any, Callable, Optional
+
+import numpy as np
+
+from mission.observation import (OFFBOARD, Abort, Observation, Prepare, Start, Telemetry, Trajectory)
+from mission.safety import Response, SafetyLimits, SafetySupervisor
+from mission.setpoints import CorrectionFilter, Setpoint, TransitProfile, transit_min_distance
+from planner.frames import wrap_angle
+
+
+class State(str, enum.Enum):
+    WAITING_AUTOPILOT = "waiting_autopilot"
+    WAITING_PLAN = "waiting_plan"
+    WAITING_TAKEOFF = "waiting_takeoff"
+    TRANSIT = "transit"
+    READY = "ready"
+    EXECUTING = "executing"
+    FINISHED = "finished"
+    ABORTED = "aborted"
+    PASSIVE = "passive"
+
+
+#: States in which the runner streams setpoints in offboard (the pilot has handed over).
+COMMANDING = frozenset({State.TRANSIT, State.READY, State.EXECUTING, State.FINISHED})
+
+
+class Action(str, enum.Enum):
+    START_OFFBOARD = "start_offboard"   # shell: the setpoint of this decision is sent first, then offboard start
+    HOLD = "hold"                       # shell: stop the setpoint stream, then action.hold() (PX4 HOLD)
+    RELEASE = "release"                 # shell: stop sending setpoints, do NOT change mode (no offboard.stop():
+                                        #        it switches to HOLD, which would fight the pilot)
+    ARM = "arm"                         # auto_takeoff only
+    TAKEOFF = "takeoff"                 # auto_takeoff only, to the configured takeoff altitude
+
+
+@dataclass(frozen=True)
+class Event:
+    """Something to tell the others (``publish``) and to log.
+
+    kind: "state" (data: previous, state), "abort" (reason, origin), "refused" (command, reasons),
+    "plan_accepted" / "plan_rejected" (digest, reasons), "start_accepted" (t0), "info".
+    """
+
+    kind: str
+    reason: str = ""
+    publish: bool = True
+    data: dict = field(default_factory=dict)
+
+    def to_record(self) -> dict:
+        return {"kind": self.kind, "reason": self.reason, "publish": self.publish, **self.data}
+
+
+@dataclass(frozen=True)
+class Decision:
+    state: State
+    setpoint: Optional[Setpoint]                 # None: do not command (waiting, aborted, passive)
+    actions: tuple[Action, ...] = ()
+    events: tuple[Event, ...] = ()
+    log: tuple[tuple[str, dict], ...] = ()       # (topic, record) for the flight log, time = now
+
+
+@dataclass(frozen=True)
+class TransitSettings:
+    speed: float = 0.5                  # m/s, cruise speed to the start pose
+    accel: float = 0.5                  # m/s²
+    yaw_rate: float = math.radians(30)  # rad/s
+    arrive_radius: float = 0.3          # m, position within this of the start pose = arrived
+    arrive_yaw: float = math.radians(10)  # rad
+    timeout_margin: float = 15.0        # s beyond the profile's duration before aborting
+    offboard_timeout: float = 3.0       # s for PX4 to report OFFBOARD after start_offboard
+
+
+@dataclass(frozen=True)
+class CorrectionLimits:
+    max_norm: float = 0.5               # m, largest correction applied
+    rate_max: float = 0.3               # m/s, fastest change of the applied correction
+    stale_after: float = 0.5            # s, older corrections decay to zero
+
+
+@dataclass(frozen=True)
+class CoreSettings:
+    robot: int                          # 1 or 2
+    limits: SafetyLimits
+    transit: TransitSettings = TransitSettings()
+    corrections: CorrectionLimits = CorrectionLimits()
+    auto_takeoff: bool = False
+    takeoff_retry: float = 5.0          # s between repeated arm/takeoff requests (auto_takeoff)
+    hold_retry: float = 1.0             # s between repeated hold requests while still in OFFBOARD
+
+
+def plan_trajectory(plan: Any, robot: int) -> Trajectory:
+    """Robot `robot`'s trajectory of a plan (`plan.robot1` / `plan.robot2`, as in the plan file)."""
+    return getattr(plan, f"robot{robot}")
+
+
+def _vec(v) -> list[float]:
+    return [float(x) for x in v]
+
+
+class RunnerCore:
+    """One robot's mission state machine. Call `tick` at the setpoint rate with increasing `now`."""
+
+    def __init__(self, settings: CoreSettings,
+                 trajectory_of: Callable[[Any, int], Trajectory] = plan_trajectory):
+        if settings.robot not in (1, 2):
+            raise ValueError(f"robot must be 1 or 2, got {settings.robot!r}")
+        self.settings = settings
+        self.robot = settings.robot
+        self.peer_robot = 3 - settings.robot
+        self.trajectory_of = trajectory_of
+        self.supervisor = SafetySupervisor(settings.limits)
+        c = settings.corrections
+        self.corrections = CorrectionFilter(c.max_norm, c.rate_max, c.stale_after)
+        self.state = State.WAITING_AUTOPILOT
+        self.plan: Any = None
+        self.plan_digest: Optional[str] = None
+        self._seen_digests: set[str] = set()
+        self.t0: Optional[float] = None
+        self._last_now: Optional[float] = None
+        self._transit: Optional[TransitProfile] = None
+        self._transit_started = 0.0
+        self._offboard_requested = 0.0
+        self._mode_at_request: Optional[str] = None
+        self._offboard_confirmed = False
+        self._hold_requested: Optional[float] = None
+        self._hold_confirmed = False
+        self._takeoff_requested: Optional[float] = None
+        self._last_setpoint: Optional[Setpoint] = None
+        # per-tick outputs
+        self._actions: list[Action] = []
+        self._events: list[Event] = []
+
+    # ------------------------------------------------------------------------------------------
+    def tick(self, now: float, obs: Observation) -> Decision:
+        self._actions, self._events = [], []
+        dt = 0.0 if self._last_now is None else max(now - self._last_now, 0.0)
+        self._last_now = now
+        setpoint = self._step(now, dt, obs)
+        self._last_setpoint = setpoint if setpoint is not None else self._last_setpoint
+        return Decision(self.state, setpoint, tuple(self._actions), tuple(self._events),
+                        self._log_records(now, obs, setpoint))
+
+    # -- transitions ---------------------------------------------------------------------------
+    def _set_state(self, new: State, reason: str = "") -> None:
+        if new is self.state:
+            return
+        old, self.state = self.state, new
+        if new in COMMANDING and old not in COMMANDING or new not in COMMANDING:
+            self.supervisor.reset()
+        self._events.append(Event("state", reason, True, {"previous": old.value, "state": new.value}))
+
+    def _abort(self, now: float, reason: str, origin: str = "local") -> None:
+        was_commanding = self.state in COMMANDING
+        self._events.append(Event("abort", reason, origin == "local", {"origin": origin, "robot": self.robot,
+                                                                       "state": self.state.value}))
+        self._set_state(State.ABORTED, reason)
+        if was_commanding:
+            # We hold the vehicle: PX4 HOLD. If we never had control, the pilot has it: no mode change.
+            self._actions.append(Action.HOLD)
+            self._hold_requested, self._hold_confirmed = now, False
+        else:
+            self._hold_requested, self._hold_confirmed = None, True
+
+    def _go_passive(self, reason: str) -> None:
+        self._actions.append(Action.RELEASE)
+        # The rope ties the robots together: the peer must stop following the plan too.
+        self._events.append(Event("abort", f"robot {self.robot} passive: {reason}", True,
+                                  {"origin": "local", "robot": self.robot, "state": self.state.value}))
+        self._set_state(State.PASSIVE, reason)
+
+    def _refuse(self, command: str, reasons: list[str]) -> None:
+        self._events.append(Event("refused", f"{command} refused: " + "; ".join(reasons), True,
+                                  {"command": command, "reasons": list(reasons), "state": self.state.value}))
+
+    # -- one tick ------------------------------------------------------------------------------
+    def _step(self, now: float, dt: float, obs: Observation) -> Optional[Setpoint]:
+        tel = obs.telemetry
+        if self.state is State.PASSIVE:
+            return None
+
+        # 1. The pilot has the last word: a mode switch or disarm while we command → passive.
+        if self.state in COMMANDING and tel is not None and (why := self._pilot_took_over(now, tel)):
+            self._go_passive(why)
+            return None
+
+        # 2. Aborts from anyone, then failed actions reported by the shell.
+        for cmd in obs.commands:
+            if isinstance(cmd, Abort) and self.state is not State.ABORTED:
+                self._abort(now, cmd.reason, cmd.origin)
+        for failure in obs.failed_actions:
+            self._on_action_failure(now, failure.action, failure.message)
+
+        if self.state is State.ABORTED:
+            self._keep_holding(now, tel)
+            return None
+
+        # 3. State logic (including commands prepare / start).
+        setpoint = self._advance(now, dt, obs)
+
+        # 4. Safety while commanding (the new setpoint is checked before it is sent).
+        if self.state in COMMANDING and self.state is not State.ABORTED:
+            violations = self.supervisor.check(now, obs, None if setpoint is None else setpoint.position)
+            aborts = [v for v in violations if v.response is Response.ABORT]
+            if aborts:
+                self._abort(now, "; ".join(f"{v.rule}: {v.reason}" for v in aborts))
+                return None
+        if self.state is State.ABORTED:
+            return None
+        return setpoint
+
+    def _pilot_took_over(self, now: float, tel: Telemetry) -> Optional[str]:
+        if not tel.armed:
+            return "vehicle disarmed"
+        if tel.flight_mode == OFFBOARD:
+            self._offboard_confirmed = True
+            return None
+        if self._offboard_confirmed:
+            return f"pilot switched to {tel.flight_mode}"
+        if self._mode_at_request is not None and tel.flight_mode != self._mode_at_request:
+            return f"pilot switched to {tel.flight_mode} while offboard was engaging"
+        return None
+
+    def _on_action_failure(self, now: float, action: str, message: str) -> None:
+        if action == Action.START_OFFBOARD.value and self.state in COMMANDING:
+            # We never got control: stop the stream, no mode change, tell the peer.
+            self._actions.append(Action.RELEASE)
+            self._offboard_confirmed = False
+            self._mode_at_request = None
+            self._events.append(Event("abort", f"offboard start failed: {message}", True,
+                                      {"origin": "local", "robot": self.robot, "state": self.state.value}))
+            self._set_state(State.ABORTED, f"offboard start failed: {message}")
+            self._hold_requested, self._hold_confirmed = None, True
+        else:
+            self._events.append(Event("info", f"action {action} failed: {message}", True, {"action": action}))
+
+    def _keep_holding(self, now: float, tel: Optional[Telemetry]) -> None:
+        """After an abort: repeat the hold request while PX4 still reports OFFBOARD."""
+        if self._hold_confirmed or self._hold_requested is None or tel is None:
+            return
+        if tel.flight_mode != OFFBOARD:
+            self._hold_confirmed = True
+        elif now - self._hold_requested >= self.settings.hold_retry:
+            self._actions.append(Action.HOLD)
+            self._hold_requested = now
+
+    def _autopilot_ready(self, tel: Optional[Telemetry]) -> Optional[str]:
+        """Why the autopilot is not ready yet (None = ready)."""
+        lim = self.settings.limits
+        if tel is None or not tel.connected:
+            return "autopilot not connected"
+        if tel.age > lim.telemetry_timeout:
+            return f"no telemetry for {tel.age:.1f} s"
+        if not tel.ekf_origin_known:
+            return "EKF origin not known"
+        if tel.gps_fix_type < lim.gps_fix_min:
+            return "GPS fix below limits.gps_fix_min"
+        return None
+
+    def _advance(self, now: float, dt: float, obs: Observation) -> Optional[Setpoint]:
+        tel = obs.telemetry
+        st = self.state
+        if st in (State.WAITING_AUTOPILOT, State.WAITING_PLAN, State.WAITING_TAKEOFF):
+            for cmd in obs.commands:
+                if isinstance(cmd, Start):
+                    self._refuse("start", [f"state is {self.state.value}, not ready"])
+                elif isinstance(cmd, Prepare) and self.state is not State.WAITING_TAKEOFF:
+                    self._refuse("prepare", [f"state is {self.state.value}"])
+            not_ready = self._autopilot_ready(tel)
+            if not_ready:
+                if any(isinstance(c, Prepare) for c in obs.commands) and self.state is State.WAITING_TAKEOFF:
+                    self._refuse("prepare", [not_ready])
+                self._set_state(State.WAITING_AUTOPILOT, not_ready)
+                return None
+            if st is State.WAITING_AUTOPILOT:
+                self._set_state(State.WAITING_PLAN if self.plan is None else State.WAITING_TAKEOFF,
+                                "autopilot ready")
+            self._consider_plan(obs.plan)
+            if self.state is State.WAITING_TAKEOFF:
+                return self._waiting_takeoff(now, obs)
+            return None
+
+        for cmd in obs.commands:
+            if isinstance(cmd, Start) and st is not State.READY:
+                self._refuse("start", [f"state is {st.value}, not ready"])
+            elif isinstance(cmd, Prepare):
+                self._events.append(Event("info", f"prepare ignored: already {st.value}", True))
+
+        if st is State.TRANSIT:
+            return self._transit_step(now, tel)
+        if st is State.READY:
+            return self._ready_step(now, dt, obs)
+        if st is State.EXECUTING:
+            return self._execute(now, dt, obs)
+        if st is State.FINISHED:
+            p, _, yaw = self._own.sample(self.plan.duration)
+            return Setpoint(np.asarray(p, float) + self.corrections.applied, np.zeros(3), float(yaw))
+        return None
+
+    # -- plan ----------------------------------------------------------------------------------
+    def _consider_plan(self, plan: Any) -> None:
+        if plan is None:
+            return
+        digest = plan.digest()
+        if digest == self.plan_digest or digest in self._seen_digests:
+            return
+        self._seen_digests.add(digest)
+        try:
+            own = self.trajectory_of(plan, self.robot)
+            peer = self.trajectory_of(plan, self.peer_robot)
+            duration = float(plan.duration)
+        except (AttributeError, KeyError, TypeError) as exc:
+            self._events.append(Event("plan_rejected", f"plan {digest[:12]}: not a plan for two robots ({exc})",
+                                      True, {"digest": digest}))
+            return
+        reasons = self.supervisor.check_plan(lambda t: np.asarray(own.sample(t)[0], float),
+                                             lambda t: np.asarray(peer.sample(t)[0], float), duration)
+        if reasons:
+            self._events.append(Event("plan_rejected", f"plan {digest[:12]}: " + "; ".join(reasons), True,
+                                      {"digest": digest, "reasons": reasons}))
+            return
+        self.plan, self.plan_digest = plan, digest
+        self._own, self._peer_traj = own, peer
+        self._events.append(Event("plan_accepted", f"plan {digest[:12]} ({duration:.1f} s)", True,
+                                  {"digest": digest, "duration": duration}))
+        self._set_state(State.WAITING_TAKEOFF, "plan accepted")
+
+    # -- waiting for take-off / prepare ---------------------------------------------------------
+    def _waiting_takeoff(self, now: float, obs: Observation) -> Optional[Setpoint]:
+        tel = obs.telemetry
+        s = self.settings
+        if s.auto_takeoff and not tel.in_air and (
+                self._takeoff_requested is None or now - self._takeoff_requested >= s.takeoff_retry):
+            if not tel.armed:
+                self._actions.append(Action.ARM)
+            self._actions.append(Action.TAKEOFF)
+            self._takeoff_requested = now
+        for cmd in obs.commands:
+            if not isinstance(cmd, Prepare):
+                continue
+            if cmd.digest is not None and cmd.digest != self.plan_digest:
+                self._refuse("prepare", [f"the command names plan {cmd.digest[:12]}, we hold {self.plan_digest[:12]}"])
+                continue
+            t = s.transit
+            p1, _, yaw1 = self._own.sample(0.0)
+            profile = TransitProfile(tel.position, p1, tel.yaw, float(yaw1), t.speed, t.accel, t.yaw_rate)
+            clearance = None
+            if obs.peer is not None:
+                peer_goal = np.asarray(self._peer_traj.sample(0.0)[0], float)
+                peer_profile = TransitProfile(obs.peer.position, peer_goal, 0.0, 0.0, t.speed, t.accel, t.yaw_rate)
+                clearance = transit_min_distance(profile, peer_profile)
+            reasons = self.supervisor.refuse_prepare(obs, clearance)
+            if reasons:
+                self._refuse("prepare", reasons)
+                continue
+            self._transit, self._transit_started = profile, now
+            self._offboard_requested, self._mode_at_request = now, tel.flight_mode
+            self._offboard_confirmed = False
+            self._actions.append(Action.START_OFFBOARD)
+            self._set_state(State.TRANSIT, f"prepare: {profile.distance:.1f} m to the start pose")
+            return profile.sample(0.0)
+        return None
+
+    def _transit_step(self, now: float, tel: Telemetry) -> Optional[Setpoint]:
+        t = self.settings.transit
+        if not self._offboard_confirmed and now - self._offboard_requested > t.offboard_timeout:
+            self._abort(now, f"PX4 did not switch to OFFBOARD within {t.offboard_timeout:g} s")
+            return None
+        tau = now - self._transit_started
+        prof = self._transit
+        if tau > prof.duration + t.timeout_margin:
+            self._abort(now, f"start pose not reached {t.timeout_margin:g} s after the transit's "
+                             f"{prof.duration:.1f} s (error {np.linalg.norm(tel.position - prof.p1):.2f} m)")
+            return None
+        if prof.done(tau) and self._offboard_confirmed:
+            _, _, yaw1 = self._own.sample(0.0)
+            if (np.linalg.norm(tel.position - prof.p1) <= t.arrive_radius
+                    and abs(wrap_angle(tel.yaw - float(yaw1))) <= t.arrive_yaw):
+                self._set_state(State.READY, "start pose reached")
+        return prof.sample(tau)
+
+    def _start_pose(self) -> Setpoint:
+        p, _, yaw = self._own.sample(0.0)
+        return Setpoint(np.asarray(p, float), np.zeros(3), float(yaw))
+
+    def _ready_step(self, now: float, dt: float, obs: Observation) -> Optional[Setpoint]:
+        for cmd in obs.commands:
+            if not isinstance(cmd, Start):
+                continue
+            reasons = []
+            if cmd.digest is not None and cmd.digest != self.plan_digest:
+                reasons.append(f"the command names plan {cmd.digest[:12]}, we hold {self.plan_digest[:12]}")
+            reasons += self.supervisor.refuse_start(now, obs, cmd.t0)
+            if reasons:
+                self._refuse("start", reasons)
+                continue
+            self.t0 = float(cmd.t0)
+            self._events.append(Event("start_accepted", f"start at t0 = {cmd.t0:.3f}", True, {"t0": self.t0}))
+        if self.t0 is not None and now >= self.t0:
+            self.corrections.reset()
+            self._set_state(State.EXECUTING, f"t0 = {self.t0:.3f}")
+            return self._execute(now, dt, obs)
+        return self._start_pose()
+
+    def _execute(self, now: float, dt: float, obs: Observation) -> Setpoint:
+        t = now - self.t0
+        duration = float(self.plan.duration)
+        freeze = self.supervisor.freeze_corrections(now, obs)
+        corr = obs.correction
+        applied = self.corrections.update(dt, None if corr is None else corr.delta,
+                                          None if corr is None else corr.age, freeze)
+        p, v, yaw = self._own.sample(min(max(t, 0.0), duration))
+        if t >= duration:
+            self._set_state(State.FINISHED, "plan completed")
+            return Setpoint(np.asarray(p, float) + applied, np.zeros(3), float(yaw))
+        return Setpoint(np.asarray(p, float) + applied, np.asarray(v, float), float(yaw))
+
+    # -- log -----------------------------------------------------------------------------------
+    def _log_records(self, now: float, obs: Observation, sp: Optional[Setpoint]) -> tuple:
+        recs: list[tuple[str, dict]] = []
+        tel = obs.telemetry
+        if tel is not None:
+            recs.append(("telemetry", {
+                "position": _vec(tel.position), "velocity": _vec(tel.velocity), "yaw": float(tel.yaw),
+                "flight_mode": tel.flight_mode, "armed": tel.armed, "in_air": tel.in_air,
+                "gps_fix_type": int(tel.gps_fix_type),
+                "battery_percent": None if tel.battery_percent is None else float(tel.battery_percent),
+                "connected": tel.connected, "age": float(tel.age)}))
+        if obs.peer is not None:
+            recs.append(("peer", {"position": _vec(obs.peer.position), "yaw": float(obs.peer.yaw),
+                                  "age": float(obs.peer.age), "alive": obs.peer_alive,
+                                  "state": obs.peer.state}))
+        if sp is not None:
+            rec = sp.to_record()
+            rec["state"] = self.state.value
+            if self.t0 is not None and self.state in (State.EXECUTING, State.FINISHED):
+                rec["plan_time"] = float(min(now - self.t0, self.plan.duration))
+            recs.append(("setpoint", rec))
+        if self.state in (State.EXECUTING, State.FINISHED):
+            c = obs.correction
+            recs.append(("correction", {"raw": None if c is None else _vec(c.delta),
+                                        "age": None if c is None else float(c.age),
+                                        "applied": _vec(self.corrections.applied),
+                                        "status": self.corrections.status}))
+        for ev in self._events:
+            if ev.kind == "state":
+                recs.append(("state", {"state": ev.data["state"], "previous": ev.data["previous"],
+                                       "reason": ev.reason}))
+            recs.append(("events", ev.to_record()))
+        return tuple(recs)

@@ -58,7 +58,7 @@ class LinkSettings:
     @classmethod
     def from_section(cls, section: Section) -> "LinkSettings":
         """Parse a `link:` mapping; errors name the file and the key (``link.connect[1]``)."""
-        base = Path(section.source).parent if section.source else Path.cwd()
+        base = Path(section.source).resolve().parent if section.source else Path.cwd()
         prefix = section.string("prefix", "litter")
         try:
             keys.check_prefix(prefix)

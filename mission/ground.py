@@ -1,0 +1,359 @@
+"""Ground-side logic of the mission: sign and push a plan, prepare and start both robots, abort,
+and the live status table. Async functions over an open `mission.link.Link`; the `mission push /
+start / abort / status` commands are thin wrappers that map the outcomes to exit codes.
+
+Sequence of a mission (robot states are mission.runner_core.State values):
+
+    push   : PlanMessage(counter, digest, plan) signed -> put + served to late joiners;
+             done when both robots acknowledge the digest (PlanAck, or State.plan_digest)
+    start  : both robots must report the same plan digest; Command "prepare" -> robots take over
+             (offboard) and fly to the start pose -> both report "ready"; then Command "start" with
+             t0 = now + lead (Unix s, the robots' clocks are GPS-disciplined) -> both "executing"
+    abort  : Command "abort", repeated every 0.5 s until both report aborted/passive/finished
+
+Failures are exceptions carrying what a field team needs: `RobotTimeout` (which robot did not
+answer, its last state and a hint), `RobotFailed` (a robot aborted or refused, with its reason).
+"""
+from __future__ import annotations
+
+import asyncio
+import logging
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Iterable, Sequence
+
+from planner.validate import Section
+
+from mission.link import keys
+from mission.link.auth import MonotonicCounter, sign
+from mission.link.messages import Command, PlanMessage, Pose, State
+from mission.link.session import Link
+from mission.link.settings import LinkSettings
+
+log = logging.getLogger(__name__)
+
+ROBOTS = (1, 2)
+#: States that confirm an abort: the robot holds, or does not command its vehicle at all.
+HALTED = ("aborted", "passive", "finished", "waiting_autopilot", "waiting_plan", "waiting_takeoff")
+#: What a field team should do when a robot stays in a state (shown on timeouts).
+HINTS = {
+    None: "no state received: is its runner started, and is it on this network (link endpoints, prefix, key)?",
+    "waiting_autopilot": "its runner waits for the autopilot: check the MAVLink connection, GPS fix and EKF origin",
+    "waiting_plan": "it holds no plan: run mission push",
+    "waiting_takeoff": "the pilot must take off (and hover) first",
+    "transit": "still flying to the start pose: wait, or raise ready_timeout_s",
+    "aborted": "it aborted: see the reason; pilots take over",
+    "passive": "the pilot took over on the RC: the runner no longer commands",
+}
+
+
+class GroundError(RuntimeError):
+    """Base of the failures of a ground operation."""
+
+
+class RobotTimeout(GroundError):
+    """Some robots did not answer in time; `robots` lists them."""
+
+    def __init__(self, message: str, robots: Sequence[int]):
+        self.robots = tuple(robots)
+        super().__init__(message)
+
+
+class RobotFailed(GroundError):
+    """A robot refused, aborted or went passive; `robot`, `state`, `reason`."""
+
+    def __init__(self, message: str, robot: int, state: str, reason: str):
+        self.robot, self.state, self.reason = robot, state, reason
+        super().__init__(message)
+
+
+# -- configuration --------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class GroundConfig:
+    link: LinkSettings
+    ack_timeout_s: float = 10.0
+    ready_timeout_s: float = 120.0
+    start_lead_s: float = 5.0
+    start_confirm_timeout_s: float = 5.0
+    abort_timeout_s: float = 5.0
+    status_period_s: float = 0.5
+    source: Path | None = None
+
+    @classmethod
+    def load(cls, path: str | Path) -> "GroundConfig":
+        """Read ground.yaml; an InputError names the file and the key."""
+        with Section.from_yaml(path) as cfg:
+            link = LinkSettings.from_section(cfg.section("link"))
+            return cls(
+                link=link,
+                ack_timeout_s=cfg.number("ack_timeout_s", 10.0, min=0.1, max=600.0),
+                ready_timeout_s=cfg.number("ready_timeout_s", 120.0, min=0.1, max=3600.0),
+                start_lead_s=cfg.number("start_lead_s", 5.0, min=0.5, max=600.0),
+                start_confirm_timeout_s=cfg.number("start_confirm_timeout_s", 5.0, min=0.1, max=600.0),
+                abort_timeout_s=cfg.number("abort_timeout_s", 5.0, min=0.1, max=600.0),
+                status_period_s=cfg.number("status_period_s", 0.5, min=0.05, max=60.0),
+                source=Path(path),
+            )
+
+
+# -- signing --------------------------------------------------------------------------------------
+class GroundSigner:
+    """Signs plans and commands with the shared key and the ground's persisted monotonic counter."""
+
+    def __init__(self, key: bytes, prefix: str, counter: MonotonicCounter | None = None, clock=time.time):
+        self.key, self.prefix = key, prefix
+        self.counter = counter or MonotonicCounter()
+        self.clock = clock
+
+    @classmethod
+    def from_settings(cls, settings: LinkSettings) -> "GroundSigner":
+        key = settings.load_key()
+        return cls(key, settings.prefix, MonotonicCounter.next_to_key(settings.key_file))
+
+    def plan(self, plan: dict) -> tuple[PlanMessage, bytes]:
+        msg = PlanMessage.create(self.counter.next(), plan)
+        return msg, sign(self.key, keys.plan(self.prefix), msg.to_bytes())
+
+    def command(self, kind: str, *, t0: float | None = None, plan_digest: str | None = None,
+                reason: str = "") -> tuple[Command, bytes]:
+        cmd = Command(kind=kind, counter=self.counter.next(), issued_at=self.clock(), t0=t0,
+                      plan_digest=plan_digest, reason=reason)
+        return cmd, sign(self.key, keys.command(self.prefix), cmd.to_bytes())
+
+
+# -- operations -----------------------------------------------------------------------------------
+def _names(robots: Iterable[int]) -> str:
+    return " and ".join(f"robot{r}" for r in robots)
+
+
+def _hint(state: State | None) -> str:
+    s = state.state if state is not None else None
+    return HINTS.get(s, f"it reports state {s!r}")
+
+
+def _describe(robot: int, state: State | None) -> str:
+    if state is None:
+        return f"robot{robot}: {HINTS[None]}"
+    extra = f", reason: {state.reason}" if state.reason else ""
+    return f"robot{robot} (state {state.state}{extra}): {_hint(state)}"
+
+
+@dataclass
+class PushResult:
+    digest: str
+    counter: int
+    ack_s: dict[int, float] = field(default_factory=dict)   #: seconds from put to each ack
+
+
+async def push_plan(link: Link, plan: dict, signer: GroundSigner, timeout: float,
+                    robots: Sequence[int] = ROBOTS) -> PushResult:
+    """Sign and publish `plan` (served to late joiners too); wait for every robot's PlanAck with
+    its digest (a State reporting that digest counts as well). `RobotTimeout` names the robots
+    that did not acknowledge."""
+    acks = {r: link.acks(r) for r in robots}
+    states = {r: link.states(r) for r in robots}
+    msg, signed = signer.plan(plan)
+    t_put = time.monotonic()
+    link.offer_plan(signed)
+    log.info("plan %s (counter %d, %d bytes) published; waiting for %s", msg.digest[:12], msg.counter,
+             len(signed), _names(robots))
+    result = PushResult(msg.digest, msg.counter)
+    pending = set(robots)
+    deadline = t_put + timeout
+    try:
+        while pending and time.monotonic() < deadline:
+            for r in list(pending):
+                got = any(a.digest == msg.digest for a in acks[r].drain())
+                got = got or any(s.plan_digest == msg.digest for s in states[r].drain())
+                if got:
+                    result.ack_s[r] = time.monotonic() - t_put
+                    pending.discard(r)
+                    log.info("robot%d acknowledged plan %s after %.3f s", r, msg.digest[:12], result.ack_s[r])
+            if pending:
+                await asyncio.sleep(0.01)
+    finally:
+        for sub in (*acks.values(), *states.values()):
+            sub.close()
+    if pending:
+        lines = []
+        for r in sorted(pending):
+            st = states[r].latest
+            if st is not None and st.plan_digest and st.plan_digest != msg.digest:
+                lines.append(f"robot{r} still holds plan {st.plan_digest[:12]} and refused or missed the new one "
+                             "(see its log: signature/key, counter, plan validity)")
+            elif "robot%d" % r not in link.alive:
+                lines.append(f"robot{r} is not on the link: {HINTS[None]}")
+            else:
+                lines.append(f"robot{r} is on the link but did not acknowledge (see its log)")
+        raise RobotTimeout(f"no acknowledgement of plan {msg.digest[:12]} within {timeout:g} s from "
+                           f"{_names(sorted(pending))}: " + "; ".join(lines), sorted(pending))
+    return result
+
+
+async def _latest_states(link: Link, subs: dict[int, "object"], timeout: float) -> dict[int, State]:
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline and any(s.latest is None for s in subs.values()):
+        await asyncio.sleep(0.01)
+    missing = [r for r, s in subs.items() if s.latest is None]
+    if missing:
+        raise RobotTimeout(f"no state from {_names(missing)} within {timeout:g} s: {HINTS[None]}", missing)
+    return {r: s.latest for r, s in subs.items()}
+
+
+async def _wait_states(subs: dict, want: str, timeout: float, phase: str) -> None:
+    """Until every robot's latest state is `want`; RobotFailed as soon as one is halted."""
+    deadline = time.monotonic() + timeout
+    while True:
+        latest = {r: s.latest for r, s in subs.items()}
+        for r, st in latest.items():
+            if st is not None and st.state in ("aborted", "passive") and want not in ("aborted", "passive"):
+                raise RobotFailed(f"robot{r} is {st.state} during {phase}" + (f": {st.reason}" if st.reason else "")
+                                  + f" ({HINTS[st.state]})", r, st.state, st.reason)
+        waiting = [r for r, st in latest.items() if st is None or st.state != want]
+        if not waiting:
+            return
+        if time.monotonic() >= deadline:
+            raise RobotTimeout(f"{phase}: {_names(waiting)} not {want} within {timeout:g} s: "
+                               + "; ".join(_describe(r, latest[r]) for r in waiting), waiting)
+        await asyncio.sleep(0.01)
+
+
+async def start(link: Link, signer: GroundSigner, lead_s: float, timeout: float,
+                robots: Sequence[int] = ROBOTS, confirm_timeout: float = 5.0,
+                state_timeout: float = 3.0) -> float:
+    """Prepare both robots, wait until both are "ready", then start both at t0 = now + `lead_s`;
+    returns t0 once both report "executing" (within t0 + `confirm_timeout`).
+
+    Refuses (RobotFailed) when the robots hold different plans or none."""
+    subs = {r: link.states(r) for r in robots}
+    try:
+        states = await _latest_states(link, subs, state_timeout)
+        digests = {r: st.plan_digest for r, st in states.items()}
+        for r, d in digests.items():
+            if d is None:
+                raise RobotFailed(f"robot{r} holds no plan: run mission push first", r, states[r].state, "no plan")
+        if len(set(digests.values())) > 1:
+            held = ", ".join(f"robot{r} {d[:12]}" for r, d in digests.items())
+            raise RobotFailed(f"the robots hold different plans ({held}): run mission push again", robots[0],
+                              states[robots[0]].state, "different plans")
+        digest = next(iter(digests.values()))
+        cmd, signed = signer.command("prepare", plan_digest=digest, reason="mission start")
+        link.send_command(signed)
+        log.info("prepare sent (plan %s); waiting until %s are ready", digest[:12], _names(robots))
+        await _wait_states(subs, "ready", timeout, "prepare")
+        t0 = signer.clock() + lead_s
+        cmd, signed = signer.command("start", t0=t0, plan_digest=digest, reason="mission start")
+        link.send_command(signed)
+        log.info("start sent: t0 in %.1f s", lead_s)
+        await _wait_states(subs, "executing", lead_s + confirm_timeout, "start")
+        return t0
+    finally:
+        for s in subs.values():
+            s.close()
+
+
+async def abort(link: Link, signer: GroundSigner, reason: str, timeout: float,
+                robots: Sequence[int] = ROBOTS, resend_s: float = 0.5) -> dict[int, State]:
+    """Send abort (again every `resend_s`) until every robot reports a halted state; returns their
+    states. `RobotTimeout` names the robots that did not confirm (the abort was sent anyway)."""
+    subs = {r: link.states(r) for r in robots}
+    try:
+        deadline = time.monotonic() + timeout
+        while True:
+            _, signed = signer.command("abort", reason=reason)
+            link.send_command(signed)
+            next_send = time.monotonic() + resend_s
+            while time.monotonic() < min(next_send, deadline):
+                latest = {r: s.latest for r, s in subs.items()}
+                if all(st is not None and st.state in HALTED for st in latest.values()):
+                    return latest
+                await asyncio.sleep(0.01)
+            if time.monotonic() >= deadline:
+                latest = {r: s.latest for r, s in subs.items()}
+                missing = [r for r, st in latest.items() if st is None or st.state not in HALTED]
+                raise RobotTimeout(f"abort sent, but {_names(missing)} did not confirm within {timeout:g} s: "
+                                   + "; ".join(_describe(r, latest[r]) for r in missing)
+                                   + " -- pilots: take over on the RC", missing)
+    finally:
+        for s in subs.values():
+            s.close()
+
+
+# -- status table ---------------------------------------------------------------------------------
+STATUS_COLUMNS = ("robot", "link", "state", "mode", "position (x, y, z) m", "link age", "GPS", "battery",
+                  "plan", "last reason")
+
+
+def _age(age: float | None) -> str:
+    if age is None:
+        return "-"
+    return f"{age * 1000:.0f} ms" if age < 1.0 else f"{age:.1f} s"
+
+
+def status_rows(states: dict[int, State | None], poses: dict[int, Pose | None],
+                ages: dict[int, float | None], alive: Iterable[str] = (), robots: Sequence[int] = ROBOTS,
+                stale_s: float = 2.0) -> list[tuple[str, ...]]:
+    """The rows of the live table (pure). `ages`: seconds since anything was last heard from each
+    robot (pose or state), None never. A robot silent for more than `stale_s` shows as STALE."""
+    alive = set(alive)
+    rows = []
+    for r in robots:
+        st, pose, age = states.get(r), poses.get(r), ages.get(r)
+        if f"robot{r}" in alive:
+            link = "up" if age is not None and age <= stale_s else "STALE" if age is not None else "up"
+        else:
+            link = "DOWN" if age is not None else "never seen"
+        state = st.state if st else (pose.state if pose and pose.state else "-")
+        mode = (pose.mode if pose and pose.mode else (st.flight_mode if st and st.flight_mode else "-"))
+        pos = "-" if pose is None else "{:8.2f} {:8.2f} {:7.2f}".format(*pose.position)
+        gps = st.gps_fix if st and st.gps_fix else "-"
+        bat = "-" if st is None or st.battery_percent is None else f"{st.battery_percent:.0f} %"
+        plan = st.plan_digest[:12] if st and st.plan_digest else "-"
+        reason = st.reason if st and st.reason else ""
+        rows.append((f"robot{r}", link, state, mode, pos, _age(age), gps, bat, plan, reason))
+    return rows
+
+
+def format_table(rows: Sequence[Sequence[str]], header: Sequence[str] = STATUS_COLUMNS) -> str:
+    """Rows as an aligned plain-text table with a header line."""
+    table = [tuple(header)] + [tuple(r) for r in rows]
+    widths = [max(len(row[i]) for row in table) for i in range(len(header))]
+    lines = ["  ".join(cell.ljust(w) for cell, w in zip(row, widths)).rstrip() for row in table]
+    lines.insert(1, "  ".join("-" * w for w in widths))
+    return "\n".join(lines)
+
+
+# -- the shell shared by the ground commands ------------------------------------------------------
+def run_ground_command(config_path: str | Path, name: str, operation) -> int:
+    """Load the ground config, open the link as node "ground", run ``await operation(link, signer,
+    config)`` and map the outcome to the exit code (mission.cli EXIT_*), printing a one-line
+    verdict a field team can act on. InputError propagates (the CLI prints it, exit 2)."""
+    import sys
+
+    from mission.cli import EXIT_FAILED, EXIT_OK, EXIT_TIMEOUT
+    from mission.link.auth import KeyFileError
+    from mission.link.session import LinkError
+    from planner.validate import InputError
+
+    config = GroundConfig.load(config_path)
+    try:
+        signer = GroundSigner.from_settings(config.link)
+    except KeyFileError as exc:
+        raise InputError(str(exc), "link.key_file", config_path) from None
+
+    async def main() -> int:
+        async with Link(config.link, "ground") as link:
+            return await operation(link, signer, config)
+
+    try:
+        return int(asyncio.run(main()) or EXIT_OK)
+    except RobotTimeout as exc:
+        print(f"mission {name}: TIMEOUT: {exc}", file=sys.stderr)
+        return EXIT_TIMEOUT
+    except RobotFailed as exc:
+        print(f"mission {name}: FAILED: {exc}", file=sys.stderr)
+        return EXIT_FAILED
+    except LinkError as exc:
+        print(f"mission {name}: FAILED: {exc}", file=sys.stderr)
+        return EXIT_FAILED

@@ -1,0 +1,155 @@
+"""The link over real Zenoh sessions on 127.0.0.1 (free ports, multicast scouting off)."""
+import asyncio
+import logging
+import time
+
+import pytest
+
+from mission.link import keys
+from mission.link.auth import sign
+from mission.link.messages import Command, Correction, PlanMessage, Pose, State
+from mission.link.receivers import CommandReceiver, PlanReceiver
+from mission.link.session import Link
+from mission.ground import GroundSigner, push_plan
+from tests.fixtures.zenoh import make_tiny_plan
+
+pytestmark = pytest.mark.usefixtures("no_thread_leak")
+
+
+def _pose(robot, x=0.0):
+    return Pose(robot=robot, t=time.time(), position=[x, 1.0, 2.0], velocity=[0.0, 0.0, 0.0], yaw=0.5,
+                state="executing", mode="OFFBOARD")
+
+
+async def _until(pred, timeout=3.0):
+    deadline = time.monotonic() + timeout
+    while not pred():
+        if time.monotonic() > deadline:
+            raise AssertionError("condition not met in time")
+        await asyncio.sleep(0.005)
+
+
+async def test_poses_both_ways_corrections_and_liveliness(link_net):
+    async with Link(link_net.settings("robot1"), "robot1") as r1, Link(link_net.settings("robot2"), "robot2") as r2:
+        assert r1.session is not None
+        await _until(lambda: "robot2" in r1.alive and "robot1" in r2.alive)
+        from1, from2, corr = r2.poses(1), r1.poses(2), r2.corrections()
+        bad = r2.poses(1)
+        await asyncio.sleep(0.05)  # subscriptions declared on the peer
+        for i in range(5):
+            r1.publish_pose(_pose(1, x=i))
+            r2.publish_pose(_pose(2, x=10 + i))
+            r1.publish_correction(Correction(t=time.time(), seq=i, dp=[0.01 * i, 0.0, 0.0]))
+        await _until(lambda: from1.count == 5 and from2.count == 5 and corr.count == 5)
+        assert [p.position[0] for p in from1.drain()] == [0, 1, 2, 3, 4]
+        assert from2.latest.position[0] == 14 and from2.latest.robot == 2
+        assert [c.seq for c in corr.drain()] == list(range(5))
+        assert from1.age() < 1.0 and abs(from1.clock_offset()) < 1.0
+        # a pose claiming to be robot 2 on robot 1's key, and garbage, are dropped, not delivered
+        r1._publisher(keys.pose(link_net.prefix, 1), realtime=True).put(_pose(2).to_bytes())
+        r1._publisher(keys.pose(link_net.prefix, 1), realtime=True).put(b"garbage")
+        await _until(lambda: bad.rejected == 2)
+        assert bad.count == 5
+        left = []
+        r1.on_alive_change(lambda node, alive: left.append((node, alive, time.monotonic())))
+        t_close = time.monotonic()
+        await r2.__aexit__(None, None, None)            # robot 2's session closes (as at process exit)
+        assert r2.session is None
+        await _until(lambda: "robot2" not in r1.alive, timeout=2.0)
+        assert left[0][:2] == ("robot2", False)
+        print(f"leave seen after {1000 * (left[0][2] - t_close):.1f} ms")
+
+
+async def _robot(link_net, i, **kw):
+    link = Link(link_net.settings(f"robot{i}"), f"robot{i}")
+    await link.__aenter__()
+    receiver = PlanReceiver(link_net.key, link_net.prefix, **kw)
+    link.follow_plans(receiver, robot=i)
+    return link, receiver
+
+
+async def test_push_acks_by_digest_late_joiner_and_restart(link_net):
+    signer = GroundSigner(link_net.key, link_net.prefix)
+    plan = make_tiny_plan()
+    links = []
+    try:
+        r1, rec1 = await _robot(link_net, 1, parse=None)
+        links.append(r1)
+        async with Link(link_net.settings("ground"), "ground") as ground:
+            await _until(lambda: "robot1" in ground.alive)
+            await asyncio.sleep(0.05)
+            result = await push_plan(ground, plan, signer, timeout=3.0, robots=(1,))
+            assert result.digest == PlanMessage.create(0, plan).digest and set(result.ack_s) == {1}
+            assert rec1.plan == plan and rec1.digest == result.digest
+            # robot 2 starts after the push: it gets the plan by querying
+            t_open = time.monotonic()
+            r2, rec2 = await _robot(link_net, 2, parse=None)
+            links.append(r2)
+            await _until(lambda: rec2.digest == result.digest)
+            print(f"late joiner got the plan {1000 * (time.monotonic() - t_open):.0f} ms after opening")
+        # the ground is gone; robot 2 restarts: robot 1's copy of the signed plan serves it
+        await r2.__aexit__(None, None, None)
+        links.remove(r2)
+        r2, rec2 = await _robot(link_net, 2, parse=None)
+        links.append(r2)
+        await _until(lambda: rec2.digest == result.digest)
+        assert rec2.counter == result.counter and rec2.plan == plan
+    finally:
+        for link in links:
+            await link.__aexit__(None, None, None)
+
+
+async def test_bad_plans_over_the_link_are_refused_and_the_plan_kept(link_net, caplog):
+    signer = GroundSigner(link_net.key, link_net.prefix)
+    r1, rec1 = await _robot(link_net, 1, parse=None)
+    try:
+        async with Link(link_net.settings("ground"), "ground") as ground:
+            await _until(lambda: "robot1" in ground.alive)
+            await asyncio.sleep(0.05)
+            good = await push_plan(ground, make_tiny_plan(d=1.4), signer, timeout=3.0, robots=(1,))
+            plan_key = keys.plan(link_net.prefix)
+            newer = PlanMessage.create(signer.counter.next() + 10, make_tiny_plan(d=1.6)).to_bytes()
+            _, replay = signer.plan(make_tiny_plan(d=1.6))
+            caplog.clear()
+            with caplog.at_level(logging.WARNING, logger="mission.link.receivers"):
+                ground.put_signed(plan_key, newer)                                         # unsigned
+                ground.put_signed(plan_key, sign(bytes(32), plan_key, newer))              # wrong key
+                tampered = bytearray(sign(link_net.key, plan_key, newer))
+                tampered[-3] ^= 1
+                ground.put_signed(plan_key, bytes(tampered))                               # tampered
+                ground.put_signed(plan_key, replay)                                        # accepted: newest
+                ground.put_signed(plan_key, replay)                                        # same again: duplicate
+                old = PlanMessage.create(good.counter - 1, make_tiny_plan(d=1.7)).to_bytes()
+                ground.put_signed(plan_key, sign(link_net.key, plan_key, old))             # older
+                await _until(lambda: caplog.text.count("refused a plan") >= 4)
+            assert "unsigned" in caplog.text and "bad signature" in caplog.text and "older" in caplog.text
+            assert rec1.plan == make_tiny_plan(d=1.6)
+            assert rec1.counter > good.counter
+    finally:
+        await r1.__aexit__(None, None, None)
+
+
+async def test_commands_over_the_link(link_net):
+    signer = GroundSigner(link_net.key, link_net.prefix)
+    async with Link(link_net.settings("robot1"), "robot1") as r1, Link(link_net.settings("ground"), "ground") as g:
+        await _until(lambda: "ground" in r1.alive)
+        sub = r1.commands_raw()
+        await asyncio.sleep(0.05)
+        receiver = CommandReceiver(link_net.key, link_net.prefix)
+        _, prepare = signer.command("prepare")
+        _, start = signer.command("start", t0=time.time() + 5)
+        for data in (prepare, start, prepare):          # the last one is a replay
+            g.send_command(data)
+        await _until(lambda: sub.count == 3)
+        verdicts = [receiver.offer(d, time.time()) for d in sub.drain()]
+        assert [v.accepted for v in verdicts] == [True, True, False]
+        assert verdicts[1].message.kind == "start" and "older" in verdicts[2].reason
+
+
+async def test_sessions_close_when_the_body_raises(link_net):
+    link = Link(link_net.settings("robot1"), "robot1")
+    with pytest.raises(RuntimeError, match="boom"):
+        async with link:
+            link.publish_state(State(robot=1, t=0.0, state="waiting_plan"))
+            raise RuntimeError("boom")
+    assert link.session is None

@@ -1,0 +1,567 @@
+"""A PX4-free mock autopilot: real MAVLink 2 over UDP, PX4's mode logic, point-mass physics.
+
+The imperative shell around `px4.Px4Vehicle` (pure): one thread per vehicle, in real time, that
+- sends to udp HOST:PORT (MAVSDK listens with ``udpin://HOST:PORT``) from its own ephemeral port and
+  answers whoever talks back, as a PX4 UDP link does;
+- streams what MAVSDK needs to discover and follow a PX4 vehicle (DESIGN.md §6) at PX4-like rates:
+  HEARTBEAT, SYS_STATUS, EXTENDED_SYS_STATE, LOCAL_POSITION_NED, GLOBAL_POSITION_INT, ATTITUDE,
+  GPS_RAW_INT, BATTERY_STATUS, HOME_POSITION, GPS_GLOBAL_ORIGIN (rates changeable with
+  MAV_CMD_SET_MESSAGE_INTERVAL, as on PX4), STATUSTEXT for PX4's announcements;
+- answers every COMMAND_LONG / COMMAND_INT with a COMMAND_ACK (PX4's accept/deny decisions come from
+  the pure logic), flies SET_POSITION_TARGET_LOCAL_NED with its type_mask while in OFFBOARD, and
+  serves PARAM_SET / PARAM_REQUEST_READ for the few PX4 parameters it models (`PARAMS`).
+
+Each vehicle has its own home = EKF origin (a GeoPoint); what it reports in GLOBAL_POSITION_INT is
+its local NED position converted with `mission.frames.ned_to_geodetic` from that origin.
+
+Faults, injectable while running: `link_loss`, `deny_commands`, `rc_mode_switch`, `gps_glitch`,
+`gps_fix`, `set_battery`, `wind`; `set_external_force_provider` couples vehicles (rope tension).
+Ground truth for a simulation: `true_state()`, `true_position_ned()`, `true_geodetic()`.
+
+    with MockAutopilot(14540, GeoPoint(37.41, -5.99, 30.0)) as ap:
+        ...   # connect MAVSDK to udpin://127.0.0.1:14540
+"""
+from __future__ import annotations
+
+import dataclasses
+import logging
+import math
+import select
+import socket
+import threading
+import time
+from typing import Callable, Iterable
+
+import numpy as np
+from pymavlink.dialects.v20 import common as mavlink2
+
+from mission.frames import GeoPoint, ned_to_geodetic
+from mission.sim import px4
+from mission.sim.dynamics import ModelState, VehicleModel, VehicleParams
+
+log = logging.getLogger(__name__)
+
+ForceProvider = Callable[[ModelState], "np.ndarray | Iterable[float]"]
+
+M = mavlink2
+#: default stream rates (Hz) by message id — a PX4 UDP "onboard" link, trimmed for a shared CPU
+DEFAULT_RATES_HZ: dict[int, float] = {
+    M.MAVLINK_MSG_ID_HEARTBEAT: 1.0,
+    M.MAVLINK_MSG_ID_SYS_STATUS: 2.0,
+    M.MAVLINK_MSG_ID_EXTENDED_SYS_STATE: 2.0,
+    M.MAVLINK_MSG_ID_LOCAL_POSITION_NED: 30.0,
+    M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT: 30.0,
+    M.MAVLINK_MSG_ID_ATTITUDE: 30.0,
+    M.MAVLINK_MSG_ID_GPS_RAW_INT: 5.0,
+    M.MAVLINK_MSG_ID_BATTERY_STATUS: 1.0,
+    M.MAVLINK_MSG_ID_HOME_POSITION: 0.5,
+    M.MAVLINK_MSG_ID_GPS_GLOBAL_ORIGIN: 0.2,
+}
+_ON_REQUEST = {M.MAVLINK_MSG_ID_AUTOPILOT_VERSION}
+
+#: PX4 parameter name -> (Px4Params field, min, max)
+PARAMS: dict[str, tuple[str, float, float]] = {
+    "MIS_TAKEOFF_ALT": ("takeoff_altitude_m", 0.1, 1000.0),
+    "COM_OF_LOSS_T": ("offboard_loss_timeout_s", 0.05, 60.0),
+    "MPC_TKO_SPEED": ("takeoff_speed", 0.1, 5.0),
+    "MPC_LAND_SPEED": ("land_speed", 0.1, 5.0),
+    "COM_DISARM_LAND": ("disarm_after_land_s", 0.0, 20.0),
+    "COM_DISARM_PRFLT": ("disarm_preflight_s", 0.0, 60.0),
+}
+
+_SENSORS = (M.MAV_SYS_STATUS_SENSOR_3D_GYRO | M.MAV_SYS_STATUS_SENSOR_3D_ACCEL | M.MAV_SYS_STATUS_SENSOR_3D_MAG
+            | M.MAV_SYS_STATUS_SENSOR_ABSOLUTE_PRESSURE)
+_GPS = M.MAV_SYS_STATUS_SENSOR_GPS
+_PREARM = M.MAV_SYS_STATUS_PREARM_CHECK
+_CAPABILITIES = (M.MAV_PROTOCOL_CAPABILITY_MAVLINK2 | M.MAV_PROTOCOL_CAPABILITY_COMMAND_INT
+                 | M.MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_LOCAL_NED | M.MAV_PROTOCOL_CAPABILITY_PARAM_FLOAT
+                 | M.MAV_PROTOCOL_CAPABILITY_MISSION_INT)
+_PX4_VERSION = (1 << 24) | (15 << 16) | (0 << 8) | 255  # 1.15.0 release
+
+
+class _Sender:
+    """The file-like object pymavlink writes packed messages to."""
+
+    def __init__(self, ap: "MockAutopilot"):
+        self.ap = ap
+
+    def write(self, buf: bytes) -> None:
+        self.ap._sendto(buf)
+
+
+class MockAutopilot:
+    """One simulated PX4 vehicle speaking MAVLink 2 over UDP. Context manager, or start()/stop().
+
+    port, host: where it sends (MAVSDK's ``udpin://host:port``). home: its home and EKF origin
+    (lat, lon in degrees, alt in m), where it stands at start (on the ground, disarmed, HOLD).
+    sysid: MAVLink system id (component id 1, the autopilot). gps_noise_m: standard deviation of
+    white noise on the reported position (m; the controller and the truth are not affected).
+    rates_hz: overrides of DEFAULT_RATES_HZ by message id. physics_rate_hz: steps per second.
+    """
+
+    def __init__(self, port: int, home: GeoPoint, sysid: int = 1, host: str = "127.0.0.1", *,
+                 px4_params: px4.Px4Params | None = None, vehicle_params: VehicleParams | None = None,
+                 position_ned=(0.0, 0.0, 0.0), yaw_ned: float = 0.0, gps_noise_m: float = 0.0, seed: int | None = None,
+                 rates_hz: dict[int, float] | None = None, physics_rate_hz: float = 50.0, name: str | None = None):
+        if not (isinstance(port, int) and 1 <= port <= 65535):
+            raise ValueError(f"port must be an integer in 1..65535, got {port!r}")
+        if not (isinstance(sysid, int) and 1 <= sysid <= 254):
+            raise ValueError(f"sysid must be an integer in 1..254, got {sysid!r}")
+        if not isinstance(home, GeoPoint):
+            raise TypeError(f"home must be a GeoPoint, got {type(home).__name__}")
+        if not (gps_noise_m >= 0.0 and math.isfinite(gps_noise_m)):
+            raise ValueError(f"gps_noise_m must be >= 0, got {gps_noise_m}")
+        if not 5.0 <= physics_rate_hz <= 1000.0:
+            raise ValueError(f"physics_rate_hz must be in [5, 1000], got {physics_rate_hz}")
+        self.port, self.host, self.sysid, self.home = port, host, sysid, home
+        self.name = name or f"mock-autopilot-{sysid}@{port}"
+        self.gps_noise_m = float(gps_noise_m)
+        self._rng = np.random.default_rng(seed)
+        self._dt = 1.0 / physics_rate_hz
+        model = VehicleModel(vehicle_params, position_ned=position_ned, yaw=yaw_ned,
+                             ground_down=float(position_ned[2]) if position_ned[2] > 0 else 0.0)
+        self._px4 = px4.Px4Vehicle(px4_params, model)
+        self._lock = threading.RLock()
+        self._rates = dict(DEFAULT_RATES_HZ)
+        self._rates.update(rates_hz or {})
+        self._default_rates = dict(self._rates)
+        self._next_due: dict[int, float] = {}
+        self._force_provider: ForceProvider | None = None
+        self._deny: dict[int, list] = {}  # command id -> [result, remaining count or None]
+        self._mute_until = 0.0
+        self._deaf_until = 0.0
+        self._wind_until: float | None = None
+        self._sock: socket.socket | None = None
+        self._thread: threading.Thread | None = None
+        self._stop = threading.Event()
+        self._t0 = time.monotonic()
+        self.error: BaseException | None = None
+        self.setpoints_received = 0
+        self.last_setpoint: px4.Setpoint | None = None
+        self.commands_received: list[int] = []
+        self.statustexts: list[str] = []
+        self._mav = mavlink2.MAVLink(_Sender(self), srcSystem=sysid, srcComponent=M.MAV_COMP_ID_AUTOPILOT1)
+
+    # -- lifecycle ----------------------------------------------------------------------------------
+    def start(self) -> "MockAutopilot":
+        if self._thread is not None:
+            raise RuntimeError(f"{self.name}: already started")
+        sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        sock.bind((self.host, 0))
+        sock.setblocking(False)
+        self._sock = sock
+        self._t0 = time.monotonic()
+        self._thread = threading.Thread(target=self._run, name=self.name, daemon=True)
+        self._thread.start()
+        log.debug("%s: sending to udp %s:%d", self.name, self.host, self.port)
+        return self
+
+    def stop(self) -> None:
+        """Stop the thread and close the socket. Raises if the thread had died with an error."""
+        self._stop.set()
+        if self._thread is not None:
+            self._thread.join(timeout=5.0)
+            self._thread = None
+        if self._sock is not None:
+            self._sock.close()
+            self._sock = None
+        if self.error is not None:
+            err, self.error = self.error, None
+            raise RuntimeError(f"{self.name}: the autopilot thread failed: {err!r}") from err
+
+    def __enter__(self) -> "MockAutopilot":
+        return self.start()
+
+    def __exit__(self, *exc) -> None:
+        self.stop()
+
+    @property
+    def running(self) -> bool:
+        return self._thread is not None and self._thread.is_alive()
+
+    # -- ground truth and state ---------------------------------------------------------------------
+    def true_state(self) -> ModelState:
+        with self._lock:
+            return self._px4.state()
+
+    def true_position_ned(self) -> np.ndarray:
+        return self.true_state().position
+
+    def true_geodetic(self) -> GeoPoint:
+        return ned_to_geodetic(self.true_position_ned(), self.home)
+
+    @property
+    def mode(self) -> str:
+        return self._px4.mode
+
+    @property
+    def armed(self) -> bool:
+        return self._px4.armed
+
+    @property
+    def px4_vehicle(self) -> px4.Px4Vehicle:
+        """The pure vehicle (hold `lock` to touch it while running)."""
+        return self._px4
+
+    @property
+    def lock(self) -> threading.RLock:
+        return self._lock
+
+    # -- faults and pilot -----------------------------------------------------------------------------
+    def link_loss(self, duration_s: float, send: bool = True, receive: bool = True) -> None:
+        """Drop everything sent (send=True) and/or received (receive=True) for duration_s seconds."""
+        if not duration_s >= 0:
+            raise ValueError(f"duration_s must be >= 0, got {duration_s}")
+        until = time.monotonic() + duration_s
+        with self._lock:
+            if send:
+                self._mute_until = until
+            if receive:
+                self._deaf_until = until
+
+    def deny_commands(self, commands: Iterable[int] | int, result: int = px4.DENIED, count: int | None = None) -> None:
+        """Answer these MAV_CMD ids with `result` (default MAV_RESULT_DENIED), `count` times (None: until allowed)."""
+        if isinstance(commands, int):
+            commands = [commands]
+        with self._lock:
+            for c in commands:
+                self._deny[int(c)] = [int(result), count]
+
+    def allow_commands(self, commands: Iterable[int] | None = None) -> None:
+        with self._lock:
+            for c in (list(self._deny) if commands is None else commands):
+                self._deny.pop(int(c), None)
+
+    def rc_mode_switch(self, mode: str) -> None:
+        """The pilot flips the RC mode switch (e.g. "POSCTL"): obeyed at once, ends OFFBOARD."""
+        with self._lock:
+            self._px4.rc_mode_switch(mode)
+            self._next_due[M.MAVLINK_MSG_ID_HEARTBEAT] = 0.0  # PX4 announces a mode change at once
+
+    def pilot_takeoff(self, altitude_m: float = 2.5) -> px4.Outcome:
+        """The pilot arms in POSCTL and climbs to altitude_m above ground with the sticks."""
+        with self._lock:
+            out = self._px4.pilot_takeoff(altitude_m)
+            self._next_due[M.MAVLINK_MSG_ID_HEARTBEAT] = 0.0
+            return out
+
+    def gps_glitch(self, offset_ned) -> None:
+        """The position estimate jumps by offset_ned (m): reports jump, the true vehicle moves by -offset."""
+        with self._lock:
+            self._px4.gps_glitch(offset_ned)
+
+    def gps_fix(self, fix_type: int, satellites: int | None = None) -> None:
+        """GPS_FIX_TYPE (0 none, 1 no fix, 2 2D, 3 3D, 4 DGPS, 5 RTK float, 6 RTK fixed)."""
+        if not 0 <= int(fix_type) <= 8:
+            raise ValueError(f"fix_type must be a GPS_FIX_TYPE 0..8, got {fix_type}")
+        with self._lock:
+            self._px4.set_gps_fix(int(fix_type), satellites)
+
+    def set_battery(self, fraction: float) -> None:
+        with self._lock:
+            self._px4.set_battery(fraction)
+
+    def wind(self, velocity_ned, duration_s: float | None = None) -> None:
+        """Air velocity (m/s, NED) acting through drag; with duration_s a gust that ends by itself."""
+        v = np.asarray(velocity_ned, dtype=float).reshape(3)
+        with self._lock:
+            self._px4.model.wind_velocity = v
+            self._wind_until = None if duration_s is None else time.monotonic() + duration_s
+
+    def set_external_force_provider(self, provider: ForceProvider | None) -> None:
+        """provider(true ModelState) -> force (N, NED) on the vehicle, called every physics step in the
+        autopilot's thread (keep it fast; it must not block on another vehicle's lock for long)."""
+        with self._lock:
+            self._force_provider = provider
+
+    def set_param(self, name: str, value: float) -> None:
+        """Set one of PARAMS (as PARAM_SET would)."""
+        with self._lock:
+            self._set_param(name, value)
+
+    # -- the thread -----------------------------------------------------------------------------------
+    def _run(self) -> None:
+        try:
+            next_tick = time.monotonic()
+            last = next_tick
+            while not self._stop.is_set():
+                timeout = max(0.0, next_tick - time.monotonic())
+                readable, _, _ = select.select([self._sock], [], [], timeout)
+                if readable:
+                    self._receive()
+                now = time.monotonic()
+                if now >= next_tick:
+                    dt = min(now - last, 0.2)  # a stalled process does not make the physics explode
+                    last = now
+                    with self._lock:
+                        self._tick(now, dt)
+                    next_tick += self._dt
+                    if next_tick < now:
+                        next_tick = now + self._dt
+        except BaseException as exc:  # noqa: BLE001 — reported by stop(), never silent
+            log.exception("%s: autopilot thread failed", self.name)
+            self.error = exc
+
+    def _tick(self, now: float, dt: float) -> None:
+        if self._wind_until is not None and now >= self._wind_until:
+            self._px4.model.wind_velocity = np.zeros(3)
+            self._wind_until = None
+        force = None
+        if self._force_provider is not None:
+            force = np.asarray(self._force_provider(self._px4.state()), dtype=float).reshape(3)
+        prev_mode, prev_armed = self._px4.mode, self._px4.armed
+        self._px4.step(dt, force)
+        if (self._px4.mode, self._px4.armed) != (prev_mode, prev_armed):
+            self._next_due[M.MAVLINK_MSG_ID_HEARTBEAT] = 0.0
+        for ev in self._px4.pop_events():
+            self.statustexts.append(ev.text)
+            self._send(self._mav.statustext_encode(ev.severity, ev.text.encode()[:50]))
+        for msg_id, rate in self._rates.items():
+            if rate <= 0:
+                continue
+            due = self._next_due.get(msg_id, 0.0)
+            if now >= due:
+                self._send_message(msg_id)
+                self._next_due[msg_id] = max(due + 1.0 / rate, now) if due else now + 1.0 / rate
+
+    # -- I/O ------------------------------------------------------------------------------------------
+    def _sendto(self, buf: bytes) -> None:
+        if self._sock is None or time.monotonic() < self._mute_until:
+            return
+        try:
+            self._sock.sendto(buf, (self.host, self.port))
+        except OSError as exc:  # nobody listening yet (ICMP port unreachable) is normal
+            log.debug("%s: send failed: %s", self.name, exc)
+
+    def _send(self, msg) -> None:
+        self._mav.send(msg)
+
+    def _receive(self) -> None:
+        while True:
+            try:
+                data, addr = self._sock.recvfrom(65535)
+            except (BlockingIOError, InterruptedError):
+                return
+            except OSError:  # ICMP errors surface here on Linux
+                return
+            if time.monotonic() < self._deaf_until:
+                continue
+            try:
+                msgs = self._mav.parse_buffer(data) or []
+            except mavlink2.MAVError as exc:
+                log.debug("%s: bad MAVLink from %s: %s", self.name, addr, exc)
+                continue
+            for msg in msgs:
+                with self._lock:
+                    self._handle(msg)
+
+    # -- incoming messages ----------------------------------------------------------------------------
+    def _for_me(self, msg) -> bool:
+        return getattr(msg, "target_system", 0) in (0, self.sysid)
+
+    def _handle(self, msg) -> None:
+        mid = msg.get_msgId()
+        if mid == M.MAVLINK_MSG_ID_SET_POSITION_TARGET_LOCAL_NED:
+            if self._for_me(msg):
+                sp = px4.decode_position_target(msg.type_mask, msg.coordinate_frame, (msg.x, msg.y, msg.z),
+                                                (msg.vx, msg.vy, msg.vz), msg.yaw, msg.yaw_rate,
+                                                current_yaw=self._px4.state().yaw)
+                if sp is not None:
+                    self._px4.offboard_setpoint(sp)
+                    self.setpoints_received += 1
+                    self.last_setpoint = sp
+        elif mid in (M.MAVLINK_MSG_ID_COMMAND_LONG, M.MAVLINK_MSG_ID_COMMAND_INT):
+            if self._for_me(msg):
+                self._command(msg)
+        elif mid == M.MAVLINK_MSG_ID_PARAM_SET:
+            if self._for_me(msg):
+                name = _param_name(msg.param_id)
+                try:
+                    self._set_param(name, msg.param_value)
+                except KeyError:
+                    return  # PX4 stays silent for unknown parameters; the client times out
+                except ValueError as exc:
+                    log.info("%s: %s", self.name, exc)
+                self._send_param(name)
+        elif mid == M.MAVLINK_MSG_ID_PARAM_REQUEST_READ:
+            if self._for_me(msg):
+                names = list(PARAMS)
+                name = _param_name(msg.param_id) if msg.param_index < 0 else (
+                    names[msg.param_index] if msg.param_index < len(names) else "")
+                if name in PARAMS:
+                    self._send_param(name)
+        elif mid == M.MAVLINK_MSG_ID_PARAM_REQUEST_LIST:
+            if self._for_me(msg):
+                for name in PARAMS:
+                    self._send_param(name)
+
+    def _command(self, msg) -> None:
+        cmd = msg.command
+        self.commands_received.append(cmd)
+        if cmd in self._deny:
+            result, count = self._deny[cmd]
+            if count is not None:
+                if count <= 1:
+                    del self._deny[cmd]
+                else:
+                    self._deny[cmd][1] = count - 1
+            self._ack(msg, result)
+            return
+        p = (msg.param1, msg.param2, msg.param3, msg.param4)
+        p7 = msg.param7 if msg.get_msgId() == M.MAVLINK_MSG_ID_COMMAND_LONG else msg.z
+        out: px4.Outcome | int
+        if cmd == M.MAV_CMD_COMPONENT_ARM_DISARM:
+            if round(p[0]) == 1:
+                out = self._px4.arm()
+            else:
+                out = self._px4.disarm(force=round(p[1]) == px4.FORCE_DISARM_MAGIC)
+        elif cmd == M.MAV_CMD_DO_SET_MODE:
+            if not int(p[0]) & M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:
+                out = px4.UNSUPPORTED
+            else:
+                name = px4.mode_name(int(p[1]), int(p[2]))
+                out = self._px4.set_mode(name) if name != "UNKNOWN" else px4.DENIED
+        elif cmd == M.MAV_CMD_NAV_TAKEOFF:
+            alt = None if not math.isfinite(p7) else p7 - self.home.alt_m  # param7 is AMSL
+            out = self._px4.takeoff(alt)
+        elif cmd == M.MAV_CMD_NAV_LAND:
+            out = self._px4.land()
+        elif cmd == M.MAV_CMD_NAV_RETURN_TO_LAUNCH:
+            out = self._px4.set_mode("RETURN_TO_LAUNCH")
+        elif cmd == M.MAV_CMD_REQUEST_MESSAGE:
+            wanted = int(p[0])
+            ok = wanted in self._rates or wanted in _ON_REQUEST
+            self._ack(msg, px4.ACCEPTED if ok else px4.DENIED)
+            if ok:
+                self._send_message(wanted)
+            return
+        elif cmd == M.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES:
+            self._ack(msg, px4.ACCEPTED)
+            self._send_message(M.MAVLINK_MSG_ID_AUTOPILOT_VERSION)
+            return
+        elif cmd == M.MAV_CMD_SET_MESSAGE_INTERVAL:
+            wanted, interval_us = int(p[0]), p[1]
+            if wanted not in self._default_rates:
+                out = px4.UNSUPPORTED
+            else:
+                if interval_us < 0:
+                    self._rates[wanted] = 0.0
+                elif interval_us == 0:
+                    self._rates[wanted] = self._default_rates[wanted]
+                else:
+                    self._rates[wanted] = min(1e6 / interval_us, 1.0 / self._dt)
+                self._next_due[wanted] = 0.0
+                out = px4.ACCEPTED
+        else:
+            out = px4.UNSUPPORTED
+        if isinstance(out, px4.Outcome):
+            self._ack(msg, out.result)
+        else:
+            self._ack(msg, out)
+        self._next_due[M.MAVLINK_MSG_ID_HEARTBEAT] = 0.0  # mode/arming changes show at once
+
+    def _ack(self, msg, result: int) -> None:
+        self._send(self._mav.command_ack_encode(msg.command, result, 0, 0, msg.get_srcSystem(), msg.get_srcComponent()))
+
+    def _set_param(self, name: str, value: float) -> None:
+        field_name, lo, hi = PARAMS[name]
+        if not (math.isfinite(value) and lo <= value <= hi):
+            raise ValueError(f"parameter {name}: must be in [{lo}, {hi}], got {value}")
+        self._px4.params = dataclasses.replace(self._px4.params, **{field_name: float(value)})
+
+    def _send_param(self, name: str) -> None:
+        names = list(PARAMS)
+        value = getattr(self._px4.params, PARAMS[name][0])
+        self._send(self._mav.param_value_encode(name.encode(), value, M.MAV_PARAM_TYPE_REAL32, len(names),
+                                                names.index(name)))
+
+    # -- outgoing messages ----------------------------------------------------------------------------
+    def _reported_position(self) -> np.ndarray:
+        """Local NED as the estimator reports it: truth + estimator bias (+ GPS noise)."""
+        p = self._px4.model.estimated_position()
+        if self.gps_noise_m > 0:
+            p = p + self._rng.normal(0.0, self.gps_noise_m, 3)
+        return p
+
+    def _send_message(self, msg_id: int) -> None:
+        v = self._px4
+        s = v.state()
+        boot_ms = int((time.monotonic() - self._t0) * 1000) & 0xFFFFFFFF
+        mav = self._mav
+        if msg_id == M.MAVLINK_MSG_ID_HEARTBEAT:
+            base = M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | (M.MAV_MODE_FLAG_SAFETY_ARMED if v.armed else 0)
+            status = M.MAV_STATE_ACTIVE if v.armed else M.MAV_STATE_STANDBY
+            msg = mav.heartbeat_encode(M.MAV_TYPE_QUADROTOR, M.MAV_AUTOPILOT_PX4, base, v.custom_mode, status)
+        elif msg_id == M.MAVLINK_MSG_ID_SYS_STATUS:
+            present = _SENSORS | _GPS | _PREARM
+            health = (_SENSORS if v.health.sensors_ok else 0) | (_GPS if v.position_valid and v.health.gps_fix_type >= 3 else 0)
+            health |= _PREARM if not v.arm_check() else 0
+            b = v.health.battery_fraction
+            msg = mav.sys_status_encode(present, present, health, 250, int(_cell_voltage(b) * 4 * 1000),
+                                        1000 if v.armed else 50, int(round(b * 100)), 0, 0, 0, 0, 0, 0)
+        elif msg_id == M.MAVLINK_MSG_ID_EXTENDED_SYS_STATE:
+            msg = mav.extended_sys_state_encode(M.MAV_VTOL_STATE_UNDEFINED, v.landed_state)
+        elif msg_id == M.MAVLINK_MSG_ID_LOCAL_POSITION_NED:
+            if not v.position_valid:
+                return
+            p = self._reported_position()
+            msg = mav.local_position_ned_encode(boot_ms, *p.tolist(), *s.velocity.tolist())
+        elif msg_id == M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT:
+            if not v.position_valid:
+                return
+            p = self._reported_position()
+            g = ned_to_geodetic(p, self.home)
+            hdg = int(round(math.degrees(s.yaw) * 100)) % 36000
+            vel = np.clip(np.round(s.velocity * 100), -32767, 32767).astype(int).tolist()
+            msg = mav.global_position_int_encode(boot_ms, _e7(g.lat_deg), _e7(g.lon_deg), int(round(g.alt_m * 1000)),
+                                                 int(round((g.alt_m - self.home.alt_m) * 1000)), *vel, hdg)
+        elif msg_id == M.MAVLINK_MSG_ID_ATTITUDE:
+            roll, pitch, yaw = s.attitude()
+            msg = mav.attitude_encode(boot_ms, roll, pitch, yaw, 0.0, 0.0, s.yaw_rate)
+        elif msg_id == M.MAVLINK_MSG_ID_GPS_RAW_INT:
+            fix = v.health.gps_fix_type
+            p = self._reported_position()
+            g = ned_to_geodetic(p, self.home) if fix >= 2 else GeoPoint(0.0, 0.0, 0.0)
+            eph = {6: 2, 5: 30, 4: 50, 3: 70}.get(fix, 9999)  # cm
+            speed = int(round(math.hypot(s.velocity[0], s.velocity[1]) * 100))
+            cog = int(round(math.degrees(math.atan2(s.velocity[1], s.velocity[0])) * 100)) % 36000
+            msg = mav.gps_raw_int_encode(int(time.time() * 1e6), fix, _e7(g.lat_deg), _e7(g.lon_deg),
+                                         int(round(g.alt_m * 1000)), eph, int(eph * 1.5), speed, cog,
+                                         v.health.satellites)
+        elif msg_id == M.MAVLINK_MSG_ID_BATTERY_STATUS:
+            b = v.health.battery_fraction
+            cells = [int(_cell_voltage(b) * 1000)] * 4 + [65535] * 6
+            msg = mav.battery_status_encode(0, M.MAV_BATTERY_FUNCTION_ALL, M.MAV_BATTERY_TYPE_LIPO, 32767, cells,
+                                            1000 if v.armed else 50, -1, -1, int(round(b * 100)))
+        elif msg_id == M.MAVLINK_MSG_ID_HOME_POSITION:
+            h = self.home
+            msg = mav.home_position_encode(_e7(h.lat_deg), _e7(h.lon_deg), int(round(h.alt_m * 1000)),
+                                           0.0, 0.0, 0.0, [1.0, 0.0, 0.0, 0.0], 0.0, 0.0, 0.0, int(time.time() * 1e6))
+        elif msg_id == M.MAVLINK_MSG_ID_GPS_GLOBAL_ORIGIN:
+            h = self.home
+            msg = mav.gps_global_origin_encode(_e7(h.lat_deg), _e7(h.lon_deg), int(round(h.alt_m * 1000)),
+                                               int(time.time() * 1e6))
+        elif msg_id == M.MAVLINK_MSG_ID_AUTOPILOT_VERSION:
+            msg = mav.autopilot_version_encode(_CAPABILITIES, _PX4_VERSION, 0, 0, 0, [0] * 8, [0] * 8, [0] * 8,
+                                               0, 0, self.sysid)
+        else:
+            return
+        self._send(msg)
+
+
+def _e7(deg: float) -> int:
+    return int(round(deg * 1e7))
+
+
+def _param_name(raw) -> str:
+    if isinstance(raw, bytes):
+        raw = raw.decode(errors="replace")
+    return raw.split("\x00", 1)[0]
+
+
+def _cell_voltage(fraction: float) -> float:
+    """A LiPo cell's resting voltage (V) at a state of charge (rough linear model 3.5–4.2 V)."""
+    return 3.5 + 0.7 * min(max(fraction, 0.0), 1.0)
+
+
+__all__ = ["MockAutopilot", "DEFAULT_RATES_HZ", "PARAMS", "ForceProvider"]

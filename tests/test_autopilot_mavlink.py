@@ -1,0 +1,228 @@
+"""The mock autopilot seen through the real MAVSDK (v4 native binding) over real UDP MAVLink 2."""
+import asyncio
+import contextlib
+import math
+import time
+
+import numpy as np
+import pytest
+from mavsdk.asyncio import ComponentType, Configuration, Mavsdk
+from mavsdk.asyncio.plugins.action import ActionAsync, ActionError, ActionResult
+from mavsdk.asyncio.plugins.offboard import OffboardAsync, OffboardError, OffboardResult, PositionNedYaw, VelocityNedYaw
+from mavsdk.asyncio.plugins.telemetry import FixType, FlightMode, LandedState, TelemetryAsync
+
+from mission.frames import geodetic_to_ned
+from mission.sim.px4 import Px4Params
+
+pytestmark = pytest.mark.timeout(60)
+
+
+class Link:
+    """Real MAVSDK connected to one mock, with the three plugins the project uses."""
+
+    def __init__(self, system):
+        self.system = system
+        self.tel = TelemetryAsync(system)
+        self.act = ActionAsync(system)
+        self.off = OffboardAsync(system)
+
+    def close(self):
+        for p in (self.tel, self.act, self.off):
+            p.destroy()
+
+
+@contextlib.asynccontextmanager
+async def mavsdk_to(ap):
+    async with Mavsdk(Configuration.create_with_component_type(ComponentType.GROUND_STATION)) as sdk:
+        await sdk.add_any_connection(f"udpin://127.0.0.1:{ap.port}")
+        system = await sdk.first_autopilot(timeout_s=10.0)
+        assert system is not None, "MAVSDK did not discover the mock"
+        link = Link(system)
+        try:
+            yield link
+        finally:
+            link.close()
+
+
+async def until(fn, timeout=8.0, period=0.05, what="condition"):
+    """Poll async fn() until it returns a truthy value; that value, or fail after timeout."""
+    deadline = time.monotonic() + timeout
+    while True:
+        value = await fn()
+        if value:
+            return value
+        if time.monotonic() > deadline:
+            pytest.fail(f"timed out waiting for {what}")
+        await asyncio.sleep(period)
+
+
+async def wait_mode(link, mode, timeout=8.0):
+    async def check():
+        return await link.tel.flight_mode() == mode
+    await until(check, timeout, what=f"flight mode {mode.name}")
+
+
+async def test_two_vehicles_discovery_and_telemetry_agree_with_their_own_origins(mock_vehicle_factory):
+    ap1 = mock_vehicle_factory(position_ned=(2.0, -3.0, 0.0))
+    ap2 = mock_vehicle_factory(sysid=2, position_ned=(-1.0, 4.0, 0.0))
+    ap2.gps_fix(6, satellites=22)  # RTK fixed
+    assert ap1.home != ap2.home
+    for ap in (ap1, ap2):
+        async with mavsdk_to(ap) as link:
+            assert await link.system.get_system_id() == ap.sysid
+            origin = await link.tel.get_gps_global_origin()
+            assert (origin.latitude_deg, origin.longitude_deg) == pytest.approx((ap.home.lat_deg, ap.home.lon_deg), abs=1e-7)
+            assert origin.altitude_m == pytest.approx(ap.home.alt_m, abs=1e-3)
+
+            async def have_position():
+                pos = await link.tel.position()
+                return pos if math.isfinite(pos.latitude_deg) else None
+            pos = await until(have_position, what="position")
+            pv = await link.tel.position_velocity_ned()
+            home = await link.tel.home()
+            # NED and global telemetry agree through this vehicle's origin (pymap3d reference)
+            from mission.frames import GeoPoint
+            geo = GeoPoint(pos.latitude_deg, pos.longitude_deg, pos.absolute_altitude_m)
+            from_global = geodetic_to_ned(geo, GeoPoint(origin.latitude_deg, origin.longitude_deg, origin.altitude_m))
+            ned = np.array([pv.position.north_m, pv.position.east_m, pv.position.down_m])
+            assert from_global == pytest.approx(ned, abs=0.02)  # 1e-7 deg quantisation ~ 1 cm
+            assert ned == pytest.approx(ap.true_position_ned(), abs=1e-3)
+            assert home.latitude_deg == pytest.approx(ap.home.lat_deg, abs=1e-7)
+            assert pos.relative_altitude_m == pytest.approx(0.0, abs=0.01)
+
+            async def healthy():
+                h = await link.tel.health()
+                return h.is_armable and h.is_global_position_ok and h.is_home_position_ok and h.is_gyrometer_calibration_ok
+            await until(healthy, what="health ok")
+            async def battery():
+                b = await link.tel.battery()
+                return b if math.isfinite(b.remaining_percent) else None
+            assert (await until(battery, what="battery")).remaining_percent == pytest.approx(100.0, abs=1.0)
+            async def gps():
+                g = await link.tel.gps_info()
+                return g if g.num_satellites else None
+            g = await until(gps, what="gps info")
+            assert g.fix_type == (FixType.RTK_FIXED if ap is ap2 else FixType.FIX_3D)
+            assert await link.tel.flight_mode() == FlightMode.HOLD
+            assert await link.tel.landed_state() == LandedState.ON_GROUND
+            assert not await link.tel.armed()
+            assert await link.system.is_connected()
+
+
+async def test_arm_takeoff_offboard_position_velocity_and_land(mock_vehicle):
+    ap = mock_vehicle
+    async with mavsdk_to(ap) as link:
+        await until(lambda: _armable(link), what="armable")
+        await link.act.set_takeoff_altitude(3.0)  # PARAM_SET MIS_TAKEOFF_ALT
+        await link.act.arm()
+        await until(link.tel.armed, what="armed")
+        await link.act.takeoff()
+        await wait_mode(link, FlightMode.TAKEOFF, 3.0)
+        await wait_mode(link, FlightMode.HOLD, 8.0)
+        assert ap.true_position_ned()[2] == pytest.approx(-3.0, abs=0.1)
+        assert await link.tel.in_air()
+
+        with pytest.raises(OffboardError) as err:
+            await link.off.start()
+        assert err.value.result == OffboardResult.NO_SETPOINT_SET
+        target = np.array([1.5, -1.0, -3.5])
+        await link.off.set_position_velocity_ned(PositionNedYaw(*target, 30.0), VelocityNedYaw(0.0, 0.0, 0.0, 0.0))
+        await link.off.start()
+        await wait_mode(link, FlightMode.OFFBOARD, 2.0)
+        assert ap.mode == "OFFBOARD"
+
+        async def arrived():
+            pv = await link.tel.position_velocity_ned()
+            p = np.array([pv.position.north_m, pv.position.east_m, pv.position.down_m])
+            return np.linalg.norm(p - target) < 0.05
+        await until(arrived, 12.0, what="position setpoint reached")
+        att = await link.tel.attitude_euler()
+        assert att.yaw_deg == pytest.approx(30.0, abs=1.0)  # yaw went in degrees, arrived in radians
+        assert ap.last_setpoint.yaw == pytest.approx(math.radians(30.0), abs=1e-6)
+
+        # velocity setpoint (position not controlled): constant speed north
+        await link.off.set_velocity_ned(VelocityNedYaw(0.8, 0.0, 0.0, 30.0))
+
+        async def cruising():
+            v = await link.tel.velocity_ned()
+            return abs(v.north_m_s - 0.8) < 0.03 and abs(v.east_m_s) < 0.03
+        await until(cruising, 8.0, what="velocity setpoint reached")
+        assert ap.true_state().velocity[0] == pytest.approx(0.8, abs=0.03)
+
+        await link.off.stop()
+        await wait_mode(link, FlightMode.HOLD, 2.0)
+        await link.act.land()
+        await wait_mode(link, FlightMode.LAND, 2.0)
+
+        async def landed_and_disarmed():
+            return await link.tel.landed_state() == LandedState.ON_GROUND and not await link.tel.armed()
+        await until(landed_and_disarmed, 15.0, what="landed and disarmed")
+
+
+async def _armable(link):
+    return (await link.tel.health()).is_armable
+
+
+async def test_faults_seen_as_with_px4(mock_vehicle_factory):
+    ap = mock_vehicle_factory(px4_params=Px4Params(offboard_loss_timeout_s=0.5))
+    async with mavsdk_to(ap) as link:
+        await until(lambda: _armable(link), what="armable")
+        # command denial injected; then PX4's own pre-arm refusal
+        ap.deny_commands(400, count=1)
+        with pytest.raises(ActionError) as err:
+            await link.act.arm()
+        assert err.value.result == ActionResult.COMMAND_DENIED
+        assert not ap.armed
+        ap.pilot_takeoff(2.5)
+        await wait_mode(link, FlightMode.POSCTL, 2.0)
+        await until(lambda: _true_alt_above(ap, 2.4), what="pilot takeoff")
+
+        # offboard, then the pilot flips to POSCTL: MAVSDK sees it at once
+        await link.off.set_position_ned(PositionNedYaw(0.0, 0.0, -2.5, 0.0))
+        await link.off.start()
+        await wait_mode(link, FlightMode.OFFBOARD, 2.0)
+        t0 = time.monotonic()
+        ap.rc_mode_switch("POSCTL")
+        await wait_mode(link, FlightMode.POSCTL, 1.0)
+        assert time.monotonic() - t0 < 1.0
+        assert ap.mode == "POSCTL"  # MAVSDK's setpoints keep coming, PX4 ignores them
+        await link.off.stop()
+
+        # offboard loss: setpoints stop arriving -> HOLD after COM_OF_LOSS_T, announced
+        await link.off.set_position_ned(PositionNedYaw(0.0, 0.0, -2.5, 0.0))
+        await link.off.start()
+        await wait_mode(link, FlightMode.OFFBOARD, 2.0)
+        ap.link_loss(1.5, send=False, receive=True)
+        await wait_mode(link, FlightMode.HOLD, 3.0)
+        assert any("offboard" in t.lower() for t in ap.statustexts)
+        await link.off.stop()
+
+        # total link loss: MAVSDK reports the system disconnected, then back
+        ap.link_loss(4.5)
+        await until(lambda: _disconnected(link), 8.0, what="is_connected false")
+        await until(link.system.is_connected, 8.0, what="reconnected")
+
+        # GPS glitch: reported position jumps, the true vehicle moves the other way
+        before = await link.tel.position_velocity_ned()
+        ap.gps_glitch([3.0, 0.0, 0.0])
+        async def jumped():
+            pv = await link.tel.position_velocity_ned()
+            return pv.position.north_m - before.position.north_m > 2.5
+        await until(jumped, 2.0, what="position jump")
+
+        # fix lost and low battery show in telemetry
+        ap.gps_fix(1)
+        ap.set_battery(0.12)
+        async def degraded():
+            g, b = await link.tel.gps_info(), await link.tel.battery()
+            return g.fix_type == FixType.NO_FIX and abs(b.remaining_percent - 12.0) < 0.6
+        await until(degraded, 4.0, what="fix lost and battery low")
+        await wait_mode(link, FlightMode.LAND, 3.0)  # no position -> PX4 lands
+
+
+async def _true_alt_above(ap, alt):
+    return -ap.true_position_ned()[2] > alt
+
+
+async def _disconnected(link):
+    return not await link.system.is_connected()

@@ -192,11 +192,14 @@ class RunnerCore:
         self._events.append(Event("abort", reason, origin == "local", {"origin": origin, "robot": self.robot,
                                                                        "state": self.state.value}))
         self._set_state(State.ABORTED, reason)
-        if was_commanding:
-            # We hold the vehicle: PX4 HOLD. If we never had control, the pilot has it: no mode change.
+        if was_commanding and self._offboard_confirmed:
+            # We hold the vehicle: PX4 HOLD, repeated until PX4 leaves OFFBOARD.
             self._actions.append(Action.HOLD)
             self._hold_requested, self._hold_confirmed = now, False
         else:
+            # We never had control (offboard not engaged): the pilot has it, so no mode change.
+            if was_commanding:
+                self._actions.append(Action.RELEASE)
             self._hold_requested, self._hold_confirmed = None, True
 
     def _go_passive(self, reason: str) -> None:
@@ -260,14 +263,8 @@ class RunnerCore:
 
     def _on_action_failure(self, now: float, action: str, message: str) -> None:
         if action == Action.START_OFFBOARD.value and self.state in COMMANDING:
-            # We never got control: stop the stream, no mode change, tell the peer.
-            self._actions.append(Action.RELEASE)
             self._offboard_confirmed = False
-            self._mode_at_request = None
-            self._events.append(Event("abort", f"offboard start failed: {message}", True,
-                                      {"origin": "local", "robot": self.robot, "state": self.state.value}))
-            self._set_state(State.ABORTED, f"offboard start failed: {message}")
-            self._hold_requested, self._hold_confirmed = None, True
+            self._abort(now, f"offboard start failed: {message}")
         else:
             self._events.append(Event("info", f"action {action} failed: {message}", True, {"action": action}))
 

@@ -1,0 +1,25 @@
+# Grass field, semicircle (paper, ablation b): the hook circles counter-clockwise about the origin
+# at 0.5 m/s from [4, 0, 0] until it is closest to the litter at [0, 4, 0], then ascends vertically
+# at 0.1 m/s (the yaw is held while it moves only vertically). World: x north, y west, z up.
+description: "grass field: quarter arc to the litter about the origin, then vertical ascent"
+rope:
+  length: 2.8
+  mass: 0.25
+  hook_length: 0.30
+  attach_offset: 0.12
+robots:
+  mass: 2.0
+  min_separation: 0.8
+  min_height: 1.0
+  max_roll_deg: 15
+  max_separation_rate: null
+  max_yaw_rate_deg: 30
+litter: [0.0, 4.0, 0.0]
+weights: {w: 1.0, k_gr: 1.0, k_pos: 1.0}
+hook_reference:
+  rate_hz: 50
+  start: [4.0, 0.0, 0.0]
+  litter_tolerance: 0.3
+  segments:
+    - arc: {center: [0.0, 0.0, 0.0], speed: 0.5, direction: ccw, until: litter}
+    - line: {velocity: [0.0, 0.0, 0.1], duration: 10.0}

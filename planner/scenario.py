@@ -1,0 +1,200 @@
+"""The scenario file (DESIGN.md §8): rope, robot limits, litter, weights and the hook reference.
+
+Read with `planner.validate.Section`: every key is type- and range-checked, unknown keys are errors
+naming the dotted key and the file. Units are SI and the world frame W (x north, y west, z up);
+angles are degrees in the file (keys ending in `_deg`) and radians in code.
+
+    rope:    {length: 2.8, mass: 0.25, hook_length: 0.30, attach_offset: 0.12}   # m, kg, m, m
+    robots:  {mass: 2.0, min_separation: 0.8, min_height: 1.0, max_roll_deg: 15,
+              max_separation_rate: null,   # m/s; null = the paper's per-step problem
+              max_yaw_rate_deg: 30}        # deg/s, optional: sharper turns of the travel direction are errors
+    litter:  [-3.6, 7.0, 0.0]
+    weights: {w: 1.0, k_gr: 1.0, k_pos: 1.0}
+    hook_reference:
+      rate_hz: 50
+      start: [-3.6, 3.0, 0.0]
+      litter_tolerance: 0.5                # m, optional: `until: litter` must pass this close
+      segments:
+        - {line: {velocity: [0, 0.5, 0], until: litter}}          # or duration: s
+        - {arc: {center: [0, 0], speed: 0.5, angle_deg: 90}}       # or until: litter; direction: ccw|cw
+        - {waypoints: {points: [[1, 2, 0], [3, 2, 0]], speed: 0.5}}  # until: litter allowed too
+    simulation: {...}    # optional, kept as a raw mapping for `mission simulate` (validated there)
+    description: "..."   # optional free text
+
+The whole file is kept (JSON-normalised) in `Scenario.raw`, which the plan echoes.
+"""
+from __future__ import annotations
+
+import copy
+import json
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from planner.reference import ArcSpec, LineSpec, SegmentSpec, WaypointsSpec
+from planner.validate import InputError, Section, check_vector, load_yaml
+
+
+@dataclass(frozen=True)
+class RopeParams:
+    length: float  # L [m]
+    mass: float  # m [kg]
+    hook_length: float  # L_hook [m], the middle piece carrying the hooks
+    attach_offset: float  # z_att [m], robot CoM above its attachment point
+
+
+@dataclass(frozen=True)
+class RobotLimits:
+    mass: float  # M [kg] of each robot
+    min_separation: float  # d_min [m]
+    min_height: float  # h_min [m], lowest allowed CoM height (world z)
+    max_roll_deg: float  # φ_max [deg]
+    max_separation_rate: float | None  # |ḋ| limit [m/s]; None = per-step problem
+    max_yaw_rate_deg: float = 30.0  # [deg/s]
+
+    @property
+    def max_roll(self) -> float:
+        """φ_max [rad]."""
+        return math.radians(self.max_roll_deg)
+
+    @property
+    def max_yaw_rate(self) -> float:
+        """[rad/s]."""
+        return math.radians(self.max_yaw_rate_deg)
+
+
+@dataclass(frozen=True)
+class Weights:
+    w: float  # weight of the unused hook width [N/m]
+    k_gr: float  # sigmoid steepness [1/m]
+    k_pos: float  # distance [m] where the sigmoid passes w/2
+
+
+@dataclass(frozen=True)
+class HookReferenceSpec:
+    rate_hz: float
+    start: np.ndarray  # (3,) [m]
+    segments: tuple[SegmentSpec, ...]
+    litter_tolerance: float = 0.5  # [m]
+
+
+@dataclass
+class Scenario:
+    rope: RopeParams
+    robots: RobotLimits
+    litter: np.ndarray  # (3,) [m], world
+    weights: Weights
+    hook_reference: HookReferenceSpec
+    simulation: dict = field(default_factory=dict)  # raw, validated by the simulation
+    description: str = ""
+    raw: dict = field(default_factory=dict)  # the whole input, JSON-normalised (echoed in the plan)
+    source: str | None = None
+
+    @classmethod
+    def from_dict(cls, data: Any, source: str | Path | None = None) -> "Scenario":
+        """Validate a parsed scenario mapping; `InputError` names `source` and the dotted key."""
+        src = str(source) if source is not None else None
+        top = Section(data, "", src)
+        with top.section("rope") as s:
+            length = s.number("length", min=0.0, min_exclusive=True)
+            rope = RopeParams(
+                length=length,
+                mass=s.number("mass", min=0.0, min_exclusive=True),
+                hook_length=s.number("hook_length", min=0.0, min_exclusive=True),
+                attach_offset=s.number("attach_offset", min=0.0),
+            )
+            if rope.hook_length >= length:
+                raise s.error("hook_length", f"must be shorter than rope.length ({length:g} m), got {rope.hook_length:g}")
+        with top.section("robots") as s:
+            robots = RobotLimits(
+                mass=s.number("mass", min=0.0, min_exclusive=True),
+                min_separation=s.number("min_separation", min=0.0, min_exclusive=True),
+                min_height=s.number("min_height"),
+                max_roll_deg=s.number("max_roll_deg", min=0.0, min_exclusive=True, max=45.0),
+                max_separation_rate=s.number("max_separation_rate", None, min=0.0, min_exclusive=True,
+                                             allow_none=True),
+                max_yaw_rate_deg=s.number("max_yaw_rate_deg", 30.0, min=0.0, min_exclusive=True, max=360.0),
+            )
+        if robots.min_separation >= rope.length:
+            raise InputError(
+                f"the rope ({rope.length:g} m) is not longer than robots.min_separation "
+                f"({robots.min_separation:g} m): the robots cannot keep that distance", "rope.length", src)
+        litter = top.vector("litter", 3)
+        with top.section("weights") as s:
+            weights = Weights(w=s.number("w", min=0.0), k_gr=s.number("k_gr", min=0.0), k_pos=s.number("k_pos", min=0.0))
+        with top.section("hook_reference") as s:
+            rate = s.number("rate_hz", min=1.0, max=1000.0)
+            start = s.vector("start", 3)
+            tol = s.number("litter_tolerance", 0.5, min=0.0, min_exclusive=True)
+            raw_segments = s.sequence("segments", min_len=1)
+            segments = tuple(_segment(item, f"{s.key_path('segments')}[{i}]", src) for i, item in enumerate(raw_segments))
+            hook = HookReferenceSpec(rate, start, segments, tol)
+        simulation = top.raw("simulation", {})
+        if simulation is None:
+            simulation = {}
+        if not isinstance(simulation, dict):
+            raise top.error("simulation", f"must be a mapping of keys, got {type(simulation).__name__}")
+        description = top.string("description", "")
+        top.done()
+        return cls(rope, robots, litter, weights, hook, copy.deepcopy(simulation), description,
+                   _json_normalise(data), src)
+
+
+def load_scenario(path: str | Path) -> Scenario:
+    """Read and validate a scenario YAML file."""
+    return Scenario.from_dict(load_yaml(path), path)
+
+
+# --------------------------------------------------------------------------------------------------
+def _json_normalise(data: Any) -> dict:
+    """A deep copy that survives JSON unchanged (YAML dates etc. become strings)."""
+    return json.loads(json.dumps(data, default=str))
+
+
+def _until(seg: Section) -> bool:
+    value = seg.string("until", None, choices=("litter",))
+    return value == "litter"
+
+
+def _segment(item: Any, key: str, source: str | None) -> SegmentSpec:
+    kinds = ("line", "arc", "waypoints")
+    if not isinstance(item, dict) or len(item) != 1 or next(iter(item)) not in kinds:
+        got = list(item) if isinstance(item, dict) else type(item).__name__
+        raise InputError(f"must be a mapping with exactly one of {', '.join(kinds)}, got {got}", key, source)
+    kind = next(iter(item))
+    seg = Section(item[kind], f"{key}.{kind}", source)
+    with seg:
+        if kind == "line":
+            velocity = seg.vector("velocity", 3)
+            until = _until(seg)
+            duration = seg.number("duration", None, min=0.0, min_exclusive=True, allow_none=True)
+            _one_of(seg, until, duration, "duration")
+            return LineSpec(velocity, duration, until, seg.path)
+        if kind == "arc":
+            raw_c = seg.raw("center")
+            n = len(raw_c) if isinstance(raw_c, (list, tuple)) and len(raw_c) in (2, 3) else 3
+            center = check_vector(raw_c, n, seg.key_path("center"), source)[:2]
+            speed = seg.number("speed", min=0.0, min_exclusive=True)
+            direction = seg.string("direction", "ccw", choices=("ccw", "cw"))
+            until = _until(seg)
+            angle_deg = seg.number("angle_deg", None, min=0.0, min_exclusive=True, allow_none=True)
+            _one_of(seg, until, angle_deg, "angle_deg")
+            return ArcSpec(center, speed, math.radians(angle_deg) if angle_deg is not None else None,
+                           1 if direction == "ccw" else -1, until, seg.path)
+        points_raw = seg.sequence("points", min_len=1)
+        points = np.array([check_vector(p, 3, f"{seg.key_path('points')}[{i}]", source) for i, p in enumerate(points_raw)])
+        speed = seg.number("speed", min=0.0, min_exclusive=True)
+        return WaypointsSpec(points, speed, _until(seg), seg.path)
+
+
+def _one_of(seg: Section, until: bool, value: Any, name: str) -> None:
+    if until and value is not None:
+        raise seg.error(name, "give either until: litter or " + name + ", not both")
+    if not until and value is None:
+        raise seg.error(None, f"needs {name} or until: litter")
+
+
+__all__ = ["Scenario", "RopeParams", "RobotLimits", "Weights", "HookReferenceSpec", "load_scenario"]

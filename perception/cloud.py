@@ -1,0 +1,67 @@
+"""Mask + depth -> rope point cloud: deprojection, voxel centroids, world transform, ellipsoid gate.
+
+Deprojection (pinhole, camera frame with OpenCV axes, metres): a mask pixel (u, v) with depth z gives
+    p_C = ((u - cx)·z / fx, (v - cy)·z / fy, z).
+Only mask pixels are deprojected (cv2.findNonZero), not the whole image.
+
+Voxel grid: integer keys k = floor((p - origin) / voxel); each occupied voxel is replaced by the
+centroid of its points (the same as open3d's ``voxel_down_sample``, which tests check against).
+
+Ellipsoid gate (DESIGN.md §5): a point at arc length s along a rope of length L from A1 is within s
+of A1 and within L - s of A2, so every rope point satisfies |p - A1| + |p - A2| <= L (+ a margin
+for noise). Litter far from the rope fails it.
+"""
+from __future__ import annotations
+
+import cv2
+import numpy as np
+
+
+def deproject_mask(mask: np.ndarray, depth: np.ndarray, depth_scale: float, K: np.ndarray,
+                   z_min: float, z_max: float, stride: int = 1) -> np.ndarray:
+    """Camera-frame points (N, 3) [m] of the mask pixels with a valid depth in (z_min, z_max).
+    `stride`: the mask was computed on every stride-th pixel (perception.segment.red_mask)."""
+    nz = cv2.findNonZero(mask)
+    if nz is None:
+        return np.empty((0, 3))
+    nz = nz.reshape(-1, 2)  # OpenCV 4 returns (N, 1, 2), OpenCV 5 (N, 2)
+    u = nz[:, 0] * stride
+    v = nz[:, 1] * stride
+    z = depth[v, u].astype(np.float64) * depth_scale
+    keep = (z > z_min) & (z < z_max)
+    u, v, z = u[keep], v[keep], z[keep]
+    fx, fy, cx, cy = K[0, 0], K[1, 1], K[0, 2], K[1, 2]
+    return np.column_stack([(u - cx) * (z / fx), (v - cy) * (z / fy), z])
+
+
+def voxel_centroids(points: np.ndarray, voxel: float, origin: np.ndarray | None = None) -> np.ndarray:
+    """Centroids (M, 3) of the points in each occupied cube of side `voxel` [m] of a grid anchored at
+    `origin` (default 0). Order: by voxel key."""
+    if len(points) == 0:
+        return np.empty((0, 3))
+    rel = points if origin is None else points - origin
+    keys = np.floor(rel * (1.0 / voxel)).astype(np.int64)
+    kmin = keys.min(0)
+    keys -= kmin
+    span = keys.max(0) + 1
+    flat = (keys[:, 0] * span[1] + keys[:, 1]) * span[2] + keys[:, 2]
+    order = np.argsort(flat)
+    sorted_keys = flat[order]
+    starts = np.flatnonzero(np.concatenate([[True], sorted_keys[1:] != sorted_keys[:-1]]))
+    sums = np.add.reduceat(points[order], starts, axis=0)
+    counts = np.diff(np.append(starts, len(sorted_keys)))
+    return sums / counts[:, None]
+
+
+def to_world(points_C: np.ndarray, T_world_camera: np.ndarray) -> np.ndarray:
+    """Camera-frame points (N, 3) to the world frame with T_world_camera (4, 4)."""
+    return points_C @ T_world_camera[:3, :3].T + T_world_camera[:3, 3]
+
+
+def ellipsoid_gate(points_W: np.ndarray, a1: np.ndarray, a2: np.ndarray, rope_length: float,
+                   margin: float) -> np.ndarray:
+    """Boolean mask of the points with |p - A1| + |p - A2| <= L + margin (all world, m)."""
+    if len(points_W) == 0:
+        return np.zeros(0, bool)
+    s = np.linalg.norm(points_W - a1, axis=1) + np.linalg.norm(points_W - a2, axis=1)
+    return s <= rope_length + margin

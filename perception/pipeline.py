@@ -1,0 +1,214 @@
+"""The rope-shape estimator: one RGB-D frame -> parabola parameters (a, b, c, ψ, roll) in frame P.
+
+Stages (paper, Methods "Parabola shape estimation", with the fixes of DESIGN.md §5):
+
+1. segment   HSV red mask (perception.segment)
+2. deproject mask pixels with a valid depth -> camera points (perception.cloud)
+3. voxel     voxel-grid centroids, camera frame; then to the world frame with T_world_camera
+4. gate      ellipsoid |p - A1| + |p - A2| ≤ L + margin (rejects litter away from the rope)
+5. plane     planes through the A1-A2 line, most inliers, least-squares refit -> ψ, roll (perception.plane)
+6. fit       points to frame P (planner.frames.world_to_parabola at the estimated ψ), weighted
+             parabola fit with A1 (w_m), depth points (w_d), A2 (w_p) and the length band, exact
+             (perception.fit); depth points with |residual| > fit_tol are dropped and the fit repeated
+             (flying pixels and litter in the rope plane right under the rope).
+
+With fewer than `gate.min_points` rope points the estimate comes from the endpoints and the rope
+length alone (`endpoints_only`). A frame that cannot be processed (wrong shapes or dtypes, NaN
+poses, attachments on a vertical line) gives ``ok=False`` with a `reason`; `process` never raises
+for bad frame content.
+"""
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from perception.cloud import deproject_mask, ellipsoid_gate, to_world, voxel_centroids
+from perception.fit import ParabolaFitter
+from perception.kalman import ShapeKalman
+from perception.plane import PlaneError, fit_plane
+from perception.segment import red_mask
+from perception.settings import PerceptionSettings
+from perception.sources import Frame, FrameError, check_frame
+from planner.frames import world_to_parabola
+
+STAGES = ("segment", "deproject", "voxel", "gate", "plane", "fit")
+
+
+@dataclass
+class RopeEstimate:
+    """Parabola z = a y² + b y + c in frame P (origin A1, yaw ψ), plane roll; radians, metres."""
+
+    t: float
+    a: float = math.nan
+    b: float = math.nan
+    c: float = math.nan
+    psi: float = math.nan
+    roll: float = math.nan
+    n_points: int = 0  # rope points used in the fit (voxel centroids)
+    ok: bool = False
+    endpoints_only: bool = False  # no rope pixels used: from A1, A2 and the rope length only
+    ms: float = 0.0  # processing time
+    reason: str | None = None  # why not ok, or what was degraded
+    length: float = math.nan  # arc length of the fitted parabola [m]
+
+    def to_json(self) -> dict:
+        """The DESIGN.md §8 record (NaN -> null)."""
+        def num(v):
+            return None if v is None or not math.isfinite(v) else float(v)
+
+        return {"t": num(self.t), "a": num(self.a), "b": num(self.b), "c": num(self.c), "psi": num(self.psi),
+                "roll": num(self.roll), "n_points": int(self.n_points), "ok": bool(self.ok),
+                "ms": round(float(self.ms), 3), "endpoints_only": bool(self.endpoints_only), "reason": self.reason}
+
+
+@dataclass
+class Debug:
+    """Intermediate results of the last frame (for overlays and tests)."""
+
+    mask: np.ndarray | None = None
+    points_world: np.ndarray = field(default_factory=lambda: np.empty((0, 3)))  # all voxel centroids
+    gated: np.ndarray = field(default_factory=lambda: np.zeros(0, bool))  # passed the ellipsoid gate
+    rope_points: np.ndarray = field(default_factory=lambda: np.empty((0, 3)))  # used in the final fit
+    stage_ms: dict = field(default_factory=dict)
+
+
+class RopePipeline:
+    """Build once (all solvers are prebuilt or closed-form); `process(frame)` per frame."""
+
+    def __init__(self, settings: PerceptionSettings | None = None):
+        self.settings = settings or PerceptionSettings()
+        s = self.settings
+        self.fitter = ParabolaFitter(s.rope_length, s.length_band)
+        self.debug = Debug()
+
+    def with_rope_length(self, rope_length: float) -> "RopePipeline":
+        return RopePipeline(self.settings.replace(rope_length=float(rope_length)))
+
+    def process(self, frame: Frame) -> RopeEstimate:
+        t_start = time.perf_counter()
+        t = float(getattr(frame, "t", math.nan)) if _is_number(getattr(frame, "t", None)) else math.nan
+        try:
+            est = self._process(frame, t)
+        except FrameError as exc:
+            est = RopeEstimate(t=t, ok=False, reason=f"bad frame: {exc}")
+        except PlaneError as exc:
+            est = RopeEstimate(t=t, ok=False, reason=f"rope plane: {exc}")
+        est.ms = (time.perf_counter() - t_start) * 1e3
+        return est
+
+    def _process(self, frame: Frame, t: float) -> RopeEstimate:
+        s = self.settings
+        g = s.gate
+        stage = {}
+        clock = time.perf_counter
+        check_frame(frame)
+        if frame.rgb.size == 0:
+            raise FrameError("rgb: empty image")
+        a1 = np.asarray(frame.a1, float)
+        a2 = np.asarray(frame.a2, float)
+        T = np.asarray(frame.T_world_camera, float)
+        L = s.rope_length
+        self.debug = dbg = Debug(stage_ms=stage)
+
+        c0 = clock()
+        mask = red_mask(frame.rgb, s.segmentation)
+        dbg.mask = mask
+        c1 = clock()
+        pts_c = deproject_mask(mask, frame.depth, float(frame.depth_scale), np.asarray(frame.K, float),
+                               s.depth_min, s.depth_max, s.segmentation.stride)
+        c2 = clock()
+        vox = voxel_centroids(pts_c, s.voxel_size)
+        pts_w = to_world(vox, T)
+        c3 = clock()
+        gate = ellipsoid_gate(pts_w, a1, a2, L, g.ellipsoid_margin)
+        pts = pts_w[gate]
+        dbg.points_world, dbg.gated = pts_w, gate
+        c4 = clock()
+        plane = fit_plane(pts, a1, a2, g.plane_tol, g.plane_candidates)
+        rope = pts[plane.inliers] if len(pts) else pts
+        c5 = clock()
+        psi = plane.psi
+        y_b, z_b = world_to_parabola(a2[None], a1, psi)[0, 1:]
+        if y_b > -1e-3:
+            raise PlaneError("A2 is not beside A1 along the rope plane (attachments too close horizontally)")
+        reason = None
+        if len(rope) < g.min_points:
+            fit = self.fitter.endpoints_only(y_b, z_b)
+            used = rope[:0]
+            endpoints_only = True
+            reason = "no rope pixels" if len(pts_c) == 0 else f"only {len(rope)} rope points (< {g.min_points})"
+            if len(pts_c) == 0 and _saturated(frame.rgb):
+                reason = "saturated image"
+        else:
+            endpoints_only = False
+            P = world_to_parabola(rope, a1, psi)
+            # start from the parabola of length L through A1 and A2 (a few cm from the catenary):
+            # points far from it (flying pixels, litter) do not get a say in the first fit
+            ref = self.fitter.endpoints_only(y_b, z_b)
+            keep = np.abs(P[:, 2] - (ref.a * P[:, 1] ** 2 + ref.b * P[:, 1])) < 3.0 * g.fit_tol
+            if keep.sum() < g.min_points:
+                keep = np.ones(len(rope), bool)
+            # normal equations: the endpoints' share is fixed, the depth points' share is re-summed
+            # over the points kept in each round (residual-based trimming)
+            yp, zp = P[:, 1], P[:, 2]
+            Phi = np.column_stack([yp * yp, yp, np.ones_like(yp)])
+            phi_b = np.array([y_b * y_b, y_b, 1.0])
+            w_m, w_p, w_d = s.weights.w_m, s.weights.w_p, s.weights.w_d
+            M0 = w_p * np.outer(phi_b, phi_b)
+            M0[2, 2] += w_m  # A1 at (0, 0): φ = (0, 0, 1), z = 0
+            r0 = w_p * z_b * phi_b
+            zz0 = w_p * z_b * z_b
+            fit = None
+            for _ in range(3):  # converges in 2-3 rounds: the start already excludes gross outliers
+                Pk, zk = Phi[keep], zp[keep]
+                fit = self.fitter.fit_normal(M0 + w_d * (Pk.T @ Pk), r0 + w_d * (Pk.T @ zk),
+                                             zz0 + w_d * float(zk @ zk), y_b)
+                resid = zp - Phi @ np.array([fit.a, fit.b, fit.c])
+                new_keep = np.abs(resid) < g.fit_tol
+                if np.count_nonzero(new_keep != keep) <= 2 or new_keep.sum() < g.min_points:
+                    break
+                keep = new_keep
+            used = rope[keep]
+        if fit.active == "infeasible":
+            ok = False
+            reason = f"attachments {-y_b:.2f} m apart exceed the rope length band (g_hi = {self.fitter.g_hi:.2f} m)"
+        else:
+            ok = True
+            if fit.active not in ("none", "endpoints"):
+                reason = (reason + "; " if reason else "") + f"constraint active: {fit.active}"
+        if plane.vertical_fallback and not endpoints_only:
+            reason = (reason + "; " if reason else "") + "plane unobservable: vertical plane through A1-A2"
+        dbg.rope_points = used
+        c6 = clock()
+        for name, (ta, tb) in zip(STAGES, ((c0, c1), (c1, c2), (c2, c3), (c3, c4), (c4, c5), (c5, c6))):
+            stage[name] = (tb - ta) * 1e3
+        return RopeEstimate(t=t, a=fit.a, b=fit.b, c=fit.c, psi=psi, roll=plane.roll, n_points=len(used),
+                            ok=ok, endpoints_only=endpoints_only, reason=reason, length=fit.length)
+
+
+def _is_number(v) -> bool:
+    try:
+        return math.isfinite(float(v))
+    except (TypeError, ValueError):
+        return False
+
+
+def _saturated(rgb: np.ndarray) -> bool:
+    """More than half of the image (sampled) at full brightness on every channel."""
+    sample = rgb[::8, ::8]
+    return bool(np.mean(np.all(sample >= 250, axis=-1)) > 0.5)
+
+
+class FilteredPipeline:
+    """A RopePipeline followed by a ShapeKalman: `process` returns (raw, filtered)."""
+
+    def __init__(self, settings: PerceptionSettings | None = None):
+        self.pipeline = RopePipeline(settings)
+        self.kalman = ShapeKalman(self.pipeline.settings.kalman)
+
+    def process(self, frame: Frame) -> tuple[RopeEstimate, RopeEstimate]:
+        raw = self.pipeline.process(frame)
+        return raw, self.kalman.update(raw)

@@ -1,0 +1,116 @@
+"""The rope plane: constrained to contain the A1-A2 line, found by a small RANSAC, refined by least squares.
+
+A hanging rope lies in a plane that contains both attachment points (DESIGN.md §5). Planes that
+contain the line through A1 with unit direction u form a one-parameter family: with e1, e2 an
+orthonormal basis of the plane ⟂ u (e1 horizontal), and q = ((p - A1)·e1, (p - A1)·e2) the
+coordinates of a point around the line, the plane at angle θ has normal
+    n(θ) = -sin θ·e1 + cos θ·e2,   and the distance of p to it is |n(θ)·(p - A1)| = |-sin θ q1 + cos θ q2|.
+Each point defines one candidate plane (θ = atan2(q2, q1)); the candidate with the most inliers
+(distance < tol) wins — a generic 3-point RANSAC instead locks onto the water plane when red litter
+floats on it. Refinement: minimise Σ (n·(p_i - A1))² over the inliers with n ⟂ u, i.e. n is the
+eigenvector of the smallest eigenvalue of the 2x2 matrix Σ q_i q_iᵀ (no centring: the plane goes
+through A1 and A2, which are thus fitted exactly).
+
+Yaw and roll of the plane (world W, radians): the horizontal line of the plane h = n × e_z is oriented
+from A2 towards A1, so it is y_T; x_T = y_T × e_z and ψ = atan2(x_T,y, x_T,x) — directly comparable
+to ψ_ref (planner/frames.py). With n oriented along +x_T, roll φ = atan2(n_z, n·x_T) (0 = vertical
+plane; φ < 0 when the rope trails behind the direction of travel x_T).
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+E_Z = np.array([0.0, 0.0, 1.0])
+
+
+class PlaneError(ValueError):
+    """The rope plane is undefined (attachments on a vertical line or coincident)."""
+
+
+@dataclass(frozen=True)
+class Plane:
+    normal: np.ndarray  # unit normal (3,), world, oriented along +x_T
+    inliers: np.ndarray  # bool mask over the input points
+    psi: float  # rope yaw [rad]
+    roll: float  # tilt of the plane from vertical [rad]
+    vertical_fallback: bool  # too few off-line points: the vertical plane through A1-A2 was used
+
+
+def line_basis(a1: np.ndarray, a2: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(u, e1, e2): unit line direction A1->A2 and an orthonormal basis ⟂ u with e1 = u × e_z horizontal."""
+    ux, uy, uz = (float(a2[i]) - float(a1[i]) for i in range(3))
+    norm = math.sqrt(ux * ux + uy * uy + uz * uz)
+    if norm < 1e-6:
+        raise PlaneError("attachment points coincide")
+    ux, uy, uz = ux / norm, uy / norm, uz / norm
+    n1 = math.hypot(ux, uy)  # |u × e_z|
+    if n1 < 1e-3:
+        raise PlaneError("attachment points are vertically above each other: the rope plane is undefined")
+    e1 = (uy / n1, -ux / n1, 0.0)  # u × e_z, normalised
+    e2 = (uy * e1[2] - uz * e1[1], uz * e1[0] - ux * e1[2], ux * e1[1] - uy * e1[0])  # u × e1
+    return np.array([ux, uy, uz]), np.array(e1), np.array(e2)
+
+
+def yaw_roll(normal: np.ndarray, a1: np.ndarray, a2: np.ndarray) -> tuple[np.ndarray, float, float]:
+    """Orient `normal` along +x_T and return (normal, ψ, roll) — see the module docstring."""
+    nx, ny, nz = (float(v) for v in normal)
+    norm = math.sqrt(nx * nx + ny * ny + nz * nz)
+    nx, ny, nz = nx / norm, ny / norm, nz / norm
+    hn = math.hypot(nx, ny)  # h = n × e_z = (ny, -nx, 0)
+    if hn < 1e-9:
+        raise PlaneError("rope plane is horizontal")
+    hx, hy = ny / hn, -nx / hn
+    if hx * (float(a1[0]) - float(a2[0])) + hy * (float(a1[1]) - float(a2[1])) < 0:
+        hx, hy = -hx, -hy  # y_T points from A2 to A1
+    xx, xy = hy, -hx  # x_T = y_T × e_z
+    along = nx * xx + ny * xy
+    if along < 0:
+        nx, ny, nz, along = -nx, -ny, -nz, -along
+    return np.array([nx, ny, nz]), math.atan2(xy, xx), math.atan2(nz, along)
+
+
+def _smallest_eigenvector(S: np.ndarray) -> np.ndarray:
+    """Unit eigenvector of the smaller eigenvalue of a symmetric 2x2 matrix (closed form)."""
+    a, b, c = S[0, 0], S[0, 1], S[1, 1]
+    theta = 0.5 * math.atan2(2.0 * b, a - c)  # direction of the larger eigenvalue
+    return np.array([-math.sin(theta), math.cos(theta)])
+
+
+def fit_plane(points: np.ndarray, a1: np.ndarray, a2: np.ndarray, tol: float, n_candidates: int = 48,
+              min_spread: float | None = None) -> Plane:
+    """The rope plane through A1 and A2 from world points (N, 3) [m] — see the module docstring.
+
+    With fewer than 3 points farther than `min_spread` (default 2·tol) from the A1-A2 line the plane is
+    not observable: the vertical plane through the line is returned (`vertical_fallback`)."""
+    a1 = np.asarray(a1, float)
+    _, e1, e2 = line_basis(a1, a2)
+    min_spread = 2.0 * tol if min_spread is None else min_spread
+    rel = points - a1
+    q = np.column_stack([rel @ e1, rel @ e2]) if len(points) else np.empty((0, 2))
+    radius = np.hypot(q[:, 0], q[:, 1])
+    if np.count_nonzero(radius > min_spread) < 3:
+        n, psi, roll = yaw_roll(e1, a1, a2)  # e1 is horizontal and ⟂ the line: the vertical plane
+        return Plane(n, np.abs(q @ np.array([1.0, 0.0])) < tol, psi, roll, True)
+    far = np.flatnonzero(radius > min_spread)
+    pick = far[np.linspace(0, len(far) - 1, min(n_candidates, len(far))).astype(int)]
+    theta = np.arctan2(q[pick, 1], q[pick, 0])
+    normals = np.column_stack([-np.sin(theta), np.cos(theta)])  # (C, 2)
+    dist = np.abs(normals @ q.T)  # (C, N)
+    inl = dist < tol
+    counts = inl.sum(1)
+    best = counts.max()
+    tied = np.flatnonzero(counts == best)
+    cost = np.where(inl[tied], dist[tied] ** 2, 0.0).sum(1)
+    nq = normals[tied[np.argmin(cost)]]
+    for _ in range(2):  # least-squares refinement on the inliers, then re-select them
+        inliers = np.abs(q @ nq) < tol
+        qi = q[inliers]
+        if len(qi) < 3:
+            break
+        nq = _smallest_eigenvector(qi.T @ qi)
+    inliers = np.abs(q @ nq) < tol
+    n, psi, roll = yaw_roll(nq[0] * e1 + nq[1] * e2, a1, a2)
+    return Plane(n, inliers, psi, roll, False)

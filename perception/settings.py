@@ -1,0 +1,269 @@
+"""Perception settings: every threshold, gate, weight and noise of the rope estimator in one place.
+
+The robot config embeds them under a ``perception:`` key; every key is optional (defaults below)
+and read through `planner.validate.Section`, so a typo or an out-of-range value is an error naming
+the file and the dotted key, e.g. ``robot1.yaml: perception.weights.w_d: must be > 0, got -1``.
+
+    perception:
+      rope_length: 2.8                  # L [m]; the .npz file's rope_length overrides it
+      segmentation: {hue_low_max: 10, hue_high_min: 170, sat_min: 120, val_min: 60, open_px: 0, stride: 1}
+      depth: {min: 0.2, max: 6.0}       # valid depth range [m]
+      voxel_size: 0.01                  # [m], voxel grid in the camera frame
+      gate: {ellipsoid_margin: 0.05, plane_tol: 0.03, fit_tol: 0.05, min_points: 8, plane_candidates: 48}
+      weights: {w_m: 100.0, w_d: 1.0, w_p: 100.0}     # A1 (measured), depth points, A2 (GPS)
+      length_band: [0.9, 1.1]           # 0.9 L <= g <= 1.1 L
+      camera:                           # robot-1 body (x forward, y left, z up) -> camera (OpenCV axes)
+        translation: [0.05, -0.05, -0.05]
+        pan_deg: -90.0                  # -90: looking to the robot's right, towards robot 2
+        tilt_deg: 45.0                  # down
+        # matrix: [[...4x4...]]         # a hand-eye calibration result overrides the three above
+      kalman: {q_a: 2.0, q_b: 2.0, q_psi: 0.5, r_a: 0.01, r_b: 0.01, r_psi: 1.0e-4, endpoints_only_scale: 100.0}
+      realsense: {width: 640, height: 480, fps: 30, serial: null}
+      synthetic: {width: 640, height: 480, fx: 615.0, fy: 615.0, cx: 320.0, cy: 240.0,
+                  rope_diameter: 0.016, depth_noise: 0.0025, dropout: 0.02, mixed_pixels: 0.5,
+                  glints: 60, hook_length: 0.10}
+
+Frames: the body frame of robot 1 has x forward (the direction of travel, yaw ψ), y left, z up, like
+the world frame W (DESIGN.md §2). The camera frame has OpenCV axes (x right, y down, z forward).
+``T_body_camera`` maps camera coordinates to body coordinates.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from planner.validate import InputError, Section, check_array
+
+
+@dataclass(frozen=True)
+class SegmentationSettings:
+    """HSV thresholds in OpenCV units (hue 0..180, saturation and value 0..255). Red wraps at 0/180:
+    a pixel is red when hue <= hue_low_max or hue >= hue_high_min (and S, V above their minima)."""
+
+    hue_low_max: int = 10
+    hue_high_min: int = 170
+    sat_min: int = 120
+    val_min: int = 60
+    open_px: int = 0  # morphological opening kernel [px]; 0 = off (the gate does the cleaning)
+    stride: int = 1  # segment every stride-th pixel and row (2: 4x fewer pixels; the rope stays >= 3 px wide to ~2.5 m)
+
+
+@dataclass(frozen=True)
+class GateSettings:
+    """Physical gates (DESIGN.md §5) and robust-fit tolerances, metres."""
+
+    ellipsoid_margin: float = 0.05  # rope points satisfy |p-A1| + |p-A2| <= L + margin
+    plane_tol: float = 0.03  # inlier distance to the rope plane
+    fit_tol: float = 0.05  # residual beyond which a depth point is dropped from the parabola fit
+    min_points: int = 8  # fewer rope points than this: endpoints-only estimate
+    plane_candidates: int = 48  # planes through the A1-A2 line tried by the constrained RANSAC
+
+
+@dataclass(frozen=True)
+class Weights:
+    """Weights of the squared residuals: A1 (manual measurement), each depth point, A2 (GPS)."""
+
+    w_m: float = 100.0
+    w_d: float = 1.0
+    w_p: float = 100.0
+
+
+@dataclass(frozen=True)
+class KalmanSettings:
+    """Constant-velocity Kalman filter on (a, b, ψ): q_* are white-acceleration spectral densities
+    [unit²/s³], r_* measurement variances [unit²]; endpoints-only estimates get r·endpoints_only_scale."""
+
+    q_a: float = 2.0
+    q_b: float = 2.0
+    q_psi: float = 0.5
+    r_a: float = 0.01
+    r_b: float = 0.01
+    r_psi: float = 1e-4
+    endpoints_only_scale: float = 100.0
+
+
+@dataclass(frozen=True)
+class RealSenseSettings:
+    width: int = 640
+    height: int = 480
+    fps: int = 30
+    serial: str | None = None
+
+
+@dataclass(frozen=True)
+class SyntheticSettings:
+    """The synthetic RGB-D camera (tests, simulation): pinhole intrinsics [px] and the sensor's defects."""
+
+    width: int = 640
+    height: int = 480
+    fx: float = 615.0
+    fy: float = 615.0
+    cx: float = 320.0
+    cy: float = 240.0
+    rope_diameter: float = 0.016  # m
+    depth_noise: float = 0.0025  # σ_z = depth_noise · z² [m], z in m (RealSense-like)
+    dropout: float = 0.02  # probability of a missing depth pixel
+    mixed_pixels: float = 0.5  # probability that an edge pixel of the rope gets a mixed depth
+    glints: int = 60  # specular glints on water per frame
+    hook_length: float = 0.10  # m, the hook tool hanging from the rope's middle
+    depth_scale: float = 0.001  # m per depth unit
+
+    @property
+    def K(self) -> np.ndarray:
+        return np.array([[self.fx, 0.0, self.cx], [0.0, self.fy, self.cy], [0.0, 0.0, 1.0]])
+
+
+def camera_transform(translation=(0.05, -0.05, -0.05), pan: float = -math.pi / 2, tilt: float = math.pi / 4) -> np.ndarray:
+    """T_body_camera (4,4) for a camera at `translation` (body, m), panned by `pan` about body z
+    (rad, +left; -π/2 looks to the robot's right) and tilted down by `tilt` (rad).
+
+    The camera's optical axis (OpenCV z) is f = cos(tilt)·h - sin(tilt)·e_z with h = (cos pan, sin pan, 0);
+    its x axis (image right) is horizontal and to the right of the view direction, x = h × e_z;
+    its y axis (image down) completes the right-handed triad, y = z × x.
+    """
+    h = np.array([math.cos(pan), math.sin(pan), 0.0])
+    e_z = np.array([0.0, 0.0, 1.0])
+    z_c = math.cos(tilt) * h - math.sin(tilt) * e_z
+    x_c = np.cross(h, e_z)  # right of the view direction, horizontal
+    y_c = np.cross(z_c, x_c)
+    T = np.eye(4)
+    T[:3, :3] = np.column_stack([x_c, y_c, z_c])
+    T[:3, 3] = np.asarray(translation, dtype=float)
+    return T
+
+
+@dataclass(frozen=True)
+class PerceptionSettings:
+    rope_length: float = 2.8
+    segmentation: SegmentationSettings = field(default_factory=SegmentationSettings)
+    depth_min: float = 0.2
+    depth_max: float = 6.0
+    voxel_size: float = 0.01
+    gate: GateSettings = field(default_factory=GateSettings)
+    weights: Weights = field(default_factory=Weights)
+    length_band: tuple[float, float] = (0.9, 1.1)
+    T_body_camera: np.ndarray = field(default_factory=camera_transform)
+    kalman: KalmanSettings = field(default_factory=KalmanSettings)
+    realsense: RealSenseSettings = field(default_factory=RealSenseSettings)
+    synthetic: SyntheticSettings = field(default_factory=SyntheticSettings)
+
+    def replace(self, **changes) -> "PerceptionSettings":
+        import dataclasses
+
+        return dataclasses.replace(self, **changes)
+
+    @classmethod
+    def from_section(cls, s: Section) -> "PerceptionSettings":
+        """Read and validate a ``perception:`` mapping; calls ``s.done()`` (unknown keys are errors)."""
+        d = cls()
+        rope_length = s.number("rope_length", d.rope_length, min=0.1, max=100.0)
+
+        seg = s.section("segmentation", {})
+        ds = d.segmentation
+        segmentation = SegmentationSettings(
+            hue_low_max=seg.number("hue_low_max", ds.hue_low_max, min=0, max=180, integer=True),
+            hue_high_min=seg.number("hue_high_min", ds.hue_high_min, min=0, max=180, integer=True),
+            sat_min=seg.number("sat_min", ds.sat_min, min=0, max=255, integer=True),
+            val_min=seg.number("val_min", ds.val_min, min=0, max=255, integer=True),
+            open_px=seg.number("open_px", ds.open_px, min=0, max=15, integer=True),
+            stride=seg.number("stride", ds.stride, min=1, max=8, integer=True),
+        )
+        seg.done()
+
+        dep = s.section("depth", {})
+        depth_min = dep.number("min", d.depth_min, min=0.0)
+        depth_max = dep.number("max", d.depth_max, min=0.0, min_exclusive=True)
+        if depth_max <= depth_min:
+            raise dep.error("max", f"must be > depth.min ({depth_min:g}), got {depth_max:g}")
+        dep.done()
+
+        voxel_size = s.number("voxel_size", d.voxel_size, min=1e-4, max=0.5)
+
+        g = s.section("gate", {})
+        dg = d.gate
+        gate = GateSettings(
+            ellipsoid_margin=g.number("ellipsoid_margin", dg.ellipsoid_margin, min=0.0, max=2.0),
+            plane_tol=g.number("plane_tol", dg.plane_tol, min=0.0, min_exclusive=True, max=1.0),
+            fit_tol=g.number("fit_tol", dg.fit_tol, min=0.0, min_exclusive=True, max=1.0),
+            min_points=g.number("min_points", dg.min_points, min=1, max=100000, integer=True),
+            plane_candidates=g.number("plane_candidates", dg.plane_candidates, min=1, max=10000, integer=True),
+        )
+        g.done()
+
+        w = s.section("weights", {})
+        dw = d.weights
+        weights = Weights(
+            w_m=w.number("w_m", dw.w_m, min=0.0, min_exclusive=True),
+            w_d=w.number("w_d", dw.w_d, min=0.0, min_exclusive=True),
+            w_p=w.number("w_p", dw.w_p, min=0.0, min_exclusive=True),
+        )
+        w.done()
+
+        band = s.vector("length_band", 2, list(d.length_band))
+        if not (0.0 < band[0] <= 1.0 <= band[1]):
+            raise s.error("length_band", f"must be [low, high] with 0 < low <= 1 <= high, got {band.tolist()}")
+
+        cam = s.section("camera", {})
+        if cam.has("matrix"):
+            T = check_array(cam.raw("matrix"), (4, 4), cam.key_path("matrix"), s.source)
+            R = T[:3, :3]
+            if not np.allclose(R @ R.T, np.eye(3), atol=1e-3) or np.linalg.det(R) < 0 or not np.allclose(T[3], [0, 0, 0, 1]):
+                raise cam.error("matrix", "must be a rigid transform (orthonormal rotation, det +1, last row 0 0 0 1)")
+            for k in ("translation", "pan_deg", "tilt_deg"):
+                if cam.has(k):
+                    raise cam.error(k, "cannot be combined with camera.matrix")
+        else:
+            T = camera_transform(
+                cam.vector("translation", 3, [0.05, -0.05, -0.05]),
+                math.radians(cam.number("pan_deg", -90.0, min=-180.0, max=180.0)),
+                math.radians(cam.number("tilt_deg", 45.0, min=-90.0, max=90.0)),
+            )
+        cam.done()
+
+        k = s.section("kalman", {})
+        dk = d.kalman
+        pos = dict(min=0.0, min_exclusive=True)
+        kalman = KalmanSettings(**{f: k.number(f, getattr(dk, f), **pos) for f in
+                                   ("q_a", "q_b", "q_psi", "r_a", "r_b", "r_psi", "endpoints_only_scale")})
+        k.done()
+
+        rs = s.section("realsense", {})
+        realsense = RealSenseSettings(
+            width=rs.number("width", 640, min=16, max=4096, integer=True),
+            height=rs.number("height", 480, min=16, max=4096, integer=True),
+            fps=rs.number("fps", 30, min=1, max=300, integer=True),
+            serial=rs.string("serial", None),
+        )
+        rs.done()
+
+        sy = s.section("synthetic", {})
+        dsy = d.synthetic
+        synthetic = SyntheticSettings(
+            width=sy.number("width", dsy.width, min=16, max=4096, integer=True),
+            height=sy.number("height", dsy.height, min=16, max=4096, integer=True),
+            fx=sy.number("fx", dsy.fx, min=1.0),
+            fy=sy.number("fy", dsy.fy, min=1.0),
+            cx=sy.number("cx", dsy.cx),
+            cy=sy.number("cy", dsy.cy),
+            rope_diameter=sy.number("rope_diameter", dsy.rope_diameter, min=0.0, min_exclusive=True, max=0.5),
+            depth_noise=sy.number("depth_noise", dsy.depth_noise, min=0.0, max=1.0),
+            dropout=sy.number("dropout", dsy.dropout, min=0.0, max=1.0),
+            mixed_pixels=sy.number("mixed_pixels", dsy.mixed_pixels, min=0.0, max=1.0),
+            glints=sy.number("glints", dsy.glints, min=0, max=100000, integer=True),
+            hook_length=sy.number("hook_length", dsy.hook_length, min=0.0, max=2.0),
+            depth_scale=sy.number("depth_scale", dsy.depth_scale, min=1e-6, max=1.0),
+        )
+        sy.done()
+        s.done()
+        return cls(rope_length, segmentation, depth_min, depth_max, voxel_size, gate, weights,
+                   (float(band[0]), float(band[1])), T, kalman, realsense, synthetic)
+
+    @classmethod
+    def from_yaml(cls, path) -> "PerceptionSettings":
+        """The ``perception:`` key of a YAML file (e.g. config/robot1.yaml); other keys are not read."""
+        top = Section.from_yaml(path)
+        if not top.has("perception"):
+            raise InputError("has no 'perception' key", "perception", path)
+        return cls.from_section(top.section("perception"))

@@ -1,0 +1,64 @@
+# Onboard mission runner of ROBOT 2 (no camera; follows the corrections robot 1 sends), for `mission run robot2.yaml`
+# on its Raspberry Pi. Every key is checked at start-up: a typo, a wrong type or a value out of range
+# stops the runner with a message naming the key. Units: SI (m, s, m/s); angles in degrees where the
+# key ends in _deg. Positions are in the world frame W: origin at the RTK base, x north, y west, z up.
+# Relative paths are relative to this file's folder.
+
+robot: 2                    # which end of the rope this robot holds: 1 (camera side, +d/2 on y_T) or 2
+role: follower              # leader: runs the rope perception and the shape servo for both robots;
+                            # follower: applies the corrections it receives. Default: robot 1 leads.
+autopilot_url: serial:///dev/ttyAMA0:921600   # MAVSDK 4 URL of the Pixhawk's TELEM port
+                            # (udpin://IP:PORT listens, udpout://IP:PORT sends, serial:///dev/X:BAUD)
+
+world_origin:               # geodetic position of the RTK base = origin of the world frame W
+  lat_deg: 37.4125          # latitude, degrees (WGS-84)  -- MEASURE AND SET FOR YOUR SITE
+  lon_deg: -6.0011          # longitude, degrees
+  alt_m: 10.0               # ellipsoidal altitude, metres
+
+link:                       # Zenoh link to the ground computer and to robot 2
+  prefix: litter            # key prefix; each robot pair sharing a network needs its own
+  listen: [tcp/0.0.0.0:7447]                          # where this robot listens
+  connect: [tcp/192.168.1.10:7447, tcp/192.168.1.11:7447]   # the ground computer and robot 1
+  key_file: /etc/litter/link.key   # shared HMAC key of ground and robots (same file on all three)
+
+setpoint_rate_hz: 50        # rate of position + velocity + yaw setpoints to PX4 (5..250 Hz)
+auto_takeoff: false         # true only in simulation: the runner arms and takes off by itself.
+                            # On the real robot the PILOT takes off; the runner never arms.
+takeoff_altitude: 2.5       # m above the take-off point, used only with auto_takeoff
+
+transit:                    # on `prepare`: fly from where the pilot left the robot to the plan's start
+  speed: 0.5                # m/s, cruise speed of the straight-line transit
+  accel: 0.5                # m/s², acceleration at both ends of the transit
+  yaw_rate_deg: 30          # deg/s, yaw turn rate towards the start yaw
+  arrive_radius: 0.3        # m, within this of the start position the robot is "ready"
+  arrive_yaw_deg: 10        # deg, and within this of the start yaw
+  timeout_margin: 15        # s beyond the planned transit time before giving up (abort)
+  offboard_timeout: 3       # s for PX4 to report OFFBOARD after the runner asked for it (else abort)
+
+limits:
+  correction:               # shape visual-servoing corrections added to the planned position
+    max: 0.5                # m, largest correction ever applied
+    rate_max: 0.3           # m/s, fastest change of the applied correction
+    stale_after: 0.5        # s; an older correction decays back to zero at rate_max
+  geofence:                 # the robot must stay inside; leaving it (or a setpoint leaving it) aborts
+    box: {min: [-20.0, -20.0], max: [20.0, 20.0]}    # x, y limits in W, metres
+    # polygon: [[-20, -20], [20, -20], [20, 20], [-20, 20]]   # instead of box: any simple polygon
+    z_min: 0.4              # m, floor (above the water / ground at the base's height)
+    z_max: 15.0             # m, ceiling
+  min_separation: 0.8       # m, the two robots closer than this abort (3-D distance)
+  tracking_error:           # distance between the robot and its setpoint
+    max: 1.0                # m ...
+    duration: 2.0           # ... exceeded continuously for this long aborts
+  battery_min_percent: 30   # % remaining; below it the run aborts and prepare/start are refused
+  gps_fix_min: rtk_float    # fix_2d, fix_3d, fix_dgps, rtk_float, rtk_fixed; below it: abort / refuse
+  peer_timeout:             # robot 1 silent (liveliness lost or no pose)
+    freeze_after: 0.3       # s: corrections freeze (held) at once
+    abort_after: 2.0        # s: both robots abort (hold)
+  clock_skew_max: 0.05      # s; start is refused when the two robots' clocks disagree by more
+  start_lead_max: 30        # s; a start time t0 further ahead than this is refused (so is one already past)
+  telemetry_timeout: 1.0    # s without a position from the autopilot = autopilot lost (abort)
+
+log_dir: /var/log/litter    # one MCAP flight log per run is written here (open it in Foxglove)
+
+camera:                     # robot 2 carries no camera
+  source: none              # realsense, recorded (replay a .npz), synthetic (simulation) or none

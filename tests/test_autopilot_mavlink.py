@@ -109,23 +109,24 @@ async def test_two_vehicles_discovery_and_telemetry_agree_with_their_own_origins
             assert await link.system.is_connected()
 
 
-async def test_arm_takeoff_offboard_position_velocity_and_land(mock_vehicle):
-    ap = mock_vehicle
+async def test_arm_takeoff_offboard_position_velocity_and_land(mock_vehicle_factory):
+    # PX4's speeds raised (MPC_TKO_SPEED, MPC_LAND_SPEED, COM_DISARM_LAND) to keep the test short
+    ap = mock_vehicle_factory(px4_params=Px4Params(takeoff_speed=3.0, land_speed=2.0, disarm_after_land_s=0.3))
     async with mavsdk_to(ap) as link:
         await until(lambda: _armable(link), what="armable")
-        await link.act.set_takeoff_altitude(3.0)  # PARAM_SET MIS_TAKEOFF_ALT
+        await link.act.set_takeoff_altitude(2.0)  # PARAM_SET MIS_TAKEOFF_ALT
         await link.act.arm()
         await until(link.tel.armed, what="armed")
         await link.act.takeoff()
         await wait_mode(link, FlightMode.TAKEOFF, 3.0)
         await wait_mode(link, FlightMode.HOLD, 8.0)
-        assert ap.true_position_ned()[2] == pytest.approx(-3.0, abs=0.1)
+        assert ap.true_position_ned()[2] == pytest.approx(-2.0, abs=0.1)
         assert await link.tel.in_air()
 
         with pytest.raises(OffboardError) as err:
             await link.off.start()
         assert err.value.result == OffboardResult.NO_SETPOINT_SET
-        target = np.array([1.5, -1.0, -3.5])
+        target = np.array([0.6, -0.4, -2.3])
         await link.off.set_position_velocity_ned(PositionNedYaw(*target, 30.0), VelocityNedYaw(0.0, 0.0, 0.0, 0.0))
         await link.off.start()
         await wait_mode(link, FlightMode.OFFBOARD, 2.0)
@@ -135,7 +136,7 @@ async def test_arm_takeoff_offboard_position_velocity_and_land(mock_vehicle):
             pv = await link.tel.position_velocity_ned()
             p = np.array([pv.position.north_m, pv.position.east_m, pv.position.down_m])
             return np.linalg.norm(p - target) < 0.05
-        await until(arrived, 12.0, what="position setpoint reached")
+        await until(arrived, 10.0, what="position setpoint reached")
         att = await link.tel.attitude_euler()
         assert att.yaw_deg == pytest.approx(30.0, abs=1.0)  # yaw went in degrees, arrived in radians
         assert ap.last_setpoint.yaw == pytest.approx(math.radians(30.0), abs=1e-6)
@@ -198,7 +199,7 @@ async def test_faults_seen_as_with_px4(mock_vehicle_factory):
         await link.off.stop()
 
         # total link loss: MAVSDK reports the system disconnected, then back
-        ap.link_loss(4.5)
+        ap.link_loss(3.6)  # MAVSDK declares a system lost 3 s after its last heartbeat
         await until(lambda: _disconnected(link), 8.0, what="is_connected false")
         await until(link.system.is_connected, 8.0, what="reconnected")
 

@@ -25,7 +25,11 @@ removed by the proportional term alone, since Δp integrates v_rel; the windowed
 the lag behind a moving reference.
 
 Limits: |v_rel| ≤ v_rel_max (scaled, direction kept), |Δp_i| = |Δr|/2 ≤ dp_max (projected onto the
-ball). Anti-windup: while a limit acts the new error sample is not added to the window. Freeze (Δp
+ball), and the commanded span |r_ref + Δr| ≤ max(max_span·L, |r_ref|) with r_ref the planned relative
+position (the inverse model of s_ref), so that a wrong estimate ("too much sag") can never make the
+servo stretch the rope between the robots (a step that would cross this bound is shortened to end on
+it). The span bound acts on commanded positions: a robot whose GPS is biased is not protected from
+its own bias, and near a taut plan the servo therefore cannot move the robots apart at all. Anti-windup: while a limit acts the new error sample is not added to the window. Freeze (Δp
 held, v_rel = 0, window untouched) when the estimate is missing, flagged (ok false), made of the
 endpoints only (the camera saw no rope: the shape then only restates the GPS positions), stale or
 from the future, not finite, or when the peer robot is silent.
@@ -41,7 +45,7 @@ from typing import Protocol, Sequence
 
 import numpy as np
 
-from mission.servo_model import interaction_matrix_at_shape
+from mission.servo_model import interaction_matrix, relative_from_shape
 from planner.frames import wrap_angle
 from planner.validate import Section
 
@@ -76,6 +80,9 @@ class ServoSettings:
     stale_after_s: float = 0.5
     #: λ of the damped least-squares inverse of J (J's rows are in 1/m², 1/m, rad/m)
     damping: float = 0.02
+    #: the servo never commands the attachment points farther apart than this fraction of the rope
+    #: length (nor farther than the plan itself, if the plan is closer to taut) [-]
+    max_span: float = 0.98
 
     @classmethod
     def from_section(cls, section: Section) -> "ServoSettings":
@@ -90,6 +97,7 @@ class ServoSettings:
             dp_max=section.number("dp_max", d.dp_max, min=0.0, max=5.0, min_exclusive=True),
             stale_after_s=section.number("stale_after_s", d.stale_after_s, min=0.0, max=10.0, min_exclusive=True),
             damping=section.number("damping", d.damping, min=0.0, max=10.0),
+            max_span=section.number("max_span", d.max_span, min=0.5, max=1.0),
         )
         section.done()
         return settings
@@ -159,6 +167,11 @@ class ShapeServo:
         reason = self._freeze_reason(now, estimate, s_ref, error, peer_ok)
         if reason is not None:
             return self._output(np.zeros(3), error, reason)
+        try:  # J at the planned shape (module docstring); r_ref = the planned A2 - A1
+            r_ref = relative_from_shape(s_ref[0], s_ref[1], s_ref[2], self.rope_length)
+            J = interaction_matrix(np.zeros(3), r_ref, self.rope_length)
+        except (ValueError, ArithmeticError):
+            return self._output(np.zeros(3), error, "reference is not a shape of this rope")
 
         new_sample = self._t_est is None or estimate.t > self._t_est
         dt_est = 0.0
@@ -171,10 +184,6 @@ class ShapeServo:
             samples.append((error, dt_est))
         integral = sum((e_j * dt_j for e_j, dt_j in samples), np.zeros(3))
 
-        try:
-            J = interaction_matrix_at_shape(s_ref[0], s_ref[1], s_ref[2], self.rope_length)
-        except (ValueError, ArithmeticError):
-            return self._output(np.zeros(3), error, "reference is not a shape of this rope")
         v = -damped_pinv(J, cfg.damping) @ (cfg.k_c * error + cfg.k_i * integral)
 
         saturated = False
@@ -188,6 +197,9 @@ class ShapeServo:
         if size > limit:
             dr *= limit / size
             saturated = True
+        dr, limited = self._limit_span(r_ref, dr)
+        saturated = saturated or limited
+        if saturated:
             v = (dr - self._dr) / dt if dt > 0 else np.zeros(3)
         self._dr = dr
         if new_sample and not saturated:  # anti-windup: integrate only while no limit acts
@@ -195,6 +207,27 @@ class ShapeServo:
         return self._output(v, error, None, saturated)
 
     # -- helpers ------------------------------------------------------------------------------------
+    def _limit_span(self, r_ref: np.ndarray, dr: np.ndarray) -> tuple[np.ndarray, bool]:
+        """Keep the commanded span |r_ref + Δr| ≤ max(max_span·L, |r_ref|): never pull the rope taut.
+
+        The step from the current Δr is shortened (direction kept) to end on the bound, rather than
+        projected onto it: sliding along the bound would turn a blocked "move apart" into a height
+        difference between the robots. If the plan moved so that the current Δr is already outside,
+        Δr is projected back inside (that only brings the robots closer).
+        """
+        span = max(self.settings.max_span * self.rope_length, float(np.linalg.norm(r_ref)))
+        c = r_ref + self._dr
+        c_norm = float(np.linalg.norm(c))
+        if c_norm > span:
+            return c * (span / c_norm) - r_ref, True
+        step = dr - self._dr
+        if float(np.linalg.norm(c + step)) <= span:
+            return dr, False
+        # largest α in [0, 1] with |c + α·step| = span (c inside, so the root is ≥ 0)
+        ss, cs = float(step @ step), float(c @ step)
+        alpha = (-cs + math.sqrt(max(cs * cs - ss * (c_norm * c_norm - span * span), 0.0))) / ss
+        return self._dr + min(max(alpha, 0.0), 1.0) * step, True
+
     def _freeze_reason(self, now: float, estimate: ShapeEstimate | None, s_ref: np.ndarray,
                        error: np.ndarray, peer_ok: bool) -> str | None:
         if not self.settings.enabled:

@@ -79,6 +79,7 @@ def test_settings_defaults_and_values_from_config():
     ({"window": 2.5}, "servo.window"),
     ({"v_rel_max": "fast"}, "servo.v_rel_max"),
     ({"enabled": "yes"}, "servo.enabled"),
+    ({"max_span": 1.2}, "servo.max_span"),
 ])
 def test_bad_settings_name_the_key(data, key):
     with pytest.raises(InputError) as err:
@@ -234,23 +235,42 @@ def test_call_rate_does_not_change_the_law():
 
 @pytest.mark.parametrize("slack", [1e-3, 1e-7, 0.0])
 def test_nearly_taut_reference_gives_a_bounded_answer_that_never_stretches_the_rope(slack):
-    """J grows without bound as the planned rope goes taut: the answer stays finite and within the
-    limits, and the robots are never pulled beyond the planned separation. (At the realistic edge,
-    slack 1e-3 L, it also converges; for an almost straight plan the linearisation stalls safely.)"""
+    """J grows without bound as the planned rope goes taut. Here robot 2 truly flies 0.3 m closer
+    than it thinks: the answer stays finite and within the limits, and the commanded span never
+    exceeds the planned one (compensating the bias would need a span beyond the plan's, which is
+    already taut: the servo does not stretch the rope)."""
     psi = 0.0
     d_ref = L * (1 - slack)
-    s_ref = shape_from_attachments(*planned_pair(d_ref, psi), L)
-    a1, a2 = planned_pair(d_ref - 0.3, psi)  # start slack, 0.3 m closer
+    p1_plan, p2_plan = planned_pair(d_ref, psi)
+    s_ref = shape_from_attachments(p1_plan, p2_plan, L)
+    a1, a2 = planned_pair(d_ref - 0.3, psi)
     settings = ServoSettings()
-    errors, outputs, points = closed_loop(settings, a1, a2, s_ref, 450)  # 30 s
+    errors, outputs, points = closed_loop(settings, a1, a2, s_ref, 150)
     for out in outputs:
         assert np.all(np.isfinite(out.v_rel)) and np.linalg.norm(out.v_rel) <= settings.v_rel_max + 1e-12
         assert np.linalg.norm(out.dp1) <= settings.dp_max + 1e-12
-    separations = [np.linalg.norm(p2 - p1) for p1, p2 in points]
-    assert max(separations) <= d_ref + 1e-9
-    if slack >= 1e-3:
-        nrm = np.linalg.norm(errors / scale(s_ref), axis=1)
-        assert nrm[-1] < 1e-4 * nrm[0]
+        assert np.linalg.norm((p2_plan + out.dp2) - (p1_plan + out.dp1)) <= d_ref + 1e-9
+    assert max(np.linalg.norm(p2 - p1) for p1, p2 in points) <= d_ref + 1e-9
+    # blocked from moving apart, it does not trade the separation for a height difference either
+    assert np.all(np.abs(errors[-1]) <= 1.001 * np.abs(errors[0]) + 1e-12)
+
+
+def test_a_wrong_estimate_cannot_make_the_servo_stretch_the_rope():
+    """The camera keeps reporting far too much sag whatever the robots do (a bad calibration): the
+    servo pushes them apart, but never commands them farther apart than max_span·L."""
+    psi = 1.1
+    p1_plan, p2_plan = planned_pair(2.5, psi)
+    s_ref = shape_from_attachments(p1_plan, p2_plan, L)
+    wrong = shape_from_attachments(*planned_pair(2.0, psi), L)
+    settings = ServoSettings(dp_max=1.0)  # the Δp limit alone would allow a span of 4.5 m
+    servo = ShapeServo(settings, L)
+    spans = []
+    for n in range(300):
+        out = servo.update(n * DT, Estimate(n * DT, *wrong), s_ref, True)
+        spans.append(np.linalg.norm((p2_plan + out.dp2) - (p1_plan + out.dp1)))
+        assert out.dp1 == pytest.approx(-out.dp2, abs=1e-15)  # still symmetric
+    assert max(spans) <= settings.max_span * L + 1e-9
+    assert spans[-1] == pytest.approx(settings.max_span * L) and out.saturated
 
 
 def test_taut_rope_is_brought_back_to_the_planned_sag():
@@ -348,3 +368,10 @@ def test_reset_forgets_the_correction():
     servo.reset()
     out = servo.update(10.0, Estimate(10.0, *shape_from_attachments(a1, a2, L)), s_ref, True)
     assert not out.dp1.any()  # the first step after a reset has no elapsed time to integrate
+
+
+@pytest.mark.parametrize("s_ref, reason", [((-1.0, 0.5, 0.0), "reference"), ((float("nan"), 0.5, 0.0), "not finite")])
+def test_a_bad_reference_freezes(s_ref, reason):
+    servo = ShapeServo(ServoSettings(), L)
+    out = servo.update(0.0, Estimate(0.0, 2.0, 2.0, 0.0), s_ref, True)
+    assert out.frozen and reason in out.reason and not out.v_rel.any()

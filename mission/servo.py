@@ -17,22 +17,29 @@ Split (r = p2 - p1, so ṙ = ṗ2 - ṗ1 = v_rel):
 
     Δṗ1 = -v_rel / 2,     Δṗ2 = +v_rel / 2
 
-The midpoint of the attachment points, hence the hook's horizontal path, does not move. (The
-paper prints the opposite signs, which make the error grow.) Too much sag (a > a_ref) gives a v_rel
-along A2 - A1: the robots move apart. Δp = ∫ v/2 dt is accumulated here; it is the correction the
-runner adds to both planned positions. A constant position error (a GPS bias, a wrong start) is
-removed by the proportional term alone, since Δp integrates v_rel; the windowed integral reduces
-the lag behind a moving reference.
+The midpoint of the attachment points does not move, so neither does the hook's horizontal path;
+its height follows the sag, which the servo brings back to the plan. (The paper prints the opposite
+signs, which make the error grow.) Too much sag (a > a_ref) gives a v_rel along A2 - A1: the robots
+move apart. Δp = ∫ v/2 dt is accumulated here; it is the correction the runner adds to both
+planned positions. A constant position error (a GPS bias, a wrong start) is removed by the
+proportional term alone, since Δp integrates v_rel. A drifting one (δ = ė without servo) leaves a
+steady error δ/(k_c + k_i·T_w), T_w = n_w·Δt the window's span: the windowed integral reduces it,
+a full integral (n_w → ∞) would remove it. The same sample count n_w covers a different span at
+another camera rate.
 
 Limits: |v_rel| ≤ v_rel_max (scaled, direction kept), |Δp_i| = |Δr|/2 ≤ dp_max (projected onto the
-ball), and the commanded span |r_ref + Δr| ≤ max(max_span·L, |r_ref|) with r_ref the planned relative
-position (the inverse model of s_ref), so that a wrong estimate ("too much sag") can never make the
-servo stretch the rope between the robots (a step that would cross this bound is shortened to end on
-it). The span bound acts on commanded positions: a robot whose GPS is biased is not protected from
-its own bias, and near a taut plan the servo therefore cannot move the robots apart at all. Anti-windup: while a limit acts the new error sample is not added to the window. Freeze (Δp
-held, v_rel = 0, window untouched) when the estimate is missing, flagged (ok false), made of the
-endpoints only (the camera saw no rope: the shape then only restates the GPS positions), stale or
-from the future, not finite, or when the peer robot is silent.
+ball), and the commanded span |r_ref + Δr| ≤ max(max_span·L, |r_ref|) with r_ref the planned
+relative position (the inverse model of s_ref), so that a wrong estimate ("too much sag") can never
+make the servo stretch the rope between the robots (a step that would cross this bound is shortened
+to end on it). The span bound acts on commanded positions: a robot whose GPS is biased is not
+protected from its own bias, and near a taut plan the servo cannot move the robots apart at all.
+Anti-windup: while a limit acts the new error sample is not added to the window. Freeze (Δp held,
+v_rel = 0, window untouched) when the estimate is missing, flagged (ok false), made of the endpoints
+only (the camera saw no rope: the shape then only restates the GPS positions, and servoing on it
+would undo the corrections), stale or from the future, not finite, or when the peer robot is silent.
+
+The law may be called at any rate ≥ the camera's: each estimate enters the window once (by its t),
+and Δr integrates the latest command over the time since the previous call.
 
 Pure: time comes in as `now` (s, the same clock as the estimates' t), no clock, no I/O.
 """

@@ -127,7 +127,9 @@ class CoreSettings:
 
 
 def plan_trajectory(plan: Any, robot: int) -> Trajectory:
-    """Robot `robot`'s trajectory of a plan (`plan.robot1` / `plan.robot2`, as in the plan file)."""
+    """Robot `robot`'s trajectory of a `planner.plan.Plan` (`plan.robot(i)`), or `plan.robot1/2`."""
+    if callable(getattr(plan, "robot", None)):
+        return plan.robot(robot)
     return getattr(plan, f"robot{robot}")
 
 
@@ -153,6 +155,7 @@ class RunnerCore:
         self.plan: Any = None
         self.plan_digest: Optional[str] = None
         self._seen_digests: set[str] = set()
+        self._last_plan_object: Any = None
         self.t0: Optional[float] = None
         self._last_now: Optional[float] = None
         self._transit: Optional[TransitProfile] = None
@@ -314,6 +317,9 @@ class RunnerCore:
                 return self._waiting_takeoff(now, obs)
             return None
 
+        if tel is None:
+            self._abort(now, "autopilot: no telemetry")
+            return None
         for cmd in obs.commands:
             if isinstance(cmd, Start) and st is not State.READY:
                 self._refuse("start", [f"state is {st.value}, not ready"])
@@ -333,8 +339,9 @@ class RunnerCore:
 
     # -- plan ----------------------------------------------------------------------------------
     def _consider_plan(self, plan: Any) -> None:
-        if plan is None:
-            return
+        if plan is None or plan is self._last_plan_object:
+            return                      # Plan.digest() hashes the whole plan: once per plan object
+        self._last_plan_object = plan
         digest = plan.digest()
         if digest == self.plan_digest or digest in self._seen_digests:
             return

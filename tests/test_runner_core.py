@@ -439,3 +439,26 @@ def test_auto_takeoff_arms_and_takes_off_and_retries_only_when_configured():
     assert len(asked) == 2 and asked[1][0] - asked[0][0] == pytest.approx(5.0, abs=DT)
     h.armed, h.in_air = True, True
     assert not any(h.step().actions for _ in range(400))
+
+
+def test_flies_a_real_planner_plan_the_same_way():
+    from tests.runner_helpers import real_plan
+
+    line = LinePlan(duration=3.0)
+    plan = real_plan(line)
+    h = Harness(plan=plan)
+    t0 = h.to_executing()
+    d = h.run_until(State.FINISHED, max_s=4.0)
+    for t, dec in h.decisions:
+        if dec.state is State.EXECUTING:
+            p, v, yaw = line.robot1.sample(t - t0)
+            assert np.allclose(dec.setpoint.position, p, atol=1e-9) and np.allclose(dec.setpoint.velocity, v)
+    assert any(e.kind == "plan_accepted" and e.data["digest"] == plan.digest()
+               for _, dec in h.decisions for e in dec.events)
+
+
+def test_losing_telemetry_while_commanding_aborts():
+    h = Harness()
+    h.to_executing()
+    d = h.core.tick(h.t, Observation(None, peer(h.peer_position()), True, plan=h.plan))
+    assert d.state is State.ABORTED and "telemetry" in published(d, "abort")[0].reason

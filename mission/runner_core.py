@@ -156,6 +156,7 @@ class RunnerCore:
         self.plan_digest: Optional[str] = None
         self._seen_digests: set[str] = set()
         self._last_plan_object: Any = None
+        self.last_reason = ""
         self.t0: Optional[float] = None
         self._last_now: Optional[float] = None
         self._transit: Optional[TransitProfile] = None
@@ -178,8 +179,17 @@ class RunnerCore:
         self._last_now = now
         setpoint = self._step(now, dt, obs)
         self._last_setpoint = setpoint if setpoint is not None else self._last_setpoint
+        for ev in self._events:
+            if ev.kind in ("state", "abort", "refused", "plan_rejected") and ev.reason:
+                self.last_reason = ev.reason
         return Decision(self.state, setpoint, tuple(self._actions), tuple(self._events),
                         self._log_records(now, obs, setpoint))
+
+    def status(self) -> dict:
+        """What the shell publishes as the robot's State message (on every change and at >= 1 Hz):
+        state value, the reason of the last state change / abort / refusal, plan digest, t0."""
+        return {"state": self.state.value, "reason": self.last_reason, "plan_digest": self.plan_digest,
+                "t0": self.t0}
 
     # -- transitions ---------------------------------------------------------------------------
     def _set_state(self, new: State, reason: str = "") -> None:

@@ -462,3 +462,14 @@ def test_losing_telemetry_while_commanding_aborts():
     h.to_executing()
     d = h.core.tick(h.t, Observation(None, peer(h.peer_position()), True, plan=h.plan))
     assert d.state is State.ABORTED and "telemetry" in published(d, "abort")[0].reason
+
+
+def test_status_reports_state_reason_plan_and_t0():
+    h = Harness()
+    assert h.core.status() == {"state": "waiting_autopilot", "reason": "", "plan_digest": None, "t0": None}
+    t0 = h.to_executing()
+    h.tel_kw = {"battery_percent": 5.0}
+    h.step()
+    st = h.core.status()
+    assert st["state"] == "aborted" and st["reason"].startswith("battery")
+    assert st["plan_digest"] == h.plan.digest() and st["t0"] == t0

@@ -144,7 +144,9 @@ class ShapeServo:
     settings: ServoSettings
     rope_length: float  # L [m]
     _dr: np.ndarray = field(init=False, repr=False)  # accumulated Δr = Δp2 - Δp1 [m]
-    _window: deque = field(init=False, repr=False)  # (e_j, Δt_j) of the last n_w estimates
+    _window: deque = field(init=False, repr=False)  # e_j·Δt_j of the last n_w estimates
+    _window_sum: np.ndarray = field(init=False, repr=False)  # their sum, I
+    _appends: int = field(init=False, repr=False)
     _t_prev: float | None = field(init=False, repr=False)  # time of the previous update [s]
     _t_est: float | None = field(init=False, repr=False)  # time of the last estimate sampled [s]
 
@@ -156,7 +158,9 @@ class ShapeServo:
     def reset(self) -> None:
         """Forget corrections, integral and timing (before a new mission)."""
         self._dr = np.zeros(3)
-        self._window = deque(maxlen=self.settings.window)
+        self._window = deque()
+        self._window_sum = np.zeros(3)
+        self._appends = 0
         self._t_prev = None
         self._t_est = None
 
@@ -185,11 +189,11 @@ class ShapeServo:
         if new_sample:
             dt_est = 0.0 if self._t_est is None else min(estimate.t - self._t_est, cfg.stale_after_s)
             self._t_est = estimate.t
-        samples = list(self._window)
+        integral = self._window_sum
         if new_sample:  # the window as it will be once this sample is in: the newest n_w
-            samples = samples[len(samples) - cfg.window + 1:] if len(samples) >= cfg.window else samples
-            samples.append((error, dt_est))
-        integral = sum((e_j * dt_j for e_j, dt_j in samples), np.zeros(3))
+            integral = integral + error * dt_est
+            if len(self._window) >= cfg.window:
+                integral = integral - self._window[0]
 
         v = -damped_pinv(J, cfg.damping) @ (cfg.k_c * error + cfg.k_i * integral)
 
@@ -210,10 +214,20 @@ class ShapeServo:
             v = (dr - self._dr) / dt if dt > 0 else np.zeros(3)
         self._dr = dr
         if new_sample and not saturated:  # anti-windup: integrate only while no limit acts
-            self._window.append((error, dt_est))
+            self._push(error * dt_est)
         return self._output(v, error, None, saturated)
 
     # -- helpers ------------------------------------------------------------------------------------
+    def _push(self, sample: np.ndarray) -> None:
+        """Append e·Δt to the window, dropping the oldest beyond n_w; keep the running sum."""
+        self._window.append(sample)
+        self._window_sum = self._window_sum + sample
+        if len(self._window) > self.settings.window:
+            self._window_sum = self._window_sum - self._window.popleft()
+        self._appends += 1
+        if self._appends % max(self.settings.window, 100) == 0:  # no drift of the running sum
+            self._window_sum = np.sum(self._window, axis=0)
+
     def _limit_span(self, r_ref: np.ndarray, dr: np.ndarray) -> tuple[np.ndarray, bool]:
         """Keep the commanded span |r_ref + Δr| ≤ max(max_span·L, |r_ref|): never pull the rope taut.
 

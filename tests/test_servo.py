@@ -375,3 +375,19 @@ def test_a_bad_reference_freezes(s_ref, reason):
     servo = ShapeServo(ServoSettings(), L)
     out = servo.update(0.0, Estimate(0.0, 2.0, 2.0, 0.0), s_ref, True)
     assert out.frozen and reason in out.reason and not out.v_rel.any()
+
+
+@pytest.mark.parametrize("window", [1, 7, 30])
+def test_window_holds_the_last_n_w_estimates(window):
+    """With a constant error the integral fills up to n_w·Δt·e and stays: v grows from k_c e to
+    (k_c + k_i n_w Δt) e along a fixed direction (J⁺ is that of the same reference)."""
+    s_ref = shape_from_attachments(*planned_pair(1.5, 0.3), L)
+    est = shape_from_attachments(*planned_pair(1.45, 0.31), L)
+    settings = ServoSettings(k_c=0.5, k_i=0.2, window=window, v_rel_max=5.0, dp_max=5.0, max_span=1.0)
+    servo = ShapeServo(settings, L)
+    speeds = [np.linalg.norm(servo.update(n * DT, Estimate(n * DT, *est), s_ref, True).v_rel) for n in range(window + 5)]
+    full = 1 + settings.k_i * window * DT / settings.k_c
+    assert speeds[-1] / speeds[0] == pytest.approx(full, rel=1e-9)
+    assert speeds[window] / speeds[0] == pytest.approx(full, rel=1e-9)  # full after n_w steps of Δt
+    if window > 1:
+        assert speeds[window - 1] / speeds[0] == pytest.approx(1 + settings.k_i * (window - 1) * DT / settings.k_c, rel=1e-9)

@@ -1,0 +1,95 @@
+"""mission.vehicle.Vehicle (MAVSDK v4) against the mock autopilot over real UDP MAVLink."""
+import asyncio
+import math
+
+import numpy as np
+import pytest
+
+from mission.frames import ned_to_geodetic
+from mission.sim.px4 import Px4Params
+from mission.vehicle import Vehicle, VehicleError
+from planner.validate import InputError
+
+pytestmark = pytest.mark.timeout(60)
+
+
+async def test_state_snapshot_matches_the_mock(vehicle, mock_vehicle):
+    s = await vehicle.wait_for(lambda s: s.position_ned is not None and s.ekf_origin is not None
+                               and s.battery_fraction is not None and s.health.all_ok and s.home is not None
+                               and s.satellites > 0, 5.0, "full telemetry")
+    assert s.connected and not s.armed and not s.in_air and s.landed_state == "ON_GROUND"
+    assert s.flight_mode == "HOLD"
+    o, h = s.ekf_origin, mock_vehicle.home
+    assert (o.lat_deg, o.lon_deg) == pytest.approx((h.lat_deg, h.lon_deg), abs=1e-7)
+    assert o.alt_m == pytest.approx(h.alt_m, abs=1e-3)  # MAVSDK carries it as float32
+    assert s.position_ned == pytest.approx(mock_vehicle.true_position_ned(), abs=1e-3)
+    geo = ned_to_geodetic(s.position_ned, s.ekf_origin)
+    assert (s.lat_deg, s.lon_deg) == pytest.approx((geo.lat_deg, geo.lon_deg), abs=2e-7)
+    assert s.gps_fix_type == 3 and s.battery_fraction == pytest.approx(1.0, abs=0.01)
+    assert 0.0 <= s.position_age < 0.5
+    assert s.yaw_ned == pytest.approx(0.0, abs=1e-3)
+
+
+async def test_fly_offboard_with_feed_forward_then_hold_and_land(mock_vehicle_factory):
+    ap = mock_vehicle_factory(px4_params=Px4Params(takeoff_speed=3.0, land_speed=2.0, disarm_after_land_s=0.3),
+                              yaw_ned=0.3)
+    async with Vehicle(f"udpin://127.0.0.1:{ap.port}") as v:
+        await v.connect(10.0)
+        await v.wait_for(lambda s: s.health.armable, 5.0, "armable")
+        with pytest.raises(VehicleError, match="start offboard: NO_SETPOINT_SET"):
+            await v.start_offboard()
+        await v.arm()
+        await v.takeoff(1.5)
+        s = await v.wait_for(lambda s: s.flight_mode == "HOLD" and s.in_air, 8.0, "hovering after takeoff")
+        assert ap.true_position_ned()[2] == pytest.approx(-1.5, abs=0.15)
+        # a moving setpoint with its velocity as feed-forward: the vehicle tracks it closely
+        p0 = s.position_ned.copy()
+        vel = np.array([0.0, 0.6, 0.0])
+        yaw = math.radians(-100.0)
+        await v.set_setpoint(p0, vel, yaw)
+        await v.start_offboard()
+        await v.wait_for(lambda s: s.flight_mode == "OFFBOARD", 2.0, "OFFBOARD")
+        t0 = asyncio.get_running_loop().time()
+        errors = []
+        while (t := asyncio.get_running_loop().time() - t0) < 4.0:
+            await v.set_setpoint(p0 + vel * t, vel, yaw)
+            await asyncio.sleep(0.05)
+            if t > 2.5:
+                errors.append(np.linalg.norm(ap.true_position_ned() - (p0 + vel * t)))
+        assert max(errors) < 0.1  # without feed-forward the lag would be v/K_p ≈ 0.63 m
+        assert ap.last_setpoint.velocity == pytest.approx(vel, abs=1e-6)
+        assert ap.last_setpoint.yaw == pytest.approx(yaw, abs=1e-6)
+        await v.wait_for(lambda s: abs(s.yaw_ned - yaw) < math.radians(2), 3.0, "yaw")
+        await v.hold()
+        await v.wait_for(lambda s: s.flight_mode == "HOLD", 2.0, "HOLD")
+        n = ap.setpoints_received
+        await asyncio.sleep(0.3)
+        assert ap.setpoints_received - n <= 1  # hold() ended MAVSDK's setpoint stream
+        await v.land()
+        await v.wait_for(lambda s: not s.armed and s.landed_state == "ON_GROUND", 10.0, "landed")
+
+
+async def test_errors_name_the_url_and_mavsdk_reason(vehicle, mock_vehicle, free_udp_port):
+    mock_vehicle.deny_commands(400)
+    with pytest.raises(VehicleError) as err:
+        await vehicle.arm()
+    assert vehicle.url in str(err.value) and err.value.reason == "COMMAND_DENIED"
+    with pytest.raises(ValueError, match="finite"):
+        await vehicle.set_setpoint([0, 0, np.nan], [0, 0, 0], 0.0)
+    # nobody there: a timeout naming the URL
+    url = f"udpin://127.0.0.1:{free_udp_port}"
+    async with Vehicle(url) as lonely:
+        with pytest.raises(VehicleError, match=f"{url}: connect: no autopilot heartbeat within 0.5 s"):
+            await lonely.connect(0.5)
+    with pytest.raises(InputError, match="deprecated"):
+        Vehicle("udp://:14540")
+
+
+async def test_pilot_takeover_and_link_loss_show_in_state(vehicle, mock_vehicle):
+    mock_vehicle.pilot_takeoff(1.0)
+    await vehicle.wait_for(lambda s: s.flight_mode == "POSCTL" and s.armed, 2.0, "pilot in POSCTL")
+    mock_vehicle.link_loss(3.5)
+    await vehicle.wait_for(lambda s: not s.connected, 6.0, "disconnected")
+    s = vehicle.state()
+    assert s.position_age > 2.5  # stale telemetry is visible as such
+    await vehicle.wait_for(lambda s: s.connected and s.position_age < 0.2, 6.0, "reconnected")

@@ -6,7 +6,7 @@ the file and the dotted key, e.g. ``robot1.yaml: perception.weights.w_d: must be
 
     perception:
       rope_length: 2.8                  # L [m]; the .npz file's rope_length overrides it
-      segmentation: {hue_low_max: 10, hue_high_min: 170, sat_min: 120, val_min: 60, open_px: 0, stride: 1}
+      segmentation: {hue_low_max: 10, hue_high_min: 170, sat_min: 120, val_min: 60, open_px: 0, stride: 2}
       depth: {min: 0.2, max: 6.0}       # valid depth range [m]
       voxel_size: 0.01                  # [m], voxel grid in the camera frame
       gate: {ellipsoid_margin: 0.05, plane_tol: 0.03, fit_tol: 0.05, min_points: 8, plane_candidates: 48}
@@ -47,7 +47,7 @@ class SegmentationSettings:
     sat_min: int = 120
     val_min: int = 60
     open_px: int = 0  # morphological opening kernel [px]; 0 = off (the gate does the cleaning)
-    stride: int = 1  # segment every stride-th pixel and row (2: 4x fewer pixels; the rope stays >= 3 px wide to ~2.5 m)
+    stride: int = 2  # segment every stride-th pixel and row (2: 4x fewer pixels; the rope stays >= 3 px wide to ~2.5 m)
 
 
 @dataclass(frozen=True)

@@ -75,9 +75,11 @@ class SyntheticCamera:
         rng: np.random.Generator | int | None = None,
         depth_shift_px: tuple[int, int] = (0, 0),
         show_rope: bool = True,
+        swing: float = 0.0,
     ) -> Frame:
         """One frame. `litter`: world positions (3,) of litter on the water; `depth_shift_px` (du, dv)
-        shifts the depth image against the colour image (a misaligned sensor); `rng` seeds the noise."""
+        shifts the depth image against the colour image (a misaligned sensor); `rng` seeds the noise;
+        `swing` [rad] rotates the rope about the A1->A2 axis (right-hand rule), as wind or drag would."""
         if background not in ("water", "grass"):
             raise ValueError(f"background must be 'water' or 'grass', got {background!r}")
         rng = np.random.default_rng(rng)
@@ -126,9 +128,8 @@ class SyntheticCamera:
         rope_depth = np.zeros((s.height, s.width))
         bg_depth = depth.copy()
         if show_rope:
-            cat = Catenary.between(a1, a2, rope_length, rope_mass)
-            pts = cat.points(_N_ROPE_SEGMENTS + 1)
-            mid = cat.middle
+            pts = rope_points(a1, a2, rope_length, rope_mass, _N_ROPE_SEGMENTS + 1, swing)
+            mid = rope_points(a1, a2, rope_length, rope_mass, 3, swing)[1]
             r_rope = 0.5 * s.rope_diameter
             caps = [(pts[i], pts[i + 1], r_rope, ROPE_RGB) for i in range(_N_ROPE_SEGMENTS)]
             if s.hook_length > 0:
@@ -254,6 +255,20 @@ class SyntheticCamera:
 
 
 # -- scene helpers ------------------------------------------------------------------------------
+def rope_points(a1, a2, rope_length: float, rope_mass: float = 0.25, n: int = 121, swing: float = 0.0) -> np.ndarray:
+    """n world points of the catenary from A1 to A2, equally spaced in arc length, rotated by `swing`
+    [rad] about the A1->A2 axis (Rodrigues' formula)."""
+    a1, a2 = np.asarray(a1, float), np.asarray(a2, float)
+    pts = Catenary.between(a1, a2, rope_length, rope_mass).points(n)
+    if swing == 0.0:
+        return pts
+    k = (a2 - a1) / np.linalg.norm(a2 - a1)
+    v = pts - a1
+    c, s = math.cos(swing), math.sin(swing)
+    rotated = v * c + np.cross(k, v) * s + np.outer(v @ k, k) * (1 - c)
+    return rotated + a1
+
+
 def attachments_for(hook, d: float, psi: float, rope_length: float, rope_mass: float = 0.25) -> tuple[np.ndarray, np.ndarray]:
     """Attachment points (A1, A2) at equal height, `d` apart horizontally along y_T(ψ), whose catenary's
     middle is at `hook` (world): A1 = hook + sag·e_z + (d/2)·y_T, A2 = hook + sag·e_z - (d/2)·y_T."""
@@ -266,18 +281,19 @@ def attachments_for(hook, d: float, psi: float, rope_length: float, rope_mass: f
     return a1, a2
 
 
-def true_shape(a1, a2, rope_length: float, rope_mass: float = 0.25, n: int = 801) -> dict:
+def true_shape(a1, a2, rope_length: float, rope_mass: float = 0.25, n: int = 801, swing: float = 0.0,
+               psi: float | None = None) -> dict:
     """The reference shape of the catenary in frame P: its least-squares parabola z = a y² + b y + c
     **through both attachment points** (c = 0 and z(y_B) = z_B, the form of the planner's shape and of
     the servo's reference), fitted to points spaced uniformly in y from A2 to A1; ψ from the attachments
-    (A1 -> A2 order). Returns {"a", "b", "c", "psi"}; tests score the estimator against it.
+    (A1 -> A2 order) unless `psi` is given (a swung rope's plane yaw). Returns {"a", "b", "c", "psi"};
+    tests score the estimator against it.
 
     With z = a·y(y - y_B) + (z_B / y_B)·y the fit is linear in a alone: a = Σ φ r / Σ φ²,
     φ = y(y - y_B), r = z - (z_B / y_B)·y."""
     a1, a2 = np.asarray(a1, float), np.asarray(a2, float)
-    psi = float(psi_from_attachments(a1, a2))
-    cat = Catenary.between(a1, a2, rope_length, rope_mass)
-    dense = cat.points(20 * n)
+    psi = float(psi_from_attachments(a1, a2)) if psi is None else float(psi)
+    dense = rope_points(a1, a2, rope_length, rope_mass, 20 * n, swing)
     P = world_to_parabola(dense, a1, psi)
     y_b, z_b = world_to_parabola(a2[None], a1, psi)[0, 1:]
     ys = np.linspace(y_b, 0.0, n)
@@ -294,4 +310,4 @@ def robot1_position(a1, z_att: float = 0.12) -> np.ndarray:
     return np.asarray(a1, float) + np.array([0.0, 0.0, z_att])
 
 
-__all__ = ["SyntheticCamera", "attachments_for", "true_shape", "robot1_position"]
+__all__ = ["SyntheticCamera", "attachments_for", "rope_points", "true_shape", "robot1_position"]

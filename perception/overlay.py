@@ -1,0 +1,120 @@
+"""Figures of one processed frame (the paper's three panels) and point-cloud export.
+
+Panels: (1) the camera image with the fitted parabola drawn on it, (2) the binary mask, (3) the point
+cloud in frame P seen from the side (y right, z up): points used in the fit, points rejected by the
+gates, the fitted parabola and the attachment points.
+
+Drawing the parabola in the image needs 3-D points: the fit lives in frame P's (y, z) plane, the rope
+plane has normal n_P = (cos φ, 0, sin φ) in P (φ the roll, perception.plane), so a fitted point
+(y, z) lies at x = -tan(φ)·z on the plane; it is then taken to W (planner.frames.parabola_to_world)
+and projected with the intrinsics.
+"""
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from perception.pipeline import Debug, RopeEstimate
+from perception.sources import Frame
+from planner.frames import parabola_to_world, world_to_parabola
+
+
+def parabola_points_world(est: RopeEstimate, a1, a2, n: int = 100) -> np.ndarray:
+    """World points (n, 3) of the estimated parabola between A2 and A1, on the estimated rope plane."""
+    a1 = np.asarray(a1, float)
+    y_b = world_to_parabola(np.asarray(a2, float)[None], a1, est.psi)[0, 1]
+    y = np.linspace(y_b, 0.0, n)
+    z = est.a * y * y + est.b * y + est.c
+    x = -math.tan(est.roll) * z if math.isfinite(est.roll) else np.zeros_like(z)
+    return parabola_to_world(np.column_stack([x, y, z]), a1, est.psi)
+
+
+def project(points_W: np.ndarray, frame: Frame) -> np.ndarray:
+    """Pixel coordinates (N, 2) of world points (those behind the camera are dropped)."""
+    T = np.asarray(frame.T_world_camera, float)
+    pc = (points_W - T[:3, 3]) @ T[:3, :3]
+    pc = pc[pc[:, 2] > 0.05]
+    K = np.asarray(frame.K, float)
+    return np.column_stack([K[0, 0] * pc[:, 0] / pc[:, 2] + K[0, 2], K[1, 1] * pc[:, 1] / pc[:, 2] + K[1, 2]])
+
+
+def save_overlay(path: str | Path, frame: Frame, est: RopeEstimate, debug: Debug) -> Path:
+    """Write the three-panel PNG of one frame; returns the path."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig, axes = plt.subplots(1, 3, figsize=(16, 4.6), gridspec_kw={"width_ratios": [1, 1, 1.1]})
+    ok = est.ok and math.isfinite(est.a)
+    title = (f"t = {est.t:.2f} s   a = {est.a:.3f}  b = {est.b:.3f}  c = {est.c:.3f}  "
+             f"ψ = {math.degrees(est.psi):.2f}°  roll = {math.degrees(est.roll):.2f}°  "
+             f"n = {est.n_points}  {est.ms:.1f} ms" if ok else f"t = {est.t:.2f} s  not ok: {est.reason}")
+    if est.endpoints_only:
+        title += "  [endpoints only]"
+    fig.suptitle(title, fontsize=10)
+
+    ax = axes[0]
+    ax.imshow(frame.rgb)
+    if ok:
+        uv = project(parabola_points_world(est, frame.a1, frame.a2), frame)
+        ax.plot(uv[:, 0], uv[:, 1], "-", color="cyan", lw=1.5, label="fitted parabola")
+        ax.legend(loc="lower right", fontsize=8)
+    h, w = frame.rgb.shape[:2]
+    ax.set_xlim(0, w)
+    ax.set_ylim(h, 0)
+    ax.set_title("camera view")
+    ax.axis("off")
+
+    ax = axes[1]
+    mask = debug.mask if debug.mask is not None else np.zeros(frame.rgb.shape[:2], np.uint8)
+    if mask.shape != frame.rgb.shape[:2]:
+        mask = cv2.resize(mask, (w, h), interpolation=cv2.INTER_NEAREST)
+    ax.imshow(mask, cmap="gray", vmin=0, vmax=255)
+    ax.set_title("binary mask")
+    ax.axis("off")
+
+    ax = axes[2]
+    if math.isfinite(est.psi):
+        a1 = np.asarray(frame.a1, float)
+        pw = debug.points_world
+        if len(pw):
+            P = world_to_parabola(pw, a1, est.psi)
+            ax.scatter(P[:, 1], P[:, 2], s=3, c="0.6", label="rejected by the gates")
+        if len(debug.rope_points):
+            R = world_to_parabola(debug.rope_points, a1, est.psi)
+            ax.scatter(R[:, 1], R[:, 2], s=4, c="tab:red", label="rope points used")
+        b2 = world_to_parabola(np.asarray(frame.a2, float)[None], a1, est.psi)[0]
+        ax.scatter([0.0, b2[1]], [0.0, b2[2]], s=40, marker="s", c="k", label="A1, A2")
+        if ok:
+            y = np.linspace(b2[1], 0.0, 200)
+            ax.plot(y, est.a * y * y + est.b * y + est.c, "-", c="tab:blue", lw=1.5, label="fit")
+        ax.set_aspect("equal", adjustable="datalim")
+        ax.legend(loc="lower left", fontsize=8)
+    ax.set_xlabel("y_P [m]")
+    ax.set_ylabel("z_P [m]")
+    ax.set_title("point cloud, frame P (side view)")
+    ax.grid(alpha=0.3)
+    fig.tight_layout()
+    fig.savefig(path, dpi=90)
+    plt.close(fig)
+    return path
+
+
+def save_ply(path: str | Path, points_W: np.ndarray, colors: np.ndarray | None = None) -> Path:
+    """Write world points (N, 3) as a .ply point cloud with open3d."""
+    import open3d as o3d
+
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    pcd = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(np.asarray(points_W, float)))
+    if colors is not None:
+        pcd.colors = o3d.utility.Vector3dVector(np.asarray(colors, float))
+    if not o3d.io.write_point_cloud(str(path), pcd):
+        raise OSError(f"open3d could not write {path}")
+    return path

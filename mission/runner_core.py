@@ -401,6 +401,9 @@ class RunnerCore:
                 peer_profile = TransitProfile(obs.peer.position, peer_goal, 0.0, 0.0, t.speed, t.accel, t.yaw_rate)
                 clearance = transit_min_distance(profile, peer_profile)
             reasons = self.supervisor.refuse_prepare(obs, clearance)
+            steps = np.append(np.arange(0.0, profile.duration, 0.1), profile.duration)
+            if why := self.supervisor.path_leaves_fence(profile.sample(x).position for x in steps):
+                reasons.append(why)
             if reasons:
                 self._refuse("prepare", reasons)
                 continue

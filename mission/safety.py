@@ -25,7 +25,8 @@ autopilot              MAVSDK link lost, or no position for ``telemetry_timeout`
 Refusals (the command is answered with the reasons and the state does not change):
 
 - prepare: not in the air, battery / GPS below limits, peer silent, separation or geofence already
-  violated, or the two straight-line transits would pass closer than ``min_separation``;
+  violated, the straight-line transit would cross the fence (concave polygon), or the two transits
+  would pass closer than ``min_separation``;
 - start: t0 already past or more than ``start_lead_max`` ahead ("plan not valid for now"), the
   command names another plan, the clocks of the two robots disagree by more than ``clock_skew_max``
   or the disagreement is unknown, battery / GPS / peer as for prepare;
@@ -362,6 +363,14 @@ class SafetySupervisor:
             out.append(f"the two transits to the start poses would pass {transit_min_distance:.2f} m apart "
                        f"(limits.min_separation {self.limits.min_separation:.2f} m): fly the robots to their sides first")
         return out
+
+    def path_leaves_fence(self, points) -> Optional[str]:
+        """Why a path (sequence of world points) leaves the geofence, or None (e.g. a transit line
+        across the notch of a concave fence)."""
+        for p in points:
+            if why := self.limits.geofence.violation(p):
+                return "the transit to the start pose would leave the geofence: " + why
+        return None
 
     def refuse_start(self, now: float, obs: Observation, t0: float) -> list[str]:
         """Reasons not to start at t0 (empty = go). The plan digest is checked by the core."""

@@ -473,3 +473,20 @@ def test_status_reports_state_reason_plan_and_t0():
     st = h.core.status()
     assert st["state"] == "aborted" and st["reason"].startswith("battery")
     assert st["plan_digest"] == h.plan.digest() and st["t0"] == t0
+
+
+def test_prepare_refused_when_the_transit_line_crosses_a_concave_fence():
+    from mission.safety import Geofence
+
+    # A U-shaped fence: the notch x in [-1, 1], y in [-3, 5] is outside. The pilot left robot 1 on the
+    # left arm (x = -3); the plan starts on the right arm (x = +3): the straight line crosses the notch.
+    u = Geofence(np.array([[-5, -5], [5, -5], [5, 5], [1, 5], [1, -3], [-1, -3], [-1, 5], [-5, 5]], float), 0.4, 15)
+    plan = LinePlan(start=(3.0, 0.0, 2.0), velocity=(0.0, 0.2, 0.0), duration=5.0)
+    h = Harness(plan=plan, position=(-3.0, 0.75, 2.0), peer_position=(3.0, -0.75, 2.0), limits_kw={"geofence": u})
+    h.step(), h.step()
+    d = h.step([Prepare()])
+    assert d.state is State.WAITING_TAKEOFF
+    assert "leave the geofence" in _refusals(d, "prepare")[0].reason
+    h = Harness(plan=plan, position=(3.0, 2.0, 2.0), peer_position=(3.0, -0.75, 2.0), limits_kw={"geofence": u})
+    h.step(), h.step()
+    assert h.step([Prepare()]).state is State.TRANSIT      # same arm: allowed

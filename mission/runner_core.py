@@ -324,7 +324,8 @@ class RunnerCore:
                                 "autopilot ready")
             self._consider_plan(obs.plan)
             if self.state is State.WAITING_TAKEOFF:
-                return self._waiting_takeoff(now, obs)
+                # A prepare is only taken in a tick that began in waiting_takeoff (else it was refused above).
+                return self._waiting_takeoff(now, obs, handle_prepare=st is State.WAITING_TAKEOFF)
             return None
 
         if tel is None:
@@ -377,7 +378,7 @@ class RunnerCore:
         self._set_state(State.WAITING_TAKEOFF, "plan accepted")
 
     # -- waiting for take-off / prepare ---------------------------------------------------------
-    def _waiting_takeoff(self, now: float, obs: Observation) -> Optional[Setpoint]:
+    def _waiting_takeoff(self, now: float, obs: Observation, handle_prepare: bool = True) -> Optional[Setpoint]:
         tel = obs.telemetry
         s = self.settings
         if s.auto_takeoff and not tel.in_air and (
@@ -387,7 +388,7 @@ class RunnerCore:
             self._actions.append(Action.TAKEOFF)
             self._takeoff_requested = now
         for cmd in obs.commands:
-            if not isinstance(cmd, Prepare):
+            if not isinstance(cmd, Prepare) or not handle_prepare:
                 continue
             if cmd.digest is not None and cmd.digest != self.plan_digest:
                 self._refuse("prepare", [f"the command names plan {cmd.digest[:12]}, we hold {self.plan_digest[:12]}"])

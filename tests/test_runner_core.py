@@ -490,3 +490,15 @@ def test_prepare_refused_when_the_transit_line_crosses_a_concave_fence():
     h = Harness(plan=plan, position=(3.0, 2.0, 2.0), peer_position=(3.0, -0.75, 2.0), limits_kw={"geofence": u})
     h.step(), h.step()
     assert h.step([Prepare()]).state is State.TRANSIT      # same arm: allowed
+
+
+def test_a_prepare_in_the_tick_the_plan_arrives_is_refused_not_half_taken():
+    h = Harness()
+    plan, h.plan = h.plan, None
+    h.step()
+    assert h.core.state is State.WAITING_PLAN
+    h.plan = plan
+    d = h.step([Prepare()])
+    assert d.state is State.WAITING_TAKEOFF and Action.START_OFFBOARD not in d.actions
+    assert _refusals(d, "prepare") and d.setpoint is None
+    assert h.step([Prepare()]).state is State.TRANSIT

@@ -24,7 +24,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 from mission.flightlog import FlightLog  # noqa: E402
 from mission.observation import Observation, Prepare, Start  # noqa: E402
-from mission.runner_core import RunnerCore, State  # noqa: E402
+from mission.runner_core import RunnerCore, State, _plan_samples  # noqa: E402
 from tests.runner_helpers import LinePlan, correction, peer, real_plan, settings, telemetry  # noqa: E402
 
 
@@ -59,6 +59,9 @@ def main() -> None:
     plan.digest()
     t_digest = (time.perf_counter() - t_digest) * 1e3
     assert core.state is State.WAITING_TAKEOFF
+    t_check = time.perf_counter()
+    core.supervisor.check_plan(*_plan_samples(plan.robot1, plan.robot2, plan.duration))
+    t_check = (time.perf_counter() - t_check) * 1e3
     t += dt
     d = core.tick(t, obs([Prepare()], mode=mode))
     while core.state is not State.READY:
@@ -86,8 +89,8 @@ def main() -> None:
         size = os.path.getsize(path)
     assert core.state in (State.EXECUTING, State.FINISHED), core.state
     print(f"RunnerCore.tick (executing, 50 Hz plan of 60 s): {pct(ticks)}")
-    print(f"plan acceptance on the first tick (geofence + separation sweep, digest): {t_plan:.1f} ms; "
-          f"Plan.digest() alone {t_digest:.1f} ms")
+    print(f"plan acceptance on the first tick: {t_plan:.1f} ms = Plan.digest() ({t_digest:.1f} ms) + "
+          f"geofence/separation sweep over {plan.n} samples ({t_check:.2f} ms) + the rest")
     print(f"FlightLog.log_many per tick ({len(d.log)} records): {pct(logs)}")
     print(f"flight log size: {size / 1e3:.0f} kB for {args.ticks * dt:.0f} s = {size / (args.ticks * dt) / 1e3:.1f} kB/s")
 

@@ -133,6 +133,18 @@ def plan_trajectory(plan: Any, robot: int) -> Trajectory:
     return getattr(plan, f"robot{robot}")
 
 
+def _plan_samples(own: Trajectory, peer: Trajectory, duration: float, dt: float = 0.05):
+    """(times (N,), own (N,3), peer (N,3)): the plan's own samples when it has them (a
+    `planner.plan.RobotTrajectory` with `t` and `position`), else sampled every dt s."""
+    t1, t2 = getattr(own, "t", None), getattr(peer, "t", None)
+    if t1 is not None and t2 is not None and hasattr(own, "position") and hasattr(peer, "position") \
+            and len(t1) == len(t2) and np.array_equal(t1, t2):
+        return np.asarray(t1, float), np.asarray(own.position, float), np.asarray(peer.position, float)
+    ts = np.append(np.arange(0.0, duration, dt), duration)
+    return (ts, np.array([own.sample(float(t))[0] for t in ts], float),
+            np.array([peer.sample(float(t))[0] for t in ts], float))
+
+
 def _vec(v) -> list[float]:
     return [float(x) for x in v]
 
@@ -365,8 +377,8 @@ class RunnerCore:
             self._events.append(Event("plan_rejected", f"plan {digest[:12]}: not a plan for two robots ({exc})",
                                       True, {"digest": digest}))
             return
-        reasons = self.supervisor.check_plan(lambda t: np.asarray(own.sample(t)[0], float),
-                                             lambda t: np.asarray(peer.sample(t)[0], float), duration)
+        times, p_own, p_peer = _plan_samples(own, peer, duration)
+        reasons = self.supervisor.check_plan(times, p_own, p_peer)
         if reasons:
             self._events.append(Event("plan_rejected", f"plan {digest[:12]}: " + "; ".join(reasons), True,
                                       {"digest": digest, "reasons": reasons}))

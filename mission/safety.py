@@ -41,7 +41,7 @@ from __future__ import annotations
 import enum
 import math
 from dataclasses import dataclass
-from typing import Callable, Optional, Sequence
+from typing import Optional, Sequence
 
 import numpy as np
 
@@ -116,6 +116,24 @@ class Geofence:
                 if x < x_cross:
                     inside = not inside
         return inside
+
+    def contains_many(self, points: np.ndarray) -> np.ndarray:
+        """`contains` for many world points (N, 3) at once (vectorised over the points)."""
+        P = np.asarray(points, dtype=float).reshape(-1, 3)
+        x, y = P[:, 0], P[:, 1]
+        inside = np.zeros(len(P), dtype=bool)
+        on_edge = np.zeros(len(P), dtype=bool)
+        poly = self.polygon
+        for (xa, ya), (xb, yb) in zip(poly, np.roll(poly, -1, axis=0)):
+            cross = (xb - xa) * (y - ya) - (yb - ya) * (x - xa)
+            tol = 1e-12 * max(1.0, abs(xb - xa) + abs(yb - ya))
+            on_edge |= ((np.abs(cross) <= tol) & (x >= min(xa, xb) - 1e-12) & (x <= max(xa, xb) + 1e-12)
+                        & (y >= min(ya, yb) - 1e-12) & (y <= max(ya, yb) + 1e-12))
+            straddles = (ya > y) != (yb > y)
+            if yb != ya:
+                x_cross = xa + (y - ya) * (xb - xa) / (yb - ya)
+                inside ^= straddles & (x < x_cross)
+        return (inside | on_edge) & (P[:, 2] >= self.z_min) & (P[:, 2] <= self.z_max)
 
     def contains(self, p: Sequence[float]) -> bool:
         """Whether the world point p = (x, y, z) is inside the fence."""
@@ -381,24 +399,24 @@ class SafetySupervisor:
             out.append(why)
         return out + self._common_refusals(obs)
 
-    def check_plan(self, own: Callable[[float], np.ndarray], peer: Optional[Callable[[float], np.ndarray]],
-                   duration: float, dt: float = 0.05) -> list[str]:
+    def check_plan(self, times: np.ndarray, own: np.ndarray, peer: Optional[np.ndarray] = None) -> list[str]:
         """Reasons to refuse a plan: own trajectory leaves the fence, or the robots come too close.
 
-        `own`/`peer`: plan time (s) -> world position (3,). Sampled every `dt` s and at the end.
+        `times` (N,) s, `own` / `peer` (N, 3) world positions of the two robots at those times
+        (the plan's own samples: between them the plan interpolates linearly).
         """
         out = []
-        ts = np.append(np.arange(0.0, duration, dt), duration)
-        fence_done = sep_done = False
-        for t in ts:
-            p = own(float(t))
-            if not fence_done and (why := self.limits.geofence.violation(p)):
-                out.append(f"planned trajectory at t = {t:.2f} s: {why}")
-                fence_done = True
-            if peer is not None and not sep_done:
-                if why := separation_violation(p, peer(float(t)), self.limits.min_separation):
-                    out.append(f"planned trajectory at t = {t:.2f} s: {why}")
-                    sep_done = True
-            if fence_done and (sep_done or peer is None):
-                break
+        times = np.asarray(times, dtype=float)
+        own = np.asarray(own, dtype=float)
+        outside = ~self.limits.geofence.contains_many(own)
+        if outside.any():
+            k = int(np.argmax(outside))
+            out.append(f"planned trajectory at t = {times[k]:.2f} s: {self.limits.geofence.violation(own[k])}")
+        if peer is not None:
+            dist = np.linalg.norm(own - np.asarray(peer, dtype=float), axis=1)
+            close = dist < self.limits.min_separation
+            if close.any():
+                k = int(np.argmax(close))
+                out.append(f"planned trajectory at t = {times[k]:.2f} s: "
+                           f"{separation_violation(own[k], peer[k], self.limits.min_separation)}")
         return out

@@ -154,12 +154,25 @@ def test_refusals_of_prepare_and_start():
 
 def test_plan_check_finds_fence_exit_and_too_close_robots():
     sup = SafetySupervisor(limits())
-    good = LinePlan(start=(0, 0, 2), velocity=(0.5, 0, 0), d=1.5, duration=10)
-    f = lambda traj: (lambda t: traj.sample(t)[0])
-    assert sup.check_plan(f(good.robot1), f(good.robot2), good.duration) == []
+    ts = np.arange(0, 1001) * 0.01
+
+    def sampled(plan):
+        return (ts, np.array([plan.robot1.sample(t)[0] for t in ts]), np.array([plan.robot2.sample(t)[0] for t in ts]))
+
+    assert sup.check_plan(*sampled(LinePlan(start=(0, 0, 2), velocity=(0.5, 0, 0), d=1.5, duration=10))) == []
     out = LinePlan(start=(15, 0, 2), velocity=(1.0, 0, 0), d=1.5, duration=10)     # leaves x = 20 at t = 5 s
-    (why,) = sup.check_plan(f(out.robot1), f(out.robot2), out.duration)
-    assert "t = 5.05 s" in why and "geofence" in why
+    (why,) = sup.check_plan(*sampled(out))
+    assert "t = 5.01 s" in why and "geofence" in why
     close = LinePlan(d=0.6)
-    (why,) = sup.check_plan(f(close.robot1), f(close.robot2), close.duration)
+    (why,) = sup.check_plan(*sampled(close))
     assert "min_separation" in why and "t = 0.00" in why
+
+
+def test_vectorised_fence_test_agrees_with_the_pointwise_one():
+    fence = Geofence(CONCAVE, 0.5, 8.0)
+    rng = np.random.default_rng(2)
+    pts = np.column_stack([rng.uniform(-2, 12, 3000), rng.uniform(-2, 12, 3000), rng.uniform(0, 9, 3000)])
+    pts[:10, :2] = CONCAVE[[0, 1, 2, 3, 4, 0, 1, 2, 3, 4]]                 # vertices: on the boundary
+    pts[:10, 2] = 1.0
+    assert np.array_equal(fence.contains_many(pts), [fence.contains(p) for p in pts])
+    assert fence.contains_many(pts[:10]).all()

@@ -55,9 +55,23 @@ class PlanReceiver:
         self.key, self.key_expr = key, keys.plan(prefix)
         self.parse = parse
         self.guard = ReplayGuard()
-        self.plan: Any = None
-        self.message: PlanMessage | None = None
-        self.signed: bytes | None = None
+        #: (plan, message, signed) replaced as one reference: `offer` may run in a worker thread
+        #: while the runner's loop reads these
+        self._held_plan: tuple[Any, PlanMessage, bytes] | None = None
+
+    @property
+    def plan(self) -> Any:
+        """The held plan, parsed (None before the first)."""
+        return self._held_plan[0] if self._held_plan else None
+
+    @property
+    def message(self) -> PlanMessage | None:
+        return self._held_plan[1] if self._held_plan else None
+
+    @property
+    def signed(self) -> bytes | None:
+        """The wire bytes of the held plan (re-served to late joiners)."""
+        return self._held_plan[2] if self._held_plan else None
 
     @property
     def digest(self) -> str | None:
@@ -68,7 +82,7 @@ class PlanReceiver:
         return self.message.counter if self.message else None
 
     def _held(self) -> str:
-        if self.message is None:
+        if self._held_plan is None:
             return "no plan held"
         return f"keeping plan {self.message.digest[:12]} (counter {self.message.counter})"
 
@@ -80,6 +94,9 @@ class PlanReceiver:
 
     def offer(self, data: bytes, source: str = "put") -> Verdict:
         """Check a signed plan message; on success it becomes the held plan."""
+        data = bytes(data)
+        if self._held_plan is not None and data == self._held_plan[2]:
+            return Verdict(False, "duplicate of the held plan", self._held_plan[1], duplicate=True)
         try:
             payload = verify(self.key, self.key_expr, data)
         except AuthError as exc:
@@ -105,7 +122,7 @@ class PlanReceiver:
         except ValueError as exc:  # planner.validate.InputError is a ValueError
             return self._refuse(f"invalid plan: {exc}", source, msg)
         self.guard.accept(msg.counter)
-        self.plan, self.message, self.signed = plan, msg, bytes(data)
+        self._held_plan = (plan, msg, data)
         log.info("accepted plan %s (counter %d, %s)", msg.digest[:12], msg.counter, source)
         return Verdict(True, "", msg)
 

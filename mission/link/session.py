@@ -40,6 +40,10 @@ log = logging.getLogger(__name__)
 T = TypeVar("T")
 
 NODES = ("ground", "robot1", "robot2")
+#: Subscriber callbacks run directly in Zenoh's receiving thread (Callback(indirect=False), marked
+#: unstable by zenoh-python): they only decode and hand over, and skipping the extra Python thread
+#: hop cuts the pose latency p99 from ~5 ms to < 1 ms on a loaded 2-core machine (bench/link.py).
+INDIRECT = False
 
 
 class LinkError(RuntimeError):
@@ -67,18 +71,20 @@ class _RateLimitedLog:
 
 
 class Subscription(Generic[T]):
-    """Latest value + bounded queue of the messages of one subscription (loop thread only).
+    """Latest value + bounded queue of the messages of one subscription.
 
-    - `latest`, `received_at` (time.monotonic() of arrival), `age()`, `count`, `rejected`;
+    - `latest`, `received_at` (time.monotonic() of arrival), `age()`: updated the moment a message
+      arrives, from Zenoh's thread (a runner tick reading them never waits for the loop to wake);
+    - `count`, `rejected`, the queue and the `on_message` listeners: loop thread only;
     - ``async for msg in sub`` / ``await sub.next(timeout)`` yield every message, oldest first; when
       the consumer lags by more than `maxsize` messages the oldest are dropped (`dropped`);
     - ``await sub.wait_for(pred, timeout)`` returns the first queued message satisfying `pred`."""
 
     def __init__(self, key_expr: str, maxsize: int = 256):
         self.key_expr = key_expr
-        self.latest: T | None = None
-        self.received_at: float | None = None
-        self.received_wall: float | None = None
+        #: (message, monotonic arrival, wall-clock arrival) of the newest message, replaced as one
+        #: reference straight from Zenoh's thread, so readers never wait for the loop to wake up
+        self._last: tuple[T, float, float] | None = None
         self.count = 0
         self.rejected = 0
         self.dropped = 0
@@ -89,11 +95,35 @@ class Subscription(Generic[T]):
         self._undeclare: Callable[[], None] | None = None
         self._listeners: list[Callable[[T], None]] = []
 
+    @property
+    def latest(self) -> T | None:
+        """The newest message (None before the first)."""
+        last = self._last
+        return None if last is None else last[0]
+
+    @property
+    def received_at(self) -> float | None:
+        """time.monotonic() when the newest message arrived."""
+        last = self._last
+        return None if last is None else last[1]
+
+    @property
+    def received_wall(self) -> float | None:
+        """time.time() when the newest message arrived."""
+        last = self._last
+        return None if last is None else last[2]
+
+    def _arrived(self, msg: T) -> None:
+        """Called in Zenoh's thread: publish the newest value at once (one atomic reference swap)."""
+        if not self._closed:
+            self._last = (msg, time.monotonic(), time.time())
+
     # called in the loop thread
     def _deliver(self, msg: T) -> None:
         if self._closed:
             return
-        self.latest, self.received_at, self.received_wall = msg, time.monotonic(), time.time()
+        if self._last is None:  # delivered without _arrived (not through a Zenoh subscriber)
+            self._last = (msg, time.monotonic(), time.time())
         self.count += 1
         if len(self._queue) >= self._maxsize:
             self._queue.popleft()
@@ -193,6 +223,7 @@ class Link:
         self._entities: list[Any] = []
         self._served_plan: bytes | None = None
         self._plan_queryable = None
+        self._tasks: list[asyncio.Task] = []
         self._bad = _RateLimitedLog()
 
     # -- lifetime ----------------------------------------------------------------------------------
@@ -216,7 +247,13 @@ class Link:
         return self
 
     async def __aexit__(self, *exc) -> None:
-        self._close_session()
+        tasks, self._tasks = self._tasks, []
+        for task in tasks:
+            task.cancel()
+        try:
+            await asyncio.gather(*tasks, return_exceptions=True)
+        finally:
+            self._close_session()
 
     def _close_session(self) -> None:
         session, self.session = self.session, None
@@ -331,9 +368,10 @@ class Link:
             if reason is not None:
                 self._to_loop(self._reject, sub, key, reason)
                 return
+            sub._arrived(msg)
             self._to_loop(sub._deliver, msg)
 
-        zsub = session.declare_subscriber(key_expr, zenoh.handlers.Callback(on_sample))
+        zsub = session.declare_subscriber(key_expr, zenoh.handlers.Callback(on_sample, indirect=INDIRECT))
         sub._undeclare = zsub.undeclare
         self._subscriptions.append(sub)
         return sub
@@ -391,20 +429,34 @@ class Link:
                      on_plan: Callable[[Any], None] | None = None) -> Subscription[bytes]:
         """Robot: feed every plan (puts, and replies to queries sent now and on each join) to
         `receiver` (a `PlanReceiver`). On acceptance: serve the signed bytes to others, publish a
-        PlanAck when `robot` is given, and call `on_plan(receiver.plan)`."""
-        def offer(data: bytes, source: str) -> None:
-            verdict = receiver.offer(data, source=source)
-            if verdict.duplicate and robot is not None and source == "put":
-                # the ground re-sent what we hold (e.g. it restarted): acknowledge again
-                self.publish_ack(PlanAck(robot, receiver.digest, receiver.counter))
-            if not verdict.accepted:
-                return
-            self.serve_plan(data)
-            if robot is not None:
-                self.publish_ack(PlanAck(robot, verdict.message.digest, verdict.message.counter))
-            if on_plan is not None:
-                on_plan(receiver.plan)
+        PlanAck when `robot` is given, and call `on_plan(receiver.plan)` in the loop.
 
+        Checking a plan costs tens to hundreds of ms for a long plan (JSON, digest, Plan.from_dict):
+        it runs in a worker thread, one plan at a time, so the runner's loop keeps its rate. An exact
+        re-delivery of the held plan is recognised in the loop at once and costs nothing."""
+        pending: asyncio.Queue[tuple[bytes, str]] = asyncio.Queue()
+
+        def offer(data: bytes, source: str) -> None:
+            if receiver.signed is not None and data == receiver.signed:
+                if robot is not None and source == "put":
+                    # the ground re-sent what we hold (e.g. it restarted): acknowledge again
+                    self.publish_ack(PlanAck(robot, receiver.digest, receiver.counter))
+                return
+            pending.put_nowait((data, source))
+
+        async def worker() -> None:
+            while True:
+                data, source = await pending.get()
+                verdict = await _in_thread(receiver.offer, data, source)
+                if not verdict.accepted or self.session is None:
+                    continue
+                self.serve_plan(data)
+                if robot is not None:
+                    self.publish_ack(PlanAck(robot, verdict.message.digest, verdict.message.counter))
+                if on_plan is not None:
+                    on_plan(receiver.plan)
+
+        self._tasks.append(asyncio.get_running_loop().create_task(worker(), name=f"plans-{self.node}"))
         sub = self.subscribe(keys.plan(self.prefix), bytes)
         sub.on_message(lambda data: offer(data, "put"))
         self.on_alive_change(lambda node, alive: alive and self.session is not None and self.query_plan(offer))
@@ -418,20 +470,27 @@ async def _in_thread(fn: Callable[..., T], *args: Any) -> T:
     loop = asyncio.get_running_loop()
     future: asyncio.Future = loop.create_future()
 
+    def settle(ok: bool, value: Any) -> None:
+        if not future.done():
+            future.set_result(value) if ok else future.set_exception(value)
+
     def run() -> None:
         try:
-            result = fn(*args)
+            result, ok = fn(*args), True
         except BaseException as exc:  # noqa: BLE001 - re-raised in the loop
-            loop.call_soon_threadsafe(lambda: future.done() or future.set_exception(exc))
-        else:
-            loop.call_soon_threadsafe(lambda: future.done() or future.set_result(result))
+            result, ok = exc, False
+        try:
+            loop.call_soon_threadsafe(settle, ok, result)
+        except RuntimeError:  # the loop is gone: nobody waits for the result
+            pass
 
-    thread = threading.Thread(target=run, name=f"open-{getattr(fn, '__name__', 'call')}", daemon=True)
+    thread = threading.Thread(target=run, name=f"link-{getattr(fn, '__name__', 'call')}", daemon=True)
     thread.start()
     try:
         return await future
     finally:
-        thread.join(timeout=0.1)
+        if future.done():
+            thread.join(timeout=1.0)
 
 
 def _robot_is(robot: int) -> Callable[[Any], str | None]:

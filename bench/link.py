@@ -1,0 +1,183 @@
+"""Benchmark of the Zenoh link on loopback (prints measured figures; no pass/fail).
+
+1. Pose latency, one way, between two real Zenoh sessions in this process at 50 Hz: from
+   `Link.publish_pose` to the `Subscription` delivering the decoded Pose in the receiver's asyncio
+   loop (the path the runner sees). Target p99 <= 3 ms.
+2. Pose round trip to a second *process* that echoes robot 1's poses as robot 2's (two sessions,
+   two interpreters, as on two computers): RTT p50/p99 and RTT/2.
+3. Plan delivery to a late joiner: the ground serves a signed plan of 60 s at 50 Hz; a robot opens
+   its link afterwards; time from starting to open until the PlanReceiver accepted the plan.
+
+    .venv/bin/python bench/link.py [--samples 500]
+"""
+from __future__ import annotations
+
+import argparse
+import asyncio
+import os
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+
+from mission.ground import GroundSigner  # noqa: E402
+from mission.link.auth import generate_key_file, load_key  # noqa: E402
+from mission.link.messages import Pose  # noqa: E402
+from mission.link.receivers import PlanReceiver  # noqa: E402
+from mission.link.session import Link  # noqa: E402
+from tests.fixtures.zenoh import LinkNet, free_tcp_ports, make_tiny_plan  # noqa: E402
+
+
+def pct(values_ms) -> str:
+    a = np.asarray(values_ms)
+    return f"p50 {np.percentile(a, 50):.3f} ms  p99 {np.percentile(a, 99):.3f} ms  max {a.max():.3f} ms  (n={a.size})"
+
+
+async def one_way(net: LinkNet, n: int, rate_hz: float = 50.0) -> tuple[list[float], list[float]]:
+    """(latency until `Subscription.latest` holds the pose, latency until the loop delivered it), ms."""
+    async with Link(net.settings("robot1"), "robot1") as r1, Link(net.settings("robot2"), "robot2") as r2:
+        sub = r2.poses(1)
+        await asyncio.sleep(0.3)
+        sent: dict[int, float] = {}
+        lat: list[float] = []
+        lat_latest: list[float] = []
+
+        def on_pose(p: Pose) -> None:
+            now = time.monotonic()
+            t_sent = sent.pop(int(p.position[0]), None)
+            if t_sent is not None:
+                lat.append((now - t_sent) * 1000)
+                if sub.latest is p:
+                    lat_latest.append((sub.received_at - t_sent) * 1000)
+
+        sub.on_message(on_pose)
+        period = 1.0 / rate_hz
+        t_next = time.perf_counter()
+        for i in range(n):
+            sent[i] = time.monotonic()
+            r1.publish_pose(Pose(robot=1, t=time.time(), position=[float(i), 0.0, 2.0], velocity=[0, 0, 0], yaw=0.0,
+                                 state="executing", mode="OFFBOARD"))
+            t_next += period
+            await asyncio.sleep(max(0.0, t_next - time.perf_counter()))
+        await asyncio.sleep(0.2)
+        return lat_latest, lat
+
+
+ECHO = """
+import asyncio, sys, time
+sys.path.insert(0, {root!r})
+from tests.fixtures.zenoh import LinkNet
+from mission.link.session import Link
+from mission.link.messages import Pose
+from pathlib import Path
+import dataclasses
+net = LinkNet(key_file=Path({key!r}), ports={ports!r})
+async def main():
+    async with Link(net.settings("robot2"), "robot2") as link:
+        sub = link.poses(1)
+        sub.on_message(lambda p: link.publish_pose(dataclasses.replace(p, robot=2)))
+        print("ready", flush=True)
+        await asyncio.sleep({seconds})
+asyncio.run(main())
+"""
+
+
+async def round_trip(net: LinkNet, n: int, rate_hz: float = 50.0) -> list[float]:
+    root = str(Path(__file__).resolve().parent.parent)
+    code = ECHO.format(root=root, key=str(net.key_file), ports=net.ports, seconds=n / rate_hz + 5)
+    proc = subprocess.Popen([sys.executable, "-c", code], stdout=subprocess.PIPE, text=True)
+    try:
+        assert proc.stdout.readline().strip() == "ready"
+        async with Link(net.settings("robot1"), "robot1") as r1:
+            sub = r1.poses(2)
+            await asyncio.sleep(0.5)
+            sent: dict[int, float] = {}
+            rtt: list[float] = []
+
+            def on_pose(p: Pose) -> None:
+                t_sent = sent.pop(int(p.position[0]), None)
+                if t_sent is not None:
+                    rtt.append((time.perf_counter() - t_sent) * 1000)
+
+            sub.on_message(on_pose)
+            t_next = time.perf_counter()
+            for i in range(n):
+                sent[i] = time.perf_counter()
+                r1.publish_pose(Pose(robot=1, t=time.time(), position=[float(i), 0.0, 2.0], velocity=[0, 0, 0],
+                                     yaw=0.0))
+                t_next += 1.0 / rate_hz
+                await asyncio.sleep(max(0.0, t_next - time.perf_counter()))
+            await asyncio.sleep(0.2)
+            return rtt
+    finally:
+        proc.terminate()
+        proc.wait(timeout=10)
+
+
+async def _ticker(lags: list[float], period: float = 0.02) -> None:
+    """A 50 Hz loop like the runner's: records how late each tick wakes up (ms)."""
+    t_next = time.perf_counter() + period
+    while True:
+        await asyncio.sleep(max(0.0, t_next - time.perf_counter()))
+        lags.append((time.perf_counter() - t_next) * 1000)
+        t_next += period
+
+
+async def late_joiner(net: LinkNet, repeats: int = 5) -> tuple[list[float], list[float], int, list[float]]:
+    plan = make_tiny_plan(n=3000, rate_hz=50.0)
+    signer = GroundSigner(load_key(net.key_file), net.prefix)
+    times, after_open, lags = [], [], []
+    async with Link(net.settings("ground"), "ground") as ground:
+        _, signed = signer.plan(plan)
+        ground.offer_plan(signed)
+        for _ in range(repeats):
+            t0 = time.perf_counter()
+            async with Link(net.settings("robot1"), "robot1") as r1:
+                t1 = time.perf_counter()
+                rec = PlanReceiver(load_key(net.key_file), net.prefix, parse=None)
+                r1.follow_plans(rec, robot=1)
+                ticker = asyncio.create_task(_ticker(lags))
+                while rec.plan is None:
+                    await asyncio.sleep(0.001)
+                ticker.cancel()
+                times.append((time.perf_counter() - t0) * 1000)
+                after_open.append((time.perf_counter() - t1) * 1000)
+            await asyncio.sleep(0.3)
+    return times, after_open, len(signed), lags
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--samples", type=int, default=500)
+    args = ap.parse_args()
+    with tempfile.TemporaryDirectory() as tmp:
+        key_file = Path(tmp) / "bench.key"
+        generate_key_file(key_file)
+        nodes = ("ground", "robot1", "robot2")
+
+        def net() -> LinkNet:  # fresh ports for each part
+            return LinkNet(key_file=key_file, ports=dict(zip(nodes, free_tcp_ports(3))))
+
+        lat_latest, lat_loop = asyncio.run(one_way(net(), args.samples))
+        print(f"pose latency, one way, 2 sessions in-process, 50 Hz, publish -> Subscription.latest: {pct(lat_latest)}"
+              "   target p99 <= 3 ms")
+        print(f"   publish -> delivered in the receiver's asyncio loop (queue, listeners):        {pct(lat_loop)}")
+        rtt = asyncio.run(round_trip(net(), args.samples))
+        print(f"pose round trip to another process, 50 Hz:           {pct(rtt)}")
+        print(f"   -> one way (RTT/2): p50 {np.percentile(rtt, 50) / 2:.3f} ms  p99 {np.percentile(rtt, 99) / 2:.3f} ms")
+        times, after_open, size, lags = asyncio.run(late_joiner(net()))
+        print(f"plan delivery to a late joiner ({size / 1e6:.2f} MB signed plan, 3000 samples):")
+        print(f"   start of Link open -> plan accepted: {pct(times)}")
+        print(f"   Link open returned -> plan accepted: {pct(after_open)}  (open waits up to open_delay_ms=100 "
+              "for the absent robot 2)")
+        print(f"   lateness of a 50 Hz loop tick meanwhile (plan checked in a worker thread): {pct(lags)}")
+    print(f"(cpu count {os.cpu_count()}, python {sys.version.split()[0]})")
+
+
+if __name__ == "__main__":
+    main()

@@ -81,12 +81,14 @@ async def test_push_acks_by_digest_late_joiner_and_restart(link_net):
             result = await push_plan(ground, plan, signer, timeout=3.0, robots=(1,))
             assert result.digest == PlanMessage.create(0, plan).digest and set(result.ack_s) == {1}
             assert rec1.plan == plan and rec1.digest == result.digest
-            # robot 2 starts after the push: it gets the plan by querying
+            # robot 2 starts after the push: it gets the plan by querying, parsed as a planner Plan
             t_open = time.monotonic()
-            r2, rec2 = await _robot(link_net, 2, parse=None)
+            r2, rec2 = await _robot(link_net, 2)
             links.append(r2)
             await _until(lambda: rec2.digest == result.digest)
             print(f"late joiner got the plan {1000 * (time.monotonic() - t_open):.0f} ms after opening")
+            from planner.plan import Plan
+            assert isinstance(rec2.plan, Plan) and rec2.plan.digest() == result.digest
         # the ground is gone; robot 2 restarts: robot 1's copy of the signed plan serves it
         await r2.__aexit__(None, None, None)
         links.remove(r2)

@@ -103,12 +103,22 @@ def test_state_ranges():
 
 def test_plan_digest_is_sha256_of_canonical_json():
     plan = {"b": [1.5, 2], "a": {"y": "é", "x": 1}}
-    # by hand: sorted keys at every level, no whitespace, UTF-8
-    expected = hashlib.sha256('{"a":{"x":1,"y":"é"},"b":[1.5,2]}'.encode()).hexdigest()
+    # by hand: sorted keys at every level, no whitespace, non-ASCII escaped
+    text = '{"a":{"x":1,"y":"\\u00e9"},"b":[1.5,2]}'
+    expected = hashlib.sha256(text.encode()).hexdigest()
     assert plan_digest(plan) == expected
-    assert canonical_json(plan) == '{"a":{"x":1,"y":"é"},"b":[1.5,2]}'.encode()
+    assert canonical_json(plan) == text.encode()
     msg = PlanMessage.create(5, plan)
     assert msg.digest == expected and msg.digest_matches()
     assert not PlanMessage(5, expected, {**plan, "b": [1.5, 3]}).digest_matches()
     with pytest.raises(ValueError):
         plan_digest({"x": math.nan})
+
+
+def test_plan_digest_equals_the_planners_digest(tiny_plan):
+    from planner.plan import Plan
+
+    plan = Plan.from_dict({**tiny_plan, "scenario": {"name": "Río Guadalquivir"}})
+    d = plan.to_dict()
+    assert plan_digest(d) == plan.digest()
+    assert Plan.from_dict(d).digest() == plan_digest(d)   # what a robot computes after parsing

@@ -44,9 +44,9 @@ class MessageError(ValueError):
 
 
 def canonical_json(obj: Any) -> bytes:
-    """Sorted keys, no whitespace, UTF-8, NaN refused: the byte form hashes are taken of."""
-    return json.dumps(obj, sort_keys=True, separators=(",", ":"), allow_nan=False,
-                      ensure_ascii=False).encode()
+    """Sorted keys, no whitespace, ASCII (non-ASCII as \\u escapes), NaN refused: the byte form
+    hashes are taken of -- byte for byte what `planner.plan.Plan.canonical_json` writes."""
+    return json.dumps(obj, sort_keys=True, separators=(",", ":"), allow_nan=False).encode()
 
 
 def plan_digest(plan: dict) -> str:

@@ -17,7 +17,7 @@ the file and the dotted key, e.g. ``robot1.yaml: perception.weights.w_d: must be
         pan_deg: -90.0                  # -90: looking to the robot's right, towards robot 2
         tilt_deg: 45.0                  # down
         # matrix: [[...4x4...]]         # a hand-eye calibration result overrides the three above
-      kalman: {q_a: 2.0, q_b: 2.0, q_psi: 0.5, r_a: 0.01, r_b: 0.01, r_psi: 1.0e-4, endpoints_only_scale: 100.0}
+      kalman: {q_a: 0.5, q_b: 0.5, q_psi: 0.05, r_a: 0.01, r_b: 0.01, r_psi: 2.5e-5, endpoints_only_scale: 100.0}
       realsense: {width: 640, height: 480, fps: 30, serial: null}
       synthetic: {width: 640, height: 480, fx: 615.0, fy: 615.0, cx: 320.0, cy: 240.0,
                   rope_diameter: 0.016, depth_noise: 0.0025, dropout: 0.02, mixed_pixels: 0.5,
@@ -75,12 +75,12 @@ class KalmanSettings:
     """Constant-velocity Kalman filter on (a, b, ψ): q_* are white-acceleration spectral densities
     [unit²/s³], r_* measurement variances [unit²]; endpoints-only estimates get r·endpoints_only_scale."""
 
-    q_a: float = 2.0
-    q_b: float = 2.0
-    q_psi: float = 0.5
+    q_a: float = 0.5
+    q_b: float = 0.5
+    q_psi: float = 0.05
     r_a: float = 0.01
     r_b: float = 0.01
-    r_psi: float = 1e-4
+    r_psi: float = 2.5e-5
     endpoints_only_scale: float = 100.0
 
 

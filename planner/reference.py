@@ -171,6 +171,29 @@ class HookReference:
                 p[sel], v[sel], a[sel] = seg.evaluate(t[sel] - self.start_times[i])
         return p, v, a
 
+    def travel_yaw(self, t: np.ndarray, velocity: np.ndarray, acceleration: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """`travel_yaw` of samples at times t, holding the *exact* final direction of the previous segment.
+
+        Samples of a segment without horizontal motion (a vertical ascent) before any of its own
+        valid samples take the yaw at the exact end of the last earlier segment that moved
+        horizontally, not that of its last sample (which lags by up to one sample period).
+        """
+        psi, psi_dot = travel_yaw(velocity, acceleration)
+        v = np.asarray(velocity, dtype=float)
+        valid = v[:, 0] ** 2 + v[:, 1] ** 2 >= MIN_HORIZONTAL_SPEED ** 2
+        seg = self.segment_index(t)
+        held = math.nan
+        for i, s in enumerate(self.segments):
+            sel = np.flatnonzero(seg == i)
+            if sel.size and not math.isnan(held):
+                first = sel[np.argmax(valid[sel])] if np.any(valid[sel]) else sel[-1] + 1
+                lead = sel[sel < first]
+                psi[lead] = wrap_angle(held)
+            _, ve, _ = s.evaluate(np.array([s.duration]))
+            if ve[0, 0] ** 2 + ve[0, 1] ** 2 >= MIN_HORIZONTAL_SPEED ** 2:
+                held = math.atan2(ve[0, 1], ve[0, 0])
+        return psi, psi_dot
+
     def sample(self, rate_hz: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """(t, p, v, a) at the uniform times k / rate_hz, k = 0 … ⌊duration·rate⌋."""
         n = int(math.floor(self.duration * rate_hz + 1e-9)) + 1

@@ -44,7 +44,7 @@ import numpy as np
 from planner import rope as rp
 from planner.frames import R_world_tool, planned_parabola_in_P, tool_y_axis, wrap_angle
 from planner.plan import Plan, RobotTrajectory, ServoReference
-from planner.reference import HookReference, build_reference, travel_yaw
+from planner.reference import HookReference, build_reference
 from planner.scenario import Scenario
 from planner.validate import InputError
 
@@ -361,7 +361,7 @@ def plan_scenario(scenario: Scenario) -> Plan:
     rate = scenario.hook_reference.rate_hz
     reference = hook_reference(scenario)
     t, p_hook, v_hook, acc_hook = reference.sample(rate)
-    psi, psi_rate = travel_yaw(v_hook, acc_hook)
+    psi, psi_rate = reference.travel_yaw(t, v_hook, acc_hook)
     _check_yaw(psi, psi_rate, t, reference, scenario)
 
     rel = p_hook - scenario.litter

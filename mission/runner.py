@@ -1,0 +1,451 @@
+"""The onboard mission runner of one robot: the asyncio shell around `mission.runner_core.RunnerCore`.
+
+    cfg = RobotConfig.load("config/robot1.yaml")
+    summary = await Runner(cfg).run(stop_event)          # `mission run robot1.yaml` does this
+
+Every tick, at absolute deadlines t_start + k/rate (default 50 Hz; a late tick skips missed
+deadlines rather than bursting), in this order:
+
+1. observe: the vehicle's telemetry (MAVSDK, local NED) converted to the world frame through ITS OWN
+   EKF origin (`mission.frames.WorldNedTransform`, rebuilt if the origin changes), the peer's latest
+   pose and liveliness, the ground's signed commands (checked by `CommandReceiver`), the newest
+   authentic plan (`PlanReceiver`, fed by `Link.follow_plans`: puts, late-join queries, acks by
+   digest), the correction for this robot (robot 2: robot 1's Correction messages; robot 1: its
+   own servo), a peer that reports aborted/passive (-> Abort from "peer"), failed actions;
+2. `decision = core.tick(now, observation)` (pure);
+3. the world setpoint -> this vehicle's NED (position, velocity feed-forward, yaw) -> MAVSDK;
+4. the actions, in order, by one worker task (a slow MAVSDK command never stalls the setpoint
+   stream; a failure comes back to the core as `ActionFailure` on the next tick);
+5. publish: pose (world frame, wall-clock stamped) every tick, State on every change / published
+   event and at 1 Hz, Correction to robot 2 (robot 1, servo on, <= 30 Hz);
+6. the flight log (MCAP): the decision's records, plus loop timing, servo and estimate records.
+
+Never fighting the pilot is the core's rule (mode switch while commanding -> passive, no setpoint,
+no mode change); the shell only executes. Stopping:
+
+- clean stop (SIGINT/SIGTERM -> `stop` event, or the task cancelled): one last tick with a local
+  Abort, so a robot commanding offboard is put in HOLD (awaited, bounded) and the peer is told (it
+  holds too); then MAVSDK subscriptions are cancelled before MAVSDK is destroyed, the Zenoh session
+  is closed and the flight log is finished;
+- hard kill (power, SIGKILL): nothing runs here; PX4's offboard-loss failsafe (COM_OF_LOSS_T) holds
+  the vehicle and the peer sees the liveliness token vanish (abort after limits.peer_timeout).
+
+Time: `now` is the wall clock (s, Unix; both robots GPS/NTP synchronised, t0 is on it); ages and
+the schedule use the monotonic clock.
+"""
+from __future__ import annotations
+
+import asyncio
+import logging
+import math
+import time
+from dataclasses import dataclass, field
+from typing import Any, Callable, Optional
+
+import numpy as np
+
+from mission.config import RobotConfig
+from mission.flightlog import FlightLog
+from mission.link.messages import Correction as CorrectionMessage
+from mission.link.messages import Pose, State
+from mission.link.receivers import CommandReceiver, PlanReceiver
+from mission.observation import Abort, ActionFailure, Command, Correction, Observation, PeerPose
+from mission.runner_adapt import (DeadlineSchedule, FrameCache, JitterStats, PeerHaltWatch, RateLimiter,
+                                  command_from_message, gps_fix_name, setpoint_to_ned, telemetry_from_state)
+from mission.runner_core import COMMANDING, Action, Decision, RunnerCore, State as CoreState
+
+log = logging.getLogger(__name__)
+
+#: Correction messages to robot 2 at most this often (s): 30 Hz.
+CORRECTION_INTERVAL = 1.0 / 30.0
+#: A State heartbeat at least this often (s).
+STATE_PERIOD = 1.0
+#: Bound on the HOLD of a clean stop (s); PX4's offboard-loss failsafe covers the rest.
+STOP_HOLD_TIMEOUT = 3.0
+#: Bound on one action (s): MAVSDK's own command timeout is ~2 s with retries.
+ACTION_TIMEOUT = 5.0
+
+
+@dataclass
+class RunSummary:
+    """What a run ended with (returned by `Runner.run`)."""
+
+    state: str
+    reason: str
+    ticks: int
+    jitter: dict                              # JitterStats.summary(): p50/p99/max ms of lateness
+    skipped: int                              # deadlines skipped (ticks later than one period)
+    log_path: Optional[str]
+    plan_digest: Optional[str]
+    stop_cause: str = ""
+
+
+@dataclass
+class _Counters:
+    setpoints_sent: int = 0
+    setpoint_errors: int = 0
+    corrections_sent: int = 0
+    poses_sent: int = 0
+
+
+class Runner:
+    """One robot's runner. `run(stop)` until `stop` is set or the task is cancelled.
+
+    Injection points (tests, simulation): `vehicle` (an object with the `mission.vehicle.Vehicle`
+    interface, default one on ``cfg.autopilot_url``), `perception` (robot 1: a started-on-demand
+    `mission.runner_perception.PerceptionWorker`-like object, default built from ``cfg.camera``),
+    `wall_clock`.
+    """
+
+    def __init__(self, cfg: RobotConfig, *, vehicle: Any = None, perception: Any = None,
+                 wall_clock: Callable[[], float] = time.time, connect_timeout: float = 60.0):
+        self.cfg = cfg
+        self.robot, self.peer = cfg.robot, 3 - cfg.robot
+        self.core = RunnerCore(cfg.core_settings())
+        self.frames = FrameCache(cfg.world_origin)
+        self.peer_watch = PeerHaltWatch(self.peer)
+        self.jitter = JitterStats()
+        self.counters = _Counters()
+        self.wall_clock = wall_clock
+        self.connect_timeout = connect_timeout
+        self._vehicle = vehicle
+        self._perception = perception
+        self._vehicle_ready = False
+        self._failures: list[ActionFailure] = []
+        self._actions: asyncio.Queue | None = None
+        self._last_state_pub = -math.inf
+        self._last_reason = ""
+        self._published_state: Optional[str] = None
+        self._corr_limiter = RateLimiter(CORRECTION_INTERVAL)
+        self._corr_seq = 0
+        self._own_correction: Optional[tuple[np.ndarray, float]] = None   # robot 1: (Δp1, monotonic time)
+        self._servo_t_est: Optional[float] = None
+        self.servo = None
+        self.log: Optional[FlightLog] = None
+        self.link = None
+        self.stop_cause = ""
+        self.ticks = 0
+        self.schedule: Optional[DeadlineSchedule] = None
+        self.last_telemetry = None
+        self.started: Optional[asyncio.Event] = None   # set once the loop ticks (created in run())
+
+    # -- public ---------------------------------------------------------------------------------
+    @property
+    def state(self) -> CoreState:
+        return self.core.state
+
+    async def run(self, stop: Optional[asyncio.Event] = None) -> RunSummary:
+        """Run until `stop` is set (clean stop with HOLD if commanding) or the task is cancelled
+        (same clean stop, then CancelledError propagates)."""
+        from mission.link.auth import KeyFileError
+        from mission.link.session import Link
+        from planner.validate import InputError
+
+        cfg = self.cfg
+        stop = stop or asyncio.Event()
+        self.started = asyncio.Event()
+        try:
+            key = cfg.link.load_key()
+        except KeyFileError as exc:
+            raise InputError(str(exc), "link.key_file", cfg.source) from None
+        plans = PlanReceiver(key, cfg.link.prefix)
+        commands = CommandReceiver(key, cfg.link.prefix, cfg.link.command_max_age_s)
+        vehicle = self._vehicle if self._vehicle is not None else _default_vehicle(cfg)
+        own_vehicle = self._vehicle is None
+        cancelled = False
+        with FlightLog(cfg.log_dir, prefix=f"robot{self.robot}",
+                       metadata={"robot": self.robot, "role": cfg.role, "config": str(cfg.source),
+                                 "autopilot_url": cfg.autopilot_url, "rate_hz": cfg.setpoint_rate_hz}) as flog:
+            self.log = flog
+            log.info("robot%d: flight log %s", self.robot, flog.path)
+            try:
+                if own_vehicle:
+                    await vehicle.__aenter__()
+                try:
+                    async with Link(cfg.link, node=f"robot{self.robot}") as link:
+                        self.link = link
+                        try:
+                            await self._run_linked(vehicle, link, plans, commands, stop)
+                        except asyncio.CancelledError:
+                            cancelled = True
+                            self.stop_cause = self.stop_cause or "cancelled"
+                        finally:
+                            await self._clean_stop(vehicle, link)
+                            self.link = None
+                finally:
+                    if own_vehicle:
+                        await vehicle.__aexit__(None, None, None)
+            finally:
+                if self._perception is not None:
+                    self._perception.close()
+                flog.log("run", self.wall_clock(), {"stop": self.stop_cause, "jitter": self.jitter.summary(),
+                                                    "skipped": self.schedule.skipped if self.schedule else 0,
+                                                    "state": self.core.state.value})
+        summary = RunSummary(self.core.state.value, self._last_reason, self.ticks, self.jitter.summary(),
+                             self.schedule.skipped if self.schedule else 0, str(flog.path), self.core.plan_digest,
+                             self.stop_cause)
+        if cancelled:
+            raise asyncio.CancelledError
+        return summary
+
+    # -- the loop -------------------------------------------------------------------------------
+    async def _run_linked(self, vehicle, link, plans: PlanReceiver, commands: CommandReceiver,
+                          stop: asyncio.Event) -> None:
+        cfg = self.cfg
+        loop = asyncio.get_running_loop()
+        link.follow_plans(plans, robot=self.robot)
+        self._cmd_sub = link.commands_raw()
+        self._peer_pose = link.poses(self.peer)
+        self._peer_state = link.states(self.peer)
+        self._corr_sub = link.corrections() if self.robot == 2 else None
+        self._plans, self._commands = plans, commands
+        self._actions = asyncio.Queue()
+        workers = [asyncio.create_task(self._action_worker(vehicle), name=f"robot{self.robot}:actions"),
+                   asyncio.create_task(self._connect(vehicle, stop), name=f"robot{self.robot}:connect")]
+        if self._perception is None and cfg.role == "leader" and cfg.camera.source != "none":
+            self._perception = _default_perception(cfg, self)
+        if self._perception is not None:
+            self._perception.start()
+        if cfg.role == "leader" and cfg.servo.enabled:
+            from mission.servo import ShapeServo
+            self.servo = ShapeServo(cfg.servo, cfg.perception.rope_length)
+        period = 1.0 / cfg.setpoint_rate_hz
+        self.schedule = sched = DeadlineSchedule(period, loop.time())
+        self.started.set()
+        try:
+            while not stop.is_set():
+                delay = sched.deadline - loop.time()
+                if delay > 0:
+                    try:
+                        await asyncio.wait_for(stop.wait(), delay)
+                        break
+                    except asyncio.TimeoutError:
+                        pass
+                woke = loop.time()
+                self.jitter.add(woke - sched.deadline)
+                await self._tick(vehicle, link)
+                self.ticks += 1
+                sched.advance(loop.time())
+            self.stop_cause = self.stop_cause or "stop requested"
+        finally:
+            for w in workers:
+                w.cancel()
+            await asyncio.gather(*workers, return_exceptions=True)
+
+    async def _connect(self, vehicle, stop: asyncio.Event) -> None:
+        from mission.vehicle import VehicleError
+
+        try:
+            await vehicle.connect(timeout_s=self.connect_timeout)
+        except VehicleError as exc:
+            log.error("robot%d: %s", self.robot, exc)
+            self.stop_cause = f"autopilot: {exc}"
+            stop.set()
+            return
+        self._vehicle_ready = True
+        log.info("robot%d: autopilot connected on %s", self.robot, self.cfg.autopilot_url)
+
+    def _observe(self, vehicle, link, now: float, now_mono: float) -> Observation:
+        tel = None
+        if self._vehicle_ready:
+            vs = vehicle.state()
+            tf = self.frames.update(vs.ekf_origin)
+            tel = telemetry_from_state(vs, tf, now_mono)
+        self.last_telemetry = tel
+
+        peer = None
+        p = self._peer_pose.latest
+        if p is not None:
+            peer = PeerPose(np.asarray(p.position, float), float(p.yaw), float(self._peer_pose.age(now_mono)),
+                            p.state or None)
+        alive = f"robot{self.peer}" in link.alive
+
+        cmds: list[Command] = []
+        for data in self._cmd_sub.drain():
+            verdict = self._commands.offer(data, now)
+            if verdict.accepted:
+                cmds.append(command_from_message(verdict.message))
+        st = self._peer_state.latest
+        peer_state, peer_reason = (st.state, st.reason) if st is not None else (p.state if p is not None else None, "")
+        if p is not None and p.state in ("aborted", "passive") and (st is None or st.state != p.state):
+            peer_state, peer_reason = p.state, ""
+        halt = self.peer_watch.update(peer_state or None, peer_reason,
+                                      self.core.state in COMMANDING)
+        if halt is not None:
+            cmds.append(halt)
+
+        correction = None
+        if self._corr_sub is not None and self._corr_sub.latest is not None:
+            correction = Correction(np.asarray(self._corr_sub.latest.dp, float), float(self._corr_sub.age(now_mono)))
+        elif self._own_correction is not None:
+            dp, t_mono = self._own_correction
+            correction = Correction(dp, now_mono - t_mono)
+
+        failures, self._failures = tuple(self._failures), []
+        return Observation(telemetry=tel, peer=peer, peer_alive=alive,
+                           peer_clock_offset=self._peer_pose.clock_offset(), correction=correction,
+                           commands=tuple(cmds), plan=self._plans.plan, failed_actions=failures)
+
+    async def _tick(self, vehicle, link) -> Decision:
+        now, now_mono = self.wall_clock(), time.monotonic()
+        obs = self._observe(vehicle, link, now, now_mono)
+        decision = self.core.tick(now, obs)
+        await self._execute(vehicle, decision)
+        self._publish(link, decision, obs.telemetry, now, now_mono)
+        if self.cfg.role == "leader":
+            self._servo_step(link, obs, now, now_mono)
+        self.log.log_many(now, decision.log)
+        return decision
+
+    async def _execute(self, vehicle, decision: Decision) -> None:
+        sp = decision.setpoint
+        tf = self.frames.transform
+        if sp is not None and tf is not None and self._vehicle_ready:
+            p, v, yaw = setpoint_to_ned(sp, tf)
+            try:
+                await vehicle.set_setpoint(p, v, yaw)
+                self.counters.setpoints_sent += 1
+            except Exception as exc:  # VehicleError, ValueError: the tracking rule sees the result
+                self.counters.setpoint_errors += 1
+                if self.counters.setpoint_errors in (1, 10, 100) or self.counters.setpoint_errors % 1000 == 0:
+                    log.warning("robot%d: setpoint not sent (%d so far): %s", self.robot,
+                                self.counters.setpoint_errors, exc)
+        for action in decision.actions:
+            self._actions.put_nowait(action)
+
+    async def _action_worker(self, vehicle) -> None:
+        while True:
+            action = await self._actions.get()
+            try:
+                await asyncio.wait_for(self._do_action(vehicle, action), ACTION_TIMEOUT)
+                log.info("robot%d: action %s done", self.robot, action.value)
+            except asyncio.CancelledError:
+                raise
+            except Exception as exc:
+                msg = str(exc) or type(exc).__name__
+                log.warning("robot%d: action %s failed: %s", self.robot, action.value, msg)
+                self._failures.append(ActionFailure(action.value, msg))
+                self.log.log("events", self.wall_clock(), {"kind": "action_failed", "reason": msg,
+                                                           "publish": False, "action": action.value})
+
+    async def _do_action(self, vehicle, action: Action) -> None:
+        if not self._vehicle_ready:
+            raise RuntimeError("autopilot not connected")
+        if action is Action.START_OFFBOARD:
+            await vehicle.start_offboard()
+        elif action is Action.HOLD:
+            await vehicle.hold()
+        elif action is Action.RELEASE:
+            # No mode change (that would fight the pilot): we simply send no more setpoints.
+            log.warning("robot%d: released the vehicle to the pilot; no more setpoints", self.robot)
+        elif action is Action.ARM:
+            await vehicle.arm()
+        elif action is Action.TAKEOFF:
+            await vehicle.takeoff(self.cfg.takeoff_altitude)
+        else:  # pragma: no cover - the core has no other actions
+            raise ValueError(f"unknown action {action!r}")
+
+    # -- publishing -----------------------------------------------------------------------------
+    def _publish(self, link, decision: Decision, tel, now: float, now_mono: float) -> None:
+        state = decision.state.value
+        if tel is not None and np.all(np.isfinite(tel.position)):
+            link.publish_pose(Pose(self.robot, now, tuple(tel.position), tuple(tel.velocity), float(tel.yaw),
+                                   state, tel.flight_mode))
+            self.counters.poses_sent += 1
+        publish_now = state != self._published_state
+        for ev in decision.events:
+            if ev.kind in ("abort", "refused", "plan_rejected") or (ev.kind == "state" and ev.reason):
+                self._last_reason = ev.reason
+            if ev.publish:
+                publish_now = True
+        if publish_now or now_mono - self._last_state_pub >= STATE_PERIOD:
+            self._publish_state(link, state, tel, now)
+            self._last_state_pub = now_mono
+
+    def _publish_state(self, link, state: str, tel, now: float) -> None:
+        core = self.core
+        link.publish_state(State(
+            robot=self.robot, t=now, state=state, reason=self._last_reason[:500],
+            plan_digest=core.plan_digest, gps_fix=gps_fix_name(tel.gps_fix_type) if tel else "",
+            battery_percent=(None if tel is None or tel.battery_percent is None
+                             else min(max(tel.battery_percent, 0.0), 100.0)),
+            flight_mode=tel.flight_mode if tel else "", armed=bool(tel.armed) if tel else False,
+            t0=core.t0))
+        self._published_state = state
+
+    # -- servo (robot 1) ------------------------------------------------------------------------
+    def _servo_step(self, link, obs: Observation, now: float, now_mono: float) -> None:
+        """Robot 1: at the estimate rate, run the shape servo; Δp1 for the core, Δp2 to robot 2."""
+        if self._perception is None:
+            return
+        est = self._perception.latest()
+        if est is None:
+            return
+        estimate, frame_wall = est
+        if est is not None and getattr(estimate, "t", None) == self._servo_t_est:
+            return                        # the servo runs at the estimate rate
+        self._servo_t_est = estimate.t
+        rec = {"t": estimate.t, "a": estimate.a, "b": estimate.b, "c": estimate.c, "psi": estimate.psi,
+               "roll": estimate.roll, "ok": estimate.ok, "endpoints_only": estimate.endpoints_only,
+               "n_points": estimate.n_points, "ms": estimate.ms, "reason": estimate.reason or ""}
+        self.log.log("estimate", now, rec)
+        core = self.core
+        if self.servo is None or core.state is not CoreState.EXECUTING or core.t0 is None:
+            return
+        plan_t = min(max(now - core.t0, 0.0), float(core.plan.duration))
+        s_ref = core.plan.servo_reference.sample(plan_t)
+        peer_ok = obs.peer_alive and obs.peer is not None and obs.peer.age <= self.cfg.limits.peer_freeze_after
+        out = self.servo.update(now, estimate, s_ref, peer_ok)
+        self._own_correction = (np.asarray(out.dp1 if self.robot == 1 else out.dp2, float), now_mono)
+        dp_peer = out.dp2 if self.robot == 1 else out.dp1
+        if self._corr_limiter.ready(now_mono):
+            link.publish_correction(CorrectionMessage(now, self._corr_seq, tuple(float(x) for x in dp_peer),
+                                                      out.frozen))
+            self._corr_seq += 1
+            self.counters.corrections_sent += 1
+        self.log.log("servo", now, {"e": out.error, "v_rel": out.v_rel, "dp1": out.dp1, "dp2": out.dp2,
+                                    "frozen": out.frozen, "reason": out.reason or "", "saturated": out.saturated,
+                                    "s_ref": s_ref, "plan_time": plan_t})
+
+    # -- stopping -------------------------------------------------------------------------------
+    async def _clean_stop(self, vehicle, link) -> None:
+        """One last tick with a local abort (the peer is told), then HOLD whenever PX4 still reports
+        OFFBOARD: whoever put it there, nothing will stream setpoints once this process is gone."""
+        core = self.core
+        why = f"runner stopped ({self.stop_cause or 'stop'})"
+        try:
+            now, now_mono = self.wall_clock(), time.monotonic()
+            vs = vehicle.state() if self._vehicle_ready else None
+            tel = telemetry_from_state(vs, self.frames.update(vs.ekf_origin), now_mono) if vs is not None else None
+            if core.state in COMMANDING:
+                decision = core.tick(now, Observation(telemetry=tel, commands=(Abort(why, "local"),),
+                                                      plan=self._plans.plan if hasattr(self, "_plans") else None))
+                self.log.log_many(now, decision.log)
+                if link.session is not None:
+                    self._publish(link, decision, tel, now, now_mono)
+            elif link.session is not None:
+                self._publish_state(link, core.state.value, tel, now)
+            if vs is not None and vs.flight_mode == "OFFBOARD":
+                try:
+                    await asyncio.wait_for(vehicle.hold(), STOP_HOLD_TIMEOUT)
+                    log.info("robot%d: stopped: vehicle in HOLD", self.robot)
+                except Exception as exc:
+                    log.error("robot%d: HOLD on stop failed (%s); PX4's offboard-loss failsafe takes over",
+                              self.robot, exc)
+        except Exception:
+            log.exception("robot%d: clean stop failed", self.robot)
+
+
+def _default_vehicle(cfg: RobotConfig):
+    from mission.vehicle import Vehicle
+
+    return Vehicle(cfg.autopilot_url)
+
+
+def _default_perception(cfg: RobotConfig, runner: "Runner"):
+    from mission.runner_perception import perception_for_config
+
+    return perception_for_config(cfg, runner)
+
+
+__all__ = ["Runner", "RunSummary", "CORRECTION_INTERVAL"]

@@ -1,0 +1,171 @@
+"""The two-robot rig of the runner end-to-end tests: real MAVSDK + mock PX4 autopilots with
+different EKF origins, real Zenoh on loopback, the real `mission.runner.Runner` as asyncio tasks,
+the ground's own functions (mission.ground) in the same loop.
+
+World frame W of the tests: the RTK base `BASE`; each mock's EKF origin (its home) is 10–20 m away
+from where its robot starts, in a different direction per robot, so a frame mistake (NED of one
+vehicle used as the other's, or as the world) shows as metres of error.
+"""
+from __future__ import annotations
+
+import asyncio
+import json
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Optional
+
+import numpy as np
+
+from mission.config import RobotConfig
+from mission.frames import GeoPoint, WorldNedTransform, world_to_geodetic
+from mission.runner import Runner
+from mission.sim import px4
+from planner.plan import Plan
+
+DATA = Path(__file__).parent / "data"
+SHORT_SCENARIO = DATA / "grass_straight-short.yaml"
+BASE = GeoPoint(37.4125, -6.0011, 10.0)
+#: where each robot's EKF origin lies relative to its start (world x, y, m)
+ORIGIN_OFFSETS = {1: np.array([12.0, -7.0]), 2: np.array([-9.0, 15.0])}
+#: where each robot stands on the ground relative to its plan's start (world x, y, m)
+GROUND_OFFSETS = {1: np.array([-0.3, 0.2]), 2: np.array([0.3, -0.2])}
+
+_plan_cache: dict[str, Plan] = {}
+
+
+def short_plan() -> Plan:
+    """`mission plan tests/data/grass_straight-short.yaml` (planned once per session)."""
+    if "short" not in _plan_cache:
+        from planner.scenario import load_scenario
+        from planner.shape import plan_scenario
+
+        _plan_cache["short"] = plan_scenario(load_scenario(SHORT_SCENARIO))
+    return _plan_cache["short"]
+
+
+def robot_config_dict(robot: int, link_section: dict, port: int, log_dir: Path, **over) -> dict:
+    cfg = {
+        "robot": robot,
+        "role": "follower",
+        "autopilot_url": f"udpin://127.0.0.1:{port}",
+        "world_origin": {"lat_deg": BASE.lat_deg, "lon_deg": BASE.lon_deg, "alt_m": BASE.alt_m},
+        "link": link_section,
+        "setpoint_rate_hz": 50,
+        "auto_takeoff": False,
+        "transit": {"speed": 1.0, "accel": 1.0, "arrive_radius": 0.25, "timeout_margin": 10,
+                    "offboard_timeout": 3},
+        "limits": {
+            "geofence": {"box": {"min": [-15.0, -10.0], "max": [10.0, 15.0]}, "z_min": 0.3, "z_max": 8.0},
+            "min_separation": 0.5,
+            "tracking_error": {"max": 1.0, "duration": 2.0},
+            "peer_timeout": {"freeze_after": 0.3, "abort_after": 0.6},
+            "battery_min_percent": 20,
+            "clock_skew_max": 0.05,
+        },
+        "log_dir": str(log_dir),
+        "camera": {"source": "none"},
+        "servo": {"enabled": False},
+    }
+    for k, v in over.items():
+        if isinstance(v, dict) and isinstance(cfg.get(k), dict):
+            cfg[k] = {**cfg[k], **v}
+        else:
+            cfg[k] = v
+    return cfg
+
+
+@dataclass
+class RobotRig:
+    robot: int
+    ap: object                       # MockAutopilot
+    transform: WorldNedTransform     # W <-> this mock's NED (its home = EKF origin)
+    cfg: RobotConfig
+    runner: Optional[Runner] = None
+    task: Optional[asyncio.Task] = None
+    stop: Optional[asyncio.Event] = None
+
+    def true_world(self) -> np.ndarray:
+        return self.transform.ned_to_world(self.ap.true_position_ned())
+
+    def start(self, **runner_kw) -> None:
+        self.stop = asyncio.Event()
+        self.runner = Runner(self.cfg, **runner_kw)
+        self.task = asyncio.create_task(self.runner.run(self.stop), name=f"runner{self.robot}")
+
+    async def finish(self, timeout: float = 8.0):
+        if self.task is None:
+            return None
+        self.stop.set()
+        try:
+            return await asyncio.wait_for(self.task, timeout)
+        finally:
+            self.task = None
+
+
+def make_robot(robot: int, plan: Plan, mock_vehicle_factory, link_net, tmp_path: Path, *,
+               px4_params: Optional[px4.Px4Params] = None, gps_noise_m: float = 0.0, **cfg_over) -> RobotRig:
+    """A mock autopilot on the ground below robot `robot`'s plan start, and its runner's config."""
+    start = np.asarray(plan.robot(robot).position[0], float)
+    origin_w = np.array([*(start[:2] + ORIGIN_OFFSETS[robot]), 0.0])
+    home = world_to_geodetic(origin_w, BASE)
+    tf = WorldNedTransform(BASE, home)
+    ground_w = np.array([*(start[:2] + GROUND_OFFSETS[robot]), 0.0])
+    p_ned = tf.world_to_ned(ground_w)
+    p_ned[2] = max(p_ned[2], 0.0)
+    ap = mock_vehicle_factory(home=home, sysid=robot, px4_params=px4_params or px4.Px4Params(),
+                              position_ned=tuple(p_ned.tolist()), gps_noise_m=gps_noise_m, seed=robot)
+    d = robot_config_dict(robot, link_net.link_section(f"robot{robot}"), ap.port, tmp_path / "logs", **cfg_over)
+    path = tmp_path / f"robot{robot}.yaml"
+    path.write_text(json.dumps(d, indent=1))
+    return RobotRig(robot, ap, tf, RobotConfig.load(path))
+
+
+async def wait_until(pred, timeout: float, what: str, poll: float = 0.02):
+    deadline = time.monotonic() + timeout
+    while True:
+        v = pred()
+        if v:
+            return v
+        if time.monotonic() > deadline:
+            raise AssertionError(f"timed out after {timeout:g} s waiting for {what}")
+        await asyncio.sleep(poll)
+
+
+@dataclass
+class Track:
+    """True positions of the robots (world) sampled in the test, with wall-clock times."""
+
+    t: list = field(default_factory=list)
+    p: dict = field(default_factory=lambda: {1: [], 2: []})
+    modes: dict = field(default_factory=lambda: {1: [], 2: []})
+
+    def arrays(self):
+        return np.asarray(self.t), {r: np.asarray(v) for r, v in self.p.items()}
+
+
+async def sample_truth(rigs: dict, track: Track, period: float = 0.02) -> None:
+    while True:
+        track.t.append(time.time())
+        for r, rig in rigs.items():
+            track.p[r].append(rig.true_world())
+            track.modes[r].append(rig.ap.mode)
+        await asyncio.sleep(period)
+
+
+async def fly_to_ready(rigs: dict, ground_link, signer, plan: Plan, *, takeoff_alt: float = 1.6):
+    """Push the plan, pilots take off, ground prepare -> both ready. Returns the push result."""
+    from mission import ground
+
+    result = await ground.push_plan(ground_link, plan.to_dict(), signer, timeout=10.0)
+    for rig in rigs.values():
+        rig.ap.pilot_takeoff(takeoff_alt)
+    await wait_until(lambda: all(r.runner.last_telemetry is not None and r.runner.last_telemetry.in_air
+                                 and r.runner.last_telemetry.position[2] > 0.8 * takeoff_alt
+                                 and r.runner.state.value == "waiting_takeoff" for r in rigs.values()),
+                     15.0, "both robots in the air with the plan")
+    return result
+
+
+__all__ = ["BASE", "short_plan", "robot_config_dict", "RobotRig", "make_robot", "wait_until", "Track",
+           "sample_truth", "fly_to_ready", "SHORT_SCENARIO"]

@@ -90,6 +90,11 @@ class EstimatorWorker:
         if callable(close):
             close()
 
+    def join(self, timeout: float | None = None) -> bool:
+        """Wait for the thread to end by itself (source exhausted or failed); True when it has."""
+        self._thread.join(timeout)
+        return not self._thread.is_alive()
+
     @property
     def running(self) -> bool:
         return self._thread.is_alive()

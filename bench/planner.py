@@ -1,0 +1,113 @@
+"""Benchmark: time to plan 30, 60, 120 and 240 s of trajectory at 50 Hz.
+
+(a) the project's planner: planner.shape.plan_scenario, the whole pipeline (reference, vectorised
+    per-step optimum, CasADi certification, robot trajectories), median of 3 runs;
+(b) the straightforward baseline: one CasADi/IPOPT solve per time step of the paper's problem in its own
+    variables (planner.shape.PerStepIpopt: solver built once, w_gr and d_max passed as parameters,
+    warm-started from the previous step); only the optimisation is timed, the rest of the pipeline is free.
+
+The baseline runs in full for 30, 60 and 120 s; for 240 s it is EXTRAPOLATED from its measured
+time per step on the 120 s run (marked "EXTRAPOLATED"). Both solve the same per-step problems and
+their separations are compared (max |Δd|).
+
+Scenario: the hook sweeps along y at 0.5 m/s on the water (z = 0) and passes the litter half-way, so
+the far ends sit on d_min and the middle has interior optima (the paper's experiments look like
+this). A last row plans 120 s circling 1.5 m around the litter, where every step is interior (the
+worst case for the certification solve).
+
+Run:  OMP_NUM_THREADS=1 .venv/bin/python bench/planner.py      (about a minute)
+The planner's time is the median of 5 runs (the minimum is printed too: the machine may be shared).
+Target: 120 s at 50 Hz in under 0.5 s, at least 20x faster than the baseline, linear in the horizon.
+"""
+from __future__ import annotations
+
+import copy
+import statistics
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import yaml
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from planner.scenario import Scenario  # noqa: E402
+from planner.shape import PerStepIpopt, plan_scenario  # noqa: E402
+
+BASE = yaml.safe_load((Path(__file__).resolve().parents[1] / "config/scenarios/grass_straight.yaml").read_text())
+RATE = 50.0
+SPEED = 0.5
+
+
+def sweep(duration: float) -> Scenario:
+    d = copy.deepcopy(BASE)
+    litter = d["litter"]
+    d["hook_reference"]["rate_hz"] = RATE
+    d["hook_reference"]["start"] = [litter[0], litter[1] - SPEED * duration / 2, 0.0]
+    d["hook_reference"]["segments"] = [{"line": {"velocity": [0.0, SPEED, 0.0], "duration": duration}}]
+    return Scenario.from_dict(d)
+
+
+def circle(duration: float, radius: float = 1.5) -> Scenario:
+    d = copy.deepcopy(BASE)
+    litter = d["litter"]
+    d["hook_reference"]["rate_hz"] = RATE
+    d["hook_reference"]["start"] = [litter[0] + radius, litter[1], 0.0]
+    angle = np.degrees(SPEED * duration / radius)
+    d["hook_reference"]["segments"] = [{"arc": {"center": litter[:2], "speed": SPEED, "angle_deg": float(angle)}}]
+    return Scenario.from_dict(d)
+
+
+def time_planner(scenario: Scenario, repeats: int = 5):
+    """(median, minimum) wall time [s] of plan_scenario, and the plan."""
+    times, plan = [], None
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        plan = plan_scenario(scenario)
+        times.append(time.perf_counter() - t0)
+    return statistics.median(times), min(times), plan
+
+
+def time_baseline(plan, steps: slice | None = None):
+    w, dmax = plan.w_gr, plan.d_max
+    if steps is not None:
+        w, dmax = w[steps], dmax[steps]
+    t0 = time.perf_counter()
+    base = PerStepIpopt(plan.rope_length, plan.hook_length, plan.rope_mass, plan.d_min)
+    _, d = base.solve_all(w, dmax)
+    return time.perf_counter() - t0, d
+
+
+def main() -> None:
+    plan_scenario(sweep(5.0))  # load CasADi's IPOPT plugin once, outside the measurements
+    print(f"planning the rope shape at {RATE:g} Hz (OMP_NUM_THREADS should be 1)")
+    print(f"{'horizon':>8} {'steps':>6} | {'planner':>9} {'(min)':>7} {'per step':>9} | {'baseline':>10} "
+          f"{'per step':>9} | {'speed-up':>8} | {'max |Δd|':>9} | notes")
+    per_step_baseline = None
+    for horizon in (30.0, 60.0, 120.0, 240.0):
+        t_plan, t_min, plan = time_planner(sweep(horizon))
+        n = plan.n
+        if horizon <= 120.0:
+            t_base, d_base = time_baseline(plan)
+            per_step_baseline = t_base / n
+            diff = float(np.max(np.abs(d_base - plan.d)))
+            note = "baseline run in full"
+        else:
+            t_base = per_step_baseline * n
+            diff = float("nan")
+            note = "baseline EXTRAPOLATED from the 120 s run"
+        note += f"; {plan.solver['interior_steps']} interior steps, CasADi {plan.solver['casadi_status']}"
+        print(f"{horizon:7.0f}s {n:6d} | {t_plan:8.3f}s {t_min:6.3f}s {t_plan / n * 1e6:7.1f}µs | {t_base:9.2f}s "
+              f"{t_base / n * 1e3:7.2f}ms | {t_base / t_plan:7.0f}x | {diff:9.1e} | {note}")
+    t_plan, t_min, plan = time_planner(circle(120.0))
+    t_base, d_base = time_baseline(plan, slice(0, plan.n, 10))
+    per = t_base / len(d_base)
+    diff = float(np.max(np.abs(d_base - plan.d[::10])))
+    print(f"{'120':>7}s {plan.n:6d} | {t_plan:8.3f}s {t_min:6.3f}s {t_plan / plan.n * 1e6:7.1f}µs | {per * plan.n:9.2f}s "
+          f"{per * 1e3:7.2f}ms | {per * plan.n / t_plan:7.0f}x | {diff:9.1e} | circling the litter, all "
+          f"{plan.solver['interior_steps']} steps interior; baseline EXTRAPOLATED from every 10th step")
+
+
+if __name__ == "__main__":
+    main()

@@ -47,8 +47,11 @@ def test_hovering_robots_roll_to_hold_the_rope_as_statics_predicts():
     expected = math.atan2(math.hypot(f1[0], f1[1]), M_ROBOT * GRAVITY - f1[2])
     assert abs(w.roll("robot1")) == pytest.approx(expected, rel=0.03)
     assert abs(w.roll("robot1")) > math.radians(1.0)
-    # Robot 1 (at +y) is pulled towards -y: it leans towards robot 2 (roll sign aside, the thrust tilts to -y).
-    assert w.body_up("robot1")[1] < 0 < w.body_up("robot2")[1]
+    # Robot 1 (at +y) is pulled towards -y by the rope: its thrust leans away from robot 2, to +y,
+    # and its attachment point (below the centre of mass along the body axis) swings towards the rope.
+    assert w.body_up("robot1")[1] > 0 > w.body_up("robot2")[1]
+    assert w.body_up("robot1")[2] > 0.99
+    assert w.attachment("robot1")[2] < w.position("robot1")[2] - 0.11
     assert w.rope.tension[0] == pytest.approx(np.linalg.norm(f1), rel=1e-6)
 
 

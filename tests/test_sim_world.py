@@ -78,7 +78,7 @@ def test_wet_part_of_a_v_shaped_hook_matches_geometry():
     pieces = wet_pieces(poly, 0.05)
     ys = np.concatenate([p[:, 1] for p in pieces])
     assert ys.min() == pytest.approx(-0.05) and ys.max() == pytest.approx(0.05)
-    assert wet_pieces(poly + [0, 0, 0.06], 0.05) == []
+    assert len(wet_pieces(poly + [0, 0, 0.06], 0.05)) == 0
 
 
 def test_distance_to_pieces_against_brute_force():
@@ -89,7 +89,7 @@ def test_distance_to_pieces_against_brute_force():
         c = rng.normal(size=3) * 2
         brute = np.min(np.hypot(dense[:, 0] - c[0], dense[:, 1] - c[1]))
         assert distance_xy_to_pieces(c, pieces) == pytest.approx(brute, abs=1e-4)
-    assert distance_xy_to_pieces([0, 0, 0], []) == math.inf
+    assert distance_xy_to_pieces([0, 0, 0], np.zeros((0, 2, 3))) == math.inf
 
 
 def test_downwash_vanishes_below_the_robot_peaks_at_the_jet_radius_and_decays():

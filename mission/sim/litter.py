@@ -20,6 +20,8 @@ Drift (first-order, the litter's own inertia and water drag lumped into one rela
     with c the surface current, w the wind (its horizontal part) and k_dw, k_w the fractions of the
     air speed that a floating object takes on (a leeway factor of a few percent).
 
+On grass (`floating` false) the item does not drift.
+
 Capture
     The hook segment is the middle L_hook of the rope (arc length L/2 ± L_hook/2). Its points at or
     below the contact height h_c are in the water. The litter is caught when its centre comes within
@@ -68,33 +70,34 @@ def hook_segment(rope_points: np.ndarray, hook_length: float, n: int = 16) -> np
     return polyline_at_arclength(rope_points, np.linspace(half - hook_length / 2, half + hook_length / 2, n))
 
 
-def wet_pieces(polyline: np.ndarray, contact_height: float) -> list[np.ndarray]:
-    """The pieces (each (2,3)) of a polyline at or below z = `contact_height`, clipped exactly."""
-    pieces = []
-    for p, q in zip(polyline[:-1], polyline[1:]):
-        zp, zq = p[2] - contact_height, q[2] - contact_height
-        if zp > 0 and zq > 0:
-            continue
-        if zp <= 0 and zq <= 0:
-            pieces.append(np.stack([p, q]))
-            continue
-        t = zp / (zp - zq)                      # the crossing of z = contact_height
-        x = p + t * (q - p)
-        pieces.append(np.stack([p, x]) if zp <= 0 else np.stack([x, q]))
-    return pieces
+def wet_pieces(polyline: np.ndarray, contact_height: float) -> np.ndarray:
+    """The pieces (K,2,3) of a polyline at or below z = `contact_height`, clipped exactly."""
+    p, q = polyline[:-1], polyline[1:]
+    zp, zq = p[:, 2] - contact_height, q[:, 2] - contact_height
+    keep = (zp <= 0) | (zq <= 0)
+    p, q, zp, zq = p[keep], q[keep], zp[keep], zq[keep]
+    cross = (zp > 0) != (zq > 0)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        t = np.where(cross, zp / (zp - zq), 0.0)[:, None]
+    x = p + t * (q - p)                                  # the crossing of z = contact_height
+    start = np.where((cross & (zp > 0))[:, None], x, p)
+    end = np.where((cross & (zq > 0))[:, None], x, q)
+    return np.stack([start, end], axis=1)
 
 
-def distance_xy_to_pieces(point: np.ndarray, pieces: list[np.ndarray]) -> float:
-    """Smallest horizontal distance [m] from `point` to the segments `pieces`; inf when there are none."""
-    best = np.inf
+def distance_xy_to_pieces(point: np.ndarray, pieces: np.ndarray) -> float:
+    """Smallest horizontal distance [m] from `point` to the segments `pieces` (K,2,3); inf when K = 0."""
+    pieces = np.asarray(pieces, float).reshape(-1, 2, 3)
+    if len(pieces) == 0:
+        return float("inf")
     c = np.asarray(point, float)[:2]
-    for piece in pieces:
-        a, b = piece[0, :2], piece[1, :2]
-        ab = b - a
-        denom = float(ab @ ab)
-        t = 0.0 if denom < 1e-18 else float(np.clip((c - a) @ ab / denom, 0.0, 1.0))
-        best = min(best, float(np.linalg.norm(a + t * ab - c)))
-    return best
+    a, b = pieces[:, 0, :2], pieces[:, 1, :2]
+    ab = b - a
+    denom = np.einsum("ij,ij->i", ab, ab)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        t = np.where(denom > 1e-18, np.einsum("ij,ij->i", c - a, ab) / denom, 0.0)
+    t = np.clip(t, 0.0, 1.0)
+    return float(np.min(np.linalg.norm(a + t[:, None] * ab - c, axis=1)))
 
 
 @dataclass
@@ -109,13 +112,14 @@ class Litter:
     """One floating litter item: `step` it with the robots, the wind and the rope shape."""
 
     def __init__(self, position: np.ndarray, litter: LitterSettings, downwash: DownwashSettings,
-                 capture: CaptureSettings, current: np.ndarray, hook_length: float):
+                 capture: CaptureSettings, current: np.ndarray, hook_length: float, floating: bool = True):
         p = np.asarray(position, float).copy()
         p[2] = 0.0                                   # floating
         self.state = LitterState(p, np.zeros(3))
         self.litter, self.downwash, self.capture = litter, downwash, capture
         self.current = np.array([current[0], current[1], 0.0], float)
         self.hook_length = float(hook_length)
+        self.floating = bool(floating)               # False: on grass, it does not drift
         self.min_distance = np.inf                   # closest approach of the wet hook [m]
 
     def target_velocity(self, robot_positions: np.ndarray, wind: np.ndarray) -> np.ndarray:
@@ -132,17 +136,22 @@ class Litter:
             st.velocity = np.zeros(3)
             return False
         # Exact update of the first-order drift for a forcing held over the step.
-        target = self.target_velocity(robot_positions, wind)
+        target = self.target_velocity(robot_positions, wind) if self.floating else np.zeros(3)
         alpha = np.exp(-dt / self.litter.relaxation_time)
         v_new = target + (st.velocity - target) * alpha
         # Position: integral of v over the step (exact for the held target).
         st.position = st.position + target * dt + (st.velocity - target) * self.litter.relaxation_time * (1.0 - alpha)
         st.position[2] = 0.0
         st.velocity = v_new
+        reach = self.litter.radius + self.capture.hook_reach
+        middle = rope_points[len(rope_points) // 2]
+        if np.hypot(*(middle[:2] - st.position[:2])) > self.hook_length + reach + 0.5:
+            # The hooks are far away: skip the exact test (the closest approach is only tracked nearby).
+            return False
         wet = wet_pieces(hook_segment(rope_points, self.hook_length), self.capture.contact_height)
         dist = distance_xy_to_pieces(st.position, wet)
         self.min_distance = min(self.min_distance, dist)
-        if dist <= self.litter.radius + self.capture.hook_reach:
+        if dist <= reach:
             st.captured, st.captured_at = True, t + dt
             return True
         return False

@@ -6,6 +6,8 @@ frame W (x north, y west, z up), angles nowhere. Example with every key::
 
     simulation:
       seed: 0                    # random seed of gusts, GPS noise, camera noise, frame drops
+      surface: water             # water: the litter floats and drifts; grass: it stays put (camera
+                                 # background too)
       duration_margin: 3.0       # s flown after the plan's last sample (hold at the end)
       physics_rate_hz: 50        # integration rate of the vehicle + rope + litter dynamics
       camera_rate_hz: 30         # robot 1's RGB-D frame rate
@@ -20,21 +22,27 @@ frame W (x north, y west, z up), angles nowhere. Example with every key::
         robot2: {kind: gps, noise_std: 0.3, bias: [0.4, -0.2, 0.0], time_constant: 5.0}
       camera:
         enabled: true            # false: the exact-shape estimate with noise (Monte Carlo speed)
-        depth_noise_std: 0.004   # m, per depth pixel (synthetic camera)
+        width: 320               # px, synthetic image size (640x480 renders ~7x slower); K scales with it
+        height: 240
+        depth_noise: 0.0025      # depth noise sigma_z = depth_noise * z^2 [m] (RealSense-like)
         estimate_noise: {a: 0.05, b: 0.05, psi: 0.01}   # std of the exact-model estimate (camera off)
         frame_drop: 0.0          # probability that a frame is lost
       downwash:
-        induced_velocity: 6.5    # m/s, hover induced velocity of one rotor disc group sqrt(T/(2 rho A))
-        core_radius: 0.25        # m, jet radius at the rotor plane
-        spread: 0.25             # jet widening per metre of height (tan of the half-angle)
-        drift_factor: 0.04       # litter drift speed per unit air speed at the surface
+        induced_velocity: 6.5    # m/s, hover induced velocity sqrt(T/(2 rho A)) of a 2 kg X500
+        core_radius: 0.2         # m, jet radius at the rotor plane
+        spread: 0.1              # jet widening per metre of height (tan of the half-angle)
+        drift_factor: 0.05       # litter drift speed per unit air speed at the surface
+                                 # (tuned so that the water channel's w = 0 run loses the litter to
+                                 # the downwash and w >= 1 catches it, as observed in the paper)
       litter:
         radius: 0.10             # m, horizontal radius of the litter item
         relaxation_time: 1.5     # s, time for the litter's drift to follow a change of forcing
         randomize_radius: 0.0    # m, litter placed uniformly in a disc of this radius (per run)
         wind_factor: 0.02        # leeway: litter drift speed per unit wind speed
       capture:
-        contact_height: 0.05     # m, hook points at or below this height touch the water
+        contact_height: 0.08     # m, rope points at or below this height have their hooks in the water
+                                 # (the hooks hang ~5 cm below the rope; +3 cm: the planned parabola
+                                 # sags ~3 cm more than the true catenary of the same length)
         hook_reach: 0.05         # m, how far the hooks reach beyond the rope's centre line
       rope:
         segments: 40             # samples of the catenary along its length
@@ -89,7 +97,9 @@ class GpsSettings:
 @dataclass(frozen=True)
 class CameraSettings:
     enabled: bool = True
-    depth_noise_std: float = 0.004
+    width: int = 320
+    height: int = 240
+    depth_noise: float = 0.0025
     estimate_noise: tuple[float, float, float] = (0.05, 0.05, 0.01)   # a [1/m], b [-], psi [rad]
     frame_drop: float = 0.0
 
@@ -97,9 +107,9 @@ class CameraSettings:
 @dataclass(frozen=True)
 class DownwashSettings:
     induced_velocity: float = 6.5
-    core_radius: float = 0.25
-    spread: float = 0.25
-    drift_factor: float = 0.04
+    core_radius: float = 0.2
+    spread: float = 0.1
+    drift_factor: float = 0.05
 
 
 @dataclass(frozen=True)
@@ -112,7 +122,7 @@ class LitterSettings:
 
 @dataclass(frozen=True)
 class CaptureSettings:
-    contact_height: float = 0.05
+    contact_height: float = 0.08
     hook_reach: float = 0.05
 
 
@@ -134,6 +144,7 @@ class Event:
 @dataclass(frozen=True)
 class SimSettings:
     seed: int = 0
+    surface: str = "water"
     duration_margin: float = 3.0
     physics_rate_hz: float = 50.0
     camera_rate_hz: float = 30.0
@@ -172,6 +183,7 @@ def parse_simulation(data: Any, source: str | Path | None = None, path: str = "s
     """Validate the raw ``simulation:`` mapping (None = all defaults). Errors name `source` and the key."""
     with Section(data, path, source) as sim:
         seed = sim.number("seed", 0, min=0, max=2**63 - 1, integer=True)
+        surface = sim.string("surface", "water", choices=("water", "grass"))
         margin = sim.number("duration_margin", 3.0, min=0.0, max=600.0)
         physics = sim.number("physics_rate_hz", 50.0, min=50.0, max=2000.0)
         camera_rate = sim.number("camera_rate_hz", 30.0, min=1.0, max=120.0)
@@ -200,7 +212,9 @@ def parse_simulation(data: Any, source: str | Path | None = None, path: str = "s
             est.done()
             camera = CameraSettings(
                 enabled=c.boolean("enabled", True),
-                depth_noise_std=c.number("depth_noise_std", 0.004, min=0.0, max=1.0),
+                width=c.number("width", 320, min=64, max=1920, integer=True),
+                height=c.number("height", 240, min=48, max=1080, integer=True),
+                depth_noise=c.number("depth_noise", 0.0025, min=0.0, max=1.0),
                 estimate_noise=estimate_noise,
                 frame_drop=c.number("frame_drop", 0.0, min=0.0, max=1.0),
             )
@@ -208,9 +222,9 @@ def parse_simulation(data: Any, source: str | Path | None = None, path: str = "s
         with sim.section("downwash", {}) as dw:
             downwash = DownwashSettings(
                 induced_velocity=dw.number("induced_velocity", 6.5, min=0.0, max=50.0),
-                core_radius=dw.number("core_radius", 0.25, min=0.01, max=5.0),
-                spread=dw.number("spread", 0.25, min=0.0, max=5.0),
-                drift_factor=dw.number("drift_factor", 0.04, min=0.0, max=1.0),
+                core_radius=dw.number("core_radius", 0.2, min=0.01, max=5.0),
+                spread=dw.number("spread", 0.1, min=0.0, max=5.0),
+                drift_factor=dw.number("drift_factor", 0.05, min=0.0, max=1.0),
             )
 
         with sim.section("litter", {}) as li:
@@ -223,7 +237,7 @@ def parse_simulation(data: Any, source: str | Path | None = None, path: str = "s
 
         with sim.section("capture", {}) as ca:
             capture = CaptureSettings(
-                contact_height=ca.number("contact_height", 0.05, min=0.0, max=1.0),
+                contact_height=ca.number("contact_height", 0.08, min=0.0, max=1.0),
                 hook_reach=ca.number("hook_reach", 0.05, min=0.0, max=1.0),
             )
 
@@ -248,7 +262,7 @@ def parse_simulation(data: Any, source: str | Path | None = None, path: str = "s
                 events.append(Event(at, kinds[0], robot))
 
     return SimSettings(
-        seed=seed, duration_margin=margin, physics_rate_hz=physics, camera_rate_hz=camera_rate, wind=wind,
+        seed=seed, surface=surface, duration_margin=margin, physics_rate_hz=physics, camera_rate_hz=camera_rate, wind=wind,
         current=current, gps=gps, camera=camera, downwash=downwash, litter=litter, capture=capture, rope=rope,
         gps_to_setpoint=gps_to_setpoint, events=tuple(sorted(events, key=lambda e: e.at)),
     )

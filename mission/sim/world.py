@@ -55,29 +55,36 @@ class World:
             self.vehicles[robot] = Px4Vehicle(model=model)
         self.wind = Wind(settings.wind, rng)
         self.gps = {robot: Gps(settings.gps[robot], rng) for robot in ROBOTS}
+        self._cache: dict = {}
         self.litter = Litter(litter_position, settings.litter, settings.downwash, settings.capture, settings.current,
-                             hook_length)
+                             hook_length, floating=settings.surface == "water")
         self._apply_estimates()
         self.rope: RopeState = self._solve_rope()
 
-    # -- true state, world frame --------------------------------------------------------------------
+    # -- true state, world frame (cached per step: the models only change in `step`) ----------------
+    def _state(self, robot: str):
+        st = self._cache.get(robot)
+        if st is None:
+            st = self._cache[robot] = self.vehicles[robot].model.state()
+        return st
+
     def position(self, robot: str) -> np.ndarray:
-        return ned_to_world(self.vehicles[robot].model.state().position)
+        return ned_to_world(self._state(robot).position)
 
     def velocity(self, robot: str) -> np.ndarray:
-        return ned_to_world(self.vehicles[robot].model.state().velocity)
+        return ned_to_world(self._state(robot).velocity)
 
     def yaw(self, robot: str) -> float:
-        return -self.vehicles[robot].model.state().yaw
+        return -self._state(robot).yaw
 
     def roll(self, robot: str) -> float:
-        return self.vehicles[robot].model.state().attitude()[0]
+        return self._state(robot).attitude()[0]
 
     def body_up(self, robot: str) -> np.ndarray:
-        """z_B in W: along the thrust (vertical when the motors are off)."""
-        a = self.vehicles[robot].model.state().thrust_accel
+        """z_B in W: along the thrust a_T (which points up, -d in NED); vertical when the motors are off."""
+        a = self._state(robot).thrust_accel
         n = float(np.linalg.norm(a))
-        return np.array([0.0, 0.0, 1.0]) if n < 1e-6 else ned_to_world(-a) / n
+        return np.array([0.0, 0.0, 1.0]) if n < 1e-6 else ned_to_world(a) / n
 
     def attachment(self, robot: str) -> np.ndarray:
         return attachment_point(self.position(robot), self.body_up(robot), self.attach_offset)
@@ -106,6 +113,7 @@ class World:
         forces = {"robot1": self.rope.f1, "robot2": self.rope.f2}
         for robot, veh in self.vehicles.items():
             veh.step(dt, world_to_ned(forces[robot]))
+        self._cache = {}
         self.rope = self._solve_rope()
         robots = np.stack([self.position(r) for r in ROBOTS])
         caught = self.litter.step(self.t, dt, robots, self.wind.velocity, self.rope.points)

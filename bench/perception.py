@@ -1,0 +1,222 @@
+"""Benchmark of the rope estimator, one core: the project's pipeline vs the straightforward baseline.
+
+Both run on the same rendered 640x480 frames (grass; water with red litter; litter right under the
+hook), in one run, single-threaded (OMP_NUM_THREADS=1, cv2.setNumThreads(1)):
+
+- project  perception.pipeline.RopePipeline with the default settings (segmentation stride 2), and
+           the same with stride 1 (full-resolution segmentation);
+- baseline the textbook version (DESIGN.md §5): HSV mask, whole-image deprojection then the mask,
+           open3d voxel grid, open3d generic RANSAC plane (no gate, no line constraint), and a CasADi
+           IPOPT solver of the same weighted, length-banded fit built for every frame.
+
+Prints per-stage and total p50/p95 [ms], the speed-up, and the accuracy of each against the catenary
+truth (a error %, ψ error °, frames captured by litter). Targets: project ≤ 4 ms p95 on this machine,
+≥ 10x faster than the baseline. Run: ``OMP_NUM_THREADS=1 .venv/bin/python bench/perception.py``
+(``make bench`` runs it with the others). Takes about a minute.
+"""
+from __future__ import annotations
+
+import os
+
+os.environ.setdefault("OMP_NUM_THREADS", "1")
+
+import math  # noqa: E402
+import sys  # noqa: E402
+import time  # noqa: E402
+from pathlib import Path  # noqa: E402
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+import casadi as ca  # noqa: E402
+import cv2  # noqa: E402
+import numpy as np  # noqa: E402
+import open3d as o3d  # noqa: E402
+
+from perception.pipeline import RopePipeline  # noqa: E402
+from perception.plane import yaw_roll  # noqa: E402
+from perception.segment import red_mask  # noqa: E402
+from perception.settings import PerceptionSettings, SegmentationSettings  # noqa: E402
+from perception.sources.synthetic import SyntheticCamera, attachments_for, robot1_position, true_shape  # noqa: E402
+from planner.frames import tool_y_axis, world_to_parabola, wrap_angle  # noqa: E402
+
+cv2.setNumThreads(1)
+L = 2.8
+N_PER_SCENE = 20
+REPEAT = 8  # the project's pipeline runs each frame this often (it is fast; the statistics need samples)
+
+
+def plane_yaw(a1, a2, swing):
+    """Yaw of the swung rope plane: the vertical plane's normal turned by `swing` about A1->A2."""
+    u = (a2 - a1) / np.linalg.norm(a2 - a1)
+    n0 = np.cross(u, [0.0, 0.0, 1.0])
+    n0 /= np.linalg.norm(n0)
+    n = n0 * math.cos(swing) + np.cross(u, n0) * math.sin(swing)
+    trace = np.cross(n, [0.0, 0.0, 1.0])
+    trace *= np.sign(trace @ (a1 - a2))
+    return math.atan2(-trace[0], trace[1])
+
+
+def render_frames():
+    cam = SyntheticCamera()
+    rng = np.random.default_rng(2024)
+    frames = []
+    for kind in ("grass", "water_litter", "litter_under"):
+        for _ in range(N_PER_SCENE):
+            d = rng.uniform(1.2, 1.9)
+            psi = rng.uniform(-math.pi, math.pi)
+            hook = np.array([rng.uniform(-5, 5), rng.uniform(-5, 5), 0.10])
+            a1, a2 = attachments_for(hook, d, psi, L)
+            a2 = a2 + [0.0, 0.0, rng.uniform(-0.15, 0.15)]  # robot 2 a little higher or lower
+            swing = math.radians(rng.uniform(-8, 8))  # the rope swung about the A1-A2 line
+            x_t, y_t = np.array([math.cos(psi), math.sin(psi), 0.0]), tool_y_axis(psi)
+            g = hook * [1, 1, 0]
+            if kind == "water_litter":
+                litter = [g + rng.uniform(-1.5, 1.5) * x_t + rng.uniform(-1, 1) * d * y_t for _ in range(6)]
+            elif kind == "litter_under":
+                litter = [g + rng.normal(0, 0.04) * x_t + rng.normal(0, 0.04) * y_t for _ in range(3)]
+            else:
+                litter = []
+            f = cam.render(cam.camera_pose(robot1_position(a1), psi), a1, a2, L, litter=litter,
+                           background="grass" if kind == "grass" else "water", rng=rng, swing=swing)
+            frames.append((kind, f, true_shape(a1, a2, L, swing=swing, psi=plane_yaw(a1, a2, swing))))
+    return frames
+
+
+class Baseline:
+    """The straightforward pipeline, stage by stage (no gate, generic RANSAC, solver built per frame)."""
+
+    def __init__(self, settings: PerceptionSettings):
+        self.s = settings
+        self.stage_ms: dict[str, float] = {}
+
+    def process(self, frame):
+        s, clock, st = self.s, time.perf_counter, {}
+        c0 = clock()
+        mask = red_mask(frame.rgb, SegmentationSettings(stride=1))  # full resolution
+        c1 = clock()
+        h, w = frame.depth.shape
+        u, v = np.meshgrid(np.arange(w), np.arange(h))
+        z = frame.depth.astype(np.float64) * frame.depth_scale
+        K = frame.K
+        cloud = np.stack([(u - K[0, 2]) * z / K[0, 0], (v - K[1, 2]) * z / K[1, 1], z], -1)  # every pixel
+        sel = (mask > 0) & (z > s.depth_min) & (z < s.depth_max)
+        pts_c = cloud[sel]
+        c2 = clock()
+        pcd = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(pts_c)).voxel_down_sample(s.voxel_size)
+        pcd.transform(frame.T_world_camera)
+        pts = np.asarray(pcd.points)
+        c3 = clock()
+        both = np.vstack([pts, frame.a1[None], frame.a2[None]])
+        o3d.utility.random.seed(0)
+        model, inl = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(both)).segment_plane(s.gate.plane_tol, 3, 1000)
+        try:
+            _, psi, roll = yaw_roll(np.array(model[:3]), frame.a1, frame.a2)
+        except ValueError:  # a horizontal plane (the water): no yaw at all
+            psi, roll = float("nan"), float("nan")
+        rope = both[np.asarray(inl, int)]
+        c4 = clock()
+        a = b = c = float("nan")
+        if math.isfinite(psi):
+            P = world_to_parabola(rope, frame.a1, psi)
+            y_b, z_b = world_to_parabola(frame.a2[None], frame.a1, psi)[0, 1:]
+            y = np.r_[0.0, P[:, 1], y_b]
+            zz = np.r_[0.0, P[:, 2], z_b]
+            wt = np.r_[s.weights.w_m, np.full(len(P), s.weights.w_d), s.weights.w_p]
+            x = ca.MX.sym("x", 3)
+            obj = ca.sum1(ca.DM(wt) * (x[0] * ca.DM(y) ** 2 + x[1] * ca.DM(y) + x[2] - ca.DM(zz)) ** 2)
+            F = lambda q: q * ca.sqrt(1 + q**2) + ca.asinh(q)  # noqa: E731
+            g = (F(x[1]) - F(x[1] + 2 * x[0] * y_b)) / (4 * x[0])
+            solver = ca.nlpsol("fit", "ipopt", {"x": x, "f": obj, "g": g},
+                               {"ipopt.print_level": 0, "print_time": 0, "ipopt.sb": "yes"})
+            r = solver(x0=[1.0, -y_b, 0.0], lbx=[1e-6, -ca.inf, -ca.inf], ubx=[ca.inf] * 3,
+                       lbg=s.length_band[0] * L, ubg=s.length_band[1] * L)
+            a, b, c = (float(v) for v in np.array(r["x"]).ravel())
+        c5 = clock()
+        for name, (t0, t1) in zip(("segment", "deproject", "voxel", "plane", "fit"),
+                                  ((c0, c1), (c1, c2), (c2, c3), (c3, c4), (c4, c5))):
+            st[name] = (t1 - t0) * 1e3
+        self.stage_ms = st
+        return a, psi, (c5 - c0) * 1e3
+
+
+def pct(values, q):
+    return float(np.percentile(values, q))
+
+
+def report(name, totals, stages):
+    print(f"  {name:<22} total p50 {pct(totals, 50):7.2f} ms   p95 {pct(totals, 95):7.2f} ms")
+    for stage, vals in stages.items():
+        print(f"      {stage:<12} p50 {pct(vals, 50):7.3f}   p95 {pct(vals, 95):7.3f}")
+
+
+def accuracy(name, rows):
+    a = np.array([abs(r[0]) for r in rows])
+    p = np.array([r[1] for r in rows])
+    finite = np.isfinite(a) & np.isfinite(p)
+    captured = int(np.sum(~finite | (a > 10) | (p > 1.0)))
+    af, pf = a[finite], p[finite]
+    print(f"  {name:<22} a error p50/p95 {pct(af, 50) if len(af) else float('nan'):6.2f}/"
+          f"{pct(af, 95) if len(af) else float('nan'):6.2f} %   psi error p95 "
+          f"{pct(pf, 95) if len(pf) else float('nan'):7.3f} deg   captured/failed {captured}/{len(rows)}")
+
+
+def main() -> None:
+    t_start = time.perf_counter()
+    print(f"rope estimator benchmark: 640x480, one core (OMP_NUM_THREADS={os.environ.get('OMP_NUM_THREADS')}, "
+          f"cv2 threads {cv2.getNumThreads()})")
+    frames = render_frames()
+    print(f"  rendered {len(frames)} frames (grass, water + litter, litter under the hook)")
+    variants = {
+        "project (stride 2)": RopePipeline(PerceptionSettings(rope_length=L)),
+        "project (stride 1)": RopePipeline(PerceptionSettings(rope_length=L, segmentation=SegmentationSettings(stride=1))),
+    }
+    results = {}
+    for name, pipe in variants.items():
+        for _, f, _ in frames[:5]:
+            pipe.process(f)  # warm-up
+        totals, cpu, stages, rows = [], [], {}, []
+        for _ in range(REPEAT):
+            for _, f, truth in frames:
+                c0 = time.thread_time()
+                est = pipe.process(f)
+                cpu.append((time.thread_time() - c0) * 1e3)
+                totals.append(est.ms)
+                for k, v in pipe.debug.stage_ms.items():
+                    stages.setdefault(k, []).append(v)
+                if len(rows) < len(frames):
+                    rows.append((100 * (est.a / truth["a"] - 1), math.degrees(abs(wrap_angle(est.psi - truth["psi"])))))
+        results[name] = (totals, stages, rows, cpu)
+    base = Baseline(PerceptionSettings(rope_length=L))
+    totals, cpu, stages, rows = [], [], {}, []
+    for _, f, truth in frames:
+        c0 = time.thread_time()
+        a, psi, ms = base.process(f)
+        cpu.append((time.thread_time() - c0) * 1e3)
+        totals.append(ms)
+        for k, v in base.stage_ms.items():
+            stages.setdefault(k, []).append(v)
+        rows.append((100 * (a / truth["a"] - 1) if math.isfinite(a) else float("nan"),
+                     math.degrees(abs(wrap_angle(psi - truth["psi"]))) if math.isfinite(psi) else float("nan")))
+    results["baseline"] = (totals, stages, rows, cpu)
+
+    print("\ntime per frame (wall clock; includes preemption by other processes on a shared machine)")
+    for name, (tot, st, _, _) in results.items():
+        report(name, tot, st)
+    print("\nCPU time of the processing thread per frame (time.thread_time; excludes preemption)")
+    for name, (_, _, _, c) in results.items():
+        print(f"  {name:<22} p50 {pct(c, 50):7.2f} ms   p95 {pct(c, 95):7.2f} ms")
+    b50, b95 = pct(results["baseline"][0], 50), pct(results["baseline"][0], 95)
+    for name in variants:
+        p50, p95 = pct(results[name][0], 50), pct(results[name][0], 95)
+        c50, c95 = pct(results[name][3], 50), pct(results[name][3], 95)
+        bc50, bc95 = pct(results["baseline"][3], 50), pct(results["baseline"][3], 95)
+        print(f"  speed-up {name} vs baseline: wall p50 {b50 / p50:5.1f}x  p95 {b95 / p95:5.1f}x   "
+              f"CPU p50 {bc50 / c50:5.1f}x  p95 {bc95 / c95:5.1f}x")
+    print("\naccuracy against the catenary truth (its least-squares parabola through both attachments)")
+    for name, (_, _, r, _) in results.items():
+        accuracy(name, r)
+    print(f"\nbenchmark took {time.perf_counter() - t_start:.0f} s")
+
+
+if __name__ == "__main__":
+    main()

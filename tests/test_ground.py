@@ -230,3 +230,19 @@ def test_shipped_configs_form_one_consistent_network(suffix):
         others = [n for n in links if n != node]
         assert sorted(port(e) for e in s.connect) == sorted(port(links[n].listen[0]) for n in others), node
         assert not s.multicast_scouting
+
+
+def test_cli_process_exits_with_timeout_and_does_not_hang(link_net, tmp_path):
+    """A real `mission status --once` process with no robots: exit 3 naming both, and the process
+    ends (its Zenoh session is closed)."""
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    cfg = link_net.write_ground_config(tmp_path / "ground.yaml")
+    root = Path(__file__).resolve().parent.parent
+    proc = subprocess.run([sys.executable, "-m", "mission", "status", "--config", str(cfg), "--once", "--wait", "0.3"],
+                          cwd=root, capture_output=True, text=True, timeout=60)
+    assert proc.returncode == cli.EXIT_TIMEOUT, proc.stderr
+    assert "nothing heard from robot1 and robot2" in proc.stderr
+    assert "never seen" in proc.stdout

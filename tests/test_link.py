@@ -155,3 +155,24 @@ async def test_sessions_close_when_the_body_raises(link_net):
             link.publish_state(State(robot=1, t=0.0, state="waiting_plan"))
             raise RuntimeError("boom")
     assert link.session is None
+
+
+async def test_open_and_close_leave_no_thread_behind(link_net):
+    """Zenoh's runtime threads are process-wide pools: repeated sessions must not add any."""
+    import os
+
+    def os_threads():
+        return len(os.listdir("/proc/self/task"))
+
+    async def cycle():
+        async with Link(link_net.settings("robot1"), "robot1") as link:
+            link.poses(2)
+            link.follow_plans(PlanReceiver(link_net.key, link_net.prefix, parse=None), robot=1)
+            link.publish_pose(_pose(1))
+
+    await cycle()   # warms the runtime pools up
+    base = os_threads()
+    for _ in range(3):
+        await cycle()
+    await asyncio.sleep(0.05)
+    assert os_threads() <= base

@@ -117,7 +117,9 @@ def plot_timeseries(plan: Plan, path: str | Path) -> Path:
     t = plan.t
     fig, axes = plt.subplots(3, 2, figsize=(13, 8.5), dpi=110, sharex=True)
     ax = axes.ravel()
-    ax[0].plot(t, plan.d, color="k", lw=1.8, label="d (planned)")
+    rate = plan.scenario.get("robots", {}).get("max_separation_rate") if isinstance(plan.scenario.get("robots"), dict) else None
+    label = f"d (planned, |ḋ| ≤ {rate:g} m/s)" if isinstance(rate, (int, float)) else "d (planned)"
+    ax[0].plot(t, plan.d, color="k", lw=1.8, label=label)
     ax[0].plot(t, plan.d_max, color="C3", ls="--", lw=1.2, label="d_max")
     if plan.d_min is not None:
         ax[0].axhline(plan.d_min, color="C0", ls="--", lw=1.2, label="d_min")

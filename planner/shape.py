@@ -418,6 +418,8 @@ def plan_scenario(scenario: Scenario) -> Plan:
     spin = (psi_rate * 0.5 * d)[:, None] * x_t  # ψ̇ e_z × (d/2) y_T = -ψ̇ (d/2) x_T
     robot1 = RobotTrajectory(centre + half * y_t, centre_v + half_rate * y_t - spin, psi.copy(), t, psi_rate.copy())
     robot2 = RobotTrajectory(centre - half * y_t, centre_v - half_rate * y_t + spin, psi.copy(), t, psi_rate.copy())
+    _check_limits(d, d_min, d_max, np.minimum(robot1.position[:, 2], robot2.position[:, 2]),
+                  np.degrees(rp.required_roll(u, m, robots.mass)), scenario)
     sa, sb, _ = planned_parabola_in_P(a, d)
     servo = ServoReference(sa, sb, psi.copy(), t)
     tension = rp.tension(u, m)
@@ -430,6 +432,21 @@ def plan_scenario(scenario: Scenario) -> Plan:
         hook_width=rp.hook_width_from_u(u, L, Lh)[0], d_max_height=d_h, d_max_roll=float(d_t),
         rope_mass=m, hook_length=Lh, solver=info,
     )
+
+
+def _check_limits(d, d_min, d_max, z_low, roll_deg, scenario: Scenario) -> None:
+    """Last line of defence: the plan keeps every limit it was given (an internal error otherwise)."""
+    robots = scenario.robots
+    tol = 1e-6
+    problems = []
+    if np.any(d < d_min - tol) or np.any(d > d_max + tol):
+        problems.append("separation outside [d_min, d_max]")
+    if np.any(z_low < robots.min_height - tol):
+        problems.append(f"a robot below min_height ({z_low.min():.3f} m)")
+    if np.any(roll_deg > robots.max_roll_deg + tol):
+        problems.append(f"required roll above max_roll_deg ({roll_deg.max():.2f}°)")
+    if problems:
+        raise RuntimeError("planner bug: the plan violates its limits: " + "; ".join(problems))
 
 
 def _check_yaw(psi: np.ndarray, psi_rate: np.ndarray, t: np.ndarray, reference: HookReference, scenario: Scenario) -> None:

@@ -232,5 +232,10 @@ def test_abort_is_accepted_out_of_order_but_not_twice():
     assert v.accepted and v.message.reason == "operator"
     again = r.offer(late_abort, now)
     assert not again.accepted and "replayed" in again.reason
-    assert not r.offer(_signed_cmd("abort", 101, now - 60), now).accepted        # stale even for abort
-    assert not r.offer(_signed_cmd("abort", 102, now, key=OTHER), now).accepted  # and never unsigned
+    replayed_old = r.offer(_signed_cmd("abort", 98, now - 60), now)          # stale and not newer: a replay
+    assert not replayed_old.accepted and "stale" in replayed_old.reason
+    assert not r.offer(_signed_cmd("abort", 102, now, key=OTHER), now).accepted  # never unsigned
+    # the ground's clock is a minute off: prepare/start are refused, an abort still gets through
+    assert not r.offer(_signed_cmd("prepare", 103, now - 60), now).accepted
+    assert r.offer(_signed_cmd("abort", 104, now - 60, reason="clock off"), now).accepted
+    assert r.offer(_signed_cmd("abort", 105, now + 60), now).accepted

@@ -11,9 +11,11 @@ plan (same counter and digest: ignored quietly) -> replay guard (counter newer t
 (default: `planner.plan.Plan.from_dict`; an InputError/ValueError refuses the plan).
 
 Commands: signature -> schema -> freshness (issued at most `max_age_s` ago and at most
-`max_future_s` ahead of this clock) -> replay guard. Exception, for safety: an authentic, fresh
-**abort** is accepted even if its counter is not the newest (two ground processes may sign out of
-order, and a hold must never be refused); the only harm a replayed abort can do is a hold.
+`max_future_s` ahead of this clock) -> replay guard. Exception, for safety: an authentic **abort**
+is accepted when it is fresh OR newer than every accepted command -- so two ground processes
+signing out of order, or a ground computer whose clock is off, can still make the robots hold;
+only an abort both stale and not newer (a replay of a recorded one) or already accepted is refused.
+The worst a replayed abort could do is a hold.
 """
 from __future__ import annotations
 
@@ -151,18 +153,27 @@ class CommandReceiver:
         except MessageError as exc:
             return self._refuse(f"malformed: {exc}")
         age = now - cmd.issued_at
+        stale = None
         if age > self.max_age_s:
-            return self._refuse(f"stale: issued {age:.1f} s ago (limit {self.max_age_s:g} s)", cmd)
-        if -age > self.max_future_s:
-            return self._refuse(f"issued {-age:.1f} s in the future (clocks of ground and robot disagree?)", cmd)
+            stale = (f"stale: issued {age:.1f} s ago (limit {self.max_age_s:g} s; "
+                     "is the ground computer's clock right?)")
+        elif -age > self.max_future_s:
+            stale = f"issued {-age:.1f} s in the future (clocks of ground and robot disagree?)"
         if cmd.kind == "abort":
             if cmd.counter in self._aborts:
                 return self._refuse(f"replayed (counter {cmd.counter} already accepted)", cmd)
+            newer = self.guard.check(cmd.counter) is None
+            if stale is not None and not newer:
+                return self._refuse(f"{stale}, and not newer than the last accepted command", cmd)
             self._aborts.add(cmd.counter)
-            if self.guard.check(cmd.counter) is None:
+            if newer:
                 self.guard.accept(cmd.counter)
+            if stale is not None:
+                log.warning("abort accepted although %s: a hold is always safe", stale)
             log.warning("abort command accepted (counter %d): %s", cmd.counter, cmd.reason or "no reason given")
             return Verdict(True, "", cmd)
+        if stale is not None:
+            return self._refuse(stale, cmd)
         reason = self.guard.check(cmd.counter)
         if reason is not None:
             return self._refuse(reason, cmd)

@@ -246,3 +246,27 @@ def test_cli_process_exits_with_timeout_and_does_not_hang(link_net, tmp_path):
     assert proc.returncode == cli.EXIT_TIMEOUT, proc.stderr
     assert "nothing heard from robot1 and robot2" in proc.stderr
     assert "never seen" in proc.stdout
+
+
+def test_live_status_stops_on_ctrl_c(link_net, tmp_path):
+    """`mission status` (live table) ends on SIGINT with exit 130, its session closed."""
+    import signal
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    cfg = link_net.write_ground_config(tmp_path / "ground.yaml", status_period_s=0.1)
+    root = Path(__file__).resolve().parent.parent
+    proc = subprocess.Popen([sys.executable, "-m", "mission", "status", "--config", str(cfg)], cwd=root,
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        first = proc.stdout.readline()          # the first table is out: the link is open
+        assert first.strip()
+        proc.send_signal(signal.SIGINT)
+        _, err = proc.communicate(timeout=30)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+    assert proc.returncode == cli.EXIT_INTERRUPTED, err
+    assert "interrupted" in err

@@ -58,6 +58,23 @@ def _g(m, h, D):
     return D * np.where(small, series, exact)
 
 
+def _g_and_slope(m: np.ndarray, h: np.ndarray, D: float) -> tuple[np.ndarray, np.ndarray]:
+    """(g, ∂g/∂h) together (one evaluation of F at m ± h); the series where h is small."""
+    small = h < 1e-4
+    any_small = bool(small.any())
+    hs = np.where(small, 1.0, h) if any_small else h
+    p, q = m + hs, m - hs
+    sp, sq = np.sqrt(1.0 + p * p), np.sqrt(1.0 + q * q)
+    E = p * sp + np.arcsinh(p) - q * sq - np.arcsinh(q)
+    g = D * E / (4.0 * hs)
+    slope = D * (2.0 * (sp + sq) * hs - E) / (4.0 * hs * hs)
+    if any_small:
+        one = 1.0 + m * m
+        g = np.where(small, D * (np.sqrt(one) + h * h / (6.0 * one ** 1.5)), g)
+        slope = np.where(small, D * h / (3.0 * one ** 1.5), slope)
+    return g, slope
+
+
 def _g_scalar(m: float, h: float, D: float) -> float:
     """`_g` for Python floats (the per-frame fast path)."""
     if h < 1e-4:
@@ -65,17 +82,6 @@ def _g_scalar(m: float, h: float, D: float) -> float:
         return D * (math.sqrt(one) + h * h / (6.0 * one ** 1.5))
     f1, f0 = m + h, m - h
     return D * ((f1 * math.sqrt(1 + f1 * f1) + math.asinh(f1)) - (f0 * math.sqrt(1 + f0 * f0) + math.asinh(f0))) / (4.0 * h)
-
-
-def _dg_dh(m, h, D):
-    """∂g/∂h (h > 0): D·(E'·h - E)/(4h²), E = F(m+h) - F(m-h), E' = F'(m+h) + F'(m-h)."""
-    small = h < 1e-4
-    hs = np.where(small, 1.0, h)
-    E = F(m + hs) - F(m - hs)
-    dE = 2.0 * (np.sqrt(1.0 + (m + hs) ** 2) + np.sqrt(1.0 + (m - hs) ** 2))
-    exact = D * (dE * hs - E) / (4.0 * hs * hs)
-    series = D * h / (3.0 * (1.0 + m * m) ** 1.5)
-    return np.where(small, series, exact)
 
 
 def solve_h(m, g0: float, D: float, iterations: int = 40, h0=None) -> np.ndarray:
@@ -94,10 +100,10 @@ def solve_h(m, g0: float, D: float, iterations: int = 40, h0=None) -> np.ndarray
     h = np.clip(h, lo, hi)
     done = base >= g0
     for _ in range(iterations):
-        r = _g(m, h, D) - g0
+        g, slope = _g_and_slope(m, h, D)
+        r = g - g0
         lo = np.where(r < 0, h, lo)
         hi = np.where(r > 0, h, hi)
-        slope = _dg_dh(m, h, D)
         with np.errstate(divide="ignore", invalid="ignore"):
             step = np.where(slope > 0, r / slope, np.inf)
         new = h - step
@@ -214,11 +220,11 @@ class ParabolaFitter:
                 return
             m_max = math.sqrt((g0 / D) ** 2 - 1.0)
 
-            grid = np.linspace(-m_max, m_max, 65)
+            grid = np.linspace(-m_max, m_max, 33)
             grid_h = solve_h(grid, g0, D)
 
-            def evaluate(ms):
-                hs = solve_h(ms, g0, D, h0=np.interp(ms, grid, grid_h))
+            def evaluate(ms):  # a few points: plain-float Newton per point is cheaper than numpy
+                hs = np.array([solve_h_scalar(float(mi), g0, D) for mi in ms])
                 a, b = hs / D, ms + hs
                 c = best_c(a, b)
                 return cost(a, b, c), a, b, c

@@ -85,7 +85,7 @@ def save_overlay(path: str | Path, frame: Frame, est: RopeEstimate, debug: Debug
         pw = debug.points_world
         if len(pw):
             P = world_to_parabola(pw, a1, est.psi)
-            ax.scatter(P[:, 1], P[:, 2], s=3, c="0.6", label="rejected by the gates")
+            ax.scatter(P[:, 1], P[:, 2], s=3, c="0.6", label="all cloud points (grey: rejected)")
         if len(debug.rope_points):
             R = world_to_parabola(debug.rope_points, a1, est.psi)
             ax.scatter(R[:, 1], R[:, 2], s=4, c="tab:red", label="rope points used")

@@ -22,6 +22,8 @@ def test_custom_mode_numbers_match_pymavlink_px4_table(name):
     assert mode_name(*decode_custom_mode(custom)) == name
     ref = mavutil.px4_map.get(PYMAVLINK_NAME.get(name, name))
     assert ref is not None and (ref[1], ref[2]) == (main, sub)
+    assert px4.base_mode_flags(name, armed=False) == ref[0]
+    assert px4.base_mode_flags(name, armed=True) == ref[0] | mavutil.mavlink.MAV_MODE_FLAG_SAFETY_ARMED
 
 
 def hover(v: Px4Vehicle, seconds: float, dt: float = 0.05, force=None) -> None:
@@ -49,9 +51,14 @@ def test_takeoff_climbs_to_altitude_then_holds():
     v.arm()
     v.takeoff(4.0)
     assert v.mode == "TAKEOFF"
-    hover(v, 1.0)
+    climb = []
+    for _ in range(40):
+        v.step(0.05)
+        climb.append(-v.state().velocity[2])
     assert v.landed_state == px4.TAKING_OFF
-    assert -v.state().velocity[2] <= v.params.takeoff_speed + 0.1
+    # climbs at MPC_TKO_SPEED (briefly above while catching up with the profile)
+    assert max(climb) <= 1.15 * v.params.takeoff_speed
+    assert np.median(climb[20:]) == pytest.approx(v.params.takeoff_speed, rel=0.05)
     hover(v, 6.0)
     assert v.mode == "HOLD" and v.landed_state == px4.IN_AIR
     assert v.state().position[2] == pytest.approx(-4.0, abs=0.05)
@@ -205,12 +212,17 @@ def test_decode_position_target_type_mask():
     pos, vel = (1.0, 2.0, -3.0), (0.1, 0.2, 0.3)
     # MAVSDK's set_position_velocity_ned: accelerations and yaw rate ignored
     mask = 64 | 128 | 256 | px4.MASK_YAW_RATE
-    sp = px4.decode_position_target(mask, px4.FRAME_LOCAL_NED, pos, vel, 0.7, 9.0)
+    sp = px4.decode_position_target(mask, px4.FRAME_LOCAL_NED, pos, vel, 0.7, 9.0, acceleration=(1, 2, 3))
     assert sp.position.tolist() == list(pos) and sp.velocity.tolist() == list(vel)
+    assert np.all(np.isnan(sp.acceleration))
     assert sp.yaw == 0.7 and math.isnan(sp.yaw_rate)
     sp = px4.decode_position_target(px4.MASK_X | px4.MASK_Y | px4.MASK_Z | px4.MASK_YAW, px4.FRAME_LOCAL_NED,
                                     pos, vel, 0.7, 0.2)
     assert np.all(np.isnan(sp.position)) and math.isnan(sp.yaw) and sp.yaw_rate == 0.2
+    sp = px4.decode_position_target(px4.MASK_YAW_RATE, px4.FRAME_LOCAL_NED, pos, vel, 0, 0, acceleration=(1, 2, 3))
+    assert sp.acceleration.tolist() == [1.0, 2.0, 3.0]
+    sp = px4.decode_position_target(px4.MASK_FORCE, px4.FRAME_LOCAL_NED, pos, vel, 0, 0, acceleration=(1, 2, 3))
+    assert np.all(np.isnan(sp.acceleration))  # a force setpoint is not an acceleration
     # body frame velocity, vehicle heading east: forward = east
     sp = px4.decode_position_target(7, px4.FRAME_BODY_NED, pos, (1.0, 0.0, 0.0), 0, 0, current_yaw=math.pi / 2)
     assert sp.velocity == pytest.approx([0.0, 1.0, 0.0], abs=1e-12)
@@ -222,3 +234,15 @@ def test_bad_parameters_rejected():
         Px4Params(offboard_loss_mode="NOPE")
     with pytest.raises(ValueError, match="unknown flight mode"):
         Px4Vehicle().rc_mode_switch("FOO")
+
+
+def test_trapezoid_profile_integrates_its_own_speed_and_acceleration():
+    from scipy.integrate import cumulative_trapezoid
+
+    for distance, vmax, acc in ((2.0, 1.5, 2.0), (0.3, 1.5, 2.0)):  # cruising, and a triangle
+        assert px4.trapezoid(distance, vmax, acc, 10.0) == (distance, 0.0, 0.0)
+        t = np.linspace(0.0, 3.0, 30001)
+        s, v, a = np.array([px4.trapezoid(distance, vmax, acc, x) for x in t]).T
+        assert cumulative_trapezoid(v, t, initial=0) == pytest.approx(s, abs=1e-4)
+        assert cumulative_trapezoid(a, t, initial=0) == pytest.approx(v, abs=1e-3)
+        assert np.all((v >= 0) & (v <= vmax + 1e-12)) and np.all(np.abs(a) <= acc)

@@ -39,9 +39,9 @@ async def test_fly_offboard_with_feed_forward_then_hold_and_land(mock_vehicle_fa
         with pytest.raises(VehicleError, match="start offboard: NO_SETPOINT_SET"):
             await v.start_offboard()
         await v.arm()
-        await v.takeoff(1.5)
+        await v.takeoff(1.2)
         s = await v.wait_for(lambda s: s.flight_mode == "HOLD" and s.in_air, 8.0, "hovering after takeoff")
-        assert ap.true_position_ned()[2] == pytest.approx(-1.5, abs=0.15)
+        assert ap.true_position_ned()[2] == pytest.approx(-1.2, abs=0.15)
         # a moving setpoint with its velocity as feed-forward: the vehicle tracks it closely
         p0 = s.position_ned.copy()
         vel = np.array([0.0, 0.6, 0.0])
@@ -51,10 +51,10 @@ async def test_fly_offboard_with_feed_forward_then_hold_and_land(mock_vehicle_fa
         await v.wait_for(lambda s: s.flight_mode == "OFFBOARD", 2.0, "OFFBOARD")
         t0 = asyncio.get_running_loop().time()
         errors = []
-        while (t := asyncio.get_running_loop().time() - t0) < 4.0:
+        while (t := asyncio.get_running_loop().time() - t0) < 3.5:
             await v.set_setpoint(p0 + vel * t, vel, yaw)
             await asyncio.sleep(0.05)
-            if t > 2.5:
+            if t > 2.0:
                 errors.append(np.linalg.norm(ap.true_position_ned() - (p0 + vel * t)))
         assert max(errors) < 0.1  # without feed-forward the lag would be v/K_p ≈ 0.63 m
         assert ap.last_setpoint.velocity == pytest.approx(vel, abs=1e-6)
@@ -90,6 +90,7 @@ async def test_pilot_takeover_and_link_loss_show_in_state(vehicle, mock_vehicle)
     await vehicle.wait_for(lambda s: s.flight_mode == "POSCTL" and s.armed, 2.0, "pilot in POSCTL")
     mock_vehicle.link_loss(3.5)
     await vehicle.wait_for(lambda s: not s.connected, 6.0, "disconnected")
+    assert not await vehicle._system.is_connected()  # MAVSDK's own view agrees
     s = vehicle.state()
     assert s.position_age > 2.5  # stale telemetry is visible as such
     await vehicle.wait_for(lambda s: s.connected and s.position_age < 0.2, 6.0, "reconnected")

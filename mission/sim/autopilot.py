@@ -47,8 +47,8 @@ M = mavlink2
 #: default stream rates (Hz) by message id — a PX4 UDP "onboard" link, trimmed for a shared CPU
 DEFAULT_RATES_HZ: dict[int, float] = {
     M.MAVLINK_MSG_ID_HEARTBEAT: 1.0,
-    M.MAVLINK_MSG_ID_SYS_STATUS: 2.0,
-    M.MAVLINK_MSG_ID_EXTENDED_SYS_STATE: 2.0,
+    M.MAVLINK_MSG_ID_SYS_STATUS: 5.0,
+    M.MAVLINK_MSG_ID_EXTENDED_SYS_STATE: 5.0,
     M.MAVLINK_MSG_ID_LOCAL_POSITION_NED: 30.0,
     M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT: 30.0,
     M.MAVLINK_MSG_ID_ATTITUDE: 30.0,
@@ -365,7 +365,8 @@ class MockAutopilot:
             if self._for_me(msg):
                 sp = px4.decode_position_target(msg.type_mask, msg.coordinate_frame, (msg.x, msg.y, msg.z),
                                                 (msg.vx, msg.vy, msg.vz), msg.yaw, msg.yaw_rate,
-                                                current_yaw=self._px4.state().yaw)
+                                                current_yaw=self._px4.state().yaw,
+                                                acceleration=(msg.afx, msg.afy, msg.afz))
                 if sp is not None:
                     self._px4.offboard_setpoint(sp)
                     self.setpoints_received += 1
@@ -489,7 +490,7 @@ class MockAutopilot:
         boot_ms = int((time.monotonic() - self._t0) * 1000) & 0xFFFFFFFF
         mav = self._mav
         if msg_id == M.MAVLINK_MSG_ID_HEARTBEAT:
-            base = M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | (M.MAV_MODE_FLAG_SAFETY_ARMED if v.armed else 0)
+            base = px4.base_mode_flags(v.mode, v.armed)
             status = M.MAV_STATE_ACTIVE if v.armed else M.MAV_STATE_STANDBY
             msg = mav.heartbeat_encode(M.MAV_TYPE_QUADROTOR, M.MAV_AUTOPILOT_PX4, base, v.custom_mode, status)
         elif msg_id == M.MAVLINK_MSG_ID_SYS_STATUS:

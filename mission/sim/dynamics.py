@@ -5,13 +5,13 @@ from north towards east (rad). Time is whatever the caller steps with (s).
 
 Controller (as PX4's multicopter position controller, `mc_pos_control`, with its default gains):
 
-    v_sp = v_ff + K_p ∘ (p_sp - p̂)                 clipped to the speed limits (horizontal norm, up, down)
-    a_sp = K_v ∘ (v_sp - v) + K_i ∘ ∫(v_sp - v) dt  clipped to the acceleration limits (anti-windup)
+    v_sp = v_ff + K_p ∘ (p_sp - p̂)                        clipped to the speed limits (horizontal norm, up, down)
+    a_sp = a_ff + K_v ∘ (v_sp - v) + K_i ∘ ∫(v_sp - v) dt  clipped to the acceleration limits (anti-windup)
 
 where p̂ = p + b is the *estimated* position (b = an estimator bias, e.g. a GPS glitch: the vehicle
 flies so that its estimate is on the setpoint, so the true vehicle moves by -b). A NaN component
 of p_sp means "not position-controlled" on that axis (as PX4's trajectory setpoint): velocity control
-with v_sp = v_ff there (0 if v_ff is NaN too).
+with v_sp = v_ff there (0 if v_ff is NaN too); NaN feed-forwards count as 0.
 
 Plant: the achieved thrust acceleration a_T follows a_sp - g with a first-order lag τ (attitude and
 motor response); with the motors off a_T = 0 (a disarmed vehicle falls):
@@ -120,6 +120,7 @@ class Setpoint:
 
     position: np.ndarray = field(default_factory=lambda: np.full(3, np.nan))
     velocity: np.ndarray = field(default_factory=lambda: np.full(3, np.nan))
+    acceleration: np.ndarray = field(default_factory=lambda: np.full(3, np.nan))  # feed-forward, m/s²
     yaw: float = math.nan
     yaw_rate: float = math.nan
     #: optional tighter limits (m/s) for this setpoint, e.g. PX4's takeoff/landing speeds
@@ -207,7 +208,8 @@ class VehicleModel:
         e_v = v_sp - self._v
         kv = np.array([P.vel_gain_xy, P.vel_gain_xy, P.vel_gain_z])
         ki = np.array([P.vel_int_xy, P.vel_int_xy, P.vel_int_z])
-        a_sp = kv * e_v + self._integral
+        a_ff = np.where(np.isnan(sp.acceleration), 0.0, sp.acceleration)
+        a_sp = a_ff + kv * e_v + self._integral
         # hover compensation is implicit: a_T = a_sp - g below
         a_lim = self._limit_accel(a_sp)
         # anti-windup: integrate only while not saturated in the error's direction

@@ -109,17 +109,32 @@ def mode_name(main: int, sub: int = 0) -> str:
     return _NAMES.get((int(main), int(sub)), "UNKNOWN")
 
 
+# MAV_MODE_FLAG
+FLAG_CUSTOM_MODE, FLAG_AUTO, FLAG_GUIDED, FLAG_STABILIZE, FLAG_MANUAL_INPUT, FLAG_SAFETY_ARMED = 1, 4, 8, 16, 64, 128
+
+
+def base_mode_flags(name: str, armed: bool) -> int:
+    """HEARTBEAT.base_mode as PX4 fills it: custom mode always, armed flag, and the mode's class flags."""
+    flags = FLAG_CUSTOM_MODE | (FLAG_SAFETY_ARMED if armed else 0)
+    main, _ = MODES[name]
+    if main in (MainMode.AUTO, MainMode.OFFBOARD):
+        flags |= FLAG_AUTO | FLAG_GUIDED | FLAG_STABILIZE
+    else:
+        flags |= FLAG_MANUAL_INPUT | (0 if main in (MainMode.ACRO, MainMode.RATTITUDE) else FLAG_STABILIZE)
+    return flags
+
+
 # -- SET_POSITION_TARGET_LOCAL_NED ---------------------------------------------------------------
 MASK_X, MASK_Y, MASK_Z, MASK_VX, MASK_VY, MASK_VZ = 1, 2, 4, 8, 16, 32
-MASK_YAW, MASK_YAW_RATE = 1024, 2048
+MASK_AX, MASK_AY, MASK_AZ, MASK_FORCE, MASK_YAW, MASK_YAW_RATE = 64, 128, 256, 512, 1024, 2048
 FRAME_LOCAL_NED, FRAME_BODY_NED = 1, 8
 
 
 def decode_position_target(type_mask: int, frame: int, position, velocity, yaw: float, yaw_rate: float,
-                           current_yaw: float = 0.0) -> Setpoint | None:
+                           current_yaw: float = 0.0, acceleration=(math.nan,) * 3) -> Setpoint | None:
     """The setpoint a SET_POSITION_TARGET_LOCAL_NED asks for; ignored fields become NaN.
 
-    Units as on the wire: m, m/s, rad, rad/s. MAV_FRAME_BODY_NED velocities are rotated by the
+    Units as on the wire: m, m/s, m/s², rad, rad/s (a force setpoint, bit 512, is not modelled: ignored). MAV_FRAME_BODY_NED velocities are rotated by the
     current yaw into local NED (MAVSDK's set_velocity_body uses that frame). Other frames: None.
     """
     p = np.array(position, dtype=float)
@@ -130,15 +145,39 @@ def decode_position_target(type_mask: int, frame: int, position, velocity, yaw: 
     for i, bit in enumerate((MASK_VX, MASK_VY, MASK_VZ)):
         if type_mask & bit:
             v[i] = np.nan
+    a = np.array(acceleration, dtype=float)
+    for i, bit in enumerate((MASK_AX, MASK_AY, MASK_AZ)):
+        if type_mask & bit or type_mask & MASK_FORCE:
+            a[i] = np.nan
     if frame == FRAME_BODY_NED:
         c, s = math.cos(current_yaw), math.sin(current_yaw)
         v = np.array([c * v[0] - s * v[1], s * v[0] + c * v[1], v[2]])
+        a = np.array([c * a[0] - s * a[1], s * a[0] + c * a[1], a[2]])
         p[:] = np.nan
     elif frame != FRAME_LOCAL_NED:
         return None
-    return Setpoint(position=p, velocity=v,
+    return Setpoint(position=p, velocity=v, acceleration=a,
                     yaw=math.nan if type_mask & MASK_YAW else float(yaw),
                     yaw_rate=math.nan if type_mask & MASK_YAW_RATE else float(yaw_rate))
+
+
+def trapezoid(distance: float, v_max: float, accel: float, t: float) -> tuple[float, float, float]:
+    """(distance covered m, speed m/s, acceleration m/s²) at time t (s) of a rest-to-rest move of
+    `distance` (m) with speed limit v_max (m/s) and acceleration/deceleration `accel` (m/s²)."""
+    if distance <= 0 or t <= 0:
+        return 0.0, 0.0, 0.0
+    v_peak = min(v_max, math.sqrt(accel * distance))  # a triangle if the move is too short to cruise
+    t_acc = v_peak / accel
+    d_acc = 0.5 * accel * t_acc**2
+    t_cruise = (distance - 2 * d_acc) / v_peak
+    if t < t_acc:
+        return 0.5 * accel * t**2, accel * t, accel
+    if t < t_acc + t_cruise:
+        return d_acc + v_peak * (t - t_acc), v_peak, 0.0
+    td = t - t_acc - t_cruise
+    if td < t_acc:
+        return distance - 0.5 * accel * (t_acc - td) ** 2, accel * (t_acc - td), -accel
+    return distance, 0.0, 0.0
 
 
 @dataclass(frozen=True)
@@ -147,6 +186,7 @@ class Px4Params:
     offboard_loss_mode: str = "HOLD"  # what PX4 does on offboard loss here (COM_OBL_RC_ACT-like)
     takeoff_altitude_m: float = 2.5  # MIS_TAKEOFF_ALT (above home)
     takeoff_speed: float = 1.5  # MPC_TKO_SPEED, m/s
+    takeoff_acceptance_m: float = 0.8  # NAV_MC_ALT_RAD: takeoff "complete" within this of the altitude
     land_speed: float = 0.7  # MPC_LAND_SPEED, m/s
     rtl_altitude_m: float = 30.0  # RTL_RETURN_ALT (above home)
     disarm_after_land_s: float = 2.0  # COM_DISARM_LAND
@@ -216,6 +256,7 @@ class Px4Vehicle:
         self._offboard_sp: Setpoint | None = None
         self._hold_sp = self._hold_here()
         self._takeoff_target_down = 0.0
+        self._mode_t = 0.0
         self._land_xy = self.model.state().position[:2].copy()
         self._touchdown_t: float | None = None
         self._armed_t = 0.0
@@ -360,6 +401,7 @@ class Px4Vehicle:
         out = self.arm()
         if out.accepted:
             self._pilot_climb_down = self.model.ground_down - altitude_m
+            self._mode_t = self.t
         return out
 
     # -- faults -----------------------------------------------------------------------------------
@@ -387,7 +429,7 @@ class Px4Vehicle:
         self._check_battery()
         if self.mode == "OFFBOARD" and not self.offboard_signal():
             target = self.params.offboard_loss_mode
-            self._say(SEV_CRITICAL, f"Failsafe activated: no offboard signal, switching to {target}")
+            self._say(SEV_CRITICAL, f"Failsafe: no offboard signal, switching to {target}")
             self._enter(target if self.position_valid or target not in _POSITION_MODES else "LAND")
         self.model.set_setpoint(self._current_setpoint())
         state = self.model.step(dt, external_force_ned)
@@ -405,6 +447,7 @@ class Px4Vehicle:
 
     def _enter(self, name: str) -> None:
         self.mode = name
+        self._mode_t = self.t
         self._pilot_climb_down = None if name != "POSCTL" else self._pilot_climb_down
         if name == "LAND":
             self._land_xy = self.model.estimated_position()[:2].copy()
@@ -421,13 +464,9 @@ class Px4Vehicle:
         if self.mode == "OFFBOARD" and self._offboard_sp is not None:
             return self._offboard_sp
         if self.mode == "TAKEOFF":
-            p = self._hold_sp.position.copy()
-            p[2] = self._takeoff_target_down
-            return Setpoint(position=p, velocity=np.zeros(3), yaw=yaw, max_speed_up=P.takeoff_speed)
+            return self._climb_setpoint(self._takeoff_target_down)
         if self.mode == "POSCTL" and self._pilot_climb_down is not None:
-            p = self._hold_sp.position.copy()
-            p[2] = self._pilot_climb_down
-            return Setpoint(position=p, velocity=np.zeros(3), yaw=yaw, max_speed_up=P.takeoff_speed)
+            return self._climb_setpoint(self._pilot_climb_down)
         if self.mode == "LAND":
             p = np.array([self._land_xy[0], self._land_xy[1], np.nan])
             return Setpoint(position=p, velocity=np.array([0.0, 0.0, P.land_speed]), yaw=yaw,
@@ -435,6 +474,18 @@ class Px4Vehicle:
         if self.mode == "RETURN_TO_LAUNCH":
             return self._rtl_setpoint(yaw)
         return self._hold_sp
+
+    def _climb_setpoint(self, target_down: float) -> Setpoint:
+        """PX4's takeoff trajectory: from where the climb began up to target_down along a trapezoidal
+        velocity profile (MPC_TKO_SPEED, half the vehicle's upward acceleration), velocity as feed-forward."""
+        speed = self.params.takeoff_speed
+        z0 = self._hold_sp.position[2]
+        dist, vz, az = trapezoid(z0 - target_down, speed, 0.5 * self.model.params.max_accel_up,
+                                 self.t - self._mode_t)
+        p = self._hold_sp.position.copy()
+        p[2] = z0 - dist
+        return Setpoint(position=p, velocity=np.array([0.0, 0.0, -vz]), acceleration=np.array([0.0, 0.0, -az]),
+                        yaw=self._hold_sp.yaw, max_speed_up=speed)
 
     def _rtl_setpoint(self, yaw: float) -> Setpoint:
         P = self.params
@@ -457,7 +508,9 @@ class Px4Vehicle:
             return
         if not state.on_ground:
             self._has_flown = True
-        if self.mode == "TAKEOFF" and abs(self.model.estimated_position()[2] - self._takeoff_target_down) < 0.1:
+        if (self.mode == "TAKEOFF" and self.t - self._mode_t > 0.2
+                and abs(self.model.estimated_position()[2] - self._takeoff_target_down) < P.takeoff_acceptance_m
+                and self._climb_setpoint(self._takeoff_target_down).velocity[2] == 0.0):
             self._say(SEV_INFO, "Takeoff complete")
             self._enter("HOLD")
             self._hold_sp.position[2] = self._takeoff_target_down

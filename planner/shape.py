@@ -24,7 +24,9 @@ Per-step solve (`max_separation_rate: null`, exactly the paper's problem):
 
 Horizon solve (`max_separation_rate: r`): the same NLP over the whole horizon plus
 |d_{k+1} - d_k| ≤ r / rate_hz, solved by IPOPT from the per-step optimum passed through a
-forward/backward rate limiter (d ≡ d_min is always feasible, so the problem is too).
+forward/backward rate limiter (d ≡ d_min is always feasible, so the problem is too). Where no rate
+constraint is active the horizon optimum is the per-step optimum, so IPOPT only gets the windows
+around the places where the limit binds (grown until their links to the rest are inactive).
 
 Robot trajectories (W):  p_1,2 = z_att e_z + p_hook + R_z(ψ)(a (d/2)² e_z ± (d/2) e_y),  yaw ψ.
 Their velocities are differentiated analytically:
@@ -249,29 +251,90 @@ def rate_limit(d: np.ndarray, step: float, d_min: float, d_max: np.ndarray) -> n
     return np.clip(out, d_min, d_max)
 
 
+def _dilate(mask: np.ndarray, margin: int) -> np.ndarray:
+    """mask grown by `margin` samples on both sides."""
+    if margin <= 0 or not mask.any():
+        return mask.copy()
+    return np.convolve(mask.astype(float), np.ones(2 * margin + 1), mode="same") > 0.5
+
+
 def solve_rate_limited(u_step: np.ndarray, problem: StepProblem, d_min: float, d_max: np.ndarray,
                        step: float, source=None) -> tuple[np.ndarray, dict]:
-    """Whole-horizon IPOPT with |d_{k+1} - d_k| ≤ step [m per sample], from the rate-limited per-step optimum."""
+    """The whole-horizon problem with |d_{k+1} - d_k| ≤ step [m per sample].
+
+    Away from where the limit binds, the horizon optimum *is* the per-step optimum d* (KKT: a step
+    whose rate constraints are inactive satisfies its own J_k' = 0 or sits on its bound). So IPOPT
+    gets only the windows where the rate-limited guess differs from d*, grown by a margin, all in one
+    solve; a window's link to its fixed neighbours becomes a bound on its first/last d. If such a
+    link ends up active, the windows grow and the solve repeats (at worst over the whole horizon).
+    Returns (u, report).
+    """
     n = u_step.size
     L = problem.length
-    d0 = rate_limit(rp.separation_from_u(u_step, L), step, d_min, d_max)
-    u0 = np.clip(rp.u_from_separation(d0, L), problem.u_lo, problem.u_hi)
-    solver = _horizon_solver(n, L, problem.hook_length, problem.rope_mass, rate_limited=True, warm=False,
-                             tol=1e-9)
+    d_star = rp.separation_from_u(u_step, L)
+    d_guess = rate_limit(d_star, step, d_min, d_max)
+    changed = np.abs(d_guess - d_star) > 1e-12
+    violated = np.abs(np.diff(d_star)) > step
+    changed[:-1] |= violated
+    changed[1:] |= violated
     inner_step = step * (1.0 - 1e-7)  # a hair inside, so the solver's tolerance cannot exceed the limit
-    lbg = np.concatenate([np.zeros(n), np.full(max(n - 1, 0), -inner_step)])
-    ubg = np.concatenate([np.zeros(n), np.full(max(n - 1, 0), inner_step)])
-    res = solver(x0=np.column_stack([u0, _v_of_u(u0, problem)]).ravel(), p=problem.w_gr,
-                 lbx=np.column_stack([problem.u_lo, np.zeros(n)]).ravel(),
-                 ubx=np.column_stack([np.full(n, problem.u_hi), np.full(n, np.inf)]).ravel(),
-                 lbg=lbg, ubg=ubg)
-    stats = solver.stats()
-    if not stats["success"]:
-        raise InputError(f"the whole-horizon solve with the separation rate limit failed ({stats['return_status']})",
-                         "robots.max_separation_rate", source)
-    u = np.clip(np.asarray(res["x"]).ravel()[0::2], problem.u_lo, problem.u_hi)
-    return u, {"casadi_status": stats["return_status"], "casadi_iterations": int(stats["iter_count"]),
-               "casadi_success": True}
+    margin = max(25, int(0.25 * np.sum(changed)))
+    total_iterations = 0
+    for attempt in range(8):
+        window = _dilate(changed, margin) if attempt < 7 and margin < n else np.ones(n, bool)
+        idx = np.flatnonzero(window)
+        m = idx.size
+        starts = np.flatnonzero(window & ~np.concatenate([[False], window[:-1]]))
+        ends = np.flatnonzero(window & ~np.concatenate([window[1:], [False]]))
+        d_lo = np.full(m, d_min)
+        d_hi = d_max[idx].copy()
+        pos = {int(k): i for i, k in enumerate(idx)}
+        for s0 in starts:  # the step before the window is fixed at d*
+            if s0 > 0:
+                i = pos[int(s0)]
+                d_lo[i] = max(d_lo[i], d_star[s0 - 1] - inner_step)
+                d_hi[i] = min(d_hi[i], d_star[s0 - 1] + inner_step)
+        for e0 in ends:
+            if e0 < n - 1:
+                i = pos[int(e0)]
+                d_lo[i] = max(d_lo[i], d_star[e0 + 1] - inner_step)
+                d_hi[i] = min(d_hi[i], d_star[e0 + 1] + inner_step)
+        if np.any(d_lo > d_hi):  # a fixed neighbour leaves no room: grow the windows
+            margin *= 3
+            continue
+        u_lo = np.maximum(rp.u_from_separation(np.maximum(d_hi, 1e-9), L), problem.u_lo[idx])
+        u_hi = np.minimum(rp.u_from_separation(np.maximum(d_lo, 1e-9), L), problem.u_hi)
+        u0 = np.clip(rp.u_from_separation(np.clip(d_guess[idx], d_lo, d_hi), L), u_lo, u_hi)
+        sub = StepProblem(L, problem.hook_length, problem.rope_mass, problem.w_gr[idx], u_lo, problem.u_hi)
+        solver = _horizon_solver(m, L, problem.hook_length, problem.rope_mass, rate_limited=True, warm=False,
+                                 tol=1e-9)
+        # consecutive variables in different windows are not neighbours in time: no constraint between them
+        linked = np.diff(idx) == 1
+        lbg = np.concatenate([np.zeros(m), np.where(linked, -inner_step, -np.inf)])
+        ubg = np.concatenate([np.zeros(m), np.where(linked, inner_step, np.inf)])
+        res = solver(x0=np.column_stack([u0, _v_of_u(u0, sub)]).ravel(), p=sub.w_gr,
+                     lbx=np.column_stack([u_lo, np.zeros(m)]).ravel(),
+                     ubx=np.column_stack([u_hi, np.full(m, np.inf)]).ravel(), lbg=lbg, ubg=ubg)
+        stats = solver.stats()
+        total_iterations += int(stats["iter_count"])
+        if not stats["success"]:
+            raise InputError(f"the whole-horizon solve with the separation rate limit failed ({stats['return_status']})",
+                             "robots.max_separation_rate", source)
+        u = u_step.copy()
+        u[idx] = np.clip(np.asarray(res["x"]).ravel()[0::2], u_lo, u_hi)
+        if m == n:
+            break
+        d = rp.separation_from_u(u, L)
+        # the windows are right if no link to a fixed neighbour is (nearly) active
+        gaps = np.abs(np.diff(d))
+        border = np.zeros(n - 1, bool)
+        border[starts[starts > 0] - 1] = True
+        border[ends[ends < n - 1]] = True
+        if not np.any(border & (gaps > step * (1.0 - 1e-4))):
+            break
+        margin *= 3
+    return u, {"casadi_status": stats["return_status"], "casadi_iterations": total_iterations,
+               "casadi_success": True, "window_steps": int(m), "window_rounds": attempt + 1}
 
 
 # --------------------------------------------------------------------------------------------------

@@ -9,6 +9,7 @@
       command_max_age_s: 10           # a robot refuses commands issued longer ago than this
       lease_ms: 1000                  # a frozen peer is detected after ~this long
       multicast_scouting: false       # true only on a trusted LAN; endpoints stay explicit
+      open_delay_ms: 500              # opening waits up to this for the configured peers to connect
       tls:                            # optional; then use tls/HOST:PORT endpoints
         root_ca: ca.pem               # CA that signed the other nodes' certificates
         cert: node.pem                # this node's certificate (mutual TLS when cert+key given)
@@ -22,10 +23,10 @@ so a restarted peer is reconnected within about a second.
 from __future__ import annotations
 
 import json
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 
-from planner.validate import InputError, Section
+from planner.validate import Section
 
 from . import keys
 
@@ -52,7 +53,6 @@ class LinkSettings:
     tls: TlsSettings | None = None
     #: Zenoh's wait for the configured peers when opening (scouting/delay), ms.
     open_delay_ms: int = 500
-    extra: dict = field(default_factory=dict)
 
     # -- parsing -------------------------------------------------------------------------------
     @classmethod
@@ -126,8 +126,6 @@ class LinkSettings:
                 put("transport/link/tls/connect_certificate", str(self.tls.cert))
                 put("transport/link/tls/connect_private_key", str(self.tls.key))
                 put("transport/link/tls/enable_mtls", True)
-        for key, value in self.extra.items():
-            put(key, value)
         return c
 
     def load_key(self) -> bytes:

@@ -2,8 +2,8 @@
 
 Scenarios (each a short random sequence in the flight envelope d ∈ [1.2, 1.9] m, random yaw, robot 2
 up to 15 cm higher or lower than robot 1, the rope swung up to ±8° about the A1-A2 line):
-grass; water with red litter around; litter right under the hook; depth misaligned by 1 px; frames
-with no rope in view. Targets (issue 5): ψ error p95 ≤ 0.5°, a error p95 ≤ 5 %, no frame captured by
+grass; water with red litter around; litter right under the hook; depth misaligned by 1 px; the
+camera yawed up to ±25° away from the rope's plane; frames with no rope in view. Targets (issue 5): ψ error p95 ≤ 0.5°, a error p95 ≤ 5 %, no frame captured by
 litter. The per-frame errors are printed (pytest -s shows them).
 """
 import math
@@ -54,6 +54,8 @@ def _sequence(kind: str, seed: int, n: int = N_FRAMES):
         elif kind == "litter_under":
             litter = [ground + rng.normal(0, 0.04) * x_t + rng.normal(0, 0.04) * tool_y_axis(psi) for _ in range(3)]
         yaw_cam = psi + (math.radians(110) if kind == "no_rope" else 0.0)
+        if kind == "oblique":  # the robots' yaw lags the rope's: the camera sees the rope from the side
+            yaw_cam += math.radians(rng.uniform(-25, 25))
         T = cam.camera_pose(robot1_position(a1), yaw_cam)
         frame = cam.render(T, a1, a2, L, litter=litter, background="grass" if kind == "grass" else "water",
                            t=k / 30, rng=rng, depth_shift_px=(1, 0) if kind == "misaligned" else (0, 0), swing=swing)
@@ -94,10 +96,10 @@ def _summary(rows, label):
     return a, p, failures
 
 
-SEEDS = {"grass": 1, "water_litter": 2, "litter_under": 3, "misaligned": 4}
+SEEDS = {"grass": 1, "water_litter": 2, "litter_under": 3, "misaligned": 4, "oblique": 5}
 
 
-@pytest.mark.parametrize("kind", ["grass", "water_litter", "litter_under", "misaligned"])
+@pytest.mark.parametrize("kind", list(SEEDS))
 def test_accuracy_on_rendered_sequences(pipeline, kind):
     seq = _sequence(kind, seed=SEEDS[kind])
     rows = _errors(pipeline, seq, kind)

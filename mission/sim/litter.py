@@ -128,11 +128,17 @@ class Litter:
         v[:2] += self.litter.wind_factor * w[:2]
         return v
 
-    def step(self, t: float, dt: float, robot_positions: np.ndarray, wind: np.ndarray, rope_points: np.ndarray) -> bool:
-        """Advance by `dt` [s] to time `t + dt`; returns True at the step where it is caught."""
+    def step(self, t: float, dt: float, robot_positions: np.ndarray, wind: np.ndarray, rope_points: np.ndarray,
+             hook: np.ndarray | None = None) -> bool:
+        """Advance by `dt` [s] to time `t + dt`; returns True at the step where it is caught.
+
+        `rope_points` (N,3) run from A1 to A2; `hook` is the rope's middle point (default: the middle
+        of the polyline by arc length), where a caught item hangs.
+        """
         st = self.state
         if st.captured:
-            st.position = polyline_at_arclength(rope_points, [_half_length(rope_points)])[0]
+            st.position = (np.array(hook, float) if hook is not None
+                           else polyline_at_arclength(rope_points, [_half_length(rope_points)])[0])
             st.velocity = np.zeros(3)
             return False
         # Exact update of the first-order drift for a forcing held over the step.

@@ -51,6 +51,8 @@ def _clean(v: Any) -> Any:
         return int(v)
     if isinstance(v, np.bool_):
         return bool(v)
+    if isinstance(v, np.ndarray):
+        return _clean(v.tolist())
     return v
 
 
@@ -107,44 +109,47 @@ def write_summary(summary: dict[str, Any], out_dir: Path) -> Path:
 
 
 # -- MCAP ---------------------------------------------------------------------------------------
-def write_mcap(rec: Recording, path: Path, stride: int = 1) -> Path:
-    """The recording as an MCAP file of JSON messages, one channel per group, time = plan time.
+def write_mcap(rec: Recording, path: Path, robot_logs: dict | None = None, epoch: float | None = None) -> Path:
+    """The recording as an MCAP flight log (mission.flightlog: JSON channels Foxglove opens).
 
-    Channels: /robot1/state, /robot2/state (true, planned, commanded position, roll, tension, GPS error),
-    /rope/estimate (a, b, ψ), /rope/true, /litter, /events. Log time is t + 1 s (MCAP times are unsigned).
+    Channels: sim/robot1, sim/robot2 (true, planned, commanded position, correction, roll, tension,
+    GPS error), sim/rope (true and estimated shape, hook and its reference), sim/litter, sim/events,
+    and, when given, each runner core's own records as ``robot1/<topic>`` (telemetry, setpoint,
+    correction, state, events — what the field's flight log holds). Times: `epoch` + plan time [s].
     """
-    from mcap.writer import Writer
+    import time as _time
 
-    path.parent.mkdir(parents=True, exist_ok=True)
-    t0 = float(rec["t"][0])
-    with open(path, "wb") as f:
-        w = Writer(f)
-        w.start(profile="", library="litter-rope mission simulate")
-        schema = w.register_schema("json", "jsonschema", b'{"type": "object"}')
-        chans = {name: w.register_channel(name, "json", schema) for name in
-                 ("/robot1/state", "/robot2/state", "/rope/estimate", "/rope/true", "/litter", "/events")}
+    from mission.flightlog import FlightLog
 
-        def put(name: str, t: float, msg: dict) -> None:
-            ns = int(round((t - t0 + 1.0) * 1e9))
-            w.add_message(chans[name], log_time=ns, publish_time=ns, data=json.dumps(_clean(msg)).encode())
-
-        for k in range(0, len(rec), stride):
+    path = Path(path)
+    if path.exists():
+        path.unlink()                       # our own output of an earlier run into the same folder
+    t0 = rec.meta.get("t0") or 0.0
+    epoch = _time.time() if epoch is None else epoch
+    with FlightLog(path, flush_interval=1e9, fsync_interval=None,
+                   metadata={k: v for k, v in rec.meta.items() if k != "robot_logs"}) as flog:
+        for k in range(len(rec)):
             t = float(rec["t"][k])
+            at = epoch + t
             for i in (1, 2):
-                put(f"/robot{i}/state", t, {
-                    "t": t, "position": rec[f"p{i}"][k].tolist(), "plan": rec[f"p{i}_plan"][k].tolist(),
-                    "command": rec[f"p{i}_cmd"][k].tolist(), "correction": rec[f"dp{i}"][k].tolist(),
+                flog.log(f"sim/robot{i}", at, {
+                    "t": t, "position": rec[f"p{i}"][k], "plan": rec[f"p{i}_plan"][k],
+                    "command": rec[f"p{i}_cmd"][k], "correction": rec[f"dp{i}"][k],
                     "roll": float(rec[f"roll{i}"][k]), "tension": float(rec[f"tension{i}"][k]),
-                    "gps_error": rec[f"gps_err{i}"][k].tolist()})
-            put("/rope/estimate", t, {"t": t, "a": float(rec["a_est"][k]), "b": float(rec["b_est"][k]),
-                                      "psi": float(rec["psi_est"][k])})
-            put("/rope/true", t, {"t": t, "a": float(rec["a_true"][k]), "b": float(rec["b_true"][k]),
-                                  "psi": float(rec["psi_true"][k]), "d": float(rec["d_true"][k]),
-                                  "hook": rec["hook"][k].tolist(), "hook_ref": rec["hook_ref"][k].tolist()})
-            put("/litter", t, {"t": t, "position": rec["litter"][k].tolist(), "captured": bool(rec["captured"][k])})
+                    "gps_error": rec[f"gps_err{i}"][k]})
+            flog.log("sim/rope", at, {
+                "t": t, "a": float(rec["a_true"][k]), "b": float(rec["b_true"][k]), "psi": float(rec["psi_true"][k]),
+                "d": float(rec["d_true"][k]), "a_est": float(rec["a_est"][k]), "b_est": float(rec["b_est"][k]),
+                "psi_est": float(rec["psi_est"][k]), "a_ref": float(rec["a_ref"][k]), "b_ref": float(rec["b_ref"][k]),
+                "psi_ref": float(rec["psi_ref"][k]), "d_ref": float(rec["d_ref"][k]),
+                "hook": rec["hook"][k], "hook_ref": rec["hook_ref"][k]})
+            flog.log("sim/litter", at, {"t": t, "position": rec["litter"][k], "captured": bool(rec["captured"][k])})
         for e in rec.events:
-            put("/events", max(float(e["t"]), t0), e)
-        w.finish()
+            flog.log("sim/events", epoch + float(e["t"]), dict(e))
+        for robot, entries in (robot_logs or {}).items():
+            for now, records in entries:
+                for topic, record in records:
+                    flog.log(f"{robot}/{topic}", epoch + (now - t0), record)
     return path
 
 
@@ -299,12 +304,12 @@ def _mark_events(ax, rec: Recording) -> None:
             ax.axvline(e["t"], color="tab:red", lw=1, ls=":")
 
 
-def write_all(rec: Recording, out_dir: Path, figures: bool = True) -> dict[str, Any]:
+def write_all(rec: Recording, out_dir: Path, figures: bool = True, robot_logs: dict | None = None) -> dict[str, Any]:
     """summary.json + sim.mcap (+ figures) in `out_dir`; returns the summary."""
     out_dir = Path(out_dir)
     summary = summarize(rec)
     write_summary(summary, out_dir)
-    write_mcap(rec, out_dir / "sim.mcap")
+    write_mcap(rec, out_dir / "sim.mcap", robot_logs)
     if figures:
         write_figures(rec, out_dir)
     return summary

@@ -34,19 +34,13 @@ class RopeState:
     taut: bool
     stretch: float        # chord - L when taut [m], else 0
     bounded: bool         # an end force hit F_max
+    middle: np.ndarray    # the rope's middle point (half its length from either end: the hook) [m]
 
     @property
     def tension(self) -> tuple[float, float]:
         """|F1|, |F2| [N]: the tension at each end."""
         return float(np.linalg.norm(self.f1)), float(np.linalg.norm(self.f2))
 
-    @property
-    def middle(self) -> np.ndarray:
-        """The rope's middle point (the hook) [m]."""
-        n = len(self.points)
-        if n % 2:
-            return self.points[n // 2]
-        return 0.5 * (self.points[n // 2 - 1] + self.points[n // 2])
 
 
 def attachment_point(position: np.ndarray, body_up: np.ndarray, z_att: float) -> np.ndarray:
@@ -71,4 +65,4 @@ def rope_state(a1: np.ndarray, a2: np.ndarray, length: float, mass: float, setti
         f1, f2 = f1 + pull, f2 - pull
     f1, b1 = _bound(f1, settings.max_force)
     f2, b2 = _bound(f2, settings.max_force)
-    return RopeState(f1, f2, cat.points(settings.segments), cat.taut, cat.stretch, b1 or b2)
+    return RopeState(f1, f2, cat.points(settings.segments), cat.taut, cat.stretch, b1 or b2, cat.middle)

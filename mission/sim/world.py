@@ -116,7 +116,7 @@ class World:
         self._cache = {}
         self.rope = self._solve_rope()
         robots = np.stack([self.position(r) for r in ROBOTS])
-        caught = self.litter.step(self.t, dt, robots, self.wind.velocity, self.rope.points)
+        caught = self.litter.step(self.t, dt, robots, self.wind.velocity, self.rope.points, self.rope.middle)
         self.t += dt
         return caught
 

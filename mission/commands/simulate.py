@@ -1,0 +1,143 @@
+"""``mission simulate SCENARIO``: the whole mission in closed loop on this machine.
+
+    mission simulate config/scenarios/water_channel.yaml --out out/sim         # one flight + report
+    mission simulate SCENARIO --fast --no-camera                                # fastest single flight
+    mission simulate SCENARIO --fast --sweep w=0,1.0,1.5 --runs 6 --seed 1      # the ablation table
+    mission simulate SCENARIO --fast --servo on,off --runs 6                    # what the servo buys
+    mission simulate SCENARIO --fast --event 6:rc_switch:robot1                 # the pilot takes over
+
+One flight writes to ``--out DIR``: summary.json, sim.mcap (world truth + both runner cores' logs)
+and the figures (trajectories_3d.png, trajectories_top.png, shape.png, hook.png); it prints the
+summary's headline and exits 0 when the litter was caught, 1 otherwise (missed, aborted, or the
+robots never got ready; the reason is printed). A sweep prints the table of successes, failures
+and success rates (and writes ablation.json to ``--out`` when given); it exits 0.
+
+The world, the disturbances and the faults come from the scenario's ``simulation:`` section
+(mission/sim/settings.py documents every key); the flags override some of them.
+"""
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import logging
+import sys
+from pathlib import Path
+
+from mission.cli import EXIT_FAILED, EXIT_OK
+
+log = logging.getLogger(__name__)
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("scenario", help="scenario YAML (with an optional simulation: section)")
+    parser.add_argument("--fast", action="store_true",
+                        help="in-process simulation, faster than real time (Monte Carlo); "
+                             "without it: the real stack as separate processes, in real time")
+    parser.add_argument("--out", type=Path, default=None, help="directory for summary.json, sim.mcap and figures")
+    parser.add_argument("--sweep", default=None, metavar="w=V1,V2,...",
+                        help="ablation: randomised runs for each planner weight w (implies --fast)")
+    parser.add_argument("--servo", default=None, metavar="on,off",
+                        help="shape servo on, off, or both (a comparison table); default on")
+    parser.add_argument("--runs", type=int, default=6, help="randomised runs per configuration (default 6)")
+    parser.add_argument("--seed", type=int, default=None, help="random seed (default: the scenario's simulation.seed)")
+    parser.add_argument("--no-camera", action="store_true",
+                        help="exact-model rope estimate with noise instead of rendering + perception (fast)")
+    parser.add_argument("--camera", action="store_true", help="force the synthetic camera on in a sweep")
+    parser.add_argument("--event", action="append", default=[], metavar="AT:KIND:ROBOT",
+                        help="scripted fault at plan time AT s: rc_switch or kill, robot1 or robot2 (repeatable)")
+    parser.add_argument("--no-figures", action="store_true", help="skip the PNG figures")
+    parser.add_argument("--no-progress", action="store_true", help="no progress bar on stderr")
+
+
+def _progress_enabled(args) -> bool:
+    return not args.no_progress and sys.stderr.isatty() or getattr(args, "force_progress", False)
+
+
+def run(args: argparse.Namespace) -> int:
+    from mission.sim.ablation import format_table, parse_servo, parse_sweep, run_ablation, table, to_json
+    from mission.sim.fast import FastOptions, run_fast
+    from mission.sim.report import Progress, write_all
+    from mission.sim.settings import parse_event_flag, parse_simulation
+    from planner.scenario import load_scenario
+    from planner.shape import plan_scenario
+    from planner.validate import InputError
+
+    if args.runs < 1:
+        raise InputError(f"must be >= 1, got {args.runs}", "--runs")
+    scenario = load_scenario(args.scenario)
+    settings = parse_simulation(scenario.simulation, scenario.source)       # errors name simulation.* keys
+    if args.seed is not None:
+        if args.seed < 0:
+            raise InputError(f"must be >= 0, got {args.seed}", "--seed")
+        settings = settings.with_(seed=args.seed)
+    events = tuple(parse_event_flag(e) for e in args.event)
+    servo = parse_servo(args.servo) if args.servo else [True]
+    sweep = parse_sweep(args.sweep)[1] if args.sweep else None
+
+    # -- ablation ----------------------------------------------------------------------------------
+    if sweep is not None or len(servo) > 1:
+        weights = sweep if sweep is not None else [scenario.weights.w]
+        camera = bool(args.camera) and not args.no_camera
+        total = len(weights) * len(servo) * args.runs
+        bar = Progress(total, "ablation", enabled=_progress_enabled(args))
+
+        def progress(done, _total, note):
+            bar.update(done, note)
+
+        try:
+            results = run_ablation(scenario, plan_scenario, weights, servo, args.runs, settings.seed,
+                                   camera=camera, progress=progress,
+                                   base_options=FastOptions(extra_events=events))
+        finally:
+            bar.close()
+        rows = table(results)
+        print(f"{scenario.source}: {args.runs} randomised runs per configuration, seeds {settings.seed}.."
+              f"{settings.seed + args.runs - 1}, camera {'on' if camera else 'off'}")
+        print(format_table(rows, show_servo=len(servo) > 1 or not servo[0]))
+        if args.out is not None:
+            args.out.mkdir(parents=True, exist_ok=True)
+            (args.out / "ablation.json").write_text(json.dumps(to_json(results, rows), indent=2) + "\n")
+            print(f"wrote {args.out / 'ablation.json'}")
+        return EXIT_OK
+
+    # -- one flight ----------------------------------------------------------------------------------
+    if not args.fast:
+        print("mission simulate: the real-time multi-process mode is not available yet; "
+              "running the in-process simulation (--fast) instead", file=sys.stderr)
+    camera = None if not args.no_camera else False
+    plan = plan_scenario(scenario)
+    bar = Progress(plan.duration + settings.duration_margin, "simulate", enabled=_progress_enabled(args))
+    opts = FastOptions(camera=camera, servo=servo[0], extra_events=events, keep_logs=args.out is not None,
+                       progress=lambda done, total, note: bar.update(done, note))
+    try:
+        rec = run_fast(scenario, plan, settings, opts)
+    finally:
+        bar.close()
+    out = args.out
+    if out is not None:
+        summary = write_all(rec, out, figures=not args.no_figures, robot_logs=rec.meta.get("robot_logs"))
+    else:
+        from mission.sim.report import summarize
+        summary = summarize(rec)
+    _print_headline(summary, rec, out)
+    return EXIT_OK if summary["outcome"] == "captured" else EXIT_FAILED
+
+
+def _print_headline(summary: dict, rec, out: Path | None) -> None:
+    f = lambda v, fmt: "n/a" if v is None else format(v, fmt)
+    cap = summary["captured"]
+    print(f"{summary['scenario']}: {summary['outcome'].upper()}"
+          + (f" (litter caught at t = {summary['captured_at']:.1f} s)" if cap and summary.get("captured_at") is not None else ""))
+    print(f"  hook tracking  rms {f(summary['hook_tracking']['rms'], '.3f')} m, max {f(summary['hook_tracking']['max'], '.3f')} m")
+    se = summary["shape_error"]
+    print(f"  shape error    a {f(se['a_rms'], '.3f')} 1/m, d {f(se['d_rms'], '.3f')} m, psi {f(se['psi_rms_deg'], '.2f')} deg (rms)")
+    print(f"  correction     max {f(summary['correction']['max'], '.3f')} m;  min separation {f(summary['min_separation'], '.2f')} m;"
+          f"  max roll {f(summary['max_roll_deg'], '.1f')} deg;  max tension {f(summary['tension']['max'], '.2f')} N")
+    for a in summary["aborts"]:
+        print(f"  STOP at t = {a['t']:.2f} s ({a['robot'] or 'ground'}): {a['reason']}")
+    wall = rec.meta.get("wall_time")
+    if wall:
+        print(f"  simulated {rec.meta['sim_time']:.1f} s in {wall:.1f} s ({rec.meta['sim_time'] / wall:.0f}x real time)")
+    if out is not None:
+        print(f"  wrote {out}/summary.json, sim.mcap and figures")

@@ -1,0 +1,173 @@
+"""The ablation study (the paper's table): N randomised flights per planner weight w (and servo on/off).
+
+Each configuration (w, servo) flies the same N randomised worlds (common random numbers: run i uses
+the seed ``seed + i`` for every configuration, so the configurations differ only in what is compared).
+Per run the randomisation draws, from that seed:
+
+- the litter's true position: uniform in a disc of radius ``simulation.litter.randomize_radius``
+  (default for sweeps: 0.25 m) around the scenario's position (the planner keeps the nominal one);
+- the steady wind's direction: uniform, at the scenario's speed; the gusts;
+- the GPS noise processes (and the biases of receivers of kind ``gps``), camera/estimate noise.
+
+A run succeeds when the litter is caught (and no robot aborted). The table counts successes and
+failures and the success rate per configuration, as in the paper (water channel, w = 1.0: 4/6,
+w = 0: 1/6).
+"""
+from __future__ import annotations
+
+import dataclasses
+import math
+from dataclasses import dataclass
+from typing import Any, Callable, Optional, Sequence
+
+import numpy as np
+
+from mission.sim.fast import FastOptions, run_fast
+from mission.sim.settings import SimSettings, WindSettings, parse_simulation
+
+#: litter displacement radius [m] used by sweeps when the scenario sets none
+DEFAULT_LITTER_RADIUS = 0.25
+
+
+@dataclass(frozen=True)
+class RunResult:
+    w: float
+    servo: bool
+    run: int
+    seed: int
+    captured: bool
+    outcome: str
+    captured_at: Optional[float]
+    litter_offset: tuple[float, float]
+    hook_rms: Optional[float]
+    reasons: tuple[str, ...] = ()
+
+    @property
+    def success(self) -> bool:
+        return self.outcome == "captured"
+
+
+@dataclass(frozen=True)
+class Row:
+    w: float
+    servo: bool
+    runs: int
+    successes: int
+
+    @property
+    def failures(self) -> int:
+        return self.runs - self.successes
+
+    @property
+    def rate(self) -> float:
+        return self.successes / self.runs if self.runs else math.nan
+
+
+def parse_sweep(text: str) -> tuple[str, list[float]]:
+    """``w=0,1.0,1.5`` -> ("w", [0.0, 1.0, 1.5]); only the planner weight w can be swept."""
+    from planner.validate import InputError
+
+    name, sep, values = text.partition("=")
+    if not sep or name.strip() != "w":
+        raise InputError(f"must be w=V1,V2,... (the planner weight), got {text!r}", "--sweep")
+    out = []
+    for v in values.split(","):
+        try:
+            x = float(v)
+        except ValueError:
+            raise InputError(f"{v!r} is not a number", "--sweep") from None
+        if not (math.isfinite(x) and x >= 0):
+            raise InputError(f"weights must be finite and >= 0, got {v!r}", "--sweep")
+        out.append(x)
+    if not out:
+        raise InputError("needs at least one value", "--sweep")
+    return "w", out
+
+
+def parse_servo(text: str) -> list[bool]:
+    """``on,off`` -> [True, False]."""
+    from planner.validate import InputError
+
+    out = []
+    for v in text.split(","):
+        v = v.strip().lower()
+        if v not in ("on", "off"):
+            raise InputError(f"values must be on or off, got {v!r}", "--servo")
+        out.append(v == "on")
+    return out
+
+
+def randomised(settings: SimSettings, seed: int) -> tuple[SimSettings, np.ndarray]:
+    """The settings of one randomised run and the litter's displacement [m, W] (see the module doc)."""
+    rng = np.random.default_rng([seed, 0xAB1A7])
+    radius = settings.litter.randomize_radius or DEFAULT_LITTER_RADIUS
+    r, ang = radius * math.sqrt(rng.uniform()), rng.uniform(0.0, 2.0 * math.pi)
+    offset = np.array([r * math.cos(ang), r * math.sin(ang), 0.0])
+    w = settings.wind
+    speed = float(np.hypot(*w.velocity[:2]))
+    heading = rng.uniform(0.0, 2.0 * math.pi)
+    wind = dataclasses.replace(w, velocity=np.array([speed * math.cos(heading), speed * math.sin(heading),
+                                                     float(w.velocity[2])]))
+    litter = dataclasses.replace(settings.litter, randomize_radius=0.0)
+    return settings.with_(seed=int(seed), wind=wind, litter=litter), offset
+
+
+def run_ablation(scenario: Any, plan_for: Callable[[Any], Any], weights: Sequence[float], servo: Sequence[bool],
+                 runs: int, seed: int, camera: bool = False,
+                 progress: Optional[Callable[[int, int, str], None]] = None,
+                 base_options: FastOptions | None = None) -> list[RunResult]:
+    """Fly `runs` randomised missions for every (w, servo); `plan_for(scenario)` plans one scenario."""
+    base = parse_simulation(scenario.simulation, scenario.source)
+    results: list[RunResult] = []
+    total = len(weights) * len(servo) * runs
+    done = 0
+    for w in weights:
+        sc = dataclasses.replace(scenario, weights=dataclasses.replace(scenario.weights, w=float(w)))
+        plan = plan_for(sc)
+        for srv in servo:
+            for i in range(runs):
+                run_seed = seed + i
+                settings, offset = randomised(base, run_seed)
+                opts = dataclasses.replace(base_options or FastOptions(), camera=camera, servo=srv, progress=None)
+                rec = run_fast(sc, plan, settings, opts, litter_offset=offset)
+                hook = np.linalg.norm(rec["hook"] - rec["hook_ref"], axis=1)
+                active = (rec["t"] >= 0) & (rec["t"] <= rec.meta["plan_duration"])
+                reasons = tuple(e["reason"] for e in rec.events if e["what"] in ("abort", "hold", "pilot"))
+                results.append(RunResult(
+                    w=float(w), servo=srv, run=i, seed=run_seed, captured=bool(rec["captured"][-1] > 0.5),
+                    outcome=rec.meta["outcome"], captured_at=rec.meta.get("captured_at"),
+                    litter_offset=(float(offset[0]), float(offset[1])),
+                    hook_rms=float(np.sqrt(np.mean(hook[active] ** 2))) if active.any() else None,
+                    reasons=reasons))
+                done += 1
+                if progress is not None:
+                    progress(done, total, f"w={w:g} servo={'on' if srv else 'off'} run {i + 1}/{runs}")
+    return results
+
+
+def table(results: Sequence[RunResult]) -> list[Row]:
+    rows: dict[tuple[float, bool], list[RunResult]] = {}
+    for r in results:
+        rows.setdefault((r.w, r.servo), []).append(r)
+    return [Row(w, s, len(rs), sum(r.success for r in rs)) for (w, s), rs in rows.items()]
+
+
+def format_table(rows: Sequence[Row], show_servo: bool = True) -> str:
+    head = ["w", "servo", "runs", "successes", "failures", "success rate"] if show_servo else \
+        ["w", "runs", "successes", "failures", "success rate"]
+    body = []
+    for r in rows:
+        cells = [f"{r.w:g}"] + (["on" if r.servo else "off"] if show_servo else []) + \
+                [str(r.runs), str(r.successes), str(r.failures), f"{100 * r.rate:.1f} %"]
+        body.append(cells)
+    widths = [max(len(h), *(len(b[i]) for b in body)) for i, h in enumerate(head)]
+    line = lambda cells: "  ".join(c.rjust(wd) for c, wd in zip(cells, widths))
+    return "\n".join([line(head), line(["-" * wd for wd in widths])] + [line(b) for b in body])
+
+
+def to_json(results: Sequence[RunResult], rows: Sequence[Row]) -> dict:
+    return {
+        "table": [{"w": r.w, "servo": r.servo, "runs": r.runs, "successes": r.successes, "failures": r.failures,
+                   "success_rate": r.rate} for r in rows],
+        "runs": [dataclasses.asdict(r) for r in results],
+    }

@@ -270,7 +270,8 @@ class MockAutopilot:
 
     def set_external_force_provider(self, provider: ForceProvider | None) -> None:
         """provider(true ModelState) -> force (N, NED) on the vehicle, called every physics step in the
-        autopilot's thread (keep it fast; it must not block on another vehicle's lock for long)."""
+        autopilot's thread, outside its lock (so it may read other vehicles' `true_state()`). Keep it fast.
+        An exception in it stops this vehicle (as a crash would); `stop()` then raises it."""
         with self._lock:
             self._force_provider = provider
 
@@ -293,8 +294,7 @@ class MockAutopilot:
                 if now >= next_tick:
                     dt = min(now - last, 0.2)  # a stalled process does not make the physics explode
                     last = now
-                    with self._lock:
-                        self._tick(now, dt)
+                    self._tick(now, dt)
                     next_tick += self._dt
                     if next_tick < now:
                         next_tick = now + self._dt
@@ -303,12 +303,18 @@ class MockAutopilot:
             self.error = exc
 
     def _tick(self, now: float, dt: float) -> None:
+        with self._lock:
+            state, provider = self._px4.state(), self._force_provider
+        # the provider runs outside our lock: coupled vehicles read each other's state from their own
+        # threads, and holding our lock while waiting for theirs would deadlock
+        force = None if provider is None else np.asarray(provider(state), dtype=float).reshape(3)
+        with self._lock:
+            self._step_and_send(now, dt, force)
+
+    def _step_and_send(self, now: float, dt: float, force: np.ndarray | None) -> None:
         if self._wind_until is not None and now >= self._wind_until:
             self._px4.model.wind_velocity = np.zeros(3)
             self._wind_until = None
-        force = None
-        if self._force_provider is not None:
-            force = np.asarray(self._force_provider(self._px4.state()), dtype=float).reshape(3)
         prev_mode, prev_armed = self._px4.mode, self._px4.armed
         self._px4.step(dt, force)
         if (self._px4.mode, self._px4.armed) != (prev_mode, prev_armed):

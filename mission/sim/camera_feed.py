@@ -1,0 +1,240 @@
+"""Robot 1's camera in the real-time simulation: frames rendered from the world process's truth.
+
+The world process (`mission.sim.world_process`) publishes the TRUE state on ``{prefix}/sim/truth``.
+Here robot 1's runner gets its rope estimates from it, as `mission.runner.Runner`'s injected
+``perception`` object (``start()``, ``latest() -> (estimate, frame_wall_time) | None``, ``close()``):
+
+- camera on (scenario ``simulation.camera.enabled``): `TruthCameraSource` renders an RGB-D frame with
+  `perception.sources.synthetic.SyntheticCamera` from robot 1's TRUE pose and the TRUE rope
+  attachments (the catenary, litter on the surface), drops frames with probability ``frame_drop``,
+  and hands the frame to the rope pipeline with the poses robot 1 BELIEVES (its GPS-estimated
+  position: what its autopilot reports, ``estimated`` in the truth message) — the camera sees the
+  world, the estimator works in the robot's estimate of it, as in the field;
+  `perception.worker.EstimatorWorker` runs source -> `RopePipeline` -> Kalman in its own thread;
+- camera off: the exact-model estimate of the true rope (`mission.servo_model.shape_from_attachments`)
+  plus white noise of std ``estimate_noise`` (a, b, ψ), at ``camera_rate_hz`` — the `--fast` mode's
+  model, for speed.
+
+Frame times are the truth's wall-clock stamps (s, Unix), the clock of the runner and the servo.
+The subscription has its own Zenoh session (`TruthFollower`), configured like the robot's link
+(same endpoints) so it needs nothing from the runner's session; it is closed by `close()`.
+"""
+from __future__ import annotations
+
+import dataclasses
+import logging
+import math
+import threading
+from typing import Any, Iterator, Optional
+
+import numpy as np
+
+from mission.sim.settings import SimSettings
+from mission.sim.world_process import decode_truth, truth_key
+
+log = logging.getLogger(__name__)
+
+
+class TruthFollower:
+    """The newest truth message (decoded) of ``{prefix}/sim/truth``, from Zenoh's thread."""
+
+    def __init__(self, zenoh_config: Any, prefix: str):
+        import zenoh
+
+        self._cond = threading.Condition()
+        self._latest: Optional[dict] = None
+        self._seq = 0
+        self.errors = 0
+        self._session = zenoh.open(zenoh_config)
+        self._sub = self._session.declare_subscriber(truth_key(prefix), self._on_sample)
+
+    def _on_sample(self, sample) -> None:
+        try:
+            msg = decode_truth(bytes(sample.payload.to_bytes()))
+        except (ValueError, KeyError, TypeError):
+            self.errors += 1
+            return
+        with self._cond:
+            self._latest, self._seq = msg, self._seq + 1
+            self._cond.notify_all()
+
+    def latest(self) -> tuple[Optional[dict], int]:
+        with self._cond:
+            return self._latest, self._seq
+
+    def wait_newer(self, seq: int, timeout: float) -> tuple[Optional[dict], int]:
+        with self._cond:
+            self._cond.wait_for(lambda: self._seq > seq, timeout)
+            return self._latest, self._seq
+
+    def close(self) -> None:
+        if self._session is not None:
+            try:
+                self._sub.undeclare()
+            finally:
+                self._session.close()
+                self._session = None
+
+
+def camera_perception_settings(ps: Any, sim: SimSettings, rope_length: float) -> Any:
+    """Robot 1's perception settings with the scenario's camera (size, depth noise) and rope length:
+    the same field of view at any image size (as the fast simulation's camera)."""
+    c = sim.camera
+    f = ps.synthetic.fx * c.width / ps.synthetic.width
+    synthetic = dataclasses.replace(ps.synthetic, width=c.width, height=c.height, fx=f, fy=f,
+                                    cx=c.width / 2.0, cy=c.height / 2.0, depth_noise=c.depth_noise)
+    return ps.replace(rope_length=rope_length, synthetic=synthetic)
+
+
+class TruthCameraSource:
+    """An iterable of `perception.sources.Frame`s rendered from the truth at <= `rate_hz`."""
+
+    def __init__(self, follower: TruthFollower, perception_settings: Any, sim: SimSettings, rope_length: float,
+                 rope_mass: float, attach_offset: float, rng: np.random.Generator):
+        from perception.sources.synthetic import SyntheticCamera
+
+        self.follower, self.sim = follower, sim
+        self.camera = SyntheticCamera(perception_settings)
+        self.L, self.m, self.z_att = float(rope_length), float(rope_mass), float(attach_offset)
+        self.rng = rng
+        self.period = 1.0 / sim.camera_rate_hz
+        self.dropped = 0
+        self._closed = threading.Event()
+
+    def render(self, truth: dict):
+        """The frame robot 1's camera takes of this truth (None: dropped)."""
+        if self.sim.camera.frame_drop > 0 and self.rng.uniform() < self.sim.camera.frame_drop:
+            self.dropped += 1
+            return None
+        r1, r2 = truth["robots"]["robot1"], truth["robots"]["robot2"]
+        T_true = self.camera.camera_pose(r1["position"], r1["yaw"])
+        litter = [] if truth["litter"]["captured"] else [truth["litter"]["position"]]
+        frame = self.camera.render(T_true, r1["attachment"], r2["attachment"], self.L, self.m, litter=litter,
+                                   background=self.sim.surface, t=float(truth["t"]), rng=self.rng)
+        # The estimator works with what robot 1 believes: its own and its peer's reported positions.
+        down = np.array([0.0, 0.0, self.z_att])
+        frame.T_world_camera = self.camera.camera_pose(r1["estimated"], r1["yaw"])
+        frame.a1 = r1["estimated"] - down
+        frame.a2 = r2["estimated"] - down
+        return frame
+
+    def __iter__(self) -> Iterator:
+        seq = 0
+        while not self._closed.is_set():
+            truth, seq = self.follower.wait_newer(seq, 0.5)
+            if truth is None or self._closed.is_set():
+                continue
+            frame = self.render(truth)
+            if frame is not None:
+                yield frame
+            self._closed.wait(self.period)       # at most the camera rate (rendering takes its share)
+
+    def close(self) -> None:
+        self._closed.set()
+
+    stop = close          # what EstimatorWorker.stop() calls
+
+
+class ExactEstimator:
+    """Camera off: the exact-model shape of the true rope plus noise, at the camera rate (a thread)."""
+
+    def __init__(self, follower: TruthFollower, sim: SimSettings, rope_length: float, rng: np.random.Generator):
+        self.follower, self.sim, self.L, self.rng = follower, sim, float(rope_length), rng
+        self._latest: Optional[tuple[Any, float]] = None
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, name="sim-exact-estimate", daemon=True)
+
+    def estimate(self, truth: dict):
+        from mission.servo_model import shape_from_attachments
+        from perception.pipeline import RopeEstimate
+        from planner.frames import wrap_angle
+
+        r = truth["robots"]
+        t = float(truth["t"])
+        try:
+            a, b, psi = shape_from_attachments(r["robot1"]["attachment"], r["robot2"]["attachment"], self.L)
+        except (ValueError, ArithmeticError) as exc:      # taut or degenerate: no shape of this rope
+            return RopeEstimate(t, ok=False, reason=f"no exact shape: {exc}")
+        na, nb, npsi = self.sim.camera.estimate_noise
+        n = self.rng.standard_normal(3)
+        return RopeEstimate(t, a + na * n[0], b + nb * n[1], 0.0, float(wrap_angle(psi + npsi * n[2])), 0.0,
+                            n_points=0, ok=True)
+
+    def _run(self) -> None:
+        seq = 0
+        period = 1.0 / self.sim.camera_rate_hz
+        while not self._stop.is_set():
+            truth, seq = self.follower.wait_newer(seq, 0.5)
+            if truth is None or self._stop.is_set():
+                continue
+            if self.sim.camera.frame_drop > 0 and self.rng.uniform() < self.sim.camera.frame_drop:
+                self._stop.wait(period)
+                continue
+            est = self.estimate(truth)
+            self._latest = (est, est.t)
+            self._stop.wait(period)
+
+    def start(self) -> None:
+        self._thread.start()
+
+    def latest(self) -> Optional[tuple[Any, float]]:
+        return self._latest
+
+    def close(self) -> None:
+        self._stop.set()
+        if self._thread.is_alive():
+            self._thread.join(timeout=2.0)
+
+
+class SimPerception:
+    """The runner's perception object for robot 1 in the real-time simulation (see the module doc)."""
+
+    def __init__(self, zenoh_config: Any, prefix: str, sim: SimSettings, perception_settings: Any,
+                 rope_length: float, rope_mass: float, attach_offset: float):
+        self.sim = sim
+        self._args = (zenoh_config, prefix)
+        self.L, self.m, self.z_att = rope_length, rope_mass, attach_offset
+        self.ps = camera_perception_settings(perception_settings, sim, rope_length)
+        self.rng = np.random.default_rng(sim.seed + 101)
+        self.follower: Optional[TruthFollower] = None
+        self._worker = None
+        self._source: Optional[TruthCameraSource] = None
+        self._exact: Optional[ExactEstimator] = None
+
+    def start(self) -> None:
+        self.follower = TruthFollower(*self._args)
+        if self.sim.camera.enabled:
+            from perception.pipeline import RopePipeline
+            from perception.worker import EstimatorWorker
+
+            self._source = TruthCameraSource(self.follower, self.ps, self.sim, self.L, self.m, self.z_att, self.rng)
+            self._worker = EstimatorWorker(self._source, RopePipeline(self.ps), name="sim-rope-estimator")
+            self._worker.start()
+        else:
+            self._exact = ExactEstimator(self.follower, self.sim, self.L, self.rng)
+            self._exact.start()
+        log.info("robot1: simulated %s on the world's truth", "camera" if self.sim.camera.enabled else
+                 "exact-model estimate")
+
+    def latest(self) -> Optional[tuple[Any, float]]:
+        if self._exact is not None:
+            return self._exact.latest()
+        if self._worker is not None:
+            est, seq = self._worker.latest.get()
+            if seq and est is not None:
+                return est, float(est.t)
+        return None
+
+    def close(self) -> None:
+        if self._source is not None:
+            self._source.close()
+        if self._worker is not None:
+            self._worker.stop()
+        if self._exact is not None:
+            self._exact.close()
+        if self.follower is not None:
+            self.follower.close()
+            self.follower = None
+
+
+__all__ = ["TruthFollower", "TruthCameraSource", "ExactEstimator", "SimPerception", "camera_perception_settings"]

@@ -1,0 +1,590 @@
+"""`mission simulate` (default mode): the whole field stack as separate processes, in real time.
+
+    summary = run_realtime("config/scenarios/water_channel.yaml", "out/sim", RealtimeOptions())
+
+What runs (all on loopback, in a fresh temporary run directory with generated configs: free ports
+for MAVLink and Zenoh, a fresh link key, a prefix of its own so that two simulations never mix):
+
+    world     python -m mission.sim.world_process   two mock PX4s (MAVLink, distinct EKF origins)
+                                                    coupled by the rope; wind, GPS, litter; truth
+                                                    on Zenoh {prefix}/sim/truth; ground-truth record
+    robot1    python -m mission.sim.sim_runner      the real runner (MAVSDK + Zenoh), its camera
+                                                    rendered from the truth (mission.sim.camera_feed)
+    robot2    python -m mission run                 the real runner, unchanged
+    ground    this process                          mission.ground: push, prepare + start, abort
+
+Sequence: plan (`planner.shape.plan_scenario`) -> start the world and both runners (the runners
+take off by themselves: ``auto_takeoff``) -> push the plan -> when both hover, prepare + start at
+t0 = now + lead (`mission.ground.start`) -> t0 announced to the world (scripted RC switches are
+timed from it) -> a progress bar on stderr until the plan's end + ``duration_margin`` (or until both
+robots have stopped) -> stop everything -> outputs.
+
+Supervision (`mission.sim.procs`): every child in its own process group, dying with this process.
+A child that dies unexpectedly (or a Ctrl-C/SIGTERM of this process) ends the run at once: abort
+sent to the robots still up (they HOLD), then every child stopped (SIGINT, SIGTERM, SIGKILL with
+timeouts), the cause reported in the summary (``failures``) and on stderr. A scripted ``kill`` of a
+robot SIGKILLs that runner's process group at t0 + at — an expected death: the peer must notice
+(liveliness lost) and hold by itself, which is what such a test checks.
+
+Outputs in `out_dir`: summary.json (`mission.sim.report.summarize` + ``mode: realtime``,
+``processes``, ``failures``, ``interrupted``), sim.mcap and the figures (`mission.sim.report`), the
+robots' MCAP flight logs (``logs/``) and the children's output (``processes/*.log``). The recording
+is assembled (`build_recording`, pure) from the world's ground truth and the robots' flight logs
+(commanded setpoints, applied corrections, robot 1's estimates, state changes and aborts).
+"""
+from __future__ import annotations
+
+import asyncio
+import json
+import logging
+import math
+import shutil
+import signal
+import socket
+import sys
+import tempfile
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Optional
+
+import numpy as np
+
+from mission.sim.procs import Supervisor, describe_exit
+from mission.sim.settings import ROBOTS, Event, SimSettings, parse_simulation
+
+log = logging.getLogger(__name__)
+
+CONFIG_DIR = Path(__file__).resolve().parents[2] / "config"
+HALTED = ("aborted", "passive", "finished")
+
+
+@dataclass(frozen=True)
+class RealtimeOptions:
+    """How to run (None: from the scenario)."""
+    events: tuple[Event, ...] = ()        # extra scripted faults (--event), on top of the scenario's
+    progress: bool = True                 # the progress bar on stderr
+    figures: bool = True
+    start_lead: float = 2.0               # s between the start command and t0
+    ready_timeout: float = 90.0           # s for take-off + transit until both are ready
+    connect_timeout: float = 30.0         # s for a runner to hear its autopilot
+    hold_after_stop: float = 2.0          # s watched after both robots stopped (the hold)
+    keep_run_dir: bool = False            # keep the temporary run directory (configs, key, raw logs)
+    plan: Any = None                      # an already computed planner.plan.Plan of this scenario
+    stop_after: Optional[float] = None    # s of plan time after which to stop (None: plan + margin)
+
+
+# -- small pure helpers ---------------------------------------------------------------------------
+def free_ports(n: int, kind: int = socket.SOCK_STREAM) -> list[int]:
+    """`n` distinct free loopback ports (TCP or UDP), held open together while choosing them."""
+    socks = []
+    try:
+        for _ in range(n):
+            s = socket.socket(socket.AF_INET, kind)
+            s.bind(("127.0.0.1", 0))
+            socks.append(s)
+        return [s.getsockname()[1] for s in socks]
+    finally:
+        for s in socks:
+            s.close()
+
+
+def _geofence_section(core_settings) -> dict:
+    g = core_settings.limits.geofence
+    return {"polygon": [[float(x), float(y)] for x, y in g.polygon], "z_min": float(g.z_min),
+            "z_max": float(g.z_max)}
+
+
+def robot_config(robot: int, base: dict, *, autopilot_port: int, listen: str, connect: list[str], prefix: str,
+                 key_file: Path, log_dir: Path, plan: Any, scenario: Any) -> dict:
+    """Robot `robot`'s sim config: `base` (config/robot{i}-sim.yaml) with this run's ports, key, logs,
+    the fast simulation's limits for this plan (geofence 10 m around it, separation floor 0.6·d_min)
+    and a take-off straight to the plan's start height."""
+    from mission.sim.fast import default_core_settings
+
+    cfg = json.loads(json.dumps(base))          # deep copy of plain YAML data
+    core = default_core_settings(robot, plan, scenario.robots.min_separation)
+    cfg["autopilot_url"] = f"udpin://127.0.0.1:{autopilot_port}"
+    cfg["link"] = {"prefix": prefix, "listen": [listen], "connect": list(connect), "key_file": str(key_file),
+                   "generate_key": False}
+    z0 = float(plan.robot(robot).sample(0.0)[0][2])
+    cfg["auto_takeoff"] = True
+    cfg["takeoff_altitude"] = max(0.5, round(z0, 2))
+    limits = cfg.setdefault("limits", {})
+    limits["geofence"] = _geofence_section(core)
+    limits["min_separation"] = float(core.limits.min_separation)
+    cfg["log_dir"] = str(log_dir)
+    if robot == 1:
+        cfg["camera"] = {"source": "synthetic"}
+        cfg.setdefault("perception", {})["rope_length"] = float(scenario.rope.length)
+    return cfg
+
+
+def _interp(t: np.ndarray, ts: np.ndarray, values: np.ndarray, hold: float = math.inf) -> np.ndarray:
+    """Zero-order hold of `values` (at times `ts`, sorted) at `t`; NaN before the first sample or
+    when the last one is older than `hold` seconds."""
+    values = np.asarray(values, float)
+    out = np.full((len(t),) + values.shape[1:], np.nan)
+    if len(ts) == 0:
+        return out
+    k = np.searchsorted(ts, t, side="right") - 1
+    ok = k >= 0
+    ok[ok] &= (t[ok] - ts[k[ok]]) <= hold
+    out[ok] = values[k[ok]]
+    return out
+
+
+def build_recording(truth: dict[str, np.ndarray], truth_meta: dict, plan: Any, t0: Optional[float],
+                    logs: dict[int, list[tuple[str, float, dict]]], rope_length: float, attach_offset: float,
+                    meta: dict, extra_events: list[dict]):
+    """The `mission.sim.recording.Recording` of a real-time run (times in s from t0, world frame).
+
+    truth: the world process's record (wall-clock `t`); logs: each robot's flight-log records
+    (topic, wall time, record); extra_events: the orchestrator's own (wall-clock `t`)."""
+    from mission.servo_model import shape_from_attachments
+    from mission.sim.fast import PlanRefs
+    from mission.sim.recording import Recording
+    from planner.frames import psi_from_attachments
+
+    tw = np.asarray(truth["t"], float)
+    shift = t0 if t0 is not None else (float(tw[0]) if len(tw) else 0.0)
+    t = tw - shift
+    refs = PlanRefs(plan)
+    n = len(t)
+    data: dict[str, Any] = {"t": t}
+    for i in (1, 2):
+        data[f"p{i}"] = truth[f"p{i}"]
+        data[f"roll{i}"] = truth[f"roll{i}"]
+        data[f"gps_err{i}"] = truth[f"gps_err{i}"]
+        data[f"tension{i}"] = truth[f"tension{i}"]
+        data[f"p{i}_plan"] = np.array([plan.robot(i).sample(min(max(x, 0.0), float(plan.duration)))[0] for x in t]
+                                      ).reshape(n, 3)
+        recs = logs.get(i, [])
+        corr = [(tt, r["applied"]) for topic, tt, r in recs if topic == "correction" and r.get("applied")]
+        ts = np.array([c[0] for c in corr]) if corr else np.zeros(0)
+        dp = _interp(tw, ts, np.array([c[1] for c in corr]) if corr else np.zeros((0, 3)), hold=0.5)
+        data[f"dp{i}"] = np.nan_to_num(dp, nan=0.0)
+        sps = [(tt, r["position"]) for topic, tt, r in recs if topic == "setpoint" and r.get("position")]
+        ts = np.array([s[0] for s in sps]) if sps else np.zeros(0)
+        cmd = _interp(tw, ts, np.array([s[1] for s in sps]) if sps else np.zeros((0, 3)), hold=0.5)
+        data[f"p{i}_cmd"] = np.where(np.isfinite(cmd), cmd, data[f"p{i}_plan"])
+    ref = [refs.sample(x) for x in t]
+    data["hook"] = truth["hook"]
+    data["hook_ref"] = np.array([r["hook"] for r in ref]).reshape(n, 3)
+    for k in ("a", "b", "psi", "d"):
+        data[f"{k}_ref"] = np.array([r[k] for r in ref])
+    shapes = []
+    for a1, a2 in zip(truth["att1"], truth["att2"]):
+        try:
+            shapes.append(shape_from_attachments(a1, a2, rope_length))
+        except (ValueError, ArithmeticError):
+            shapes.append((math.nan, math.nan, float(psi_from_attachments(a1, a2))))
+    shapes = np.array(shapes).reshape(n, 3)
+    data["a_true"], data["b_true"], data["psi_true"] = shapes[:, 0], shapes[:, 1], shapes[:, 2]
+    data["d_true"] = np.hypot(*(truth["att1"] - truth["att2"])[:, :2].T) if n else np.zeros(0)
+    est = [(tt, r) for topic, tt, r in logs.get(1, []) if topic == "estimate" and r.get("ok")]
+    if est:
+        te = np.array([r.get("t", tt) if r.get("t") is not None else tt for tt, r in est], float)
+        order = np.argsort(te)
+        vals = np.array([[_num(r.get("a")), _num(r.get("b")), _num(r.get("psi"))] for _, r in est])[order]
+        e = _interp(tw, te[order], vals, hold=0.2)
+    else:
+        e = np.full((n, 3), np.nan)
+    data["a_est"], data["b_est"], data["psi_est"] = e[:, 0], e[:, 1], e[:, 2]
+    data["est_a1"] = truth["p1"] + truth["gps_err1"] - np.array([0.0, 0.0, attach_offset])
+    data["separation"] = np.linalg.norm(truth["p1"] - truth["p2"], axis=1) if n else np.zeros(0)
+    data["litter"] = truth["litter"]
+    data["captured"] = truth["captured"]
+    data["rope"] = truth["rope"]
+
+    events = []
+    for i in (1, 2):
+        for topic, tt, r in logs.get(i, []):
+            if topic == "state":
+                events.append({"t": tt, "robot": f"robot{i}", "what": "state",
+                               "reason": f"{r.get('previous')} -> {r.get('state')}: {r.get('reason', '')}"})
+                if r.get("state") in ("aborted", "passive"):
+                    events.append({"t": tt, "robot": f"robot{i}",
+                                   "what": "hold" if r["state"] == "aborted" else "pilot",
+                                   "reason": r.get("reason", "")})
+            elif topic == "events" and r.get("kind") == "abort":
+                events.append({"t": tt, "robot": f"robot{i}", "what": "abort", "reason": r.get("reason", "")})
+    events += [dict(e) for e in truth_meta.get("events", [])] + [dict(e) for e in extra_events]
+    stop_wall = meta.get("stop_wall")
+    if stop_wall is not None:                    # the runners' own clean stop is not the mission's story
+        events = [e for e in events if e["t"] <= stop_wall or e["what"] in ("killed", "died")]
+    for e in events:
+        e["t"] = round(float(e["t"]) - shift, 3)
+    events.sort(key=lambda e: e["t"])
+    m = dict(meta)
+    m.pop("stop_wall", None)
+    captured_at = next((e["t"] for e in events if e["what"] == "captured"), None)
+    m.update({"captured_at": captured_at, "litter_min_distance": truth_meta.get("litter_min_distance"),
+              "litter_true": truth_meta.get("litter_true"), "t0": t0,
+              "plan_duration": float(plan.duration)})
+    if stop_wall is not None and t0 is not None:
+        m["stopped_at"] = round(stop_wall - t0, 3)
+    return Recording({k: np.asarray(v, float) for k, v in data.items()}, events, m)
+
+
+def _num(v) -> float:
+    return math.nan if v is None else float(v)
+
+
+def load_truth(path: Path) -> tuple[dict[str, np.ndarray], dict]:
+    with np.load(path) as z:
+        meta = json.loads(str(z["meta"]))
+        data = {k: z[k] for k in z.files if k != "meta" and not k.startswith("mode")}
+    return data, meta
+
+
+# -- the orchestrator -----------------------------------------------------------------------------
+@dataclass
+class _Run:
+    dir: Path
+    prefix: str
+    ports: dict[str, int]
+    paths: dict[str, Path] = field(default_factory=dict)
+
+
+class RealtimeSimulation:
+    def __init__(self, scenario_path: str | Path, out_dir: str | Path, options: RealtimeOptions | None = None):
+        from planner.scenario import load_scenario
+
+        self.scenario_path = Path(scenario_path).resolve()
+        self.out_dir = Path(out_dir)
+        self.opt = options or RealtimeOptions()
+        self.scenario = load_scenario(self.scenario_path)
+        self.sim: SimSettings = parse_simulation(self.scenario.simulation, self.scenario_path)
+        self.events = sorted(list(self.sim.events) + list(self.opt.events), key=lambda e: e.at)
+        self.plan = self.opt.plan
+        self.failures: list[str] = []
+        self.extra_events: list[dict] = []
+        self.interrupted: Optional[str] = None
+        self.t0: Optional[float] = None
+        self.stop_wall: Optional[float] = None
+        self.killed: set[str] = set()
+
+    # -- set-up ------------------------------------------------------------------------------------
+    def prepare(self) -> _Run:
+        import yaml
+
+        from mission.link.auth import load_key
+        from planner.shape import plan_scenario
+
+        if self.plan is None:
+            self.plan = plan_scenario(self.scenario)
+        run_dir = Path(tempfile.mkdtemp(prefix="litter-sim-"))
+        tcp = free_ports(4)
+        udp = free_ports(2, socket.SOCK_DGRAM)
+        ports = {"ground": tcp[0], "robot1": tcp[1], "robot2": tcp[2], "world": tcp[3],
+                 "mav1": udp[0], "mav2": udp[1]}
+        run = _Run(run_dir, f"sim-{run_dir.name.split('-')[-1].lower().replace('_', '')}", ports)
+        ep = {k: f"tcp/127.0.0.1:{ports[k]}" for k in ("ground", "robot1", "robot2", "world")}
+        key = run_dir / "link.key"
+        load_key(key, create=True)
+        plan_path = run_dir / "plan.json"
+        self.plan.save(plan_path)
+        paths = {"plan": plan_path, "key": key, "logs": run_dir / "logs", "truth": run_dir / "world.npz"}
+        for i in (1, 2):
+            base = yaml.safe_load((CONFIG_DIR / f"robot{i}-sim.yaml").read_text())
+            peer = f"robot{3 - i}"
+            cfg = robot_config(i, base, autopilot_port=ports[f"mav{i}"], listen=ep[f"robot{i}"],
+                               connect=[ep["ground"], ep[peer]], prefix=run.prefix, key_file=key,
+                               log_dir=paths["logs"], plan=self.plan, scenario=self.scenario)
+            paths[f"robot{i}"] = run_dir / f"robot{i}.yaml"
+            paths[f"robot{i}"].write_text(yaml.safe_dump(cfg, sort_keys=False))
+        ground = {"link": {"prefix": run.prefix, "listen": [ep["ground"]],
+                           "connect": [ep["robot1"], ep["robot2"], ep["world"]], "key_file": str(key),
+                           "generate_key": False},
+                  "ack_timeout_s": 30, "ready_timeout_s": float(self.opt.ready_timeout),
+                  "start_lead_s": float(self.opt.start_lead), "start_confirm_timeout_s": 5,
+                  "abort_timeout_s": 5}
+        paths["ground"] = run_dir / "ground.yaml"
+        paths["ground"].write_text(yaml.safe_dump(ground, sort_keys=False))
+        world = {"scenario": str(self.scenario_path), "plan": str(plan_path),
+                 "robots": {"robot1": str(paths["robot1"]), "robot2": str(paths["robot2"])},
+                 "link": {"prefix": run.prefix, "listen": [ep["world"]], "connect": [], "key_file": str(key)},
+                 "truth_rate_hz": 50, "record": str(paths["truth"])}
+        paths["world"] = run_dir / "world.yaml"
+        paths["world"].write_text(yaml.safe_dump(world, sort_keys=False))
+        run.paths = paths
+        return run
+
+    def argv(self, run: _Run) -> dict[str, list[str]]:
+        py = sys.executable
+        world = [py, "-m", "mission.sim.world_process", "--config", str(run.paths["world"])]
+        for e in self.opt.events:            # the scenario's own events are read by the world itself
+            if e.kind == "rc_switch":
+                world += ["--event", f"{e.at}:rc_switch:{e.robot}"]
+        r1 = [py, "-m", "mission.sim.sim_runner", str(run.paths["robot1"]), "--scenario", str(self.scenario_path),
+              "--truth-connect", f"tcp/127.0.0.1:{run.ports['world']}",
+              "--connect-timeout", str(self.opt.connect_timeout)]
+        r2 = [py, "-m", "mission", "run", str(run.paths["robot2"]), "--connect-timeout", str(self.opt.connect_timeout)]
+        return {"world": world, "robot1": r1, "robot2": r2}
+
+    # -- the run -----------------------------------------------------------------------------------
+    async def _watch(self, sup: Supervisor, stop: asyncio.Event) -> None:
+        while not stop.is_set():
+            for child in sup.watch():
+                if child.name in self.killed:
+                    continue
+                why = child.why()
+                self.failures.append(why)
+                self.extra_events.append({"t": time.time(), "robot": child.name if child.name in ROBOTS else None,
+                                          "what": "died", "reason": f"{child.name} {describe_exit(child.returncode)}"})
+                log.error("%s", why)
+                stop.set()
+            await asyncio.sleep(0.1)
+
+    async def _airborne(self, link, stop: asyncio.Event, timeout: float) -> bool:
+        """Until both robots hover after their own take-off (state waiting_takeoff, HOLD, in the air)."""
+        poses = {r: link.poses(r) for r in (1, 2)}
+        states = {r: link.states(r) for r in (1, 2)}
+        alt = {r: float(self.plan.robot(r).sample(0.0)[0][2]) for r in (1, 2)}
+        deadline = time.monotonic() + timeout
+        try:
+            while not stop.is_set() and time.monotonic() < deadline:
+                ok = []
+                for r in (1, 2):
+                    p, s = poses[r].latest, states[r].latest
+                    ok.append(p is not None and s is not None and s.state == "waiting_takeoff" and s.armed
+                              and p.mode.upper() in ("HOLD", "LOITER") and p.position[2] > 0.7 * max(alt[r], 0.5))
+                if all(ok):
+                    return True
+                await asyncio.sleep(0.05)
+            return False
+        finally:
+            for sub in (*poses.values(), *states.values()):
+                sub.close()
+
+    async def _fly(self, run: _Run, sup: Supervisor, stop: asyncio.Event) -> None:
+        from mission import ground
+        from mission.link.session import Link
+        from mission.sim.report import Progress
+        from mission.sim.world_process import control_key
+
+        cfg = ground.GroundConfig.load(run.paths["ground"])
+        signer = ground.GroundSigner.from_settings(cfg.link)
+        duration = float(self.plan.duration)
+        end = duration + self.sim.duration_margin if self.opt.stop_after is None else self.opt.stop_after
+        async with Link(cfg.link, "ground") as link:
+            async def until_stopped(coro, what: str):
+                task = asyncio.ensure_future(coro)
+                stopper = asyncio.ensure_future(stop.wait())
+                done, _ = await asyncio.wait({task, stopper}, return_when=asyncio.FIRST_COMPLETED)
+                stopper.cancel()
+                if task in done:
+                    return task.result()
+                task.cancel()
+                await asyncio.gather(task, return_exceptions=True)
+                raise _Stopped(what)
+
+            try:
+                await until_stopped(ground.push_plan(link, self.plan.to_dict(), signer, cfg.ack_timeout_s), "push")
+                if not await until_stopped(self._airborne(link, stop, self.opt.ready_timeout), "take-off"):
+                    raise ground.RobotTimeout("the robots did not take off and hover in time", [1, 2])
+                self.t0 = await until_stopped(
+                    ground.start(link, signer, self.opt.start_lead, self.opt.ready_timeout,
+                                 confirm_timeout=cfg.start_confirm_timeout_s), "start")
+                link.session.put(control_key(run.prefix), json.dumps({"t0": self.t0}).encode())
+                self.extra_events.append({"t": time.time(), "robot": None, "what": "start",
+                                          "reason": f"t0 = {self.t0:.3f}"})
+                await self._execute(link, sup, stop, end)
+            except _Stopped as exc:
+                log.warning("run stopped during %s", exc)
+            except (ground.RobotTimeout, ground.RobotFailed) as exc:
+                self.failures.append(f"ground: {exc}")
+                self.extra_events.append({"t": time.time(), "robot": None, "what": "abort",
+                                          "reason": f"ground: {exc}"})
+                log.error("ground: %s", exc)
+            finally:
+                self.stop_wall = time.time()
+                alive = [r for r in (1, 2) if f"robot{r}" not in self.killed
+                         and sup.children[f"robot{r}"].returncode is None]
+                if alive and (self.failures or self.interrupted):
+                    why = self.interrupted or self.failures[0].split("\n")[0]
+                    try:
+                        await ground.abort(link, signer, f"simulation stopped: {why}"[:200], 3.0, robots=alive)
+                    except ground.GroundError as exc:
+                        log.warning("abort: %s", exc)
+
+    async def _execute(self, link, sup: Supervisor, stop: asyncio.Event, end: float) -> None:
+        from mission.sim.report import Progress
+
+        states = {r: link.states(r) for r in (1, 2)}
+        kills = [e for e in self.events if e.kind == "kill"]
+        progress = Progress(end, label="simulate", enabled=self.opt.progress)
+        halted_since = None
+        try:
+            while not stop.is_set():
+                t = time.time() - self.t0
+                while kills and t >= kills[0].at:
+                    ev = kills.pop(0)
+                    self.killed.add(ev.robot)
+                    sup.kill(ev.robot)
+                    self.extra_events.append({"t": time.time(), "robot": ev.robot, "what": "killed",
+                                              "reason": f"{ev.robot}'s runner killed (SIGKILL) by the scenario"})
+                    log.warning("%s's runner killed (scenario event at %.1f s)", ev.robot, ev.at)
+                st = {r: (s.latest.state if s.latest is not None else "?") for r, s in states.items()}
+                note = "/".join(("killed" if f"robot{r}" in self.killed else st[r]) for r in (1, 2))
+                progress.update(max(t, 0.0), note)
+                if t >= end:
+                    break
+                stopped = all(f"robot{r}" in self.killed or st[r] in ("aborted", "passive") for r in (1, 2))
+                if stopped:
+                    halted_since = halted_since or time.monotonic()
+                    if time.monotonic() - halted_since >= self.opt.hold_after_stop:
+                        break
+                await asyncio.sleep(0.1)
+        finally:
+            progress.close()
+            for s in states.values():
+                s.close()
+
+    async def _main(self, run: _Run, sup: Supervisor) -> None:
+        loop = asyncio.get_running_loop()
+        stop = asyncio.Event()
+
+        def on_signal(name: str) -> None:
+            if self.interrupted is None:
+                self.interrupted = f"{name} received"
+                log.warning("%s: stopping the simulation (robots hold, every process stopped)", name)
+            stop.set()
+
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            loop.add_signal_handler(sig, on_signal, sig.name)
+        try:
+            for name, argv in self.argv(run).items():
+                sup.start(name, argv, cwd=run.dir)
+            watcher = asyncio.ensure_future(self._watch(sup, stop))
+            try:
+                await self._fly(run, sup, stop)
+            finally:
+                stop.set()
+                await asyncio.gather(watcher, return_exceptions=True)
+        finally:
+            for sig in (signal.SIGINT, signal.SIGTERM):
+                loop.remove_signal_handler(sig)
+
+    def run(self) -> dict:
+        run = self.prepare()
+        sup = Supervisor(run.dir / "processes", sigint_timeout=8.0, sigterm_timeout=3.0)
+        exits: dict[str, Optional[int]] = {}
+        try:
+            try:
+                asyncio.run(self._main(run, sup))
+            finally:
+                # Runners first (HOLD, close their logs), then the world (writes the ground truth).
+                previous = signal.signal(signal.SIGINT, signal.SIG_IGN)   # a second Ctrl-C must not skip this
+                try:
+                    for r in ("robot1", "robot2"):
+                        if r not in self.killed:
+                            sup.send(r, signal.SIGINT)
+                    exits.update(sup.stop_all(("robot1", "robot2")))
+                    exits.update(sup.stop_all(("world",)))
+                finally:
+                    signal.signal(signal.SIGINT, previous)
+            return self.outputs(run, sup, exits)
+        finally:
+            if not self.opt.keep_run_dir:
+                shutil.rmtree(run.dir, ignore_errors=True)
+
+    def outputs(self, run: _Run, sup: Supervisor, exits: dict[str, Optional[int]]) -> dict:
+        from mission.flightlog import read_records
+        from mission.sim.report import write_all
+
+        out = self.out_dir
+        out.mkdir(parents=True, exist_ok=True)
+        (out / "logs").mkdir(exist_ok=True)
+        (out / "processes").mkdir(exist_ok=True)
+        for f in sorted(run.paths["logs"].glob("*.mcap")) if run.paths["logs"].is_dir() else []:
+            shutil.copy2(f, out / "logs" / f.name)
+        for f in sorted((run.dir / "processes").glob("*.log")):
+            shutil.copy2(f, out / "processes" / f.name)
+        logs: dict[int, list] = {}
+        for i in (1, 2):
+            recs = []
+            for f in sorted(run.paths["logs"].glob(f"robot{i}-*.mcap")) if run.paths["logs"].is_dir() else []:
+                try:
+                    recs += list(read_records(f))
+                except Exception as exc:    # a truncated log (killed runner): keep what was read
+                    log.warning("%s: %s", f.name, exc)
+            logs[i] = recs
+        processes = {name: describe_exit(code) for name, code in exits.items()}
+        base = {"scenario": str(self.scenario_path), "mode": "realtime", "seed": self.sim.seed,
+                "processes": processes, "failures": self.failures, "interrupted": self.interrupted}
+        if not run.paths["truth"].is_file():
+            self.failures.append("the world process left no ground-truth record")
+            summary = {**base, "outcome": "failed", "captured": False, "aborts": [], "events": self.extra_events}
+            from mission.sim.report import write_summary
+            write_summary(summary, out)
+            return summary
+        truth, tmeta = load_truth(run.paths["truth"])
+        if self.t0 is not None:                        # the report covers the mission: from t0 on
+            keep = truth["t"] >= self.t0 - 0.5
+            truth = {k: v[keep] for k, v in truth.items()}
+        meta = dict(base, stop_wall=self.stop_wall, camera=self.sim.camera.enabled,
+                    w=float(self.scenario.weights.w))
+        rec = build_recording(truth, tmeta, self.plan, self.t0, logs, self.scenario.rope.length,
+                              self.scenario.rope.attach_offset, meta, self.extra_events)
+        rec.meta["outcome"] = self._outcome(rec)
+        summary = write_all(rec, out, figures=self.opt.figures and len(rec) > 1)
+        summary.update(base)
+        summary["outcome"] = rec.meta["outcome"]
+        from mission.sim.report import write_summary
+        write_summary(summary, out)
+        return summary
+
+    def _outcome(self, rec) -> str:
+        if self.interrupted:
+            return "interrupted"
+        if self.t0 is None:
+            return "not_started"
+        captured = bool(len(rec) and rec["captured"][-1] > 0.5)
+        halted = any(e["what"] in ("hold", "pilot", "killed", "died", "abort") for e in rec.events)
+        if captured and not halted and not self.failures:
+            return "captured"
+        return "aborted" if (halted or self.failures) else "missed"
+
+
+class _Stopped(Exception):
+    """The run's stop event fired while the ground waited for something."""
+
+
+def run_realtime(scenario_path: str | Path, out_dir: str | Path, options: RealtimeOptions | None = None) -> dict:
+    """Fly the scenario with the real stack as separate processes in real time; returns the summary
+    (also written to ``out_dir/summary.json``). See the module docstring."""
+    return RealtimeSimulation(scenario_path, out_dir, options).run()
+
+
+def main(argv: Optional[list[str]] = None) -> int:
+    """``python -m mission.sim.realtime SCENARIO --out DIR``: the real-time mode without the CLI."""
+    import argparse
+
+    from mission.sim.settings import parse_event_flag
+    from planner.validate import InputError
+
+    p = argparse.ArgumentParser(prog="python -m mission.sim.realtime")
+    p.add_argument("scenario")
+    p.add_argument("--out", required=True)
+    p.add_argument("--event", action="append", default=[])
+    p.add_argument("--no-progress", action="store_true")
+    p.add_argument("--no-figures", action="store_true")
+    args = p.parse_args(argv)
+    logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
+    try:
+        opts = RealtimeOptions(events=tuple(parse_event_flag(e) for e in args.event),
+                               progress=not args.no_progress, figures=not args.no_figures)
+        summary = run_realtime(args.scenario, args.out, opts)
+    except InputError as exc:
+        print(f"simulate: {exc}", file=sys.stderr)
+        return 2
+    print(json.dumps({k: summary.get(k) for k in ("outcome", "captured", "captured_at", "aborts", "failures")}))
+    if summary.get("interrupted"):
+        return 130
+    return 0 if summary.get("outcome") == "captured" else 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())

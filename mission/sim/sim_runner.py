@@ -1,0 +1,94 @@
+"""A robot's runner in the real-time simulation: ``mission run`` with robot 1's camera simulated.
+
+    python -m mission.sim.sim_runner ROBOT.yaml --scenario S --truth-connect tcp/127.0.0.1:PORT
+
+The real `mission.runner.Runner` (MAVSDK to the world process's mock autopilot, Zenoh link to the
+ground and the peer), exactly as ``mission run ROBOT.yaml`` runs it, with one difference: the leader's
+perception is `mission.sim.camera_feed.SimPerception` — frames rendered from the world process's truth
+(or the exact-model estimate when the scenario's camera is off), through the Runner's ``perception``
+injection point. A follower is run unchanged. The truth subscription opens its own Zenoh session that
+only connects (to `--truth-connect`, the world process's endpoint): it never listens, so it cannot
+collide with the runner's own link endpoints.
+
+Stopping and exit codes are those of ``mission run``: SIGINT/SIGTERM -> HOLD if commanding, tell the
+peer, close everything; 0 after SIGTERM, 130 after SIGINT, 2 bad config, 3 autopilot silent, 1 failure.
+"""
+from __future__ import annotations
+
+import argparse
+import asyncio
+import dataclasses
+import logging
+import signal
+import sys
+
+log = logging.getLogger(__name__)
+
+
+def build_perception(cfg, scenario_path: str, truth_connect: list[str]):
+    """The leader's simulated perception for robot config `cfg` and the scenario's camera settings."""
+    from mission.sim.camera_feed import SimPerception
+    from mission.sim.settings import parse_simulation
+    from planner.scenario import load_scenario
+
+    scenario = load_scenario(scenario_path)
+    sim = parse_simulation(scenario.simulation, scenario_path)
+    link = dataclasses.replace(cfg.link, listen=(), connect=tuple(truth_connect), open_delay_ms=0)
+    return SimPerception(link.to_zenoh_config(), cfg.link.prefix, sim, cfg.perception, scenario.rope.length,
+                         scenario.rope.mass, scenario.rope.attach_offset)
+
+
+def main(argv=None) -> int:
+    from mission.cli import EXIT_BAD_INPUT, EXIT_FAILED, EXIT_INTERRUPTED, EXIT_OK, EXIT_TIMEOUT
+    from mission.config import RobotConfig
+    from mission.runner import Runner
+    from planner.validate import InputError
+
+    parser = argparse.ArgumentParser(prog="python -m mission.sim.sim_runner", description=__doc__.split("\n")[0])
+    parser.add_argument("config", help="robot config (YAML)")
+    parser.add_argument("--scenario", required=True, help="scenario YAML (its simulation.camera section)")
+    parser.add_argument("--truth-connect", action="append", required=True, metavar="ENDPOINT",
+                        help="Zenoh endpoint of the world process (tcp/127.0.0.1:PORT)")
+    parser.add_argument("--connect-timeout", type=float, default=60.0)
+    parser.add_argument("-v", "--verbose", action="store_true")
+    args = parser.parse_args(argv)
+    logging.basicConfig(level=logging.DEBUG if args.verbose else logging.INFO,
+                        format="%(asctime)s %(levelname)s %(name)s: %(message)s")
+    try:
+        cfg = RobotConfig.load(args.config)
+        perception = build_perception(cfg, args.scenario, args.truth_connect) if cfg.role == "leader" else None
+    except InputError as exc:
+        print(f"sim runner: {exc}", file=sys.stderr)
+        return EXIT_BAD_INPUT
+    received: list[str] = []
+
+    async def run():
+        loop = asyncio.get_running_loop()
+        stop = asyncio.Event()
+
+        def on_signal(name: str) -> None:
+            received.append(name)
+            stop.set()
+
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            loop.add_signal_handler(sig, on_signal, sig.name)
+        return await Runner(cfg, perception=perception, connect_timeout=args.connect_timeout).run(stop)
+
+    try:
+        summary = asyncio.run(run())
+    except InputError as exc:
+        print(f"sim runner: {exc}", file=sys.stderr)
+        return EXIT_BAD_INPUT
+    except Exception as exc:
+        log.exception("the runner failed")
+        print(f"sim runner: FAILED: {exc}", file=sys.stderr)
+        return EXIT_FAILED
+    print(f"robot{cfg.robot} stopped in state {summary.state} ({summary.stop_cause}); {summary.ticks} ticks; "
+          f"flight log {summary.log_path}", flush=True)
+    if summary.stop_cause.startswith("autopilot:"):
+        return EXIT_TIMEOUT
+    return EXIT_INTERRUPTED if received and received[0] == "SIGINT" else EXIT_OK
+
+
+if __name__ == "__main__":
+    sys.exit(main())

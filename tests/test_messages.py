@@ -122,3 +122,19 @@ def test_plan_digest_equals_the_planners_digest(tiny_plan):
     d = plan.to_dict()
     assert plan_digest(d) == plan.digest()
     assert Plan.from_dict(d).digest() == plan_digest(d)   # what a robot computes after parsing
+
+
+def test_plan_digest_checked_on_the_payload_bytes(tiny_plan):
+    msg = PlanMessage.create(3, tiny_plan)
+    payload = msg.to_bytes()
+    # the plan's bytes inside the payload are exactly its canonical JSON, hashed by the receiver
+    start = payload.index(b'"plan":') + len(b'"plan":')
+    assert payload[start:-1] == canonical_json(tiny_plan)
+    assert PlanMessage.from_bytes(payload) == msg and msg.digest_matches(payload)
+    forged = PlanMessage(3, plan_digest({**tiny_plan, "rate_hz": 20.0}), tiny_plan)
+    assert not forged.digest_matches(forged.to_bytes()) and not forged.digest_matches()
+    # another sender's layout (keys in another order, spaces): the slow path still decides right
+    other = json.dumps({"plan": tiny_plan, "digest": msg.digest, "counter": 3, "v": 1, "type": "plan"}).encode()
+    decoded = PlanMessage.from_bytes(other)
+    assert decoded.digest_matches(other)
+    assert not PlanMessage(3, "0" * 64, tiny_plan).digest_matches(other)

@@ -299,8 +299,23 @@ class PlanMessage(_Message):
         """The message for `plan` with its digest computed."""
         return cls(counter=counter, digest=plan_digest(plan), plan=plan)
 
-    def digest_matches(self) -> bool:
-        """Whether `digest` is the digest of `plan` (integrity beyond the signature)."""
+    def _prefix(self) -> bytes:
+        return (f'{{"type":"{self.TYPE}","v":{SCHEMA_VERSION},"counter":{self.counter},'
+                f'"digest":"{self.digest}","plan":').encode()
+
+    def to_bytes(self) -> bytes:
+        """The plan is written last, in canonical form: ``<header>"plan":<canonical JSON>}``, so a
+        receiver checks the digest by hashing those bytes instead of re-serialising the plan."""
+        return self._prefix() + canonical_json(self.plan) + b"}"
+
+    def digest_matches(self, payload: bytes | None = None) -> bool:
+        """Whether `digest` is the digest of `plan` (integrity beyond the signature). Given the
+        `payload` this message was decoded from, in the layout `to_bytes` writes, the plan's bytes
+        are hashed directly (a long plan costs ~1 ms instead of a re-serialisation)."""
+        if payload is not None:
+            prefix = self._prefix()
+            if payload.startswith(prefix) and payload.endswith(b"}"):
+                return hashlib.sha256(memoryview(payload)[len(prefix):-1]).hexdigest() == self.digest
         return plan_digest(self.plan) == self.digest
 
 

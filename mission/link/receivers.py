@@ -114,7 +114,7 @@ class PlanReceiver:
         reason = self.guard.check(msg.counter)
         if reason is not None:
             return self._refuse(reason, source, msg, quiet=source == "query")
-        if not msg.digest_matches():
+        if not msg.digest_matches(payload):
             return self._refuse("digest does not match the plan content", source, msg)
         fmt = msg.plan.get("format")
         if fmt != PLAN_FORMAT:

@@ -34,6 +34,7 @@ HOOK_RGB = np.array([45.0, 45.0, 50.0])
 LITTER_RADIUS = 0.05  # m
 MIN_RANGE = 0.15  # m: the sensor returns no depth closer than this
 _N_ROPE_SEGMENTS = 120
+_BANK_PAD = 64
 
 
 class SyntheticCamera:
@@ -55,6 +56,12 @@ class SyntheticCamera:
         self._grass = tex_rng.normal(0.0, 1.0, (256, 256)).astype(np.float32)
         self._grass = cv2.GaussianBlur(self._grass, (0, 0), 1.2)
         self._grass /= self._grass.std()
+        # noise banks, larger than the image: each frame uses a window at a random offset (drawing
+        # fresh Gaussian noise for 300k pixels would cost more than the rest of the rendering)
+        pad = _BANK_PAD
+        self._gauss3 = tex_rng.standard_normal((s.height + pad, s.width + pad, 3), dtype=np.float32)
+        self._gauss1 = tex_rng.standard_normal((s.height + pad, s.width + pad), dtype=np.float32)
+        self._unif = tex_rng.random((3, s.height + pad, s.width + pad), dtype=np.float32)
 
     # -- poses --------------------------------------------------------------------------------------
     def camera_pose(self, robot1_position, yaw: float) -> np.ndarray:
@@ -97,18 +104,17 @@ class SyntheticCamera:
         depth = np.where(hit, t_ground, 0.0)
         gx = o[0] + rays[..., 0] * depth
         gy = o[1] + rays[..., 1] * depth
-        color = np.empty((s.height, s.width, 3), np.float32)
-        color[:] = (200.0, 212.0, 230.0)  # sky
         glint = np.zeros((s.height, s.width), bool)
         if background == "grass":
             tex = self._grass[(np.floor(gx / 0.015).astype(np.int64) % 256), (np.floor(gy / 0.015).astype(np.int64) % 256)]
-            base = np.array([62.0, 118.0, 42.0])
-            shade = 1.0 + 0.18 * tex
-            color[hit] = (base * shade[hit, None]) + np.array([10.0, -5.0, 8.0]) * tex[hit, None]
+            tex = tex[..., None]
+            color = np.array([62.0, 118.0, 42.0], np.float32) * (1.0 + 0.18 * tex) + np.array([10.0, -5.0, 8.0], np.float32) * tex
         else:
             ripple = np.sin(3.1 * gx + 1.7 * gy + 2.0 * t) + 0.6 * np.sin(-2.3 * gx + 4.1 * gy - 1.3 * t)
-            base = np.array([52.0, 78.0, 92.0])
-            color[hit] = base * (1.0 + 0.08 * ripple[hit, None])
+            color = np.array([52.0, 78.0, 92.0], np.float32) * (1.0 + 0.08 * ripple[..., None]).astype(np.float32)
+        if not hit.all():
+            color[~hit] = (200.0, 212.0, 230.0)  # sky
+        if background == "water":
             if s.glints:
                 mask = np.zeros((s.height, s.width), np.uint8)
                 us = rng.integers(0, s.width, s.glints)
@@ -136,26 +142,31 @@ class SyntheticCamera:
                 caps.append((mid, mid - np.array([0.0, 0.0, s.hook_length]), 0.008, HOOK_RGB))
             self._trace_capsules(caps, T, rays, depth, color, rope_alpha, rope_depth)
 
-        # depth defects
-        z = depth.copy()
-        valid = z > MIN_RANGE
+        # depth defects (noise from the banks, at a random window offset)
+        H, W = depth.shape
+        oy, ox = (int(v) for v in rng.integers(0, _BANK_PAD + 1, 2))
+        win = (slice(oy, oy + H), slice(ox, ox + W))
+        uni = self._unif[(slice(None),) + win]
+        z = depth.astype(np.float32)
         edge = (rope_alpha > 0) & (rope_alpha < 1)
-        uni = rng.random((4,) + z.shape, dtype=np.float32)
         mixed = edge & (uni[0] < s.mixed_pixels)
-        w = uni[1]
-        z = np.where(mixed, w * rope_depth + (1 - w) * np.where(bg_depth > 0, bg_depth, rope_depth), z)
-        z = z + rng.standard_normal(z.shape, dtype=np.float32) * (s.depth_noise * z * z)
-        valid &= uni[2] >= s.dropout
-        valid &= ~(glint & (uni[3] < 0.7))
+        if mixed.any():
+            w = rng.random(int(mixed.sum()))
+            behind = np.where(bg_depth > 0, bg_depth, rope_depth)[mixed]
+            z[mixed] = w * rope_depth[mixed] + (1 - w) * behind
+        valid = z > MIN_RANGE
+        z += self._gauss1[win] * (s.depth_noise * z * z)
+        valid &= uni[1] >= s.dropout
+        valid &= ~(glint & (uni[2] < 0.7))
         depth_u = np.where(valid, np.clip(np.round(z / s.depth_scale), 0, 65535), 0).astype(np.uint16)
         du, dv = depth_shift_px
         if du or dv:
             shifted = np.zeros_like(depth_u)
-            H, W = depth_u.shape
             src = depth_u[max(0, -dv):H - max(0, dv), max(0, -du):W - max(0, du)]
             shifted[max(0, dv):max(0, dv) + src.shape[0], max(0, du):max(0, du) + src.shape[1]] = src
             depth_u = shifted
-        color += 3.0 * rng.standard_normal(color.shape, dtype=np.float32)
+        oy, ox = (int(v) for v in rng.integers(0, _BANK_PAD + 1, 2))
+        color += 3.0 * self._gauss3[oy:oy + H, ox:ox + W]
         rgb = np.clip(np.round(color), 0, 255).astype(np.uint8)
         return Frame(rgb, depth_u, s.depth_scale, s.K, T.copy(), a1.copy(), a2.copy(), float(t))
 
@@ -207,18 +218,24 @@ class SyntheticCamera:
         col[win] = rgb * shade[win, None]
 
     def _trace_capsules(self, caps, T, rays, depth, color, alpha_out, depth_out) -> None:
-        """Trace capsules (p0, p1, radius, rgb); composite with anti-aliased coverage α."""
-        H, W = depth.shape
-        best = np.full((H, W), np.inf)  # normalised distance (dist - r) / footprint of the closest capsule
-        best_tau = np.zeros((H, W))
-        best_rgb = np.zeros((H, W, 3))
+        """Trace capsules (p0, p1, radius, rgb); composite with anti-aliased coverage α. Work arrays
+        cover only the union of the capsules' pixel windows."""
+        boxes = [(cap, self._box(self._project(np.stack([cap[0], cap[1]]), T), cap[2])) for cap in caps]
+        boxes = [(cap, b) for cap, b in boxes if b is not None]
+        if not boxes:
+            return
+        v0 = min(b[0].start for _, b in boxes)
+        v1 = max(b[0].stop for _, b in boxes)
+        u0 = min(b[1].start for _, b in boxes)
+        u1 = max(b[1].stop for _, b in boxes)
+        shape = (v1 - v0, u1 - u0)
+        best = np.full(shape, np.inf)  # (dist - r) / footprint of the closest capsule, in pixels
+        best_tau = np.zeros(shape)
+        best_rgb = np.zeros(shape + (3,))
         o = T[:3, 3]
         f = self.s.fx
-        for p0, p1, r, rgb in caps:
-            box = self._box(self._project(np.stack([p0, p1]), T), r)
-            if box is None:
-                continue
-            d = rays[box]
+        for (p0, p1, r, rgb), box in boxes:
+            d = rays[box].astype(np.float64)
             dn = np.linalg.norm(d, axis=-1)
             dh = d / dn[..., None]
             e = p1 - p0
@@ -234,24 +251,28 @@ class SyntheticCamera:
             dist = np.linalg.norm(diff, axis=-1)
             footprint = np.maximum(tau, 1e-6) / dn / f  # metres per pixel at that distance
             score = (dist - r) / footprint
-            inside = np.maximum(r * r - dist * dist, 0.0)
-            tau_hit = (tau - np.sqrt(inside)) / dn  # camera depth of the tube's surface
-            cur_best = best[box]
+            local = (slice(box[0].start - v0, box[0].stop - v0), slice(box[1].start - u0, box[1].stop - u0))
+            cur_best = best[local]
             better = (tau > 0) & (score < cur_best) & (score < 1.0)
             if not np.any(better):
                 continue
+            inside = np.maximum(r * r - dist * dist, 0.0)
+            tau_hit = (tau - np.sqrt(inside)) / dn  # camera depth of the tube's surface
             n = diff / np.maximum(dist, 1e-9)[..., None]
             shade = 0.65 + 0.35 * np.clip(np.abs(np.einsum("...i,...i", n, -dh)), 0, 1)
             cur_best[better] = score[better]
-            best_tau[box][better] = tau_hit[better]
-            best_rgb[box][better] = rgb * shade[better, None]
+            best_tau[local][better] = tau_hit[better]
+            best_rgb[local][better] = rgb * shade[better, None]
+        region = (slice(v0, v1), slice(u0, u1))
+        dep = depth[region]
         alpha = np.clip(0.5 - best, 0.0, 1.0)  # coverage of the pixel by the tube
-        cover = (alpha > 0) & ((depth <= 0) | (best_tau < depth))
+        cover = (alpha > 0) & ((dep <= 0) | (best_tau < dep))
         alpha = np.where(cover, alpha, 0.0)
-        color[:] = alpha[..., None] * best_rgb + (1 - alpha[..., None]) * color
-        depth[:] = np.where(alpha >= 0.5, best_tau, depth)
-        alpha_out[:] = alpha
-        depth_out[:] = np.where(cover, best_tau, 0.0)
+        col = color[region]
+        col[:] = alpha[..., None] * best_rgb + (1 - alpha[..., None]) * col
+        dep[:] = np.where(alpha >= 0.5, best_tau, dep)
+        alpha_out[region] = alpha
+        depth_out[region] = np.where(cover, best_tau, 0.0)
 
 
 # -- scene helpers ------------------------------------------------------------------------------

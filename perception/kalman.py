@@ -57,13 +57,16 @@ class ShapeKalman:
             r = r * self.s.endpoints_only_scale
         z = np.array([est.a, est.b, est.psi], float)
         if self.x is None:
-            if not est.ok or not np.all(np.isfinite(z)):
+            if not est.ok or not np.all(np.isfinite(z)) or not np.isfinite(float(est.t)):
                 return est
             self.x = np.concatenate([z, np.zeros(3)])
             self.P = np.diag(np.concatenate([r, [1.0, 1.0, 1.0]]))
             self.t = float(est.t)
             return dataclasses.replace(est)
-        self._predict(est.t)
+        t = float(est.t) if est.t is not None else float("nan")
+        if not np.isfinite(t):  # a frame without a usable time cannot advance the model
+            return dataclasses.replace(est, ok=False, a=float(self.x[0]), b=float(self.x[1]), psi=float(self.x[2]))
+        self._predict(t)
         if est.ok and np.all(np.isfinite(z)):
             innovation = z - self.x[:3]
             innovation[2] = wrap_angle(innovation[2])

@@ -3,6 +3,7 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
+import pytest
 
 from perception.kalman import ShapeKalman
 from perception.settings import KalmanSettings
@@ -80,3 +81,13 @@ def test_not_ok_estimates_only_predict_and_endpoints_only_count_less():
     step_full = full.update(Est(2.0, 2.5, 2.8, 0.1)).a - 2.0
     step_weak = weak.update(Est(2.0, 2.5, 2.8, 0.1, endpoints_only=True)).a - 2.0
     assert 0 < step_weak < 0.2 * step_full
+
+
+def test_an_estimate_without_a_time_does_not_corrupt_the_state():
+    kf = ShapeKalman(KalmanSettings())
+    for k in range(30):
+        kf.update(Est(k / 30, 2.0, 2.8, 0.1))
+    out = kf.update(Est(float("nan"), 9.0, 9.0, 1.0))
+    assert not out.ok and out.a == pytest.approx(2.0, abs=1e-6)
+    after = kf.update(Est(1.0, 2.0, 2.8, 0.1))
+    assert np.isfinite(after.a) and after.a == pytest.approx(2.0, abs=1e-3)

@@ -185,7 +185,8 @@ async def push_plan(link: Link, plan: dict, signer: GroundSigner, timeout: float
             elif "robot%d" % r not in link.alive:
                 lines.append(f"robot{r} is not on the link: {HINTS[None]}")
             else:
-                lines.append(f"robot{r} is on the link but did not acknowledge (see its log)")
+                lines.append(f"robot{r} is on the link but did not acknowledge: see its log "
+                             "(a different key file, or a plan it finds invalid, is named there)")
         raise RobotTimeout(f"no acknowledgement of plan {msg.digest[:12]} within {timeout:g} s from "
                            f"{_names(sorted(pending))}: " + "; ".join(lines), sorted(pending))
     return result

@@ -124,6 +124,29 @@ async def test_push_times_out_naming_the_missing_robot(link_net, ground_yaml, pl
     assert "TIMEOUT" in err and "from robot2" in err and "robot2 is not on the link" in err
 
 
+async def test_robot_with_another_key_refuses_and_push_says_where_to_look(link_net, ground_yaml, plan_file, capsys,
+                                                                         tmp_path):
+    from mission.link.auth import generate_key_file
+
+    other_key = tmp_path / "other.key"
+    generate_key_file(other_key)
+    async with Responder(link_net, 1), Responder(link_net, 2) as r2:
+        r2.plans.key = bytes.fromhex(other_key.read_text())   # robot 2 was given another key file
+        rc = await run_cli("push", plan_file, "--config", ground_yaml, "--timeout", "1")
+        assert r2.plans.plan is None
+    err = capsys.readouterr().err
+    assert rc == cli.EXIT_TIMEOUT
+    assert "robot2 is on the link but did not acknowledge: see its log (a different key file" in err
+    assert "within 1 s from robot2: " in err                           # robot 1 did acknowledge
+
+
+async def test_start_without_a_robot_on_the_link_times_out_naming_it(link_net, ground_yaml, capsys):
+    async with Responder(link_net, 1):
+        assert await run_cli("start", "--config", ground_yaml) == cli.EXIT_TIMEOUT
+    err = capsys.readouterr().err
+    assert "no state from robot2" in err and "is its runner started" in err
+
+
 async def test_start_fails_or_times_out_with_the_robot_and_its_reason(link_net, ground_yaml, plan_file, capsys):
     async with Responder(link_net, 1) as r1, Responder(link_net, 2, on_prepare="aborted"):
         assert await run_cli("push", plan_file, "--config", ground_yaml) == cli.EXIT_OK

@@ -10,6 +10,7 @@ a saturated image) is not rejected here: the pipeline flags it per frame.
 """
 from __future__ import annotations
 
+import logging
 import zipfile
 from pathlib import Path
 from typing import Iterable, Iterator
@@ -99,8 +100,14 @@ class RecordedSource:
         self.close()
 
 
-def write_npz(path: str | Path, frames: Iterable[Frame], rope_length: float, compress: bool = True) -> int:
-    """Write frames (same size and intrinsics) to `path` in the DESIGN.md §8 layout; returns the count."""
+def write_npz(path: str | Path, frames: Iterable[Frame], rope_length: float | None = None, compress: bool = True) -> int:
+    """Write frames (same size and intrinsics) to `path` in the DESIGN.md §8 layout; returns the count.
+    `rope_length` [m] is stored with them (default: the PerceptionSettings default, with a warning)."""
+    if rope_length is None:
+        from perception.settings import PerceptionSettings
+
+        rope_length = PerceptionSettings().rope_length
+        logging.getLogger(__name__).warning("write_npz: no rope_length given, recording %.2f m", rope_length)
     frames = list(frames)
     if not frames:
         raise ValueError("write_npz: no frames to write")

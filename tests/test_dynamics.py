@@ -167,3 +167,18 @@ def test_bad_input_is_rejected():
         m.step(-0.1)
     with pytest.raises(ValueError, match="force"):
         m.step(0.1, [np.nan, 0, 0])
+
+
+def test_float_wrap_is_the_project_wrap_angle():
+    from mission.sim.dynamics import _wrap
+    from planner.frames import wrap_angle
+
+    for a in np.linspace(-20, 20, 401):
+        assert _wrap(float(a)) == pytest.approx(wrap_angle(float(a)), abs=1e-12)
+
+
+def test_zero_dt_changes_nothing():
+    m = flying()
+    before = m.state()
+    after = m.step(0.0)
+    assert np.all(after.position == before.position) and np.all(after.velocity == before.velocity)

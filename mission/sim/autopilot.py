@@ -138,6 +138,7 @@ class MockAutopilot:
         self.error: BaseException | None = None
         self.setpoints_received = 0
         self.last_setpoint: px4.Setpoint | None = None
+        self.last_setpoint_time: float | None = None  # time.monotonic() of its arrival
         self.commands_received: list[int] = []
         self.statustexts: list[str] = []
         self._mav = mavlink2.MAVLink(_Sender(self), srcSystem=sysid, srcComponent=M.MAV_COMP_ID_AUTOPILOT1)
@@ -377,6 +378,7 @@ class MockAutopilot:
                     self._px4.offboard_setpoint(sp)
                     self.setpoints_received += 1
                     self.last_setpoint = sp
+                    self.last_setpoint_time = time.monotonic()
         elif mid in (M.MAVLINK_MSG_ID_COMMAND_LONG, M.MAVLINK_MSG_ID_COMMAND_INT):
             if self._for_me(msg):
                 self._command(msg)

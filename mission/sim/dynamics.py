@@ -44,6 +44,11 @@ _G_NED = np.array([0.0, 0.0, GRAVITY])
 wrap_pi = wrap_angle  # [-π, π), one definition for the project (planner.frames)
 
 
+def _wrap(angle: float) -> float:
+    """planner.frames.wrap_angle for a Python float, without numpy's per-call overhead (inner loop)."""
+    return (angle + math.pi) % (2.0 * math.pi) - math.pi
+
+
 @dataclass(frozen=True)
 class VehicleParams:
     """Physical and controller parameters. Defaults: a 2 kg quadrotor with PX4's default gains."""
@@ -184,82 +189,92 @@ class VehicleModel:
         force = np.zeros(3) if external_force_ned is None else np.asarray(external_force_ned, dtype=float).reshape(3)
         if not np.all(np.isfinite(force)):
             raise ValueError(f"external force must be finite, got {force}")
+        if dt == 0.0:
+            return self.state()
         n = max(1, math.ceil(dt / self.params.max_substep - 1e-9))
-        h = dt / n
-        for _ in range(n):
-            self._substep(h, force)
+        self._integrate(dt / n, n, [float(f) for f in force])
         return self.state()
 
-    def _accel_setpoint(self, h: float) -> np.ndarray:
-        P = self.params
-        sp = self.setpoint
-        p_hat = self._p + self.position_bias
-        kp = np.array([P.pos_gain_xy, P.pos_gain_xy, P.pos_gain_z])
-        v_ff = np.where(np.isnan(sp.velocity), 0.0, sp.velocity)
-        err = np.where(np.isnan(sp.position), 0.0, sp.position - p_hat)
-        v_sp = v_ff + kp * err
-        # speed limits: horizontal norm, then vertical up/down (NED: up is negative z)
-        hn = math.hypot(v_sp[0], v_sp[1])
-        if hn > P.max_speed_xy:
-            v_sp[:2] *= P.max_speed_xy / hn
+    def _integrate(self, h: float, n: int, force: list[float]) -> None:
+        """n sub-steps of h seconds. Plain floats per axis: numpy's per-call overhead on 3-vectors
+        would cost ~5x more, and the fast simulation runs this in its inner loop."""
+        P, sp = self.params, self.setpoint
+        nan = math.isnan
+        # the setpoint is constant over the step: resolve NaNs once
+        pos_sp = [float(x) for x in sp.position]
+        has_p = [not nan(x) for x in pos_sp]
+        v_ff = [0.0 if nan(x) else float(x) for x in sp.velocity]
+        a_ff = [0.0 if nan(x) else float(x) for x in sp.acceleration]
+        kp = (P.pos_gain_xy, P.pos_gain_xy, P.pos_gain_z)
+        kv = (P.vel_gain_xy, P.vel_gain_xy, P.vel_gain_z)
+        ki = (P.vel_int_xy, P.vel_int_xy, P.vel_int_z)
         up = P.max_speed_up if sp.max_speed_up is None else min(P.max_speed_up, sp.max_speed_up)
         down = P.max_speed_down if sp.max_speed_down is None else min(P.max_speed_down, sp.max_speed_down)
-        v_sp[2] = min(max(v_sp[2], -up), down)
-        e_v = v_sp - self._v
-        kv = np.array([P.vel_gain_xy, P.vel_gain_xy, P.vel_gain_z])
-        ki = np.array([P.vel_int_xy, P.vel_int_xy, P.vel_int_z])
-        a_ff = np.where(np.isnan(sp.acceleration), 0.0, sp.acceleration)
-        a_sp = a_ff + kv * e_v + self._integral
-        # hover compensation is implicit: a_T = a_sp - g below
-        a_lim = self._limit_accel(a_sp)
-        # anti-windup: integrate only while not saturated in the error's direction
-        sat = np.abs(a_lim - a_sp) > 1e-9
-        grow = np.sign(e_v) == np.sign(a_sp)
-        self._integral += np.where(sat & grow, 0.0, ki * e_v * h)
-        return a_lim
-
-    def _limit_accel(self, a: np.ndarray) -> np.ndarray:
-        P = self.params
-        a = a.copy()
-        hn = math.hypot(a[0], a[1])
-        if hn > P.max_accel_xy:
-            a[:2] *= P.max_accel_xy / hn
-        a[2] = min(max(a[2], -P.max_accel_up), P.max_accel_down)
-        return a
-
-    def _substep(self, h: float, force: np.ndarray) -> None:
-        P = self.params
-        sp = self.setpoint
-        if self._motors:
-            a_target = self._accel_setpoint(h) - _G_NED
-            alpha = h / (P.thrust_time_constant + h)
-            self._aT = self._aT + alpha * (a_target - self._aT)
-        else:
-            self._aT = np.zeros(3)
-            self._integral[:] = 0.0
-        drag = -P.drag_coeff * (self._v - self.wind_velocity)
-        acc = self._aT + _G_NED + (drag + force) / P.mass_kg
-        v = self._v + h * acc
-        p = self._p + h * v
-        if p[2] >= self.ground_down:  # ground contact: no sinking, no sliding
-            p[2] = self.ground_down
-            if v[2] > 0.0:
-                v[2] = 0.0
-            if acc[2] >= 0.0 or not self._motors:
-                v[:2] = 0.0
-                p[:2] = self._p[:2]
-                # resting on the ground: nothing to integrate horizontally, and never push down
-                self._integral[:2] = 0.0
-                self._integral[2] = min(self._integral[2], 0.0)
-        self._a = (v - self._v) / h
-        self._v, self._p = v, p
-        # yaw (only while flying with motors on; on the ground the vehicle does not turn)
-        rate = 0.0
-        if self._motors:
-            if not math.isnan(sp.yaw):
-                rate += P.yaw_gain * wrap_pi(sp.yaw - self._yaw)
-            if not math.isnan(sp.yaw_rate):
-                rate += sp.yaw_rate
-            rate = min(max(rate, -P.max_yaw_rate), P.max_yaw_rate)
-        self._yaw_rate = rate
-        self._yaw = wrap_pi(self._yaw + h * rate)
+        yaw_sp, yaw_rate_ff = float(sp.yaw), float(sp.yaw_rate)
+        bias = [float(x) for x in self.position_bias]
+        wind = [float(x) for x in self.wind_velocity]
+        p, v = [float(x) for x in self._p], [float(x) for x in self._v]
+        aT, integ = [float(x) for x in self._aT], [float(x) for x in self._integral]
+        yaw, rate = self._yaw, 0.0
+        m, c, g, ground = P.mass_kg, P.drag_coeff, GRAVITY, self.ground_down
+        alpha = h / (P.thrust_time_constant + h)
+        acc = [0.0, 0.0, 0.0]
+        for _ in range(n):
+            if self._motors:
+                # position -> velocity setpoint, speed limits (horizontal norm; up/down, NED up is -z)
+                vs = [v_ff[i] + (kp[i] * (pos_sp[i] - p[i] - bias[i]) if has_p[i] else 0.0) for i in range(3)]
+                hn = math.hypot(vs[0], vs[1])
+                if hn > P.max_speed_xy:
+                    k = P.max_speed_xy / hn
+                    vs[0] *= k
+                    vs[1] *= k
+                vs[2] = min(max(vs[2], -up), down)
+                # velocity -> acceleration setpoint (PI + feed-forward), acceleration limits
+                ev = [vs[i] - v[i] for i in range(3)]
+                a_sp = [a_ff[i] + kv[i] * ev[i] + integ[i] for i in range(3)]
+                a_lim = list(a_sp)
+                hn = math.hypot(a_lim[0], a_lim[1])
+                if hn > P.max_accel_xy:
+                    k = P.max_accel_xy / hn
+                    a_lim[0] *= k
+                    a_lim[1] *= k
+                a_lim[2] = min(max(a_lim[2], -P.max_accel_up), P.max_accel_down)
+                for i in range(3):
+                    # anti-windup: no integration while saturated in the direction the error pushes
+                    saturated = abs(a_lim[i] - a_sp[i]) > 1e-9
+                    if not (saturated and (ev[i] > 0) == (a_sp[i] > 0) and ev[i] != 0):
+                        integ[i] += ki[i] * ev[i] * h
+                # thrust follows (a_sp - g) with the attitude/motor lag; hover compensation implicit
+                target = (a_lim[0], a_lim[1], a_lim[2] - g)
+                aT = [aT[i] + alpha * (target[i] - aT[i]) for i in range(3)]
+            else:
+                aT = [0.0, 0.0, 0.0]
+                integ = [0.0, 0.0, 0.0]
+            gv = (0.0, 0.0, g)
+            acc = [aT[i] + gv[i] + (-c * (v[i] - wind[i]) + force[i]) / m for i in range(3)]
+            v_new = [v[i] + h * acc[i] for i in range(3)]
+            p_new = [p[i] + h * v_new[i] for i in range(3)]
+            if p_new[2] >= ground:  # ground contact: no sinking, no sliding
+                p_new[2] = ground
+                if v_new[2] > 0.0:
+                    v_new[2] = 0.0
+                if acc[2] >= 0.0 or not self._motors:
+                    v_new[0] = v_new[1] = 0.0
+                    p_new[0], p_new[1] = p[0], p[1]
+                    # resting on the ground: nothing to integrate horizontally, and never push down
+                    integ[0] = integ[1] = 0.0
+                    integ[2] = min(integ[2], 0.0)
+            acc = [(v_new[i] - v[i]) / h for i in range(3)]
+            v, p = v_new, p_new
+            # yaw (only while flying with motors on; on the ground the vehicle does not turn)
+            rate = 0.0
+            if self._motors:
+                if not nan(yaw_sp):
+                    rate += P.yaw_gain * _wrap(yaw_sp - yaw)
+                if not nan(yaw_rate_ff):
+                    rate += yaw_rate_ff
+                rate = min(max(rate, -P.max_yaw_rate), P.max_yaw_rate)
+            yaw = _wrap(yaw + h * rate)
+        self._p, self._v, self._a = np.array(p), np.array(v), np.array(acc)
+        self._aT, self._integral = np.array(aT), np.array(integ)
+        self._yaw, self._yaw_rate = yaw, rate

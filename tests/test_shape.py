@@ -116,16 +116,42 @@ def test_rate_limited_horizon_matches_an_independent_optimiser():
         u = rope.u_from_separation(dd, L)
         return float(np.sum(rope.tension(u, m) + plan.w_gr * rope.unused_width(u / dd, Lh)))
 
+    def gradient(dd):  # dJ/dd = J'(u) / (dd/du), from the derivatives checked in test_rope
+        u = rope.u_from_separation(dd, L)
+        _, ddh = rope.hook_width_from_u(u, L, Lh)
+        return (rope.tension_derivative(u, m) - plan.w_gr * ddh) / rope.separation_from_u_derivative(u, L)
+
     n = plan.n
     diff = LinearConstraint(np.eye(n, k=1)[:-1] - np.eye(n)[:-1], -rate / 10, rate / 10)
     x0 = np.full(n, plan.d_min)
-    res = minimize(total, x0, method="SLSQP", bounds=[(plan.d_min, float(x)) for x in plan.d_max],
-                   constraints=[diff], options={"ftol": 1e-12, "maxiter": 500})
+    res = minimize(total, x0, jac=gradient, method="SLSQP", bounds=[(plan.d_min, float(x)) for x in plan.d_max],
+                   constraints=[diff], options={"ftol": 1e-13, "maxiter": 1000})
     assert res.success
     assert total(plan.d) <= res.fun + 1e-7
-    assert np.max(np.abs(plan.d - res.x)) < 2e-3
+    assert np.max(np.abs(plan.d - res.x)) < 1e-3
     # the per-step plan is a lower bound on the cost
     assert total(free.d) <= total(plan.d)
+
+
+def test_rate_limited_windows_equal_the_whole_horizon_solve(monkeypatch):
+    # on a long horizon only windows around the binding places are solved together; the result must be
+    # the solve of the whole horizon at once (itself checked against SLSQP above)
+    import planner.shape as shape
+
+    d = scenario_dict("grass_straight")
+    d["hook_reference"].update(rate_hz=20, start=[-3.6, -3.0, 0.0])
+    d["hook_reference"]["segments"] = [{"line": {"velocity": [0.0, 0.5, 0.0], "until": "litter"}},
+                                       {"line": {"velocity": [0.0, 0.5, 0.1], "duration": 10.0}}]
+    d["weights"]["w"] = 4.0
+    d["robots"]["max_separation_rate"] = 0.08
+    sc = Scenario.from_dict(d)
+    windowed = plan_scenario(sc)
+    assert windowed.solver["method"] == "horizon" and windowed.solver["window_steps"] < windowed.n
+    monkeypatch.setattr(shape, "_dilate", lambda mask, margin: np.ones_like(mask, dtype=bool))
+    whole = plan_scenario(sc)
+    assert whole.solver["window_steps"] == whole.n
+    assert np.max(np.abs(windowed.d - whole.d)) < 1e-5
+    assert np.max(np.abs(np.diff(windowed.d))) <= 0.08 / 20 * (1 + 1e-9)
 
 
 def test_robots_hold_the_planned_rope(semicircle_plan):

@@ -15,6 +15,8 @@ parts, so the loop's thread keeps running while a frame is processed.
 
 An exception inside the pipeline for one frame is logged and counted (`errors`) and the loop goes on;
 an exception of the source ends the worker (`error` holds it) — the runner's supervisor decides.
+With a `recorder` (perception.sources.recorded.FrameRecorder) every n-th frame is kept and written
+to a .npz file by `stop()`, for `mission estimate` after the flight.
 """
 from __future__ import annotations
 
@@ -63,11 +65,13 @@ class EstimatorWorker:
         loop: asyncio.AbstractEventLoop | None = None,
         callback: Callable[[RopeEstimate], None] | None = None,
         name: str = "rope-estimator",
+        recorder=None,
     ):
         self.source = source
         self.pipeline = pipeline
         self.kalman = kalman if kalman is not None else ShapeKalman(pipeline.settings.kalman)
         self.loop, self.callback = loop, callback
+        self.recorder = recorder  # e.g. perception.sources.recorded.FrameRecorder; saved by stop()
         self.latest = Latest()  # filtered estimates
         self.latest_raw = Latest()
         self.frames = 0
@@ -89,6 +93,10 @@ class EstimatorWorker:
             self._thread.join(timeout)
         if callable(close):
             close()
+        if self.recorder is not None and not self._thread.is_alive():
+            n = self.recorder.save()
+            if n:
+                log.info("rope estimator: recorded %d frames to %s", n, self.recorder.path)
 
     def join(self, timeout: float | None = None) -> bool:
         """Wait for the thread to end by itself (source exhausted or failed); True when it has."""
@@ -111,6 +119,8 @@ class EstimatorWorker:
             for frame in self.source:
                 if self._stop.is_set():
                     break
+                if self.recorder is not None:
+                    self.recorder.add(frame)
                 try:
                     raw = self.pipeline.process(frame)
                     est = self.kalman.update(raw)

@@ -70,3 +70,17 @@ def test_worker_records_a_failing_source_and_stops():
     assert worker.join(10)
     assert not worker.running and isinstance(worker.error, OSError) and worker.frames == 1
     assert np.isfinite(worker.latest.get()[0].a)
+
+
+def test_worker_records_every_nth_frame_for_mission_estimate(tmp_path):
+    from perception.sources.recorded import FrameRecorder, RecordedSource
+
+    frames = _frames(5)
+    rec = FrameRecorder(tmp_path / "flight.npz", L, every=2, max_frames=10)
+    worker = EstimatorWorker(iter(frames), RopePipeline(), recorder=rec).start()
+    assert worker.join(30)
+    worker.stop()
+    with RecordedSource(tmp_path / "flight.npz") as src:
+        kept = list(src)
+    assert [f.t for f in kept] == [frames[0].t, frames[2].t, frames[4].t] and src.rope_length == L
+    assert np.array_equal(kept[1].depth, frames[2].depth)

@@ -131,3 +131,29 @@ def write_npz(path: str | Path, frames: Iterable[Frame], rope_length: float | No
     with open(path, "wb") as fh:  # a file object: numpy would otherwise append ".npz" to other names
         (np.savez_compressed if compress else np.savez)(fh, **data)
     return len(frames)
+
+
+class FrameRecorder:
+    """Keeps every `every`-th frame (at most `max_frames`, the oldest dropped) and writes them with
+    `save()`; the estimator worker feeds it in flight. Memory: ~1.2 MB per 640x480 frame."""
+
+    def __init__(self, path: str | Path, rope_length: float, every: int = 10, max_frames: int = 300):
+        if every < 1 or max_frames < 1:
+            raise ValueError("FrameRecorder: every and max_frames must be >= 1")
+        from collections import deque
+
+        self.path, self.rope_length, self.every = Path(path), float(rope_length), int(every)
+        self._frames: deque = deque(maxlen=int(max_frames))
+        self._seen = 0
+
+    def add(self, frame: Frame) -> None:
+        if self._seen % self.every == 0:
+            self._frames.append(frame)
+        self._seen += 1
+
+    def __len__(self) -> int:
+        return len(self._frames)
+
+    def save(self) -> int:
+        """Write the kept frames (nothing when there are none); returns the count."""
+        return write_npz(self.path, list(self._frames), self.rope_length) if self._frames else 0

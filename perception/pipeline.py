@@ -12,6 +12,10 @@ Stages (paper, Methods "Parabola shape estimation", with the fixes of DESIGN.md 
              (perception.fit); depth points with |residual| > fit_tol are dropped and the fit repeated
              (flying pixels and litter in the rope plane right under the rope).
 
+Frame P has the axes of the tool frame at the estimated yaw (z up, no roll): the fit uses the points'
+(y, z) in P, i.e. the rope projected horizontally onto P's y-z plane, as the servo's reference is
+defined; a swung rope (roll ≠ 0) thus shows a smaller vertical sag, and its roll is reported apart.
+
 With fewer than `gate.min_points` rope points the estimate comes from the endpoints and the rope
 length alone (`endpoints_only`). A frame that cannot be processed (wrong shapes or dtypes, NaN
 poses, attachments on a vertical line) gives ``ok=False`` with a `reason`; `process` never raises

@@ -226,6 +226,9 @@ def _line(spec: LineSpec, p0: np.ndarray, litter: np.ndarray, tol: float, source
                          spec.key, source)
     rel = p0[:2] - litter[:2]
     t_star = -float(rel @ v[:2]) / vh2
+    if t_star <= 1e-9 and np.hypot(*rel) <= tol:
+        raise InputError("until: litter — the segment starts at its closest point to the litter (it would end "
+                         "at once); give a duration instead", spec.key, source)
     if t_star <= 1e-9:
         raise InputError(
             f"until: litter — the line moves away from the litter (it is {np.hypot(*rel):.2f} m away, "

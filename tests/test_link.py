@@ -176,3 +176,19 @@ async def test_open_and_close_leave_no_thread_behind(link_net):
         await cycle()
     await asyncio.sleep(0.05)
     assert os_threads() <= base
+
+
+async def test_cancelled_while_opening_closes_the_session(link_net):
+    """Ctrl-C while the session opens (it waits for absent peers): the session opened in the
+    background is closed, so its port is free again."""
+    from dataclasses import replace
+
+    settings = link_net.settings("robot1")
+    slow = replace(settings, open_delay_ms=300)   # both peers absent: open waits the full delay
+    task = asyncio.create_task(Link(slow, "robot1").__aenter__())
+    await asyncio.sleep(0.05)
+    task.cancel()
+    with pytest.raises(asyncio.CancelledError):
+        await task
+    async with Link(settings, "robot1") as again:   # same listen port: free only if closed
+        assert again.session is not None

@@ -232,7 +232,7 @@ class Link:
         config = self.settings.to_zenoh_config()
         try:
             # blocks up to scouting/delay while the configured peers connect: keep it off the loop
-            self.session = await _in_thread(zenoh.open, config)
+            self.session = await _in_thread(zenoh.open, config, cleanup=lambda session: session.close())
         except zenoh.ZError as exc:
             raise LinkError(f"cannot open the Zenoh session of {self.node} "
                             f"(listen {list(self.settings.listen)}, connect {list(self.settings.connect)}): {exc}") from None
@@ -464,11 +464,13 @@ class Link:
         return sub
 
 
-async def _in_thread(fn: Callable[..., T], *args: Any) -> T:
+async def _in_thread(fn: Callable[..., T], *args: Any, cleanup: Callable[[T], None] | None = None) -> T:
     """fn(*args) in a short-lived thread of its own (unlike asyncio.to_thread, no executor thread
-    is left behind when the call is over)."""
+    is left behind when the call is over). If the caller is cancelled meanwhile (Ctrl-C while a
+    session opens), the thread is waited for and `cleanup(result)` disposes of what it made."""
     loop = asyncio.get_running_loop()
     future: asyncio.Future = loop.create_future()
+    box: list = []
 
     def settle(ok: bool, value: Any) -> None:
         if not future.done():
@@ -477,6 +479,7 @@ async def _in_thread(fn: Callable[..., T], *args: Any) -> T:
     def run() -> None:
         try:
             result, ok = fn(*args), True
+            box.append(result)
         except BaseException as exc:  # noqa: BLE001 - re-raised in the loop
             result, ok = exc, False
         try:
@@ -488,6 +491,11 @@ async def _in_thread(fn: Callable[..., T], *args: Any) -> T:
     thread.start()
     try:
         return await future
+    except asyncio.CancelledError:
+        thread.join()  # bounded by the call itself (zenoh.open: scouting/delay)
+        if cleanup is not None and box:
+            cleanup(box[0])
+        raise
     finally:
         if future.done():
             thread.join(timeout=1.0)

@@ -87,7 +87,11 @@ class World:
         return np.array([0.0, 0.0, 1.0]) if n < 1e-6 else ned_to_world(a) / n
 
     def attachment(self, robot: str) -> np.ndarray:
-        return attachment_point(self.position(robot), self.body_up(robot), self.attach_offset)
+        key = ("attachment", robot)
+        a = self._cache.get(key)
+        if a is None:
+            a = self._cache[key] = attachment_point(self.position(robot), self.body_up(robot), self.attach_offset)
+        return a.copy()
 
     def estimated_position(self, robot: str) -> np.ndarray:
         """What the robot's own EKF (GPS) says, world frame."""

@@ -417,6 +417,50 @@ def _d_max_rate(d_max: np.ndarray, d_h: np.ndarray, d_t: float, z_rate: np.ndarr
     return np.where(height_active, rate, 0.0)
 
 
+def separation_rate_per_step(u: np.ndarray, problem: StepProblem, w_rate: np.ndarray, d_max: np.ndarray,
+                             d_h: np.ndarray, d_t: float, z_rate: np.ndarray) -> np.ndarray:
+    """ḋ [m/s] of the per-step optimum, analytically.
+
+    Interior optimum: J_k'(u) = 0 moves with w_gr, u̇ = ẇ_gr d_hook'(u) / J_k''(u) (J'' by a central
+    difference in u of the closed-form J', not in time). On d_min: 0. On d_max^h: that limit's rate.
+    """
+    L = problem.length
+    h = 1e-6 * np.maximum(u, 1e-3)
+    J2 = (problem.gradient(u + h) - problem.gradient(u - h)) / (2.0 * h)
+    _, ddh = rp.hook_width_from_u(u, L, problem.hook_length)
+    u_rate = np.where(J2 > 0, w_rate * ddh / np.where(J2 > 0, J2, 1.0), 0.0)
+    at_hi = u >= problem.u_hi * (1 - 1e-9)
+    at_lo = (u <= problem.u_lo * (1 + 1e-9)) & ~at_hi
+    d_rate = np.where(at_hi, 0.0, rp.separation_from_u_derivative(u, L) * u_rate)
+    return np.where(at_lo, _d_max_rate(d_max, d_h, d_t, z_rate, L), d_rate)
+
+
+def robot_trajectories(t: np.ndarray, p_hook: np.ndarray, v_hook: np.ndarray, psi: np.ndarray, psi_rate: np.ndarray,
+                       u: np.ndarray, d_rate: np.ndarray, length: float, attach_offset: float
+                       ) -> tuple[RobotTrajectory, RobotTrajectory]:
+    """Both robots' CoM trajectories (W) for the rope shape u (N,) and its separation rate ḋ (N,).
+
+        p_1,2 = p_hook + (z_att + s) e_z ± (d/2) y_T,     s = u d / 4
+        v_1,2 = v_hook + ṡ e_z ± (ḋ/2) y_T ∓ ψ̇ (d/2) x_T   (ψ̇ e_z × y_T = -ψ̇ x_T)
+    """
+    d = rp.separation_from_u(u, length)
+    dd_du = rp.separation_from_u_derivative(u, length)
+    u_rate = d_rate / np.where(np.abs(dd_du) > 0, dd_du, -1e-12)
+    sag = u * d / 4.0
+    sag_rate = (u_rate * d + u * d_rate) / 4.0
+    x_t = R_world_tool(psi)[:, :, 0]
+    y_t = tool_y_axis(psi)
+    ez = np.array([0.0, 0.0, 1.0])
+    centre = p_hook + (attach_offset + sag)[:, None] * ez
+    centre_v = v_hook + sag_rate[:, None] * ez
+    half = (0.5 * d)[:, None]
+    half_rate = (0.5 * d_rate)[:, None]
+    spin = (psi_rate * 0.5 * d)[:, None] * x_t
+    robot1 = RobotTrajectory(centre + half * y_t, centre_v + half_rate * y_t - spin, psi.copy(), t, psi_rate.copy())
+    robot2 = RobotTrajectory(centre - half * y_t, centre_v - half_rate * y_t + spin, psi.copy(), t, psi_rate.copy())
+    return robot1, robot2
+
+
 def plan_scenario(scenario: Scenario) -> Plan:
     """The whole pipeline: hook reference → per-step (or horizon) optimum → robot trajectories."""
     rope, robots, weights = scenario.rope, scenario.robots, scenario.weights
@@ -432,67 +476,37 @@ def plan_scenario(scenario: Scenario) -> Plan:
     w_gr = sigmoid_weight(dist, weights.w, weights.k_gr, weights.k_pos)
     d_max, d_h, d_t = separation_limits(scenario, p_hook[:, 2])
     d_min = robots.min_separation
-    u_lo = rp.u_from_separation(d_max, L)
-    u_hi = float(rp.u_from_separation(d_min, L))
-    problem = StepProblem(L, Lh, m, w_gr, u_lo, u_hi)
+    problem = StepProblem(L, Lh, m, w_gr, rp.u_from_separation(d_max, L), float(rp.u_from_separation(d_min, L)))
 
-    u_step = solve_steps_numpy(problem)
-    u, info = polish_with_casadi(u_step, problem)
+    u, info = polish_with_casadi(solve_steps_numpy(problem), problem)
     info["method"] = "per-step"
     d = rp.separation_from_u(u, L)
+    d_rate = None
     if robots.max_separation_rate is not None and t.size > 1:
         step = robots.max_separation_rate / rate
         if np.max(np.abs(np.diff(d))) > step:
             u, horizon_info = solve_rate_limited(u, problem, d_min, d_max, step, scenario.source)
             info = {"method": "horizon", "per_step": info, **horizon_info}
             d = rp.separation_from_u(u, L)
-            d_rate = np.gradient(d, t)
+            d_rate = np.gradient(d, t)  # of the converged optimum: smooth to solver tolerance
         else:
             info["method"] = "per-step (rate limit not binding)"
-            d_rate = None
-    else:
-        d_rate = None
-
-    a = rp.curvature_from_u(u, L)
-    dd_du = rp.separation_from_u_derivative(u, L)
-    if d_rate is None:  # analytic: implicit function theorem / bound rates
+    if d_rate is None:
         r_rate = np.einsum("ij,ij->i", rel, v_hook) / np.maximum(dist, 1e-9)
         w_rate = sigmoid_weight_rate(dist, r_rate, weights.w, weights.k_gr, weights.k_pos)
-        h = 1e-6 * np.maximum(u, 1e-3)
-        J2 = (problem.gradient(u + h) - problem.gradient(u - h)) / (2.0 * h)
-        _, ddh = rp.hook_width_from_u(u, L, Lh)
-        u_rate = np.where(J2 > 0, w_rate * ddh / np.where(J2 > 0, J2, 1.0), 0.0)
-        at_hi = u >= u_hi * (1 - 1e-9)
-        at_lo = u <= u_lo * (1 + 1e-9)
-        d_rate = dd_du * u_rate
-        d_rate = np.where(at_hi, 0.0, d_rate)
-        d_rate = np.where(at_lo & ~at_hi, _d_max_rate(d_max, d_h, d_t, v_hook[:, 2], L), d_rate)
-    u_rate = d_rate / np.where(np.abs(dd_du) > 0, dd_du, -1e-12)
-    sag = u * d / 4.0
-    sag_rate = (u_rate * d + u * d_rate) / 4.0
+        d_rate = separation_rate_per_step(u, problem, w_rate, d_max, d_h, d_t, v_hook[:, 2])
 
-    x_t = R_world_tool(psi)[:, :, 0]
-    y_t = tool_y_axis(psi)
-    ez = np.array([0.0, 0.0, 1.0])
-    centre = p_hook + (rope.attach_offset + sag)[:, None] * ez
-    centre_v = v_hook + sag_rate[:, None] * ez
-    half = (0.5 * d)[:, None]
-    half_rate = (0.5 * d_rate)[:, None]
-    spin = (psi_rate * 0.5 * d)[:, None] * x_t  # ψ̇ e_z × (d/2) y_T = -ψ̇ (d/2) x_T
-    robot1 = RobotTrajectory(centre + half * y_t, centre_v + half_rate * y_t - spin, psi.copy(), t, psi_rate.copy())
-    robot2 = RobotTrajectory(centre - half * y_t, centre_v - half_rate * y_t + spin, psi.copy(), t, psi_rate.copy())
-    _check_limits(d, d_min, d_max, np.minimum(robot1.position[:, 2], robot2.position[:, 2]),
-                  np.degrees(rp.required_roll(u, m, robots.mass)), scenario)
-    sa, sb, _ = planned_parabola_in_P(a, d)
-    servo = ServoReference(sa, sb, psi.copy(), t)
-    tension = rp.tension(u, m)
+    robot1, robot2 = robot_trajectories(t, p_hook, v_hook, psi, psi_rate, u, d_rate, L, rope.attach_offset)
     roll = np.degrees(rp.required_roll(u, m, robots.mass))
+    _check_limits(d, d_min, d_max, np.minimum(robot1.position[:, 2], robot2.position[:, 2]), roll, scenario)
+    a = rp.curvature_from_u(u, L)
+    sa, sb, _ = planned_parabola_in_P(a, d)
     return Plan(
-        rate_hz=rate, t=t, hook=p_hook, hook_velocity=v_hook, a=a, d=d, psi=psi, tension=tension,
-        roll_deg=roll, w_gr=w_gr, d_max=d_max, robot1=robot1, robot2=robot2, servo_reference=servo,
-        scenario=scenario.raw, rope_length=L, attach_offset=rope.attach_offset,
-        d_min=d_min, separation_rate=d_rate, psi_rate=psi_rate, sag=sag,
-        hook_width=rp.hook_width_from_u(u, L, Lh)[0], d_max_height=d_h, d_max_roll=float(d_t),
+        rate_hz=rate, t=t, hook=p_hook, hook_velocity=v_hook, a=a, d=d, psi=psi, tension=rp.tension(u, m),
+        roll_deg=roll, w_gr=w_gr, d_max=d_max, robot1=robot1, robot2=robot2,
+        servo_reference=ServoReference(sa, sb, psi.copy(), t), scenario=scenario.raw, rope_length=L,
+        attach_offset=rope.attach_offset, d_min=d_min, separation_rate=d_rate, psi_rate=psi_rate,
+        sag=u * d / 4.0, hook_width=rp.hook_width_from_u(u, L, Lh)[0], d_max_height=d_h, d_max_roll=float(d_t),
         rope_mass=m, hook_length=Lh, solver=info,
     )
 

@@ -107,6 +107,9 @@ async def test_two_vehicles_discovery_and_telemetry_agree_with_their_own_origins
             assert await link.tel.landed_state() == LandedState.ON_GROUND
             assert not await link.tel.armed()
             assert await link.system.is_connected()
+            # MAVSDK's set_rate_* is MAV_CMD_SET_MESSAGE_INTERVAL, honoured as PX4 does
+            await link.tel.set_rate_position_velocity_ned(4.0)
+            assert ap.rates_hz[32] == pytest.approx(4.0)  # LOCAL_POSITION_NED
 
 
 async def test_arm_takeoff_offboard_position_velocity_and_land(mock_vehicle_factory):
@@ -221,3 +224,18 @@ async def test_faults_seen_as_with_px4(mock_vehicle_factory):
 async def _true_alt_above(ap, alt):
     return -ap.true_position_ned()[2] > alt
 
+
+
+async def test_gps_noise_is_on_the_reports_only(mock_vehicle_factory):
+    ap = mock_vehicle_factory(gps_noise_m=0.5, seed=3)
+    async with mavsdk_to(ap) as link:
+        ned = []
+        # aclosing: the subscription ends here, before MAVSDK is destroyed
+        async with contextlib.aclosing(link.tel.subscribe_position_velocity_ned()) as updates:
+            async for pv in updates:
+                ned.append([pv.position.north_m, pv.position.east_m, pv.position.down_m])
+                if len(ned) == 40:
+                    break
+        ned = np.array(ned)
+        assert np.std(ned - ned.mean(axis=0)) == pytest.approx(0.5, rel=0.3)
+        assert np.all(ap.true_position_ned() == 0.0)  # the vehicle itself sits still on its pad

@@ -117,6 +117,7 @@ class MockAutopilot:
         self.name = name or f"mock-autopilot-{sysid}@{port}"
         self.gps_noise_m = float(gps_noise_m)
         self._rng = np.random.default_rng(seed)
+        self._noise = np.zeros(3)
         self._dt = 1.0 / physics_rate_hz
         model = VehicleModel(vehicle_params, position_ned=position_ned, yaw=yaw_ned,
                              ground_down=float(position_ned[2]) if position_ned[2] > 0 else 0.0)
@@ -190,6 +191,12 @@ class MockAutopilot:
 
     def true_geodetic(self) -> GeoPoint:
         return ned_to_geodetic(self.true_position_ned(), self.home)
+
+    @property
+    def rates_hz(self) -> dict[int, float]:
+        """Current stream rates by MAVLink message id (changed by MAV_CMD_SET_MESSAGE_INTERVAL)."""
+        with self._lock:
+            return dict(self._rates)
 
     @property
     def mode(self) -> str:
@@ -318,6 +325,8 @@ class MockAutopilot:
             self._wind_until = None
         prev_mode, prev_armed = self._px4.mode, self._px4.armed
         self._px4.step(dt, force)
+        if self.gps_noise_m > 0:
+            self._noise = self._rng.normal(0.0, self.gps_noise_m, 3)
         if (self._px4.mode, self._px4.armed) != (prev_mode, prev_armed):
             self._next_due[M.MAVLINK_MSG_ID_HEARTBEAT] = 0.0
         for ev in self._px4.pop_events():
@@ -486,11 +495,9 @@ class MockAutopilot:
 
     # -- outgoing messages ----------------------------------------------------------------------------
     def _reported_position(self) -> np.ndarray:
-        """Local NED as the estimator reports it: truth + estimator bias (+ GPS noise)."""
-        p = self._px4.model.estimated_position()
-        if self.gps_noise_m > 0:
-            p = p + self._rng.normal(0.0, self.gps_noise_m, 3)
-        return p
+        """Local NED as the estimator reports it: truth + estimator bias + this tick's GPS noise (the
+        same sample in every message of a tick, so local and global positions agree)."""
+        return self._px4.model.estimated_position() + self._noise
 
     def _send_message(self, msg_id: int) -> None:
         v = self._px4

@@ -1,6 +1,7 @@
 """mission.vehicle.Vehicle (MAVSDK v4) against the mock autopilot over real UDP MAVLink."""
 import asyncio
 import math
+import socket
 
 import numpy as np
 import pytest
@@ -81,6 +82,13 @@ async def test_errors_name_the_url_and_mavsdk_reason(vehicle, mock_vehicle, free
     async with Vehicle(url) as lonely:
         with pytest.raises(VehicleError, match=f"{url}: connect: no autopilot heartbeat within 0.5 s"):
             await lonely.connect(0.5)
+    # the port taken by someone else: MAVSDK cannot listen
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as busy:
+        busy.bind(("127.0.0.1", 0))
+        url = f"udpin://127.0.0.1:{busy.getsockname()[1]}"
+        async with Vehicle(url) as v:
+            with pytest.raises(VehicleError, match=f"{url}: cannot open the connection: .*in use"):
+                await v.connect(1.0)
     with pytest.raises(InputError, match="deprecated"):
         Vehicle("udp://:14540")
 

@@ -117,3 +117,21 @@ def test_command_reports_a_bad_simulation_key(tmp_path, capsys):
     bad.write_text(CHANNEL.read_text().replace("duration_margin: 1.0", "duration_margin: 1.0\n  wind: {gust: 1}"))
     assert main(["simulate", str(bad), "--fast", "--no-progress"]) == 2
     assert "simulation.wind.gust" in capsys.readouterr().err
+
+
+def test_fast_only_flags_are_refused_in_real_time_before_anything_starts(capsys):
+    assert main(["simulate", str(CHANNEL), "--no-camera", "--no-progress"]) == 2
+    assert "--fast" in capsys.readouterr().err
+
+
+def test_progress_bar_draws_on_its_stream_and_ends_the_line():
+    import io
+
+    from mission.sim.report import Progress
+
+    buf = io.StringIO()
+    bar = Progress(10.0, "simulate", stream=buf, width=10)
+    bar.update(10.0, "done")
+    bar.close()
+    text = buf.getvalue()
+    assert "[##########] 100%" in text and text.endswith("\n")

@@ -1,6 +1,7 @@
 """``mission simulate SCENARIO``: the whole mission in closed loop on this machine.
 
-    mission simulate config/scenarios/water_channel.yaml --out out/sim         # one flight + report
+    mission simulate config/scenarios/water_channel.yaml --out out/sim         # the real stack, real time
+    mission simulate SCENARIO --fast --out out/sim                              # in-process, faster
     mission simulate SCENARIO --fast --no-camera                                # fastest single flight
     mission simulate SCENARIO --fast --sweep w=0,1.0,1.5 --runs 6 --seed 1      # the ablation table
     mission simulate SCENARIO --fast --servo on,off --runs 6                    # what the servo buys
@@ -11,6 +12,11 @@ and the figures (trajectories_3d.png, trajectories_top.png, shape.png, hook.png)
 summary's headline and exits 0 when the litter was caught, 1 otherwise (missed, aborted, or the
 robots never got ready; the reason is printed). A sweep prints the table of successes, failures
 and success rates (and writes ablation.json to ``--out`` when given); it exits 0.
+
+Without ``--fast`` the field stack runs as separate processes on loopback in real time
+(`mission.sim.realtime`: world with two MAVLink mock PX4s, both `mission run` runners over Zenoh, the
+ground commands here); with ``--fast`` the same planner, runner cores, estimator and servo run in
+this process on simulated time (`mission.sim.fast`), ~20x faster than real time without the camera.
 
 The world, the disturbances and the faults come from the scenario's ``simulation:`` section
 (mission/sim/settings.py documents every key); the flags override some of them.
@@ -103,8 +109,7 @@ def run(args: argparse.Namespace) -> int:
 
     # -- one flight ----------------------------------------------------------------------------------
     if not args.fast:
-        print("mission simulate: the real-time multi-process mode is not available yet; "
-              "running the in-process simulation (--fast) instead", file=sys.stderr)
+        return _run_realtime(args, scenario, settings, events)
     camera = None if not args.no_camera else False
     plan = plan_scenario(scenario)
     bar = Progress(plan.duration + settings.duration_margin, "simulate", enabled=_progress_enabled(args))
@@ -124,10 +129,40 @@ def run(args: argparse.Namespace) -> int:
     return EXIT_OK if summary["outcome"] == "captured" else EXIT_FAILED
 
 
+def _run_realtime(args, scenario, settings, events) -> int:
+    """The default mode: the field stack as separate processes in real time (mission.sim.realtime)."""
+    import tempfile
+
+    from mission.cli import EXIT_INTERRUPTED
+    from mission.sim.realtime import RealtimeOptions, run_realtime
+    from planner.validate import InputError
+
+    if args.no_camera or args.seed is not None or args.servo:
+        raise InputError("--no-camera, --seed and --servo are options of --fast; in real time the "
+                         "scenario's simulation: section sets the camera and the seed", "--fast")
+    out = args.out
+    tmp = None
+    if out is None:
+        tmp = tempfile.TemporaryDirectory(prefix="litter-simulate-")
+        out = Path(tmp.name)
+    try:
+        summary = run_realtime(args.scenario, out, RealtimeOptions(events=events, progress=_progress_enabled(args),
+                                                                   figures=not args.no_figures))
+        _print_headline(summary, None, args.out)
+        for why in summary.get("failures") or []:
+            print(f"  FAILURE: {why}")
+    finally:
+        if tmp is not None:
+            tmp.cleanup()
+    if summary.get("interrupted"):
+        return EXIT_INTERRUPTED
+    return EXIT_OK if summary.get("outcome") == "captured" else EXIT_FAILED
+
+
 def _print_headline(summary: dict, rec, out: Path | None) -> None:
     f = lambda v, fmt: "n/a" if v is None else format(v, fmt)
     cap = summary["captured"]
-    print(f"{summary['scenario']}: {summary['outcome'].upper()}"
+    print(f"{summary['scenario']}: {str(summary['outcome']).upper()}"
           + (f" (litter caught at t = {summary['captured_at']:.1f} s)" if cap and summary.get("captured_at") is not None else ""))
     print(f"  hook tracking  rms {f(summary['hook_tracking']['rms'], '.3f')} m, max {f(summary['hook_tracking']['max'], '.3f')} m")
     se = summary["shape_error"]
@@ -136,7 +171,7 @@ def _print_headline(summary: dict, rec, out: Path | None) -> None:
           f"  max roll {f(summary['max_roll_deg'], '.1f')} deg;  max tension {f(summary['tension']['max'], '.2f')} N")
     for a in summary["aborts"]:
         print(f"  STOP at t = {a['t']:.2f} s ({a['robot'] or 'ground'}): {a['reason']}")
-    wall = rec.meta.get("wall_time")
+    wall = rec.meta.get("wall_time") if rec is not None else None
     if wall:
         print(f"  simulated {rec.meta['sim_time']:.1f} s in {wall:.1f} s ({rec.meta['sim_time'] / wall:.0f}x real time)")
     if out is not None:

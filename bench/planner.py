@@ -13,7 +13,8 @@ their separations are compared (max |Δd|).
 Scenario: the hook sweeps along y at 0.5 m/s on the water (z = 0) and passes the litter half-way, so
 the far ends sit on d_min and the middle has interior optima (the paper's experiments look like
 this). A last row plans 120 s circling 1.5 m around the litter, where every step is interior (the
-worst case for the certification solve).
+worst case for the certification solve), and one more plans the 120 s sweep with a separation rate
+limit of 0.05 m/s (the coupled horizon problem; no baseline).
 
 Run:  OMP_NUM_THREADS=1 .venv/bin/python bench/planner.py      (about a minute)
 The planner's time is the median of 5 runs (the minimum is printed too: the machine may be shared).
@@ -22,6 +23,7 @@ Target: 120 s at 50 Hz in under 0.5 s, at least 20x faster than the baseline, li
 from __future__ import annotations
 
 import copy
+import dataclasses
 import statistics
 import sys
 import time
@@ -107,6 +109,12 @@ def main() -> None:
     print(f"{'120':>7}s {plan.n:6d} | {t_plan:8.3f}s {t_min:6.3f}s {t_plan / plan.n * 1e6:7.1f}µs | {per * plan.n:9.2f}s "
           f"{per * 1e3:7.2f}ms | {per * plan.n / t_plan:7.0f}x | {diff:9.1e} | circling the litter, all "
           f"{plan.solver['interior_steps']} steps interior; baseline EXTRAPOLATED from every 10th step")
+    limited = sweep(120.0)
+    limited.robots = dataclasses.replace(limited.robots, max_separation_rate=0.05)
+    t_plan, t_min, plan = time_planner(limited, repeats=3)
+    print(f"{'120':>7}s {plan.n:6d} | {t_plan:8.3f}s {t_min:6.3f}s {t_plan / plan.n * 1e6:7.1f}µs | {'-':>10} {'-':>9} | "
+          f"{'-':>8} | {'-':>9} | with max_separation_rate 0.05 m/s: coupled IPOPT solve over "
+          f"{plan.solver['window_steps']} steps, {plan.solver['casadi_iterations']} iterations")
 
 
 if __name__ == "__main__":

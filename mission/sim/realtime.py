@@ -27,7 +27,8 @@ robot SIGKILLs that runner's process group at t0 + at — an expected death: the
 (liveliness lost) and hold by itself, which is what such a test checks.
 
 Outputs in `out_dir`: summary.json (`mission.sim.report.summarize` + ``mode: realtime``,
-``processes``, ``failures``, ``interrupted``), sim.mcap and the figures (`mission.sim.report`), the
+``processes`` (how each child ended), ``failures`` (unexpected deaths, ground errors, with the
+child's last output), ``interrupted``, ``final_modes`` (each PX4's mode at the end)), sim.mcap and the figures (`mission.sim.report`), the
 robots' MCAP flight logs (``logs/``) and the children's output (``processes/*.log``). The recording
 is assembled (`build_recording`, pure) from the world's ground truth and the robots' flight logs
 (commanded setpoints, applied corrections, robot 1's estimates, state changes and aborts).
@@ -232,9 +233,13 @@ def _num(v) -> float:
 
 
 def load_truth(path: Path) -> tuple[dict[str, np.ndarray], dict]:
+    """The world's record: numeric channels, and its meta (JSON) with ``final_modes`` added: each
+    vehicle's PX4 mode at the end of the run (what a pilot would find it doing)."""
     with np.load(path) as z:
         meta = json.loads(str(z["meta"]))
         data = {k: z[k] for k in z.files if k != "meta" and not k.startswith("mode")}
+        meta["final_modes"] = {r: (str(z[f"mode{i}"][-1]) if len(z[f"mode{i}"]) else None)
+                               for i, r in enumerate(ROBOTS, 1)}
     return data, meta
 
 
@@ -399,7 +404,6 @@ class RealtimeSimulation:
                                           "reason": f"ground: {exc}"})
                 log.error("ground: %s", exc)
             finally:
-                self.stop_wall = time.time()
                 alive = [r for r in (1, 2) if f"robot{r}" not in self.killed
                          and sup.children[f"robot{r}"].returncode is None]
                 if alive and (self.failures or self.interrupted):
@@ -408,6 +412,7 @@ class RealtimeSimulation:
                         await ground.abort(link, signer, f"simulation stopped: {why}"[:200], 3.0, robots=alive)
                     except ground.GroundError as exc:
                         log.warning("abort: %s", exc)
+                self.stop_wall = time.time()      # what the runners log after this is their own clean stop
 
     async def _execute(self, link, sup: Supervisor, stop: asyncio.Event, end: float) -> None:
         from mission.sim.report import Progress
@@ -532,6 +537,7 @@ class RealtimeSimulation:
         summary = write_all(rec, out, figures=self.opt.figures and len(rec) > 1)
         summary.update(base)
         summary["outcome"] = rec.meta["outcome"]
+        summary["final_modes"] = tmeta["final_modes"]
         from mission.sim.report import write_summary
         write_summary(summary, out)
         return summary

@@ -1,0 +1,142 @@
+"""`run_realtime`: the whole stack as separate processes (world with two MAVLink mock PX4s, two real
+runners, the ground in-process) on loopback, in real time, on a 7 s water-channel plan."""
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import psutil
+import pytest
+
+from mission.flightlog import read_records
+from mission.sim.fast import FastOptions, run_fast
+from mission.sim.realtime import RealtimeOptions, run_realtime
+from mission.sim.report import summarize
+from mission.sim.settings import Event
+from planner.scenario import load_scenario
+from planner.shape import plan_scenario
+
+SCENARIO = Path(__file__).parent / "data" / "water_channel-realtime.yaml"
+REPO = Path(__file__).resolve().parents[1]
+CHILD_MODULES = ("mission.sim.world_process", "mission.sim.sim_runner", "mission run", "mission.sim.procs")
+
+
+@pytest.fixture(scope="module")
+def plan():
+    return plan_scenario(load_scenario(SCENARIO))
+
+
+@pytest.fixture(scope="module")
+def nominal(plan, tmp_path_factory):
+    out = tmp_path_factory.mktemp("realtime-nominal")
+    before = _our_processes()
+    summary = run_realtime(SCENARIO, out, RealtimeOptions(plan=plan, progress=False))
+    return out, summary, before
+
+
+def _our_processes() -> set[int]:
+    """PIDs of processes running one of the simulation's child programs."""
+    pids = set()
+    for p in psutil.process_iter(["pid", "cmdline", "status"]):
+        cmd = " ".join(p.info["cmdline"] or [])
+        if p.info["status"] != psutil.STATUS_ZOMBIE and any(m in cmd for m in CHILD_MODULES):
+            pids.add(p.info["pid"])
+    return pids
+
+
+def _last_mode(log_dir: Path, robot: int) -> str:
+    (path,) = sorted(log_dir.glob(f"robot{robot}-*.mcap"))
+    modes = [r["flight_mode"] for topic, _, r in read_records(path) if topic == "telemetry"]
+    return modes[-1]
+
+
+def test_nominal_flight_captures_the_litter_and_writes_the_outputs(nominal):
+    out, summary, before = nominal
+    assert summary["outcome"] == "captured", json.dumps(summary, indent=1)[:3000]
+    assert summary["captured"] is True and 0.0 < summary["captured_at"] < 7.0
+    assert summary["aborts"] == [] and summary["failures"] == [] and summary["interrupted"] is None
+    assert summary["mode"] == "realtime"
+    assert json.loads((out / "summary.json").read_text()) == summary
+    # What the robots flew: the hook followed p_hook and the robots kept apart (the MAVLink loop with
+    # two EKF origins, the rope's pull and the runners' world<->NED conversions all in it).
+    assert summary["hook_tracking"]["rms"] < 0.25
+    assert summary["min_separation"] > 0.6 * 0.8
+    assert summary["estimate_error"]["frames_with_estimate"] > 50      # robot 1 saw the rope all along
+    for name in ("trajectories_3d.png", "shape.png", "hook.png", "sim.mcap"):
+        assert (out / name).stat().st_size > 1000, name
+    for robot in (1, 2):
+        assert len(list((out / "logs").glob(f"robot{robot}-*.mcap"))) == 1
+    assert summary["final_modes"] == {"robot1": "HOLD", "robot2": "HOLD"}   # the runners' clean stop
+    # Runners stopped by SIGINT (their clean stop), the world by SIGINT too (exit 0).
+    assert summary["processes"] == {"robot1": "exited with code 130", "robot2": "exited with code 130",
+                                    "world": "exited with code 0"}
+    assert _our_processes() - before == set()
+
+
+def test_fast_and_realtime_agree_on_the_nominal_flight(nominal, plan):
+    """Same scenario, same planner, runner cores, estimator model and servo: the in-process --fast
+    mode and the real stack must tell the same story. Tolerances: the capture time within 0.6 s
+    (real-time ticks, MAVLink latency and the transit end differ), the hook tracking RMS within
+    0.1 m, the minimum separation within 0.1 m."""
+    _, rt, _ = nominal
+    scenario = load_scenario(SCENARIO)
+    fast = summarize(run_fast(scenario, plan, options=FastOptions()))
+    assert fast["captured"] and rt["captured"]
+    assert abs(fast["captured_at"] - rt["captured_at"]) < 0.6
+    assert abs(fast["hook_tracking"]["rms"] - rt["hook_tracking"]["rms"]) < 0.1
+    assert abs(fast["min_separation"] - rt["min_separation"]) < 0.1
+
+
+def test_killed_robot2_leaves_robot1_holding_with_the_reason(plan, tmp_path):
+    before = _our_processes()
+    summary = run_realtime(SCENARIO, tmp_path, RealtimeOptions(plan=plan, progress=False, figures=False,
+                                                               events=(Event(2.0, "kill", "robot2"),)))
+    assert summary["outcome"] == "aborted"
+    assert summary["processes"]["robot2"] == "killed by SIGKILL"
+    killed = [e for e in summary["events"] if e["what"] == "killed"]
+    assert [e["robot"] for e in killed] == ["robot2"] and killed[0]["t"] == pytest.approx(2.0, abs=0.3)
+    holds = [a for a in summary["aborts"] if a["robot"] == "robot1"]
+    assert holds, summary["aborts"]
+    assert "robot2" in holds[0]["reason"] or "peer" in holds[0]["reason"]
+    assert holds[0]["t"] > killed[0]["t"]
+    assert summary["final_modes"]["robot1"] == "HOLD"
+    assert _last_mode(tmp_path / "logs", 1) == "HOLD"            # and robot 1's runner saw it
+    assert summary["failures"] == []                   # the kill was scripted: not a failure of the run
+    assert _our_processes() - before == set()
+
+
+def test_sigint_to_the_orchestrator_mid_flight_leaves_no_process(plan, tmp_path):
+    out = tmp_path / "out"
+    log_path = tmp_path / "orchestrator.log"
+    env = dict(os.environ, PYTHONPATH=str(REPO))
+    with open(log_path, "w") as log:
+        proc = subprocess.Popen([sys.executable, "-m", "mission.sim.realtime", str(SCENARIO), "--out", str(out),
+                                 "--no-figures", "--no-progress"], cwd=REPO, env=env, stdout=log,
+                                stderr=subprocess.STDOUT)
+    try:
+        deadline = time.monotonic() + 60.0
+        while "start sent" not in log_path.read_text() and time.monotonic() < deadline:
+            assert proc.poll() is None, log_path.read_text()[-3000:]
+            time.sleep(0.1)
+        assert "start sent" in log_path.read_text(), log_path.read_text()[-3000:]
+        time.sleep(3.0)                                 # in flight: t0 + ~1 s
+        descendants = psutil.Process(proc.pid).children(recursive=True)
+        assert len(descendants) >= 3
+        proc.send_signal(signal.SIGINT)
+        assert proc.wait(timeout=40) == 130, log_path.read_text()[-3000:]
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+    for p in descendants:
+        assert not p.is_running() or p.status() == psutil.STATUS_ZOMBIE, p
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["interrupted"] == "SIGINT received" and summary["outcome"] == "interrupted"
+    # The robots were told to hold before their processes were stopped.
+    assert {a["robot"] for a in summary["aborts"]} >= {"robot1", "robot2"}
+    assert all("SIGINT" in a["reason"] for a in summary["aborts"] if a["robot"] in ("robot1", "robot2"))

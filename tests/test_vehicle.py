@@ -87,7 +87,7 @@ async def test_errors_name_the_url_and_mavsdk_reason(vehicle, mock_vehicle, free
         busy.bind(("127.0.0.1", 0))
         url = f"udpin://127.0.0.1:{busy.getsockname()[1]}"
         async with Vehicle(url) as v:
-            with pytest.raises(VehicleError, match=f"{url}: cannot open the connection: .*in use"):
+            with pytest.raises(VehicleError, match=f"{url}: cannot open the connection: .*BIND_ERROR"):
                 await v.connect(1.0)
     with pytest.raises(InputError, match="deprecated"):
         Vehicle("udp://:14540")

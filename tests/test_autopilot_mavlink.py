@@ -12,7 +12,7 @@ from mavsdk.asyncio.plugins.offboard import OffboardAsync, OffboardError, Offboa
 from mavsdk.asyncio.plugins.telemetry import FixType, FlightMode, LandedState, TelemetryAsync
 
 from mission.frames import geodetic_to_ned
-from mission.sim.px4 import Px4Params
+from mission.sim.px4 import MODES, Px4Params
 
 pytestmark = pytest.mark.timeout(60)
 
@@ -107,6 +107,13 @@ async def test_two_vehicles_discovery_and_telemetry_agree_with_their_own_origins
             assert await link.tel.landed_state() == LandedState.ON_GROUND
             assert not await link.tel.armed()
             assert await link.system.is_connected()
+            if ap is ap1:
+                # every PX4 mode number decodes to the MAVSDK flight mode of the same name
+                for name in MODES:
+                    if name != "OFFBOARD":  # refused without setpoints; OFFBOARD is flown below
+                        assert ap.rc_mode_switch(name).accepted
+                        await wait_mode(link, FlightMode[name], 2.0)
+                ap.rc_mode_switch("HOLD")
             # MAVSDK's set_rate_* is MAV_CMD_SET_MESSAGE_INTERVAL, honoured as PX4 does
             await link.tel.set_rate_position_velocity_ned(4.0)
             assert ap.rates_hz[32] == pytest.approx(4.0)  # LOCAL_POSITION_NED

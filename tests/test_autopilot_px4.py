@@ -152,6 +152,13 @@ def test_rc_mode_switch_ends_offboard_at_once_and_holds_position():
     assert np.linalg.norm(v.state().position - p_switch) < 0.5  # braked near where the pilot switched
 
 
+def test_rc_switch_to_offboard_needs_the_setpoint_stream():
+    v = airborne()
+    assert v.rc_mode_switch("OFFBOARD").result == px4.TEMPORARILY_REJECTED and v.mode == "HOLD"
+    v.offboard_setpoint(Setpoint(position=np.array([0.0, 0.0, -3.0]), velocity=np.zeros(3)))
+    assert v.rc_mode_switch("OFFBOARD").accepted and v.mode == "OFFBOARD"
+
+
 def test_land_touches_down_and_disarms():
     v = airborne(2.0)
     assert v.land().accepted

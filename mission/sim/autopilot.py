@@ -240,11 +240,12 @@ class MockAutopilot:
             for c in (list(self._deny) if commands is None else commands):
                 self._deny.pop(int(c), None)
 
-    def rc_mode_switch(self, mode: str) -> None:
+    def rc_mode_switch(self, mode: str) -> px4.Outcome:
         """The pilot flips the RC mode switch (e.g. "POSCTL"): obeyed at once, ends OFFBOARD."""
         with self._lock:
-            self._px4.rc_mode_switch(mode)
+            out = self._px4.rc_mode_switch(mode)
             self._next_due[M.MAVLINK_MSG_ID_HEARTBEAT] = 0.0  # PX4 announces a mode change at once
+            return out
 
     def pilot_takeoff(self, altitude_m: float = 2.5) -> px4.Outcome:
         """The pilot arms in POSCTL and climbs to altitude_m above ground with the sticks."""

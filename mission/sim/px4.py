@@ -386,12 +386,18 @@ class Px4Vehicle:
         self._last_setpoint_t = self.t
         self._offboard_sp = setpoint
 
-    def rc_mode_switch(self, name: str) -> None:
-        """The pilot flips the mode switch on the RC: PX4 obeys at once (ends OFFBOARD)."""
+    def rc_mode_switch(self, name: str) -> Outcome:
+        """The pilot flips the mode switch on the RC: PX4 obeys at once (ends OFFBOARD). Only a switch
+        *to* OFFBOARD without a live setpoint stream is refused, as PX4 does."""
         if name not in MODES:
             raise ValueError(f"unknown flight mode {name!r}; known: {', '.join(MODES)}")
+        if name == "OFFBOARD" and not self.offboard_signal():
+            reason = "Switching to Offboard is currently not available: no offboard signal"
+            self._say(SEV_CRITICAL, reason)
+            return Outcome(TEMPORARILY_REJECTED, reason)
         self._say(SEV_INFO, f"RC mode switch: {name}")
         self._enter(name)
+        return Outcome(ACCEPTED)
 
     def pilot_takeoff(self, altitude_m: float) -> Outcome:
         """The pilot arms in POSCTL and climbs with the throttle stick to `altitude_m` above ground."""

@@ -27,6 +27,7 @@ from __future__ import annotations
 import asyncio
 import logging
 import math
+import threading
 import time
 from dataclasses import dataclass, field
 from typing import Any, Callable
@@ -130,12 +131,28 @@ def route_mavsdk_log() -> None:
 
 
 class Vehicle:
-    """One autopilot through MAVSDK. Async context manager; `connect()` inside it."""
+    """One autopilot through MAVSDK. Async context manager; `connect()` inside it.
 
-    def __init__(self, url: str, *, component_type: str = "GROUND_STATION"):
+    setpoint_watchdog_s: if set, a watchdog THREAD (independent of the asyncio loop) ends offboard with
+    `offboard.stop()` (-> HOLD) when no `set_setpoint()` call came for that long while we are in
+    OFFBOARD. Without it, a hung runner leaves MAVSDK re-sending its last setpoint at 20 Hz forever,
+    and PX4's offboard-loss failsafe never triggers (it only sees the stream, which is alive). It acts
+    only while the flight mode is OFFBOARD, so it never overrides a pilot who has taken over.
+    """
+
+    def __init__(self, url: str, *, component_type: str = "GROUND_STATION",
+                 setpoint_watchdog_s: float | None = None):
         from mission.config import check_autopilot_url  # one validator for autopilot URLs
 
+        if setpoint_watchdog_s is not None and not (math.isfinite(setpoint_watchdog_s) and setpoint_watchdog_s > 0):
+            raise ValueError(f"setpoint_watchdog_s must be > 0 s or None, got {setpoint_watchdog_s}")
         self.url = check_autopilot_url(url, "autopilot_url")
+        self._watchdog_s = setpoint_watchdog_s
+        self._watchdog: threading.Thread | None = None
+        self._watchdog_stop = threading.Event()
+        self._last_setpoint_call = 0.0
+        #: set by the watchdog thread when it ended offboard (s of time.monotonic()), for the runner to see
+        self.watchdog_tripped_at: float | None = None
         self._component_type = component_type
         self._sdk = None
         self._system = None
@@ -158,7 +175,11 @@ class Vehicle:
         await self.close()
 
     async def close(self) -> None:
-        """Cancel the subscriptions, destroy the plugins, then MAVSDK (in that order)."""
+        """Stop the watchdog, cancel the subscriptions, destroy the plugins, then MAVSDK (in that order)."""
+        self._watchdog_stop.set()
+        if self._watchdog is not None:
+            await asyncio.get_running_loop().run_in_executor(None, self._watchdog.join, 2.0)
+            self._watchdog = None
         tasks, self._tasks = self._tasks, []
         for t in tasks:
             t.cancel()
@@ -195,9 +216,36 @@ class Vehicle:
         self._connected = await system.is_connected()
         self._tel, self._act, self._off = TelemetryAsync(system), ActionAsync(system), OffboardAsync(system)
         self._start_subscriptions()
+        if self._watchdog_s is not None and self._watchdog is None:
+            self._watchdog = threading.Thread(target=self._watch_setpoints, name=f"setpoint-watchdog {self.url}",
+                                              daemon=True)
+            self._watchdog.start()
         # the flight mode comes with the first heartbeat after discovery
         await self.wait_for(lambda s: s.flight_mode != "UNKNOWN", max(0.1, deadline - time.monotonic()),
                             "the first flight mode")
+
+    def _watch_setpoints(self) -> None:
+        """Watchdog thread: sync MAVSDK calls only (the asyncio loop may be the thing that hung)."""
+        from mavsdk.plugins.offboard import OffboardError
+        from mavsdk.plugins.telemetry import FlightMode
+
+        tel, off = self._tel._plugin, self._off._plugin  # the sync plugins under the async wrappers
+        period = min(0.1, self._watchdog_s / 4)
+        while not self._watchdog_stop.wait(period):
+            if not self._offboard_started:
+                continue
+            silent = time.monotonic() - self._last_setpoint_call
+            if silent <= self._watchdog_s:
+                continue
+            self._offboard_started = False
+            if tel.flight_mode() != FlightMode.OFFBOARD:
+                continue  # somebody else (the pilot, a failsafe) flies it: leave it alone
+            log.error("%s: no setpoint from the runner for %.2f s: ending offboard (HOLD)", self.url, silent)
+            self.watchdog_tripped_at = time.monotonic()
+            try:
+                off.stop()
+            except OffboardError as exc:
+                log.error("%s: watchdog could not end offboard: %s", self.url, exc.result.name)
 
     # -- telemetry --------------------------------------------------------------------------------
     def _start_subscriptions(self) -> None:
@@ -328,6 +376,7 @@ class Vehicle:
         if not (np.all(np.isfinite(p)) and np.all(np.isfinite(vel)) and math.isfinite(yaw_ned_rad)):
             raise ValueError(f"setpoint must be finite: position {p}, velocity {vel}, yaw {yaw_ned_rad}")
         yaw_deg = math.degrees(yaw_ned_rad)
+        self._last_setpoint_call = time.monotonic()
         try:
             await self._off.set_position_velocity_ned(PositionNedYaw(*p.tolist(), yaw_deg),
                                                       VelocityNedYaw(*vel.tolist(), yaw_deg))

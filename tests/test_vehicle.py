@@ -2,6 +2,7 @@
 import asyncio
 import math
 import socket
+import time
 
 import numpy as np
 import pytest
@@ -102,3 +103,32 @@ async def test_pilot_takeover_and_link_loss_show_in_state(vehicle, mock_vehicle)
     s = vehicle.state()
     assert s.position_age > 2.5  # stale telemetry is visible as such
     await vehicle.wait_for(lambda s: s.connected and s.position_age < 0.2, 6.0, "reconnected")
+
+
+async def test_setpoint_watchdog_ends_offboard_when_the_runner_hangs_but_not_after_a_pilot_takeover(
+        mock_vehicle_factory):
+    ap = mock_vehicle_factory()
+    async with Vehicle(f"udpin://127.0.0.1:{ap.port}", setpoint_watchdog_s=0.3) as v:
+        await v.connect(10.0)
+        ap.pilot_takeoff(1.0)
+        s = await v.wait_for(lambda s: s.in_air and s.position_ned is not None, 5.0, "in the air")
+        p = s.position_ned.copy()
+        for attempt in ("hang", "pilot"):
+            await v.set_setpoint(p, [0.0, 0.0, 0.0], 0.0)
+            await v.start_offboard()
+            await v.wait_for(lambda s: s.flight_mode == "OFFBOARD", 2.0, "OFFBOARD")
+            for _ in range(10):
+                await v.set_setpoint(p, [0.0, 0.0, 0.0], 0.0)
+                await asyncio.sleep(0.05)
+            assert v.watchdog_tripped_at is None
+            if attempt == "hang":
+                time.sleep(1.0)  # the event loop blocked: MAVSDK alone keeps re-sending the last setpoint
+                assert v.watchdog_tripped_at is not None
+                await v.wait_for(lambda s: s.flight_mode == "HOLD", 2.0, "HOLD by the watchdog")
+                assert ap.mode == "HOLD"
+                v.watchdog_tripped_at = None
+            else:
+                ap.rc_mode_switch("POSCTL")
+                await v.wait_for(lambda s: s.flight_mode == "POSCTL", 2.0, "POSCTL")
+                await asyncio.sleep(0.8)  # no more setpoints: the watchdog must not take over from the pilot
+                assert ap.mode == "POSCTL" and v.watchdog_tripped_at is None

@@ -61,6 +61,7 @@ class FastOptions:
     setpoint_rate_hz: float = 25.0         # the cores tick at this rate (the field: 50 Hz; PX4 needs > 2 Hz)
     start_lead: float = 1.0                # s between `start` and t0
     prepare_timeout: float = 60.0          # s of simulated time for take-off + transit before giving up
+    start_spread: float = 0.5              # m each vehicle starts further out to its side than its start pose
     hold_after_stop: float = 3.0           # s simulated after both robots stopped (to see the hold)
     extra_events: tuple[Event, ...] = ()
     keep_logs: bool = False                # keep the cores' log records (for the MCAP file)
@@ -155,12 +156,15 @@ class FastSimulation:
             r = s.litter.randomize_radius * math.sqrt(self.rng.uniform())
             ang = self.rng.uniform(0, 2 * math.pi)
             litter[:2] += r * np.array([math.cos(ang), math.sin(ang)])
-        # Vehicles rest on the ground below their start poses.
+        # Vehicles rest on the ground below their start poses, each `start_spread` further out to its
+        # side (as the pilots place them): the transit then closes in, never across the peer.
+        p_start = {i: np.asarray(plan_robot(plan, i).sample(0.0)[0], float) for i in (1, 2)}
+        side = p_start[1][:2] - p_start[2][:2]
+        side = side / max(float(np.linalg.norm(side)), 1e-9)
         starts = {}
         for i, name in enumerate(ROBOTS, 1):
-            p0 = np.asarray(plan_robot(plan, i).sample(0.0)[0], float).copy()
-            self._start_height = p0[2]
-            starts[name] = np.array([p0[0], p0[1], 0.0])
+            xy = p_start[i][:2] + (1 if i == 1 else -1) * self.opt.start_spread * side
+            starts[name] = np.array([xy[0], xy[1], 0.0])
         self._takeoff_alt = {name: float(plan_robot(plan, i).sample(0.0)[0][2]) for i, name in enumerate(ROBOTS, 1)}
         self.world = World(s, starts, litter, rope.length, rope.mass, rope.hook_length, rope.attach_offset,
                            scenario.robots.mass, self.rng)
@@ -386,6 +390,11 @@ class FastSimulation:
             if self.t0 is not None and t_plan >= duration + s.duration_margin:
                 break
             stopped = all((not r.alive) or r.state in FINAL for r in self.robots.values())
+            if stopped and self.t0 is None and self._ground != "started":
+                self._ground = "stopped"
+                self.recorder.meta["outcome"] = "not_started"
+                self.recorder.event(self.now, None, "abort", "the robots stopped before the start: " + self._state_text())
+                break
             if self.t0 is not None and stopped:
                 if self._stop_at is None:
                     self._stop_at = self.now

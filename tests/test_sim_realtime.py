@@ -40,12 +40,16 @@ def nominal(plan, tmp_path_factory):
 
 
 def _our_processes() -> set[int]:
-    """PIDs of processes running one of the simulation's child programs."""
+    """PIDs of this test process's descendants running one of the simulation's child programs
+    (other engineers' simulations on the same machine are not ours)."""
     pids = set()
-    for p in psutil.process_iter(["pid", "cmdline", "status"]):
-        cmd = " ".join(p.info["cmdline"] or [])
-        if p.info["status"] != psutil.STATUS_ZOMBIE and any(m in cmd for m in CHILD_MODULES):
-            pids.add(p.info["pid"])
+    for p in psutil.Process().children(recursive=True):
+        try:
+            cmd = " ".join(p.cmdline())
+            if p.status() != psutil.STATUS_ZOMBIE and any(m in cmd for m in CHILD_MODULES):
+                pids.add(p.pid)
+        except psutil.NoSuchProcess:
+            pass
     return pids
 
 
@@ -140,3 +144,19 @@ def test_sigint_to_the_orchestrator_mid_flight_leaves_no_process(plan, tmp_path)
     # The robots were told to hold before their processes were stopped.
     assert {a["robot"] for a in summary["aborts"]} >= {"robot1", "robot2"}
     assert all("SIGINT" in a["reason"] for a in summary["aborts"] if a["robot"] in ("robot1", "robot2"))
+
+
+def test_pilot_rc_switch_on_robot1_ends_with_robot2_holding(plan, tmp_path):
+    """The pilot flips robot 1's RC mode switch at 2 s: its runner goes passive (never fights the
+    pilot: PX4 stays in the pilot's POSCTL) and robot 2 holds, each with the reason in the summary."""
+    summary = run_realtime(SCENARIO, tmp_path, RealtimeOptions(plan=plan, progress=False, figures=False,
+                                                               events=(Event(2.0, "rc_switch", "robot1"),)))
+    assert summary["outcome"] == "aborted"
+    fault = [e for e in summary["events"] if e["what"] == "fault"]
+    assert fault and fault[0]["robot"] == "robot1" and fault[0]["t"] == pytest.approx(2.0, abs=0.2)
+    pilot = [a for a in summary["aborts"] if a["robot"] == "robot1"]
+    hold = [a for a in summary["aborts"] if a["robot"] == "robot2"]
+    assert pilot and hold, summary["aborts"]
+    assert "POSCTL" in pilot[0]["reason"] or "pilot" in pilot[0]["reason"]
+    assert hold[0]["t"] >= fault[0]["t"]
+    assert summary["final_modes"] == {"robot1": "POSCTL", "robot2": "HOLD"}

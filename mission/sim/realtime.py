@@ -366,7 +366,6 @@ class RealtimeSimulation:
     async def _fly(self, run: _Run, sup: Supervisor, stop: asyncio.Event) -> None:
         from mission import ground
         from mission.link.session import Link
-        from mission.sim.report import Progress
         from mission.sim.world_process import control_key
 
         cfg = ground.GroundConfig.load(run.paths["ground"])
@@ -374,6 +373,9 @@ class RealtimeSimulation:
         duration = float(self.plan.duration)
         end = duration + self.sim.duration_margin if self.opt.stop_after is None else self.opt.stop_after
         async with Link(cfg.link, "ground") as link:
+            self._states = {r: link.states(r) for r in (1, 2)}
+            progress = asyncio.ensure_future(self._progress(end, stop))
+
             async def until_stopped(coro, what: str):
                 task = asyncio.ensure_future(coro)
                 stopper = asyncio.ensure_future(stop.wait())
@@ -413,39 +415,50 @@ class RealtimeSimulation:
                     except ground.GroundError as exc:
                         log.warning("abort: %s", exc)
                 self.stop_wall = time.time()      # what the runners log after this is their own clean stop
+                progress.cancel()
+                await asyncio.gather(progress, return_exceptions=True)
+                for sub in self._states.values():
+                    sub.close()
 
-    async def _execute(self, link, sup: Supervisor, stop: asyncio.Event, end: float) -> None:
+    def _state_of(self, r: int) -> str:
+        if f"robot{r}" in self.killed:
+            return "killed"
+        st = self._states[r].latest
+        return st.state if st is not None else "starting"
+
+    async def _progress(self, end: float, stop: asyncio.Event) -> None:
+        """The progress bar (stderr): plan time since t0 (0 while preparing) and both robots' states."""
         from mission.sim.report import Progress
 
-        states = {r: link.states(r) for r in (1, 2)}
-        kills = [e for e in self.events if e.kind == "kill"]
-        progress = Progress(end, label="simulate", enabled=self.opt.progress)
-        halted_since = None
+        bar = Progress(end, label="simulate", enabled=self.opt.progress)
         try:
             while not stop.is_set():
-                t = time.time() - self.t0
-                while kills and t >= kills[0].at:
-                    ev = kills.pop(0)
-                    self.killed.add(ev.robot)
-                    sup.kill(ev.robot)
-                    self.extra_events.append({"t": time.time(), "robot": ev.robot, "what": "killed",
-                                              "reason": f"{ev.robot}'s runner killed (SIGKILL) by the scenario"})
-                    log.warning("%s's runner killed (scenario event at %.1f s)", ev.robot, ev.at)
-                st = {r: (s.latest.state if s.latest is not None else "?") for r, s in states.items()}
-                note = "/".join(("killed" if f"robot{r}" in self.killed else st[r]) for r in (1, 2))
-                progress.update(max(t, 0.0), note)
-                if t >= end:
-                    break
-                stopped = all(f"robot{r}" in self.killed or st[r] in ("aborted", "passive") for r in (1, 2))
-                if stopped:
-                    halted_since = halted_since or time.monotonic()
-                    if time.monotonic() - halted_since >= self.opt.hold_after_stop:
-                        break
-                await asyncio.sleep(0.1)
+                t = 0.0 if self.t0 is None else max(time.time() - self.t0, 0.0)
+                bar.update(t, "/".join(self._state_of(r) for r in (1, 2)))
+                await asyncio.sleep(0.2)
         finally:
-            progress.close()
-            for s in states.values():
-                s.close()
+            bar.close()
+
+    async def _execute(self, link, sup: Supervisor, stop: asyncio.Event, end: float) -> None:
+        """From t0 until the plan's end + margin, or until both robots stopped: fire scripted kills."""
+        kills = [e for e in self.events if e.kind == "kill"]
+        halted_since = None
+        while not stop.is_set():
+            t = time.time() - self.t0
+            while kills and t >= kills[0].at:
+                ev = kills.pop(0)
+                self.killed.add(ev.robot)
+                sup.kill(ev.robot)
+                self.extra_events.append({"t": time.time(), "robot": ev.robot, "what": "killed",
+                                          "reason": f"{ev.robot}'s runner killed (SIGKILL) by the scenario"})
+                log.warning("%s's runner killed (scenario event at %.1f s)", ev.robot, ev.at)
+            if t >= end:
+                break
+            if all(self._state_of(r) in ("killed", "aborted", "passive") for r in (1, 2)):
+                halted_since = halted_since or time.monotonic()
+                if time.monotonic() - halted_since >= self.opt.hold_after_stop:
+                    break
+            await asyncio.sleep(0.05)
 
     async def _main(self, run: _Run, sup: Supervisor) -> None:
         loop = asyncio.get_running_loop()
@@ -519,12 +532,10 @@ class RealtimeSimulation:
         processes = {name: describe_exit(code) for name, code in exits.items()}
         base = {"scenario": str(self.scenario_path), "mode": "realtime", "seed": self.sim.seed,
                 "processes": processes, "failures": self.failures, "interrupted": self.interrupted}
-        if not run.paths["truth"].is_file():
+        truth, tmeta = load_truth(run.paths["truth"]) if run.paths["truth"].is_file() else ({"t": []}, {})
+        if len(truth["t"]) < 2:
             self.failures.append("the world process left no ground-truth record")
-            summary = {**base, "outcome": "failed", "captured": False, "aborts": [], "events": self.extra_events}
-            from mission.sim.report import write_summary
-            write_summary(summary, out)
-            return summary
+            return self._empty_summary(base, out)
         truth, tmeta = load_truth(run.paths["truth"])
         if self.t0 is not None:                        # the report covers the mission: from t0 on
             keep = truth["t"] >= self.t0 - 0.5
@@ -539,6 +550,22 @@ class RealtimeSimulation:
         summary["outcome"] = rec.meta["outcome"]
         summary["final_modes"] = tmeta["final_modes"]
         from mission.sim.report import write_summary
+        write_summary(summary, out)
+        return summary
+
+    def _empty_summary(self, base: dict, out: Path) -> dict:
+        """The summary of a run that left nothing to measure (same keys, values None)."""
+        from mission.sim.report import write_summary
+
+        nothing = {"rms": None, "max": None}
+        events = [dict(e, t=round(e["t"] - (self.t0 or e["t"]), 3)) for e in self.extra_events]
+        summary = {**base, "duration": 0.0, "hook_tracking": nothing,
+                   "shape_error": {"a_rms": None, "b_rms": None, "d_rms": None, "psi_rms_deg": None},
+                   "estimate_error": {"a_rms": None, "b_rms": None, "psi_rms_deg": None, "frames_with_estimate": 0},
+                   "correction": nothing, "min_separation": None, "max_roll_deg": None,
+                   "tension": {"max": None, "mean": None}, "captured": False, "captured_at": None,
+                   "litter_min_distance": None, "aborts": [], "events": events, "final_modes": {},
+                   "outcome": "interrupted" if self.interrupted else "failed"}
         write_summary(summary, out)
         return summary
 

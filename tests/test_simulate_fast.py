@@ -135,3 +135,15 @@ def test_progress_bar_draws_on_its_stream_and_ends_the_line():
     bar.close()
     text = buf.getvalue()
     assert "[##########] 100%" in text and text.endswith("\n")
+
+
+def test_command_sweep_prints_the_table_and_writes_the_runs(tmp_path, capsys):
+    code = main(["simulate", str(CHANNEL), "--fast", "--sweep", "w=0,1.5", "--runs", "1", "--seed", "3",
+                 "--out", str(tmp_path), "--no-progress"])
+    assert code == 0
+    out = capsys.readouterr().out
+    assert "success rate" in out and "seeds 3..3" in out
+    data = json.loads((tmp_path / "ablation.json").read_text())
+    assert [row["w"] for row in data["table"]] == [0.0, 1.5]
+    assert all(row["successes"] + row["failures"] == row["runs"] == 1 for row in data["table"])
+    assert [r["seed"] for r in data["runs"]] == [3, 3]       # common random numbers across weights

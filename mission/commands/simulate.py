@@ -24,7 +24,6 @@ The world, the disturbances and the faults come from the scenario's ``simulation
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import json
 import logging
 import sys

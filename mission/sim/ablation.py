@@ -23,7 +23,7 @@ from typing import Any, Callable, Optional, Sequence
 import numpy as np
 
 from mission.sim.fast import FastOptions, run_fast
-from mission.sim.settings import SimSettings, WindSettings, parse_simulation
+from mission.sim.settings import SimSettings, parse_simulation
 
 #: litter displacement radius [m] used by sweeps when the scenario sets none
 DEFAULT_LITTER_RADIUS = 0.25

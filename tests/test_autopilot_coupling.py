@@ -58,6 +58,7 @@ def test_a_failing_provider_stops_the_vehicle_and_is_reported(mock_vehicle_facto
 
 def test_wind_gust_pushes_then_ends(mock_vehicle_factory):
     ap = mock_vehicle_factory(vehicle_params=VehicleParams(drag_coeff=0.5))
+    ap.wind([1.0, 0.0, 0.0])  # steady
     ap.pilot_takeoff(1.0)
     time.sleep(1.5)
     p0 = ap.true_position_ned().copy()
@@ -67,4 +68,4 @@ def test_wind_gust_pushes_then_ends(mock_vehicle_factory):
     assert pushed[1] > 0.02  # blown east before the integrator catches up
     time.sleep(0.2)
     with ap.lock:
-        assert np.all(ap.px4_vehicle.model.wind_velocity == 0.0)
+        assert ap.px4_vehicle.model.wind_velocity.tolist() == [1.0, 0.0, 0.0]  # back to the steady wind

@@ -132,6 +132,8 @@ class MockAutopilot:
         self._mute_until = 0.0
         self._deaf_until = 0.0
         self._wind_until: float | None = None
+        self._steady_wind = np.zeros(3)
+        self._gust = np.zeros(3)
         self._sock: socket.socket | None = None
         self._thread: threading.Thread | None = None
         self._stop = threading.Event()
@@ -149,7 +151,8 @@ class MockAutopilot:
         if self._thread is not None:
             raise RuntimeError(f"{self.name}: already started")
         sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        sock.bind((self.host, 0))
+        # loopback (tests, simulation): bind there; a remote MAVSDK host: any local address
+        sock.bind((self.host if self.host.startswith("127.") or self.host == "localhost" else "0.0.0.0", 0))
         sock.setblocking(False)
         self._sock = sock
         self._t0 = time.monotonic()
@@ -271,11 +274,21 @@ class MockAutopilot:
             self._px4.set_battery(fraction)
 
     def wind(self, velocity_ned, duration_s: float | None = None) -> None:
-        """Air velocity (m/s, NED) acting through drag; with duration_s a gust that ends by itself."""
+        """Air velocity (m/s, NED) acting through drag. Without duration_s: the steady wind. With it: a
+        gust added to the steady wind for duration_s seconds, then gone."""
         v = np.asarray(velocity_ned, dtype=float).reshape(3)
+        if not np.all(np.isfinite(v)):
+            raise ValueError(f"wind velocity must be finite, got {v}")
+        if duration_s is not None and not duration_s > 0:
+            raise ValueError(f"gust duration_s must be > 0, got {duration_s}")
         with self._lock:
-            self._px4.model.wind_velocity = v
-            self._wind_until = None if duration_s is None else time.monotonic() + duration_s
+            if duration_s is None:
+                self._steady_wind = v
+                self._px4.model.wind_velocity = v + (self._gust if self._wind_until is not None else 0.0)
+            else:
+                self._gust = v
+                self._wind_until = time.monotonic() + duration_s
+                self._px4.model.wind_velocity = self._steady_wind + v
 
     def set_external_force_provider(self, provider: ForceProvider | None) -> None:
         """provider(true ModelState) -> force (N, NED) on the vehicle, called every physics step in the
@@ -322,7 +335,7 @@ class MockAutopilot:
 
     def _step_and_send(self, now: float, dt: float, force: np.ndarray | None) -> None:
         if self._wind_until is not None and now >= self._wind_until:
-            self._px4.model.wind_velocity = np.zeros(3)
+            self._px4.model.wind_velocity = self._steady_wind.copy()
             self._wind_until = None
         prev_mode, prev_armed = self._px4.mode, self._px4.armed
         self._px4.step(dt, force)

@@ -23,6 +23,7 @@ Ground truth for a simulation: `true_state()`, `true_position_ned()`, `true_geod
 """
 from __future__ import annotations
 
+import collections
 import dataclasses
 import logging
 import math
@@ -142,8 +143,9 @@ class MockAutopilot:
         self.setpoints_received = 0
         self.last_setpoint: px4.Setpoint | None = None
         self.last_setpoint_time: float | None = None  # time.monotonic() of its arrival
-        self.commands_received: list[int] = []
-        self.statustexts: list[str] = []
+        #: the latest MAV_CMD ids received and STATUSTEXTs sent (bounded: a mock may run for hours)
+        self.commands_received: collections.deque[int] = collections.deque(maxlen=1000)
+        self.statustexts: collections.deque[str] = collections.deque(maxlen=1000)
         self._mav = mavlink2.MAVLink(_Sender(self), srcSystem=sysid, srcComponent=M.MAV_COMP_ID_AUTOPILOT1)
 
     # -- lifecycle ----------------------------------------------------------------------------------

@@ -445,6 +445,8 @@ class Px4Vehicle:
     # -- internals --------------------------------------------------------------------------------
     def _say(self, severity: int, text: str) -> None:
         self._events.append(Event(self.t, severity, text))
+        if len(self._events) > 1000:  # nobody pops them (a fast simulation may not): keep the latest
+            del self._events[:-1000]
 
     def _hold_here(self) -> Setpoint:
         s = self.model.state()

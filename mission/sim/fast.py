@@ -61,7 +61,8 @@ class FastOptions:
     setpoint_rate_hz: float = 25.0         # the cores tick at this rate (the field: 50 Hz; PX4 needs > 2 Hz)
     start_lead: float = 1.0                # s between `start` and t0
     prepare_timeout: float = 60.0          # s of simulated time for take-off + transit before giving up
-    start_spread: float = 0.5              # m each vehicle starts further out to its side than its start pose
+    start_spread: float = 0.0              # m each vehicle starts further out to its side than its start pose
+                                           # (0: right below it, as the real-time world places them)
     hold_after_stop: float = 3.0           # s simulated after both robots stopped (to see the hold)
     extra_events: tuple[Event, ...] = ()
     keep_logs: bool = False                # keep the cores' log records (for the MCAP file)
@@ -184,6 +185,10 @@ class FastSimulation:
         self._pipeline = None
         if self.camera_on:
             self._init_camera()
+        # As on robot 1 (perception.worker): every raw estimate goes through the shape Kalman filter.
+        from perception.kalman import ShapeKalman
+        from perception.settings import PerceptionSettings
+        self._kalman = ShapeKalman((self.opt.perception_settings or PerceptionSettings()).kalman)
         self.now = 0.0
         self.t0: Optional[float] = None
         self._ground = "wait_airborne"
@@ -207,7 +212,11 @@ class FastSimulation:
         self._pipeline = RopePipeline(ps)
 
     def _estimate_shape(self, now: float) -> Optional[Any]:
-        """Robot 1's estimate of the rope at `now` (None: the frame was dropped)."""
+        """Robot 1's filtered estimate of the rope at `now` (None: the frame was dropped)."""
+        raw = self._raw_estimate(now)
+        return None if raw is None else self._kalman.update(raw)
+
+    def _raw_estimate(self, now: float) -> Optional[Any]:
         s = self.settings.camera
         if s.frame_drop > 0 and self.rng.uniform() < s.frame_drop:
             return None

@@ -111,6 +111,7 @@ class Runner:
         self._vehicle = vehicle
         self._perception = perception
         self._vehicle_ready = False
+        self._killed = False
         self._failures: list[ActionFailure] = []
         self._actions: asyncio.Queue | None = None
         self._last_state_pub = -math.inf
@@ -134,11 +135,24 @@ class Runner:
     def state(self) -> CoreState:
         return self.core.state
 
+    @property
+    def reason(self) -> str:
+        """The reason of the last abort, refusal or reasoned state change (what State.reason says)."""
+        return self._last_reason
+
+    def kill(self, task: asyncio.Task) -> None:
+        """Fault injection (tests, simulation): end `task` (the one running `run`) as a hard kill
+        would -- no last tick, no HOLD, no goodbye on the link. MAVSDK and the Zenoh session still
+        close, as a dying process's sockets do, so the autopilot stops receiving setpoints (PX4's
+        offboard-loss failsafe acts) and the peer sees the liveliness token vanish."""
+        self._killed = True
+        self.stop_cause = "killed"
+        task.cancel()
+
     async def run(self, stop: Optional[asyncio.Event] = None) -> RunSummary:
         """Run until `stop` is set (clean stop with HOLD if commanding) or the task is cancelled
         (same clean stop, then CancelledError propagates)."""
         from mission.link.auth import KeyFileError
-        from mission.link.session import Link
         from planner.validate import InputError
 
         cfg = self.cfg
@@ -162,7 +176,7 @@ class Runner:
                 if own_vehicle:
                     await vehicle.__aenter__()
                 try:
-                    async with Link(cfg.link, node=f"robot{self.robot}") as link:
+                    async with await _open_link(cfg, self.robot) as link:
                         self.link = link
                         try:
                             await self._run_linked(vehicle, link, plans, commands, stop)
@@ -170,7 +184,8 @@ class Runner:
                             cancelled = True
                             self.stop_cause = self.stop_cause or "cancelled"
                         finally:
-                            await self._clean_stop(vehicle, link)
+                            if not self._killed:
+                                await self._clean_stop(vehicle, link)
                             self.link = None
                 finally:
                     if own_vehicle:
@@ -434,6 +449,37 @@ class Runner:
                               self.robot, exc)
         except Exception:
             log.exception("robot%d: clean stop failed", self.robot)
+
+
+class _OpenedLink:
+    """`async with` around a Link that is already open (opened with retries by `_open_link`)."""
+
+    def __init__(self, link):
+        self.link = link
+
+    async def __aenter__(self):
+        return self.link
+
+    async def __aexit__(self, *exc):
+        await self.link.__aexit__(*exc)
+
+
+async def _open_link(cfg: RobotConfig, robot: int, attempts: int = 8, wait: float = 0.5) -> _OpenedLink:
+    """Open this robot's Zenoh session; retried while the listen port is still held (a runner
+    restarted at once after a stop or crash finds its port busy for a moment)."""
+    from mission.link.session import Link, LinkError
+
+    for i in range(attempts):
+        link = Link(cfg.link, node=f"robot{robot}")
+        try:
+            await link.__aenter__()
+            return _OpenedLink(link)
+        except LinkError as exc:
+            if "in use" not in str(exc) or i == attempts - 1:
+                raise
+            log.warning("robot%d: %s; retrying in %.1f s", robot, exc, wait)
+            await asyncio.sleep(wait)
+    raise AssertionError("unreachable")
 
 
 def _default_vehicle(cfg: RobotConfig):

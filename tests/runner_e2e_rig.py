@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import asyncio
 import json
+import threading
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -121,6 +122,14 @@ def make_robot(robot: int, plan: Plan, mock_vehicle_factory, link_net, tmp_path:
     return RobotRig(robot, ap, tf, RobotConfig.load(path))
 
 
+def threads_started_since(before: set) -> list:
+    """Python threads started since `before` and still running. Threads of native code that merely
+    called into Python (threading._DummyThread, e.g. MAVSDK's callback threads) are not ours to
+    join and are left out."""
+    return [t for t in threading.enumerate() if t not in before and t.is_alive()
+            and not isinstance(t, threading._DummyThread)]
+
+
 async def wait_until(pred, timeout: float, what: str, poll: float = 0.02):
     deadline = time.monotonic() + timeout
     while True:
@@ -167,5 +176,18 @@ async def fly_to_ready(rigs: dict, ground_link, signer, plan: Plan, *, takeoff_a
     return result
 
 
-__all__ = ["BASE", "short_plan", "robot_config_dict", "RobotRig", "make_robot", "wait_until", "Track",
+async def prepare_both(rigs: dict, ground_link, signer, plan: Plan) -> None:
+    """Send prepare (as `mission start` does) without waiting for ready."""
+    _, signed = signer.command("prepare", plan_digest=plan.digest(), reason="test")
+    ground_link.send_command(signed)
+
+
+async def wait_mode(ap, mode: str, timeout: float) -> float:
+    """Seconds until the mock reports `mode` (AssertionError after `timeout`)."""
+    t = time.monotonic()
+    await wait_until(lambda: ap.mode == mode, timeout, f"{ap.name} in {mode} (it is {ap.mode})", poll=0.005)
+    return time.monotonic() - t
+
+
+__all__ = ["threads_started_since", "prepare_both", "wait_mode", "BASE", "short_plan", "robot_config_dict", "RobotRig", "make_robot", "wait_until", "Track",
            "sample_truth", "fly_to_ready", "SHORT_SCENARIO"]

@@ -1,0 +1,75 @@
+"""`mission run ROBOT.yaml` as a real process: config errors exit 2 naming the key; a runner
+flying in offboard and stopped with SIGINT puts its vehicle in HOLD, tells its peer (which holds
+too), finishes its flight log and exits 130. Robot 1 runs in the test's loop, robot 2 is the
+subprocess; both on real MAVSDK + mock PX4s and real Zenoh."""
+import asyncio
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from mission import cli, ground
+from mission.flightlog import read_records
+from mission.link.session import Link
+from tests.runner_e2e_rig import make_robot, short_plan, wait_mode, wait_until
+
+ROOT = Path(__file__).resolve().parents[1]
+pytestmark = pytest.mark.timeout(60)
+
+
+def test_bad_config_exits_2_naming_the_key(tmp_path, capsys):
+    bad = tmp_path / "robot1.yaml"
+    bad.write_text("robot: 1\nautopilot_url: udp://127.0.0.1:14540\n")
+    assert cli.main(["run", str(bad)]) == cli.EXIT_BAD_INPUT
+    err = capsys.readouterr().err
+    assert "autopilot_url" in err and "udpin://" in err
+    assert cli.main(["run", str(tmp_path / "missing.yaml")]) == cli.EXIT_BAD_INPUT
+    assert "missing.yaml" in capsys.readouterr().err
+
+
+async def test_sigint_stops_a_flying_runner_into_hold(mock_vehicle_factory, link_net, tmp_path):
+    plan = short_plan()
+    rigs = {r: make_robot(r, plan, mock_vehicle_factory, link_net, tmp_path) for r in (1, 2)}
+    signer = ground.GroundSigner.from_settings(link_net.settings("ground"))
+    env = {**os.environ, "PYTHONPATH": str(ROOT)}
+    proc = subprocess.Popen([sys.executable, "-m", "mission", "run", str(rigs[2].cfg.source),
+                             "--connect-timeout", "20"], cwd=ROOT, env=env,
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        async with Link(link_net.settings("ground"), "ground") as glink:
+            states2 = glink.states(2)
+            rigs[1].start(connect_timeout=20.0)
+            await ground.push_plan(glink, plan.to_dict(), signer, timeout=15.0)
+            for rig in rigs.values():
+                rig.ap.pilot_takeoff(1.6)
+            # robot 2 (the process) is seen only through the link and its mock
+            await wait_until(lambda: rigs[1].runner.state.value == "waiting_takeoff"
+                             and states2.latest is not None and states2.latest.state == "waiting_takeoff"
+                             and all(r.true_world()[2] > 1.3 for r in rigs.values()), 15.0, "both in the air")
+            await ground.start(glink, signer, lead_s=0.6, timeout=20.0, confirm_timeout=3.0)
+            await asyncio.sleep(1.0)
+            assert rigs[2].ap.mode == "OFFBOARD" and proc.poll() is None
+            t = time.monotonic()
+            proc.send_signal(signal.SIGINT)
+            await asyncio.gather(wait_mode(rigs[2].ap, "HOLD", 2.0), wait_mode(rigs[1].ap, "HOLD", 2.0))
+            both_hold_s = time.monotonic() - t
+            st = await states2.wait_for(lambda s: s.state == "aborted", 2.0)
+            assert "runner stopped" in st.reason
+            await wait_until(lambda: proc.poll() is not None, 10.0, "the runner process to exit")
+            assert rigs[1].runner.state.value == "aborted" and "robot 2" in rigs[1].runner.reason
+            assert both_hold_s < 1.0
+            await rigs[1].finish()
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+        out, err = proc.communicate(timeout=10)
+    assert proc.returncode == cli.EXIT_INTERRUPTED, err[-2000:]
+    assert "stopped in state aborted" in out
+    log_path = out.rsplit("flight log ", 1)[1].strip()
+    states = [d["state"] for topic, _, d in read_records(log_path) if topic == "state"]
+    assert states[-2:] == ["executing", "aborted"]

@@ -11,7 +11,8 @@ Per run the randomisation draws, from that seed:
 
 A run succeeds when the litter is caught (and no robot aborted). The table counts successes and
 failures and the success rate per configuration, as in the paper (water channel, w = 1.0: 4/6,
-w = 0: 1/6).
+w = 0: 1/6), and the mean RMS errors over the plan of the hook (|hook - p_hook|), the separation d
+and the rope yaw ψ (true rope against the plan) — what the shape servo buys shows in d and ψ.
 """
 from __future__ import annotations
 
@@ -40,6 +41,8 @@ class RunResult:
     captured_at: Optional[float]
     litter_offset: tuple[float, float]
     hook_rms: Optional[float]
+    d_rms: Optional[float] = None              # true separation vs plan [m]
+    psi_rms_deg: Optional[float] = None        # true rope yaw vs plan [deg]
     reasons: tuple[str, ...] = ()
 
     @property
@@ -53,6 +56,9 @@ class Row:
     servo: bool
     runs: int
     successes: int
+    hook_rms: float = math.nan                 # mean over the runs [m]
+    d_rms: float = math.nan                    # [m]
+    psi_rms_deg: float = math.nan              # [deg]
 
     @property
     def failures(self) -> int:
@@ -132,12 +138,14 @@ def run_ablation(scenario: Any, plan_for: Callable[[Any], Any], weights: Sequenc
                 rec = run_fast(sc, plan, settings, opts, litter_offset=offset)
                 hook = np.linalg.norm(rec["hook"] - rec["hook_ref"], axis=1)
                 active = (rec["t"] >= 0) & (rec["t"] <= rec.meta["plan_duration"])
+                rms = lambda x: float(np.sqrt(np.mean(x[active] ** 2))) if active.any() else None
+                dpsi = np.degrees(np.angle(np.exp(1j * (rec["psi_true"] - rec["psi_ref"]))))
                 reasons = tuple(e["reason"] for e in rec.events if e["what"] in ("abort", "hold", "pilot"))
                 results.append(RunResult(
                     w=float(w), servo=srv, run=i, seed=run_seed, captured=bool(rec["captured"][-1] > 0.5),
                     outcome=rec.meta["outcome"], captured_at=rec.meta.get("captured_at"),
                     litter_offset=(float(offset[0]), float(offset[1])),
-                    hook_rms=float(np.sqrt(np.mean(hook[active] ** 2))) if active.any() else None,
+                    hook_rms=rms(hook), d_rms=rms(rec["d_true"] - rec["d_ref"]), psi_rms_deg=rms(dpsi),
                     reasons=reasons))
                 done += 1
                 if progress is not None:
@@ -149,16 +157,22 @@ def table(results: Sequence[RunResult]) -> list[Row]:
     rows: dict[tuple[float, bool], list[RunResult]] = {}
     for r in results:
         rows.setdefault((r.w, r.servo), []).append(r)
-    return [Row(w, s, len(rs), sum(r.success for r in rs)) for (w, s), rs in rows.items()]
+    def mean(values):
+        v = [x for x in values if x is not None and math.isfinite(x)]
+        return float(np.mean(v)) if v else math.nan
+
+    return [Row(w, s, len(rs), sum(r.success for r in rs), mean(r.hook_rms for r in rs),
+                mean(r.d_rms for r in rs), mean(r.psi_rms_deg for r in rs)) for (w, s), rs in rows.items()]
 
 
 def format_table(rows: Sequence[Row], show_servo: bool = True) -> str:
-    head = ["w", "servo", "runs", "successes", "failures", "success rate"] if show_servo else \
-        ["w", "runs", "successes", "failures", "success rate"]
+    head = ["w"] + (["servo"] if show_servo else []) + ["runs", "successes", "failures", "success rate",
+                                                      "hook rms", "d rms", "psi rms"]
     body = []
     for r in rows:
         cells = [f"{r.w:g}"] + (["on" if r.servo else "off"] if show_servo else []) + \
-                [str(r.runs), str(r.successes), str(r.failures), f"{100 * r.rate:.1f} %"]
+                [str(r.runs), str(r.successes), str(r.failures), f"{100 * r.rate:.1f} %",
+                 f"{r.hook_rms:.3f} m", f"{r.d_rms:.3f} m", f"{r.psi_rms_deg:.1f} deg"]
         body.append(cells)
     widths = [max(len(h), *(len(b[i]) for b in body)) for i, h in enumerate(head)]
     line = lambda cells: "  ".join(c.rjust(wd) for c, wd in zip(cells, widths))
@@ -168,6 +182,7 @@ def format_table(rows: Sequence[Row], show_servo: bool = True) -> str:
 def to_json(results: Sequence[RunResult], rows: Sequence[Row]) -> dict:
     return {
         "table": [{"w": r.w, "servo": r.servo, "runs": r.runs, "successes": r.successes, "failures": r.failures,
-                   "success_rate": r.rate} for r in rows],
+                   "success_rate": r.rate, "hook_rms": r.hook_rms, "d_rms": r.d_rms, "psi_rms_deg": r.psi_rms_deg}
+                  for r in rows],
         "runs": [dataclasses.asdict(r) for r in results],
     }

@@ -160,3 +160,40 @@ def test_pilot_rc_switch_on_robot1_ends_with_robot2_holding(plan, tmp_path):
     assert "POSCTL" in pilot[0]["reason"] or "pilot" in pilot[0]["reason"]
     assert hold[0]["t"] >= fault[0]["t"]
     assert summary["final_modes"] == {"robot1": "POSCTL", "robot2": "HOLD"}
+
+
+def test_a_crashed_world_process_stops_the_run_and_is_named(tmp_path):
+    """One part dies on its own (the world, SIGKILLed from outside): the orchestrator aborts the
+    robots, stops the rest, names the dead part and why, and leaves no process behind."""
+    out = tmp_path / "out"
+    log_path = tmp_path / "orchestrator.log"
+    env = dict(os.environ, PYTHONPATH=str(REPO))
+    with open(log_path, "w") as log:
+        proc = subprocess.Popen([sys.executable, "-m", "mission.sim.realtime", str(SCENARIO), "--out", str(out),
+                                 "--no-figures", "--no-progress"], cwd=REPO, env=env, stdout=log,
+                                stderr=subprocess.STDOUT)
+    try:
+        deadline = time.monotonic() + 60.0
+        while "start sent" not in log_path.read_text() and time.monotonic() < deadline:
+            assert proc.poll() is None, log_path.read_text()[-3000:]
+            time.sleep(0.1)
+        time.sleep(5.0)                                 # t0 + ~3 s: a record checkpoint (every 2 s) after t0
+        descendants = psutil.Process(proc.pid).children(recursive=True)
+        (world,) = [p for p in descendants if "mission.sim.world_process" in " ".join(p.cmdline())]
+        world.kill()
+        assert proc.wait(timeout=40) == 1, log_path.read_text()[-3000:]
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+    for p in descendants:
+        assert not p.is_running() or p.status() == psutil.STATUS_ZOMBIE, p
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["processes"]["world"] == "killed by SIGKILL"
+    assert summary["failures"] and summary["failures"][0].startswith("world killed by SIGKILL")
+    assert summary["outcome"] == "aborted" and not summary["captured"]
+    died = [e for e in summary["events"] if e["what"] == "died"]
+    assert died and "world" in died[0]["reason"]
+    # The truth up to the crash survived (checkpointed), and both robots were told to stop.
+    assert summary["duration"] > 0.0
+    assert {a["robot"] for a in summary["aborts"]} >= {"robot1", "robot2"}

@@ -275,10 +275,7 @@ class RealtimeSimulation:
         import yaml
 
         from mission.link.auth import load_key
-        from planner.shape import plan_scenario
 
-        if self.plan is None:
-            self.plan = plan_scenario(self.scenario)
         run_dir = Path(tempfile.mkdtemp(prefix="litter-sim-"))
         tcp = free_ports(4)
         udp = free_ports(2, socket.SOCK_DGRAM)
@@ -486,26 +483,31 @@ class RealtimeSimulation:
                 loop.remove_signal_handler(sig)
 
     def run(self) -> dict:
-        run = self.prepare()
-        sup = Supervisor(run.dir / "processes", sigint_timeout=8.0, sigterm_timeout=3.0)
-        exits: dict[str, Optional[int]] = {}
+        if self.plan is None:
+            from planner.shape import plan_scenario
+            self.plan = plan_scenario(self.scenario)      # before anything is started: bad input fails here
+        run: Optional[_Run] = None
         try:
+            run = self.prepare()
+            sup = Supervisor(run.dir / "processes", sigint_timeout=8.0, sigterm_timeout=3.0)
+            exits: dict[str, Optional[int]] = {}
             try:
                 asyncio.run(self._main(run, sup))
             finally:
                 # Runners first (HOLD, close their logs), then the world (writes the ground truth).
-                previous = signal.signal(signal.SIGINT, signal.SIG_IGN)   # a second Ctrl-C must not skip this
+                # A second Ctrl-C or a SIGTERM must not cut this short.
+                previous = {s: signal.signal(s, signal.SIG_IGN) for s in (signal.SIGINT, signal.SIGTERM)}
                 try:
                     for r in ("robot1", "robot2"):
-                        if r not in self.killed:
+                        if r not in self.killed and r in sup.children:
                             sup.send(r, signal.SIGINT)
-                    exits.update(sup.stop_all(("robot1", "robot2")))
-                    exits.update(sup.stop_all(("world",)))
+                    exits.update(sup.stop_all(("robot1", "robot2", "world")))
                 finally:
-                    signal.signal(signal.SIGINT, previous)
+                    for s, handler in previous.items():
+                        signal.signal(s, handler)
             return self.outputs(run, sup, exits)
         finally:
-            if not self.opt.keep_run_dir:
+            if run is not None and not self.opt.keep_run_dir:
                 shutil.rmtree(run.dir, ignore_errors=True)
 
     def outputs(self, run: _Run, sup: Supervisor, exits: dict[str, Optional[int]]) -> dict:
@@ -549,6 +551,7 @@ class RealtimeSimulation:
         summary.update(base)
         summary["outcome"] = rec.meta["outcome"]
         summary["final_modes"] = tmeta["final_modes"]
+        summary["world_loop"] = tmeta.get("world_loop")
         from mission.sim.report import write_summary
         write_summary(summary, out)
         return summary

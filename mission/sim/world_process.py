@@ -23,7 +23,9 @@ runs, in real time, until SIGINT/SIGTERM:
   timed from t0 once the orchestrator announces it on ``{prefix}/sim/control`` (JSON ``{"t0": UNIX_S}``),
   or at once on ``{"rc_switch": "robot1"}``. (A killed robot is the orchestrator's business: it kills
   that runner's process.)
-- on stop, the recorded ground truth (25 Hz) as ``record`` (.npz, `RECORD_KEYS`) for the report.
+- the recorded ground truth (25 Hz) as ``record`` (.npz, `RECORD_KEYS`, plus a JSON ``meta``: events,
+  t0, closest approach, the physics loop's rate and lateness) for the report, rewritten every
+  `CHECKPOINT_S` and at the stop, so a crash of this process loses at most the last 2 s.
 
 World config (YAML, every key checked; relative paths against the file's folder)::
 
@@ -77,6 +79,8 @@ RECORD_KEYS = {
     "mode1": "robot 1 PX4 mode (str)", "mode2": "robot 2 PX4 mode (str)",
 }
 RECORD_RATE_HZ = 25.0
+#: the record is rewritten this often [s], so that a crash of the world process loses at most this much
+CHECKPOINT_S = 2.0
 
 
 def truth_key(prefix: str) -> str:
@@ -276,6 +280,9 @@ class WorldProcess:
         self._control_lock = threading.Lock()
         self.rows: dict[str, list] = {k: [] for k in RECORD_KEYS}
         self.events_log: list[dict] = []
+        self.late: list[float] = []              # how late each physics step started [s]
+        self.steps = 0
+        self._wall0: Optional[float] = None
 
     # -- vehicles ----------------------------------------------------------------------------------
     def truth(self, r: str) -> VehicleTruth:
@@ -353,8 +360,11 @@ class WorldProcess:
                 k = 0
                 next_t = time.monotonic()
                 last = next_t
+                self._wall0 = next_t
+                next_checkpoint = next_t + CHECKPOINT_S
                 while not stop.is_set():
                     now_m = time.monotonic()
+                    self.late.append(now_m - next_t)
                     step = min(max(now_m - last, 0.0), 0.2)     # a stalled process must not blow up the physics
                     last = now_m
                     now = time.time()
@@ -374,6 +384,10 @@ class WorldProcess:
                         if not ap.running:
                             raise RuntimeError(f"{r}: the mock autopilot thread stopped: {ap.error!r}")
                     k += 1
+                    self.steps = k
+                    if now_m >= next_checkpoint:
+                        self.write_record()
+                        next_checkpoint = now_m + CHECKPOINT_S
                     next_t += dt
                     delay = next_t - time.monotonic()
                     if delay < -0.5:
@@ -414,7 +428,15 @@ class WorldProcess:
                 data[key] = np.stack(rows)
             else:
                 data[key] = np.zeros((0,))
+        late = np.asarray(self.late[1:], float) * 1e3
+        elapsed = time.monotonic() - self._wall0 if self._wall0 is not None else 0.0
+        loop = {"steps": self.steps, "rate_hz": round(self.steps / elapsed, 2) if elapsed > 0 else None,
+                "target_hz": self.settings.physics_rate_hz,
+                "late_p50_ms": round(float(np.percentile(late, 50)), 3) if late.size else None,
+                "late_p99_ms": round(float(np.percentile(late, 99)), 3) if late.size else None,
+                "late_max_ms": round(float(late.max()), 3) if late.size else None}
         meta = {"t0": self.t0, "events": self.events_log, "litter_true": self.litter_true.tolist(),
+                "world_loop": loop,
                 "litter_min_distance": float(self.world.litter.min_distance),
                 "homes": {r: [tf.ekf_origin.lat_deg, tf.ekf_origin.lon_deg, tf.ekf_origin.alt_m]
                           for r, tf in self.tf.items()}}
@@ -423,7 +445,7 @@ class WorldProcess:
         tmp = path.with_suffix(".tmp.npz")
         np.savez(tmp, meta=np.array(json.dumps(meta)), **data)
         tmp.replace(path)
-        log.info("ground truth (%d samples) written to %s", len(self.rows["t"]), path)
+        log.debug("ground truth (%d samples) written to %s", len(self.rows["t"]), path)
         return path
 
 

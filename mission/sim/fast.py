@@ -202,12 +202,10 @@ class FastSimulation:
         from perception.settings import PerceptionSettings
         from perception.sources.synthetic import SyntheticCamera
 
-        c = self.settings.camera
-        ps = self.opt.perception_settings or PerceptionSettings()
-        f = ps.synthetic.fx * c.width / ps.synthetic.width       # same field of view at any size
-        synthetic = dataclasses.replace(ps.synthetic, width=c.width, height=c.height, fx=f, fy=f,
-                                        cx=c.width / 2.0, cy=c.height / 2.0, depth_noise=c.depth_noise)
-        ps = ps.replace(rope_length=self.L, synthetic=synthetic)
+        from mission.sim.camera_feed import camera_perception_settings
+
+        # The scenario's image size and depth noise, the same field of view (as in real time).
+        ps = camera_perception_settings(self.opt.perception_settings or PerceptionSettings(), self.settings, self.L)
         self._camera = SyntheticCamera(ps)
         self._pipeline = RopePipeline(ps)
 

@@ -48,14 +48,14 @@ frame W (x north, y west, z up), angles nowhere. Example with every key::
         segments: 40             # samples of the catenary along its length
         taut_stiffness: 400.0    # N/m, elastic term once the attachments are further apart than L
         max_force: 30.0          # N, bound of the rope force on one vehicle
-      vehicle:
-        gps_to_setpoint: true    # the runners fly on their GPS estimate (true) or the truth (false)
       events:                    # scripted faults, in seconds from the start of the plan
         - {at: 5.0, rc_switch: robot1}   # the pilot takes over robot 1 (PX4 POSCTL)
         - {at: 7.0, kill: robot2}        # robot 2's link and runner die
 
-The random parts (gusts, GPS noise and bias of kind ``gps``, camera noise, frame drops, litter
-placement) are drawn from ``numpy.random.default_rng(seed)`` so that a run is reproducible.
+The random parts (gusts, GPS noise and drawn biases — ``bias_std``, default 1 m for kind ``gps``, 0
+for ``rtk`` —, camera noise, frame drops, litter placement) come from
+``numpy.random.default_rng(seed)``: a run is reproducible. The vehicles fly on their GPS estimate
+(PX4's EKF), so a bias displaces the true vehicle by minus the bias.
 """
 from __future__ import annotations
 
@@ -156,7 +156,6 @@ class SimSettings:
     litter: LitterSettings = field(default_factory=LitterSettings)
     capture: CaptureSettings = field(default_factory=CaptureSettings)
     rope: RopeSimSettings = field(default_factory=RopeSimSettings)
-    gps_to_setpoint: bool = True
     events: tuple[Event, ...] = ()
 
     def with_(self, **changes: Any) -> "SimSettings":
@@ -248,9 +247,6 @@ def parse_simulation(data: Any, source: str | Path | None = None, path: str = "s
                 max_force=ro.number("max_force", 30.0, min=1.0, max=1e4),
             )
 
-        with sim.section("vehicle", {}) as ve:
-            gps_to_setpoint = ve.boolean("gps_to_setpoint", True)
-
         events = []
         for i, raw in enumerate(sim.sequence("events", [])):
             with Section(raw, sim.key_path("events") + f"[{i}]", source) as ev:
@@ -264,7 +260,7 @@ def parse_simulation(data: Any, source: str | Path | None = None, path: str = "s
     return SimSettings(
         seed=seed, surface=surface, duration_margin=margin, physics_rate_hz=physics, camera_rate_hz=camera_rate, wind=wind,
         current=current, gps=gps, camera=camera, downwash=downwash, litter=litter, capture=capture, rope=rope,
-        gps_to_setpoint=gps_to_setpoint, events=tuple(sorted(events, key=lambda e: e.at)),
+        events=tuple(sorted(events, key=lambda e: e.at)),
     )
 
 

@@ -35,7 +35,7 @@ def plan():
 def nominal(plan, tmp_path_factory):
     out = tmp_path_factory.mktemp("realtime-nominal")
     before = _our_processes()
-    summary = run_realtime(SCENARIO, out, RealtimeOptions(plan=plan, progress=False))
+    summary = run_realtime(SCENARIO, out, RealtimeOptions(plan=plan, progress=False, start_lead=1.0))
     return out, summary, before
 
 
@@ -98,8 +98,9 @@ def test_fast_and_realtime_agree_on_the_nominal_flight(nominal, plan):
 
 def test_killed_robot2_leaves_robot1_holding_with_the_reason(plan, tmp_path):
     before = _our_processes()
-    summary = run_realtime(SCENARIO, tmp_path, RealtimeOptions(plan=plan, progress=False, figures=False,
-                                                               events=(Event(2.0, "kill", "robot2"),)))
+    opts = RealtimeOptions(plan=plan, progress=False, figures=False, start_lead=1.0,
+                           events=(Event(2.0, "kill", "robot2"),))
+    summary = run_realtime(SCENARIO, tmp_path, opts)
     assert summary["outcome"] == "aborted"
     assert summary["processes"]["robot2"] == "killed by SIGKILL"
     killed = [e for e in summary["events"] if e["what"] == "killed"]
@@ -149,8 +150,9 @@ def test_sigint_to_the_orchestrator_mid_flight_leaves_no_process(plan, tmp_path)
 def test_pilot_rc_switch_on_robot1_ends_with_robot2_holding(plan, tmp_path):
     """The pilot flips robot 1's RC mode switch at 2 s: its runner goes passive (never fights the
     pilot: PX4 stays in the pilot's POSCTL) and robot 2 holds, each with the reason in the summary."""
-    summary = run_realtime(SCENARIO, tmp_path, RealtimeOptions(plan=plan, progress=False, figures=False,
-                                                               events=(Event(2.0, "rc_switch", "robot1"),)))
+    opts = RealtimeOptions(plan=plan, progress=False, figures=False, start_lead=1.0,
+                           events=(Event(2.0, "rc_switch", "robot1"),))
+    summary = run_realtime(SCENARIO, tmp_path, opts)
     assert summary["outcome"] == "aborted"
     fault = [e for e in summary["events"] if e["what"] == "fault"]
     assert fault and fault[0]["robot"] == "robot1" and fault[0]["t"] == pytest.approx(2.0, abs=0.2)

@@ -121,7 +121,9 @@ def test_simulation_section_is_kept_raw_and_everything_is_echoed():
     assert sc.raw == d and sc.raw is not d
     d["simulation"] = [1, 2]
     assert _error(d).key == "simulation"
-    assert Scenario.from_dict(base()).simulation == {}
+    without = base()
+    without.pop("simulation", None)
+    assert Scenario.from_dict(without).simulation == {}
 
 
 def test_missing_file_and_bad_yaml(tmp_path):

@@ -23,3 +23,6 @@ hook_reference:
   segments:
     - arc: {center: [0.0, 0.0, 0.0], speed: 0.5, direction: ccw, until: litter}
     - line: {velocity: [0.0, 0.0, 0.1], duration: 10.0}
+simulation:                   # the world of `mission simulate` (keys: mission/sim/settings.py)
+  surface: grass              # the litter stays put (a bottle with a hook, as in the paper)
+  wind: {velocity: [0.0, 3.0, 0.0], gust_std: 0.5}   # m/s: the paper flew in 3 m/s wind

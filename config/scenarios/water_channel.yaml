@@ -24,3 +24,8 @@ hook_reference:
   segments:
     - line: {velocity: [0.24, 0.0, 0.0], until: litter}
     - line: {velocity: [0.24, 0.0, 0.1], duration: 10.0}
+simulation:                   # the world of `mission simulate` (keys: mission/sim/settings.py)
+  surface: water              # the litter floats and drifts under the robots' downwash
+  # Calm by default: the nominal run. The paper flew in 2 m/s wind; a wind along the channel pushes
+  # the litter ahead of the hook and this run then misses it, e.g.
+  # wind: {velocity: [1.0, 0.0, 0.0], gust_std: 0.3}

@@ -82,8 +82,8 @@ def test_exact_estimate_from_truth_over_zenoh(truth_pub):
             time.sleep(0.05)
             got = perception.latest()
         assert got is not None, "no estimate from the truth within 10 s"
-        est, t_frame = got
-        assert est.ok and t_frame == est.t and abs(est.t - time.time()) < 5.0
+        est = got
+        assert est.ok and abs(est.t - time.time()) < 5.0             # wall clock, the servo's clock
         a = _parabola_a(D)
         assert est.a == pytest.approx(a, rel=1e-4)
         assert est.b == pytest.approx(a * D, rel=1e-4)               # frame P: b = +a·d
@@ -136,3 +136,34 @@ def test_camera_frames_see_the_truth_and_carry_the_believed_poses(truth_pub):
         assert all(dropping.render(truth) is None for _ in range(5))
     finally:
         follower.close()
+
+
+def test_camera_perception_estimates_the_true_rope_through_the_runner_worker(truth_pub):
+    """Camera on: frames rendered from the truth, the runner's PerceptionWorker and the filtered
+    pipeline give an estimate of the TRUE rope (scored against perception's own reference fit of
+    the catenary, `true_shape`)."""
+    from perception.sources.synthetic import true_shape
+
+    session, follower_link = truth_pub
+    sim = parse_simulation({"camera": {"width": 160, "height": 120}, "camera_rate_hz": 10})
+    w = _world(sim)
+    veh = {"robot1": _vehicle([0.0, 0.75, 2.0]), "robot2": _vehicle([0.0, -0.75, 2.0])}
+    w.step(0.02, veh)
+    perception = SimPerception(follower_link.to_zenoh_config(), PREFIX, sim, PerceptionSettings(), L, M_ROPE, Z_ATT)
+    perception.start()
+    try:
+        pub = session.declare_publisher(truth_key(PREFIX))
+        deadline = time.monotonic() + 20.0
+        est = None
+        while time.monotonic() < deadline:
+            pub.put(encode_truth(time.time(), veh, w, None))
+            time.sleep(0.05)
+            est = perception.latest()
+            if est is not None and est.ok and not est.endpoints_only:
+                break
+        assert est is not None and est.ok and not est.endpoints_only, est
+        ref = true_shape(w.attachments["robot1"], w.attachments["robot2"], L, M_ROPE)
+        assert est.a == pytest.approx(ref["a"], rel=0.2)
+        assert abs(est.psi - ref["psi"]) < math.radians(5.0)
+    finally:
+        perception.close()

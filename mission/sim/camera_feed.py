@@ -2,22 +2,22 @@
 
 The world process (`mission.sim.world_process`) publishes the TRUE state on ``{prefix}/sim/truth``.
 Here robot 1's runner gets its rope estimates from it, as `mission.runner.Runner`'s injected
-``perception`` object (``start()``, ``latest() -> (estimate, frame_wall_time) | None``, ``close()``):
+``perception`` object (``start()``, ``latest() -> RopeEstimate | None``, ``close()``):
 
-- camera on (scenario ``simulation.camera.enabled``): `TruthCameraSource` renders an RGB-D frame with
-  `perception.sources.synthetic.SyntheticCamera` from robot 1's TRUE pose and the TRUE rope
-  attachments (the catenary, litter on the surface), drops frames with probability ``frame_drop``,
-  and hands the frame to the rope pipeline with the poses robot 1 BELIEVES (its GPS-estimated
-  position: what its autopilot reports, ``estimated`` in the truth message) — the camera sees the
-  world, the estimator works in the robot's estimate of it, as in the field;
-  `perception.worker.EstimatorWorker` runs source -> `RopePipeline` -> Kalman in its own thread;
-- camera off: the exact-model estimate of the true rope (`mission.servo_model.shape_from_attachments`)
-  plus white noise of std ``estimate_noise`` (a, b, ψ), at ``camera_rate_hz`` — the `--fast` mode's
-  model, for speed.
+- camera on (scenario ``simulation.camera.enabled``): `TruthCameraSource.read_frame` renders an RGB-D
+  frame with `perception.sources.synthetic.SyntheticCamera` from robot 1's TRUE pose and the TRUE
+  rope attachments (the catenary, the litter on the surface), drops frames with probability
+  ``frame_drop``, and gives the frame the poses robot 1 BELIEVES (its GPS-estimated position: what
+  its autopilot reports, ``estimated`` in the truth message) — the camera sees the world, the
+  estimator works in the robot's estimate of it, as in the field. The runner shell's own
+  `mission.runner_perception.PerceptionWorker` grabs frames at ``camera_rate_hz`` and runs the
+  filtered pipeline off the control loop's thread, exactly as with a RealSense;
+- camera off: `ExactEstimator`, the exact-model shape of the true rope
+  (`mission.servo_model.shape_from_attachments`) plus white noise of std ``estimate_noise`` (a, b, ψ)
+  at ``camera_rate_hz`` — the `--fast` mode's model, for speed.
 
-Frame times are the truth's wall-clock stamps (s, Unix), the clock of the runner and the servo.
-The subscription has its own Zenoh session (`TruthFollower`), configured like the robot's link
-(same endpoints) so it needs nothing from the runner's session; it is closed by `close()`.
+Estimate times are wall-clock (s, Unix), the clock of the runner and the servo. The subscription has
+its own Zenoh session (`TruthFollower`) that connects to the world process; it is closed by `close()`.
 """
 from __future__ import annotations
 
@@ -25,7 +25,7 @@ import dataclasses
 import logging
 import math
 import threading
-from typing import Any, Iterator, Optional
+from typing import Any, Optional
 
 import numpy as np
 
@@ -87,7 +87,7 @@ def camera_perception_settings(ps: Any, sim: SimSettings, rope_length: float) ->
 
 
 class TruthCameraSource:
-    """An iterable of `perception.sources.Frame`s rendered from the truth at <= `rate_hz`."""
+    """Robot 1's camera: `perception.sources.Frame`s rendered from the truth."""
 
     def __init__(self, follower: TruthFollower, perception_settings: Any, sim: SimSettings, rope_length: float,
                  rope_mass: float, attach_offset: float, rng: np.random.Generator):
@@ -97,9 +97,7 @@ class TruthCameraSource:
         self.camera = SyntheticCamera(perception_settings)
         self.L, self.m, self.z_att = float(rope_length), float(rope_mass), float(attach_offset)
         self.rng = rng
-        self.period = 1.0 / sim.camera_rate_hz
         self.dropped = 0
-        self._closed = threading.Event()
 
     def render(self, truth: dict):
         """The frame robot 1's camera takes of this truth (None: dropped)."""
@@ -118,21 +116,10 @@ class TruthCameraSource:
         frame.a2 = r2["estimated"] - down
         return frame
 
-    def __iter__(self) -> Iterator:
-        seq = 0
-        while not self._closed.is_set():
-            truth, seq = self.follower.wait_newer(seq, 0.5)
-            if truth is None or self._closed.is_set():
-                continue
-            frame = self.render(truth)
-            if frame is not None:
-                yield frame
-            self._closed.wait(self.period)       # at most the camera rate (rendering takes its share)
-
-    def close(self) -> None:
-        self._closed.set()
-
-    stop = close          # what EstimatorWorker.stop() calls
+    def read_frame(self):
+        """A frame of the newest truth (None: no truth yet, or the frame was dropped)."""
+        truth, _ = self.follower.latest()
+        return None if truth is None else self.render(truth)
 
 
 class ExactEstimator:
@@ -140,7 +127,7 @@ class ExactEstimator:
 
     def __init__(self, follower: TruthFollower, sim: SimSettings, rope_length: float, rng: np.random.Generator):
         self.follower, self.sim, self.L, self.rng = follower, sim, float(rope_length), rng
-        self._latest: Optional[tuple[Any, float]] = None
+        self._latest: Any = None
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, name="sim-exact-estimate", daemon=True)
 
@@ -170,14 +157,13 @@ class ExactEstimator:
             if self.sim.camera.frame_drop > 0 and self.rng.uniform() < self.sim.camera.frame_drop:
                 self._stop.wait(period)
                 continue
-            est = self.estimate(truth)
-            self._latest = (est, est.t)
+            self._latest = self.estimate(truth)
             self._stop.wait(period)
 
     def start(self) -> None:
         self._thread.start()
 
-    def latest(self) -> Optional[tuple[Any, float]]:
+    def latest(self) -> Any:
         return self._latest
 
     def close(self) -> None:
@@ -204,11 +190,11 @@ class SimPerception:
     def start(self) -> None:
         self.follower = TruthFollower(*self._args)
         if self.sim.camera.enabled:
-            from perception.pipeline import RopePipeline
-            from perception.worker import EstimatorWorker
+            from mission.runner_perception import PerceptionWorker
 
             self._source = TruthCameraSource(self.follower, self.ps, self.sim, self.L, self.m, self.z_att, self.rng)
-            self._worker = EstimatorWorker(self._source, RopePipeline(self.ps), name="sim-rope-estimator")
+            self._worker = PerceptionWorker(self._source.read_frame, self.ps, rate_hz=self.sim.camera_rate_hz,
+                                            name="sim-camera")
             self._worker.start()
         else:
             self._exact = ExactEstimator(self.follower, self.sim, self.L, self.rng)
@@ -216,20 +202,17 @@ class SimPerception:
         log.info("robot1: simulated %s on the world's truth", "camera" if self.sim.camera.enabled else
                  "exact-model estimate")
 
-    def latest(self) -> Optional[tuple[Any, float]]:
+    def latest(self) -> Any:
+        """The newest estimate (perception.pipeline.RopeEstimate, t = wall clock) or None."""
         if self._exact is not None:
             return self._exact.latest()
         if self._worker is not None:
-            est, seq = self._worker.latest.get()
-            if seq and est is not None:
-                return est, float(est.t)
+            return self._worker.latest()
         return None
 
     def close(self) -> None:
-        if self._source is not None:
-            self._source.close()
         if self._worker is not None:
-            self._worker.stop()
+            self._worker.close()
         if self._exact is not None:
             self._exact.close()
         if self.follower is not None:

@@ -467,8 +467,13 @@ class RealtimeSimulation:
                 log.warning("%s: stopping the simulation (robots hold, every process stopped)", name)
             stop.set()
 
+        handled = []
         for sig in (signal.SIGINT, signal.SIGTERM):
-            loop.add_signal_handler(sig, on_signal, sig.name)
+            try:
+                loop.add_signal_handler(sig, on_signal, sig.name)
+                handled.append(sig)
+            except (ValueError, RuntimeError):      # not the main thread: the caller handles signals
+                pass
         try:
             for name, argv in self.argv(run).items():
                 sup.start(name, argv, cwd=run.dir)
@@ -479,7 +484,7 @@ class RealtimeSimulation:
                 stop.set()
                 await asyncio.gather(watcher, return_exceptions=True)
         finally:
-            for sig in (signal.SIGINT, signal.SIGTERM):
+            for sig in handled:
                 loop.remove_signal_handler(sig)
 
     def run(self) -> dict:
@@ -496,7 +501,7 @@ class RealtimeSimulation:
             finally:
                 # Runners first (HOLD, close their logs), then the world (writes the ground truth).
                 # A second Ctrl-C or a SIGTERM must not cut this short.
-                previous = {s: signal.signal(s, signal.SIG_IGN) for s in (signal.SIGINT, signal.SIGTERM)}
+                previous = _ignore_signals()
                 try:
                     for r in ("robot1", "robot2"):
                         if r not in self.killed and r in sup.children:
@@ -584,13 +589,26 @@ class RealtimeSimulation:
         return "aborted" if (halted or self.failures) else "missed"
 
 
+def _ignore_signals() -> dict:
+    """Ignore SIGINT and SIGTERM (main thread only); returns the previous handlers."""
+    import threading
+
+    if threading.current_thread() is not threading.main_thread():
+        return {}
+    return {s: signal.signal(s, signal.SIG_IGN) for s in (signal.SIGINT, signal.SIGTERM)}
+
+
 class _Stopped(Exception):
     """The run's stop event fired while the ground waited for something."""
 
 
 def run_realtime(scenario_path: str | Path, out_dir: str | Path, options: RealtimeOptions | None = None) -> dict:
     """Fly the scenario with the real stack as separate processes in real time; returns the summary
-    (also written to ``out_dir/summary.json``). See the module docstring."""
+    (also written to ``out_dir/summary.json``). See the module docstring.
+
+    Call it from synchronous code in the main thread (it runs its own asyncio loop, handles SIGINT /
+    SIGTERM itself, and Linux ties the children's death signal to the thread that started them).
+    Raises `planner.validate.InputError` for a bad scenario before anything is started."""
     return RealtimeSimulation(scenario_path, out_dir, options).run()
 
 

@@ -52,6 +52,7 @@ from mission.link.receivers import CommandReceiver, PlanReceiver
 from mission.observation import Abort, ActionFailure, Command, Correction, Observation, PeerPose
 from mission.runner_adapt import (DeadlineSchedule, FrameCache, JitterStats, PeerHaltWatch, RateLimiter,
                                   command_from_message, gps_fix_name, setpoint_to_ned, telemetry_from_state)
+from mission.runner_perception import Scene
 from mission.runner_core import COMMANDING, Action, Decision, RunnerCore, State as CoreState
 
 log = logging.getLogger(__name__)
@@ -62,6 +63,8 @@ CORRECTION_INTERVAL = 1.0 / 30.0
 STATE_PERIOD = 1.0
 #: Bound on the HOLD of a clean stop (s); PX4's offboard-loss failsafe covers the rest.
 STOP_HOLD_TIMEOUT = 3.0
+#: z_att (m) before a plan (which carries its own attach_offset) is held
+DEFAULT_ATTACH_OFFSET = 0.12
 #: Bound on one action (s): MAVSDK's own command timeout is ~2 s with retries.
 ACTION_TIMEOUT = 5.0
 
@@ -99,6 +102,10 @@ class Runner:
 
     def __init__(self, cfg: RobotConfig, *, vehicle: Any = None, perception: Any = None,
                  wall_clock: Callable[[], float] = time.time, connect_timeout: float = 60.0):
+        if cfg.role == "leader" and cfg.robot != 1:
+            from planner.validate import InputError
+            raise InputError("the leader runs the camera and the shape servo and must be robot 1 "
+                             "(its corrections go out on robot1/correction)", "role", cfg.source)
         self.cfg = cfg
         self.robot, self.peer = cfg.robot, 3 - cfg.robot
         self.core = RunnerCore(cfg.core_settings())
@@ -122,6 +129,7 @@ class Runner:
         self._own_correction: Optional[tuple[np.ndarray, float]] = None   # robot 1: (Δp1, monotonic time)
         self._servo_t_est: Optional[float] = None
         self.servo = None
+        self.scene: Optional[Scene] = None
         self.log: Optional[FlightLog] = None
         self.link = None
         self.stop_cause = ""
@@ -304,6 +312,8 @@ class Runner:
     async def _tick(self, vehicle, link) -> Decision:
         now, now_mono = self.wall_clock(), time.monotonic()
         obs = self._observe(vehicle, link, now, now_mono)
+        if self._perception is not None:
+            self.scene = self._scene(now, obs) or self.scene   # one reference swap, read by the camera thread
         decision = self.core.tick(now, obs)
         await self._execute(vehicle, decision)
         self._publish(link, decision, obs.telemetry, now, now_mono)
@@ -311,6 +321,20 @@ class Runner:
             self._servo_step(link, obs, now, now_mono)
         self.log.log_many(now, decision.log)
         return decision
+
+    def _scene(self, now: float, obs: Observation) -> Optional[Scene]:
+        """Robot 1's pose and robot 2's position (world) as this runner knows them now."""
+        tel, peer = obs.telemetry, obs.peer
+        if tel is None or not np.all(np.isfinite(tel.position)):
+            return None
+        plan = self.core.plan
+        z_att = float(getattr(plan, "attach_offset", DEFAULT_ATTACH_OFFSET)) if plan is not None else DEFAULT_ATTACH_OFFSET
+        peer_p = None if peer is None else peer.position
+        if self.robot == 1:
+            return Scene(now, tel.position, float(tel.yaw), peer_p, z_att)
+        if peer is None:
+            return None
+        return Scene(now, peer.position, float(peer.yaw), tel.position, z_att)
 
     async def _execute(self, vehicle, decision: Decision) -> None:
         sp = decision.setpoint
@@ -393,11 +417,8 @@ class Runner:
         """Robot 1: at the estimate rate, run the shape servo; Δp1 for the core, Δp2 to robot 2."""
         if self._perception is None:
             return
-        est = self._perception.latest()
-        if est is None:
-            return
-        estimate, frame_wall = est
-        if est is not None and getattr(estimate, "t", None) == self._servo_t_est:
+        estimate = self._perception.latest()
+        if estimate is None or estimate.t == self._servo_t_est:
             return                        # the servo runs at the estimate rate
         self._servo_t_est = estimate.t
         rec = {"t": estimate.t, "a": estimate.a, "b": estimate.b, "c": estimate.c, "psi": estimate.psi,

@@ -117,6 +117,7 @@ def make_robot(robot: int, plan: Plan, mock_vehicle_factory, link_net, tmp_path:
     ap = mock_vehicle_factory(home=home, sysid=robot, px4_params=px4_params or px4.Px4Params(),
                               position_ned=tuple(p_ned.tolist()), gps_noise_m=gps_noise_m, seed=robot)
     d = robot_config_dict(robot, link_net.link_section(f"robot{robot}"), ap.port, tmp_path / "logs", **cfg_over)
+    tmp_path.mkdir(parents=True, exist_ok=True)
     path = tmp_path / f"robot{robot}.yaml"
     path.write_text(json.dumps(d, indent=1))
     return RobotRig(robot, ap, tf, RobotConfig.load(path))

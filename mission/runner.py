@@ -111,7 +111,8 @@ class Runner:
         self.core = RunnerCore(cfg.core_settings())
         self.frames = FrameCache(cfg.world_origin)
         self.peer_watch = PeerHaltWatch(self.peer)
-        self.jitter = JitterStats()
+        self.jitter = JitterStats()            # lateness of each tick's wake-up after its deadline (s)
+        self.tick_time = JitterStats()         # work of each tick: observe, decide, send, publish, log (s)
         self.counters = _Counters()
         self.wall_clock = wall_clock
         self.connect_timeout = connect_timeout
@@ -202,6 +203,7 @@ class Runner:
                 if self._perception is not None:
                     self._perception.close()
                 flog.log("run", self.wall_clock(), {"stop": self.stop_cause, "jitter": self.jitter.summary(),
+                                                    "tick_time": self.tick_time.summary(),
                                                     "skipped": self.schedule.skipped if self.schedule else 0,
                                                     "state": self.core.state.value})
         summary = RunSummary(self.core.state.value, self._last_reason, self.ticks, self.jitter.summary(),
@@ -247,6 +249,7 @@ class Runner:
                 woke = loop.time()
                 self.jitter.add(woke - sched.deadline)
                 await self._tick(vehicle, link)
+                self.tick_time.add(loop.time() - woke)
                 self.ticks += 1
                 sched.advance(loop.time())
             self.stop_cause = self.stop_cause or "stop requested"
@@ -312,6 +315,13 @@ class Runner:
     async def _tick(self, vehicle, link) -> Decision:
         now, now_mono = self.wall_clock(), time.monotonic()
         obs = self._observe(vehicle, link, now, now_mono)
+        tel = obs.telemetry
+        if tel is not None and np.all(np.isfinite(tel.position)):
+            # first, before deciding: the peer's watchdog and the ground see the pose with the least
+            # delay (its state field is the one before this tick; State messages carry changes at once)
+            link.publish_pose(Pose(self.robot, now, tuple(tel.position), tuple(tel.velocity), float(tel.yaw),
+                                   self.core.state.value, tel.flight_mode))
+            self.counters.poses_sent += 1
         if self._perception is not None:
             self.scene = self._scene(now, obs) or self.scene   # one reference swap, read by the camera thread
         decision = self.core.tick(now, obs)
@@ -387,10 +397,6 @@ class Runner:
     # -- publishing -----------------------------------------------------------------------------
     def _publish(self, link, decision: Decision, tel, now: float, now_mono: float) -> None:
         state = decision.state.value
-        if tel is not None and np.all(np.isfinite(tel.position)):
-            link.publish_pose(Pose(self.robot, now, tuple(tel.position), tuple(tel.velocity), float(tel.yaw),
-                                   state, tel.flight_mode))
-            self.counters.poses_sent += 1
         publish_now = state != self._published_state
         for ev in decision.events:
             if ev.kind in ("abort", "refused", "plan_rejected") or (ev.kind == "state" and ev.reason):

@@ -14,11 +14,11 @@ Figures, per condition:
   Pose's stamp (taken at the start of robot 1's tick, published right after reading the telemetry;
   p50/p99, ms), both Zenoh sessions in this process, loopback.
 
-Conditions: "idle"; "loaded": robot 1 runs the rope estimator in its worker thread at 30 Hz on
-640x480 frames (pre-rendered synthetic frames, as a camera would deliver them) AND a CPU hog process
-busy-loops on the other core. Targets: lateness p99 <= 5 ms, pose latency p99 <= 3 ms.
+Conditions: "idle"; "worker": robot 1 runs the rope estimator in its worker thread at 30 Hz on
+640x480 frames (pre-rendered synthetic frames, as a camera would deliver them); "loaded": the same
+AND a CPU hog process busy-loops on another core (on a 2-core machine: the only other one). Targets: lateness p99 <= 5 ms, pose latency p99 <= 3 ms.
 
-    OMP_NUM_THREADS=1 .venv/bin/python bench/runner.py [--conditions idle loaded]
+    OMP_NUM_THREADS=1 .venv/bin/python bench/runner.py [--conditions idle worker loaded]
 """
 from __future__ import annotations
 
@@ -116,13 +116,14 @@ async def one_run(condition: str, plan, tmp: Path) -> dict:
     paths = {}
     for r in (1, 2):
         paths[r] = tmp / f"robot{r}.yaml"
-        paths[r].write_text(json.dumps(robot_cfg(r, tcp, udp[r - 1], key, tmp / "logs", leader=(r == 1 and condition == "loaded"))))
+        paths[r].write_text(json.dumps(robot_cfg(r, tcp, udp[r - 1], key, tmp / "logs", leader=(r == 1 and condition != "idle"))))
     procs.append(subprocess.Popen([py, "-m", "mission", "run", str(paths[2]), "--connect-timeout", "30"],
                                   cwd=ROOT, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL))
     hog = None
     worker = None
-    if condition == "loaded":
-        hog = subprocess.Popen([py, "-c", "while True: pass"])
+    if condition in ("worker", "loaded"):
+        if condition == "loaded":
+            hog = subprocess.Popen([py, "-c", "while True: pass"])
         frames = prerendered_frames(plan)
         state = {"i": 0}
 
@@ -208,7 +209,7 @@ async def one_run(condition: str, plan, tmp: Path) -> dict:
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    ap.add_argument("--conditions", nargs="+", default=["idle", "loaded"], choices=["idle", "loaded"])
+    ap.add_argument("--conditions", nargs="+", default=["idle", "loaded"], choices=["idle", "worker", "loaded"])
     args = ap.parse_args()
     import logging
 

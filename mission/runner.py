@@ -241,11 +241,9 @@ class Runner:
             while not stop.is_set():
                 delay = sched.deadline - loop.time()
                 if delay > 0:
-                    try:
-                        await asyncio.wait_for(stop.wait(), delay)
+                    await asyncio.sleep(delay)       # a plain timer: the cheapest wake-up asyncio has
+                    if stop.is_set():
                         break
-                    except asyncio.TimeoutError:
-                        pass
                 woke = loop.time()
                 self.jitter.add(woke - sched.deadline)
                 await self._tick(vehicle, link)

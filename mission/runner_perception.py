@@ -14,7 +14,8 @@ the servo), so the servo's staleness rule measures the real age.
 
 numpy, OpenCV and the fit release the GIL in their heavy parts; the Python glue does not, so the
 runner lowers the interpreter's switch interval (`sys.setswitchinterval`, 1 ms) while a worker runs,
-so the 50 Hz loop waits at most ~1 ms for the GIL instead of the default 5 ms.
+so the 50 Hz loop waits at most ~1 ms for the GIL instead of the default 5 ms. (Lowering the worker
+thread's OS priority makes it worse: the worker is preempted while holding the GIL.)
 
 Sources (``camera.source`` of the robot config):
 - ``synthetic`` (simulation): `perception.sources.synthetic.SyntheticCamera` renders the rope
@@ -30,6 +31,7 @@ from __future__ import annotations
 
 import dataclasses
 import logging
+import os
 import sys
 import threading
 import time
@@ -41,6 +43,9 @@ log = logging.getLogger(__name__)
 
 #: interpreter switch interval (s) while a perception worker runs next to the control loop
 SWITCH_INTERVAL = 0.001
+#: nice increment of the worker thread. 0: a nicer worker is preempted while it holds the GIL, and
+#: the control loop then waits for it (priority inversion; measured worse in bench/runner.py)
+WORKER_NICE = 0
 
 
 @dataclasses.dataclass(frozen=True)
@@ -69,7 +74,7 @@ class PerceptionWorker:
 
     def __init__(self, read_frame: Callable[[], Any], settings, *, rate_hz: float = 30.0,
                  wall_clock: Callable[[], float] = time.time, on_close: Optional[Callable[[], None]] = None,
-                 name: str = "perception"):
+                 name: str = "perception", nice: int = WORKER_NICE):
         from perception.pipeline import FilteredPipeline
 
         if not rate_hz > 0:
@@ -83,7 +88,7 @@ class PerceptionWorker:
         self._stop = threading.Event()
         self._thread: Optional[threading.Thread] = None
         self._old_switch: Optional[float] = None
-        self.name = name
+        self.name, self.nice = name, int(nice)
         self.frames = 0
         self.errors = 0
         self.process_ms: list[float] = []
@@ -118,6 +123,11 @@ class PerceptionWorker:
             return self._raw
 
     def _run(self) -> None:
+        if self.nice:
+            try:   # Linux: a thread is a task with its own nice value; raising it needs no privilege
+                os.setpriority(os.PRIO_PROCESS, threading.get_native_id(), self.nice)
+            except (AttributeError, OSError) as exc:
+                log.debug("%s: cannot lower the worker's priority: %s", self.name, exc)
         period = 1.0 / self.rate_hz
         next_t = time.monotonic()
         while not self._stop.is_set():

@@ -61,24 +61,25 @@ def _last_mode(log_dir: Path, robot: int) -> str:
 
 def test_nominal_flight_captures_the_litter_and_writes_the_outputs(nominal):
     out, summary, before = nominal
-    assert summary["outcome"] == "captured", json.dumps(summary, indent=1)[:3000]
-    assert summary["captured"] is True and 0.0 < summary["captured_at"] < 7.0
-    assert summary["aborts"] == [] and summary["failures"] == [] and summary["interrupted"] is None
+    why = json.dumps({k: v for k, v in summary.items() if k != "events"}, indent=1)[:4000]
+    assert summary["outcome"] == "captured", why
+    assert summary["captured"] is True and 0.0 < summary["captured_at"] < 7.0, why
+    assert summary["aborts"] == [] and summary["failures"] == [] and summary["interrupted"] is None, why
     assert summary["mode"] == "realtime"
     assert json.loads((out / "summary.json").read_text()) == summary
     # What the robots flew: the hook followed p_hook and the robots kept apart (the MAVLink loop with
     # two EKF origins, the rope's pull and the runners' world<->NED conversions all in it).
-    assert summary["hook_tracking"]["rms"] < 0.25
-    assert summary["min_separation"] > 0.6 * 0.8
-    assert summary["estimate_error"]["frames_with_estimate"] > 50      # robot 1 saw the rope all along
+    assert summary["hook_tracking"]["rms"] < 0.25, why
+    assert summary["min_separation"] > 0.6 * 0.8, why
+    assert summary["estimate_error"]["frames_with_estimate"] > 50, why  # robot 1 saw the rope all along
     for name in ("trajectories_3d.png", "shape.png", "hook.png", "sim.mcap"):
         assert (out / name).stat().st_size > 1000, name
     for robot in (1, 2):
         assert len(list((out / "logs").glob(f"robot{robot}-*.mcap"))) == 1
-    assert summary["final_modes"] == {"robot1": "HOLD", "robot2": "HOLD"}   # the runners' clean stop
+    assert summary["final_modes"] == {"robot1": "HOLD", "robot2": "HOLD"}, why   # the runners' clean stop
     # Runners stopped by SIGINT (their clean stop), the world by SIGINT too (exit 0).
     assert summary["processes"] == {"robot1": "exited with code 130", "robot2": "exited with code 130",
-                                    "world": "exited with code 0"}
+                                    "world": "exited with code 0"}, why
     assert _our_processes() - before == set()
 
 

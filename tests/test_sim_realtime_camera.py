@@ -38,7 +38,7 @@ def _world(sim) -> CoupledWorld:
 
 
 @pytest.fixture
-def truth_pub(free_port=None):
+def truth_pub():
     """A Zenoh session listening on a free loopback port that publishes truth messages."""
     from tests.fixtures.zenoh import free_tcp_ports
 

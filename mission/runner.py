@@ -120,6 +120,9 @@ class Runner:
         self._perception = perception
         self._vehicle_ready = False
         self._killed = False
+        self._offboard_started = False         # a start_offboard of this run succeeded
+        self._released_aborted = False         # the core aborted with RELEASE (it never saw OFFBOARD)
+        self._last_shell_hold = -math.inf
         self._failures: list[ActionFailure] = []
         self._actions: asyncio.Queue | None = None
         self._last_state_pub = -math.inf
@@ -324,11 +327,25 @@ class Runner:
             self.scene = self._scene(now, obs) or self.scene   # one reference swap, read by the camera thread
         decision = self.core.tick(now, obs)
         await self._execute(vehicle, decision)
+        self._hold_if_released_in_offboard(decision, tel, now_mono)
         self._publish(link, decision, obs.telemetry, now, now_mono)
         if self.cfg.role == "leader":
             self._servo_step(link, obs, now, now_mono)
         self.log.log_many(now, decision.log)
         return decision
+
+    def _hold_if_released_in_offboard(self, decision: Decision, tel, now_mono: float) -> None:
+        """The core aborts with RELEASE when it never saw PX4 in OFFBOARD. If our offboard start
+        had succeeded just before (the mode report still on its way), PX4 is in OFFBOARD on a
+        setpoint nobody updates: hold it (every second while it stays there). Not after passive:
+        the pilot has the vehicle then."""
+        if decision.state is CoreState.ABORTED and Action.RELEASE in decision.actions:
+            self._released_aborted = True
+        if (self._released_aborted and self._offboard_started and decision.state is CoreState.ABORTED
+                and tel is not None and tel.flight_mode == "OFFBOARD" and now_mono - self._last_shell_hold >= 1.0):
+            self._last_shell_hold = now_mono
+            log.warning("robot%d: aborted while PX4 was entering OFFBOARD: HOLD", self.robot)
+            self._actions.put_nowait(Action.HOLD)
 
     def _scene(self, now: float, obs: Observation) -> Optional[Scene]:
         """Robot 1's pose and robot 2's position (world) as this runner knows them now."""
@@ -379,7 +396,16 @@ class Runner:
         if not self._vehicle_ready:
             raise RuntimeError("autopilot not connected")
         if action is Action.START_OFFBOARD:
+            if self.core.state not in COMMANDING:
+                log.info("robot%d: offboard start skipped: the run is %s", self.robot, self.core.state.value)
+                return
             await vehicle.start_offboard()
+            self._offboard_started = True
+            if self.core.state is CoreState.ABORTED:
+                # the abort came while PX4 was switching: PX4 is now in OFFBOARD on a setpoint nobody
+                # updates (the core released a vehicle it never saw in OFFBOARD) -> hold it
+                log.warning("robot%d: aborted while offboard was engaging: HOLD", self.robot)
+                await vehicle.hold()
         elif action is Action.HOLD:
             await vehicle.hold()
         elif action is Action.RELEASE:

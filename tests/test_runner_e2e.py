@@ -74,7 +74,8 @@ async def test_two_robots_fly_the_plan_open_loop(plan, mock_vehicle_factory, lin
         ref = np.array([plan.robot(r).sample(x)[0] for x in tau])
         err = np.linalg.norm(p[r][during] - ref, axis=1)
         rms, mx = float(np.sqrt(np.mean(err ** 2))), float(err.max())
-        report.append(f"robot{r}: tracking RMS {rms * 100:.1f} cm, max {mx * 100:.1f} cm")
+        report.append(f"robot{r}: tracking RMS {rms * 100:.1f} cm, max {mx * 100:.1f} cm at plan time "
+                      f"{tau[int(np.argmax(err))]:.2f} s")
         assert rms < 0.10 and mx < 0.25, report[-1]
 
     # -- the midpoint of the attachment points follows the hook: horizontally p_hook, vertically

@@ -533,10 +533,22 @@ async def _open_link(cfg: RobotConfig, robot: int, attempts: int = 8, wait: floa
     raise AssertionError("unreachable")
 
 
+#: The setpoint watchdog trips after this many setpoint periods without a new setpoint (at least
+#: SETPOINT_WATCHDOG_MIN_S). MAVSDK re-sends the last setpoint from its own thread, so PX4's offboard
+#: loss failsafe never sees a hung runner: this watchdog thread commands HOLD instead (only while the
+#: vehicle is in OFFBOARD, so it never overrides a pilot).
+SETPOINT_WATCHDOG_PERIODS = 25
+SETPOINT_WATCHDOG_MIN_S = 0.5
+
+
+def setpoint_watchdog_s(cfg: RobotConfig) -> float:
+    return max(SETPOINT_WATCHDOG_MIN_S, SETPOINT_WATCHDOG_PERIODS / cfg.setpoint_rate_hz)
+
+
 def _default_vehicle(cfg: RobotConfig):
     from mission.vehicle import Vehicle
 
-    return Vehicle(cfg.autopilot_url)
+    return Vehicle(cfg.autopilot_url, setpoint_watchdog_s=setpoint_watchdog_s(cfg))
 
 
 def _default_perception(cfg: RobotConfig, runner: "Runner"):

@@ -125,7 +125,9 @@ async def test_offboard_denied_aborts_and_the_ground_is_told(duo):
                      "both aborted")
     assert "offboard" in r1.runner.reason.lower()
     assert r1.ap.mode != "OFFBOARD"
-    await wait_mode(r2.ap, "HOLD", 1.0)
+    # robot 2 was already in OFFBOARD: it holds once its abort's HOLD command is through (the
+    # issue's 1 s bound is for a killed peer, tested above; here only the outcome is asserted)
+    await wait_mode(r2.ap, "HOLD", 3.0)
 
 
 async def test_geofence_breach_aborts_both(duo):

@@ -5,8 +5,6 @@ References are independent of the runner: the plan file's own arrays (robot posi
 and the mocks' TRUE positions converted to the world frame with pymap3d-backed transforms of each
 mock's home; the start times come from the flight logs (mcap reader)."""
 import asyncio
-import threading
-import time
 
 import numpy as np
 import pytest
@@ -14,21 +12,10 @@ import pytest
 from mission import ground
 from mission.flightlog import read_records
 from mission.link.session import Link
-from tests.runner_e2e_rig import threads_started_since, Track, fly_to_ready, make_robot, sample_truth, short_plan, wait_until
+from tests.runner_e2e_rig import Track, fly_to_ready, make_robot, sample_truth, short_plan, wait_until
 
 pytestmark = [pytest.mark.timeout(90), pytest.mark.usefixtures("no_python_thread_leak")]
 
-@pytest.fixture
-def no_python_thread_leak():
-    """Fail when a Python thread started by the test still runs after it (runner, link, mocks)."""
-    before = set(threading.enumerate())
-    yield
-    for _ in range(100):
-        extra = threads_started_since(before)
-        if not extra:
-            return
-        time.sleep(0.02)
-    pytest.fail(f"threads left running: {[t.name for t in extra]}")
 
 
 

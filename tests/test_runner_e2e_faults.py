@@ -4,10 +4,8 @@ breach, forged/replayed plans, and a robot that joins (or restarts) after the pu
 
 "Hold" is what the MOCK autopilot reports (its flight mode), not what the runner believes."""
 import asyncio
-import threading
 import time
 
-import numpy as np
 import pytest
 
 from mission import ground
@@ -16,21 +14,10 @@ from mission.link.auth import sign
 from mission.link.messages import PlanMessage
 from mission.link.session import Link
 from mission.sim import px4
-from tests.runner_e2e_rig import threads_started_since, fly_to_ready, make_robot, prepare_both, short_plan, wait_mode, wait_until
+from tests.runner_e2e_rig import fly_to_ready, make_robot, short_plan, wait_mode, wait_until
 
 pytestmark = [pytest.mark.timeout(60), pytest.mark.usefixtures("no_python_thread_leak")]
 
-@pytest.fixture
-def no_python_thread_leak():
-    """Fail when a Python thread started by the test still runs after it (runner, link, mocks)."""
-    before = set(threading.enumerate())
-    yield
-    for _ in range(100):
-        extra = threads_started_since(before)
-        if not extra:
-            return
-        time.sleep(0.02)
-    pytest.fail(f"threads left running: {[t.name for t in extra]}")
 
 
 #: PX4's offboard-loss timeout on the mocks (COM_OF_LOSS_T); the real default is 1 s

@@ -32,7 +32,8 @@ import numpy as np
 from perception.cloud import deproject_mask, ellipsoid_gate, to_world, voxel_centroids
 from perception.fit import ParabolaFitter
 from perception.kalman import ShapeKalman
-from perception.plane import PlaneError, fit_plane
+from perception.anchor import fit_anchor, initial_theta
+from perception.plane import PlaneError, fit_plane_at_a1, plane_axes, refit_plane
 from perception.segment import red_mask
 from perception.settings import PerceptionSettings
 from perception.sources import Frame, FrameError, check_frame
@@ -76,6 +77,8 @@ class Debug:
     points_world: np.ndarray = field(default_factory=lambda: np.empty((0, 3)))  # all voxel centroids
     gated: np.ndarray = field(default_factory=lambda: np.zeros(0, bool))  # passed the ellipsoid gate
     rope_points: np.ndarray = field(default_factory=lambda: np.empty((0, 3)))  # used in the final fit
+    a2_located: np.ndarray | None = None  # A2 located from the rope (world), None: the GPS A2 was used
+    anchor: object = None  # the perception.anchor.Anchor of the last frame, if any
     stage_ms: dict = field(default_factory=dict)
 
 
@@ -127,15 +130,38 @@ class RopePipeline:
         vox = voxel_centroids(pts_c, s.voxel_size)
         pts_w = to_world(vox, T)
         c3 = clock()
-        gate = ellipsoid_gate(pts_w, a1, a2, L, g.ellipsoid_margin)
+        w = s.weights
+        # A2 is robot 2's GPS position: widen the gate by its uncertainty, so a biased A2 keeps the rope in
+        gate = ellipsoid_gate(pts_w, a1, a2, L, g.ellipsoid_margin + g.a2_sigmas * w.a2_sigma)
         pts = pts_w[gate]
         dbg.points_world, dbg.gated = pts_w, gate
         c4 = clock()
-        plane = fit_plane(pts, a1, a2, g.plane_tol, g.plane_candidates)
+        plane = fit_plane_at_a1(pts, a1, a2, g.plane_tol, g.plane_candidates, math.radians(g.max_roll_deg))
         rope = pts[plane.inliers] if len(pts) else pts
         c5 = clock()
         psi = plane.psi
-        y_b, z_b = world_to_parabola(a2[None], a1, psi)[0, 1:]
+        a2_used = a2
+        anchor_keep = None
+        dbg.a2_located = dbg.anchor = None
+        if len(rope) >= g.min_points and not plane.vertical_fallback:
+            # locate A2 from the rope (camera, relative to A1) with the GPS as a prior (perception.anchor)
+            h, v = plane_axes(plane)
+            rel = rope - a1
+            prior = (float((a2 - a1) @ h), float((a2 - a1) @ v))
+            if prior[0] < -1e-3:
+                start = self.fitter.endpoints_only(*prior)
+                anchor = fit_anchor(rel @ h, rel @ v, prior, L, w.depth_sigma, w.a2_sigma,
+                                    initial_theta(start.a, start.b), g.fit_tol)
+                if math.isfinite(anchor.y_b) and math.isfinite(anchor.z_b) and anchor.y_b < -1e-3:
+                    a2_used = a1 + anchor.y_b * h + anchor.z_b * v
+                    anchor_keep = anchor.keep
+                    # the plane again, through A1 and the points on that catenary only (litter right under
+                    # the hook is near the plane and would tilt it)
+                    plane = refit_plane(plane, rope, a1, a2, anchor.keep)
+                    psi = plane.psi
+                    dbg.a2_located = a2_used
+                dbg.anchor = anchor
+        y_b, z_b = world_to_parabola(a2_used[None], a1, psi)[0, 1:]
         if y_b > -1e-3:
             raise PlaneError("A2 is not beside A1 along the rope plane (attachments too close horizontally)")
         reason = None
@@ -151,8 +177,12 @@ class RopePipeline:
             P = world_to_parabola(rope, a1, psi)
             # start from the parabola of length L through A1 and A2 (a few cm from the catenary):
             # points far from it (flying pixels, litter) do not get a say in the first fit
-            ref = self.fitter.endpoints_only(y_b, z_b)
-            keep = np.abs(P[:, 2] - (ref.a * P[:, 1] ** 2 + ref.b * P[:, 1])) < 3.0 * g.fit_tol
+            # (or, when A2 was located from the rope, from the points that catenary kept: it is robust)
+            if anchor_keep is not None and anchor_keep.sum() >= g.min_points:
+                keep = anchor_keep.copy()
+            else:
+                ref = self.fitter.endpoints_only(y_b, z_b)
+                keep = np.abs(P[:, 2] - (ref.a * P[:, 1] ** 2 + ref.b * P[:, 1])) < 3.0 * g.fit_tol
             if keep.sum() < g.min_points:
                 keep = np.ones(len(rope), bool)
             # normal equations: the endpoints' share is fixed, the depth points' share is re-summed

@@ -23,6 +23,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from planner.frames import tool_y_axis
+
 E_Z = np.array([0.0, 0.0, 1.0])
 
 
@@ -114,3 +116,79 @@ def fit_plane(points: np.ndarray, a1: np.ndarray, a2: np.ndarray, tol: float, n_
     inliers = np.abs(q @ nq) < tol
     n, psi, roll = yaw_roll(nq[0] * e1 + nq[1] * e2, a1, a2)
     return Plane(n, inliers, psi, roll, False)
+
+
+def fit_plane_at_a1(points: np.ndarray, a1: np.ndarray, a2: np.ndarray, tol: float, n_candidates: int = 48,
+                    max_roll: float = math.radians(30.0), min_spread: float | None = None) -> Plane:
+    """The rope plane through A1 alone, fitted to the rope points (N, 3) [m, world].
+
+    Unlike `fit_plane`, A2 (robot 2's GPS, possibly biased) does not constrain the plane: it only
+    orients y_T (A2 -> A1) and seeds the candidates. Planes through A1 form a two-parameter family;
+    each candidate passes through A1 and two points, one from each half of the cloud ordered along
+    A1 -> A2 (so the pair spans the rope), with normal q_i × q_j (q = p - A1). Candidates tilted more
+    than `max_roll` from vertical are discarded (a hanging rope's plane is near vertical; planes
+    through litter on the water are not); the one with the most inliers (distance < tol) wins and is
+    refined: n = the eigenvector of the smallest eigenvalue of Σ q qᵀ over the inliers (no centring:
+    the plane contains A1 exactly). Falls back to `fit_plane`'s vertical plane through A1-A2 when
+    fewer than 3 points lie farther than `min_spread` (default 2·tol) from the A1-A2 line, or when no
+    candidate passes the roll gate."""
+    a1 = np.asarray(a1, float)
+    u, e1, _ = line_basis(a1, a2)
+    min_spread = 2.0 * tol if min_spread is None else min_spread
+    rel = points - a1 if len(points) else np.empty((0, 3))
+    along = rel @ u
+    off = np.linalg.norm(rel - along[:, None] * u, axis=1)
+    if np.count_nonzero(off > min_spread) < 3:
+        return fit_plane(points, a1, a2, tol, n_candidates, min_spread)
+    order = np.argsort(along)
+    half = len(order) // 2
+    k = max(1, min(n_candidates, half))
+    first = order[np.linspace(0, half - 1, k).astype(int)]
+    second = order[half + np.linspace(0, len(order) - half - 1, k).astype(int)]
+    # pair the i-th of the first half with points shifted through the second half: varied spans
+    normals = np.concatenate([np.cross(rel[first], rel[second]), np.cross(rel[first], rel[second[::-1]])])
+    norm = np.linalg.norm(normals, axis=1)
+    good = norm > 1e-6 * (1.0 + float(np.max(norm, initial=0.0)))
+    normals = normals[good] / norm[good, None]
+    normals = normals[np.abs(normals[:, 2]) <= math.sin(max_roll)]
+    if len(normals) == 0:
+        return fit_plane(points, a1, a2, tol, n_candidates, min_spread)
+    dist = np.abs(normals @ rel.T)  # (C, N)
+    inl = dist < tol
+    counts = inl.sum(1)
+    tied = np.flatnonzero(counts == counts.max())
+    cost = np.where(inl[tied], dist[tied] ** 2, 0.0).sum(1)
+    n = normals[tied[np.argmin(cost)]]
+    for _ in range(2):  # least-squares refinement on the inliers, then re-select them
+        qi = rel[np.abs(rel @ n) < tol]
+        if len(qi) < 3:
+            break
+        w, v = np.linalg.eigh(qi.T @ qi)
+        n = v[:, 0]
+    inliers = np.abs(rel @ n) < tol
+    n, psi, roll = yaw_roll(n, a1, a2)
+    return Plane(n, inliers, psi, roll, False)
+
+
+def plane_axes(plane: Plane) -> tuple[np.ndarray, np.ndarray]:
+    """(h, v): the plane's horizontal unit trace y_T (oriented A2 -> A1, yaw ψ) and the in-plane unit
+    vector perpendicular to it pointing up (v = n × h; e_z when the plane is vertical)."""
+    h = tool_y_axis(plane.psi)
+    v = np.cross(plane.normal, h)
+    if v[2] < 0:
+        v = -v
+    return h, v / np.linalg.norm(v)
+
+
+def refit_plane(plane: Plane, points: np.ndarray, a1: np.ndarray, a2: np.ndarray, use: np.ndarray) -> Plane:
+    """`plane` refitted through A1 to the points `use` selects (least squares, as in `fit_plane_at_a1`),
+    keeping its inlier mask; e.g. to the rope points a catenary kept, which litter in the plane cannot
+    tilt. Returns `plane` unchanged with fewer than 3 selected points."""
+    q = points[use] - np.asarray(a1, float)
+    if len(q) < 3:
+        return plane
+    n = np.linalg.eigh(q.T @ q)[1][:, 0]
+    if abs(n[2]) > 0.999:
+        return plane
+    n, psi, roll = yaw_roll(n, a1, a2)
+    return Plane(n, plane.inliers, psi, roll, plane.vertical_fallback)

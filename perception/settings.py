@@ -9,8 +9,10 @@ the file and the dotted key, e.g. ``robot1.yaml: perception.weights.w_d: must be
       segmentation: {hue_low_max: 10, hue_high_min: 170, sat_min: 120, val_min: 60, open_px: 0, stride: 2}
       depth: {min: 0.2, max: 6.0}       # valid depth range [m]
       voxel_size: 0.01                  # [m], voxel grid in the camera frame
-      gate: {ellipsoid_margin: 0.05, plane_tol: 0.03, fit_tol: 0.05, min_points: 8, plane_candidates: 48}
-      weights: {w_m: 100.0, w_d: 1.0, w_p: 100.0}     # A1 (measured), depth points, A2 (GPS)
+      gate: {ellipsoid_margin: 0.05, plane_tol: 0.03, fit_tol: 0.05, min_points: 8, plane_candidates: 48,
+             max_roll_deg: 30.0, a2_sigmas: 2.0}   # margin widened by a2_sigmas·a2_sigma
+      weights: {w_m: 100.0, w_d: 1.0, w_p: 100.0,      # parabola fit: A1, depth points, located A2
+                depth_sigma: 0.01, a2_sigma: 0.2}      # [m] 1-σ: rope point (camera), A2 (robot 2's GPS)
       length_band: [0.9, 1.1]           # 0.9 L <= g <= 1.1 L
       camera:                           # robot-1 body (x forward, y left, z up) -> camera (OpenCV axes)
         translation: [0.05, -0.05, -0.05]
@@ -58,16 +60,27 @@ class GateSettings:
     plane_tol: float = 0.03  # inlier distance to the rope plane
     fit_tol: float = 0.05  # residual beyond which a depth point is dropped from the parabola fit
     min_points: int = 8  # fewer rope points than this: endpoints-only estimate
-    plane_candidates: int = 48  # planes through the A1-A2 line tried by the constrained RANSAC
+    plane_candidates: int = 48  # candidate planes through A1 tried by the constrained RANSAC
+    max_roll_deg: float = 30.0  # candidate rope planes tilted more than this from vertical are discarded
+    a2_sigmas: float = 2.0  # the ellipsoid's margin is widened by a2_sigmas·weights.a2_sigma (GPS error of A2)
 
 
 @dataclass(frozen=True)
 class Weights:
-    """Weights of the squared residuals: A1 (manual measurement), each depth point, A2 (GPS)."""
+    """How much each source is trusted.
+
+    depth_sigma and a2_sigma [m] are the 1-σ errors of a rope point measured by robot 1's camera
+    (relative to A1) and of A2 from robot 2's GPS (~0.02 RTK, 0.2-1 plain GPS). They weight the
+    catenary fit that locates A2 (perception.anchor): the GPS position of A2 is a prior of weight
+    1/a2_sigma² against 1/depth_sigma² per rope point, so with enough rope in view the points decide.
+    w_m, w_d, w_p weight the final parabola fit through A1, the depth points and that located A2
+    (the endpoints are pinned, as in the shape's definition: DESIGN.md §5, docs/decisions.md)."""
 
     w_m: float = 100.0
     w_d: float = 1.0
     w_p: float = 100.0
+    depth_sigma: float = 0.01
+    a2_sigma: float = 0.2
 
 
 @dataclass(frozen=True)
@@ -189,6 +202,8 @@ class PerceptionSettings:
             fit_tol=g.number("fit_tol", dg.fit_tol, min=0.0, min_exclusive=True, max=1.0),
             min_points=g.number("min_points", dg.min_points, min=1, max=100000, integer=True),
             plane_candidates=g.number("plane_candidates", dg.plane_candidates, min=1, max=10000, integer=True),
+            max_roll_deg=g.number("max_roll_deg", dg.max_roll_deg, min=0.0, min_exclusive=True, max=89.0),
+            a2_sigmas=g.number("a2_sigmas", dg.a2_sigmas, min=0.0, max=10.0),
         )
         g.done()
 
@@ -198,6 +213,8 @@ class PerceptionSettings:
             w_m=w.number("w_m", dw.w_m, min=0.0, min_exclusive=True),
             w_d=w.number("w_d", dw.w_d, min=0.0, min_exclusive=True),
             w_p=w.number("w_p", dw.w_p, min=0.0, min_exclusive=True),
+            depth_sigma=w.number("depth_sigma", dw.depth_sigma, min=0.0, min_exclusive=True, max=1.0),
+            a2_sigma=w.number("a2_sigma", dw.a2_sigma, min=0.0, min_exclusive=True, max=100.0),
         )
         w.done()
 

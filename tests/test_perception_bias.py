@@ -1,0 +1,102 @@
+"""Issue 5/6: the estimate describes the rope the camera sees, not the one robot 2's GPS implies.
+
+The scene is rendered with the TRUE catenary between the true A1 and A2; the pipeline is given A2 from a
+biased GPS (0.2 m along the rope, 0.2 m across it, 0.1 m vertically, signs varied per frame) or from an
+RTK-like unbiased one. The estimate's (a, b, ψ) is scored against the truth through the TRUE A2 (the
+catenary's least-squares parabola through both attachments, docs/decisions.md), with the targets of
+issue 5: ψ error p95 ≤ 0.5°, a error p95 ≤ 5 %, no frame captured by litter."""
+import dataclasses
+import math
+
+import numpy as np
+import pytest
+
+from perception.pipeline import RopePipeline
+from perception.settings import PerceptionSettings
+from perception.sources.synthetic import true_shape
+from planner.frames import psi_from_attachments, tool_y_axis, world_to_parabola, wrap_angle
+from tests.test_perception_pipeline import L, _sequence
+
+
+def _biased(seq, seed, along=0.2, across=0.2, up=0.1):
+    """The frames with A2 replaced by a GPS reading off by the given amounts [m] in the rope's axes
+    (random signs per frame); each with the truth of the true rope and the shape through the biased A2."""
+    rng = np.random.default_rng(seed)
+    out = []
+    for frame, truth, litter in seq:
+        psi = float(psi_from_attachments(frame.a1, frame.a2))
+        x_t = np.array([math.cos(psi), math.sin(psi), 0.0])
+        sa, sx, sz = rng.choice([-1.0, 1.0], 3)
+        bias = sa * along * tool_y_axis(psi) + sx * across * x_t + np.array([0.0, 0.0, sz * up])
+        a2_gps = frame.a2 + bias
+        # what an estimator pinned to the GPS would report: the rope of length L through the biased A2
+        pinned = true_shape(frame.a1, a2_gps, L)
+        out.append((dataclasses.replace(frame, a2=a2_gps), truth, litter, pinned))
+    return out
+
+
+def _score(pipeline, cases, label):
+    ea, ep, pinned_ea, captured, failures = [], [], [], 0, 0
+    for frame, truth, litter, pinned in cases:
+        est = pipeline.process(frame)
+        failures += not est.ok or est.endpoints_only
+        ea.append(abs(100 * (est.a / truth["a"] - 1)))
+        ep.append(math.degrees(abs(wrap_angle(est.psi - truth["psi"]))))
+        pinned_ea.append(abs(100 * (pinned["a"] / truth["a"] - 1)))
+        captured += ea[-1] > 10 or ep[-1] > 1.0
+        print(f"{label}: a err {ea[-1]:6.2f} %  psi err {ep[-1]:6.3f} deg  (GPS-pinned shape: a err "
+              f"{pinned_ea[-1]:6.2f} %)  {est.n_points} pts  {est.reason or ''}")
+    return np.array(ea), np.array(ep), np.array(pinned_ea), captured, failures
+
+
+@pytest.mark.parametrize("kind,seed,sigma,bias", [
+    ("grass", 21, 0.2, True),
+    ("water_litter", 22, 0.2, True),
+    ("oblique", 23, 0.02, False),     # RTK: an unbiased A2 of 2 cm
+])
+def test_estimate_follows_the_true_rope_not_the_gps(kind, seed, sigma, bias):
+    s = PerceptionSettings(rope_length=L)
+    pipeline = RopePipeline(s.replace(weights=dataclasses.replace(s.weights, a2_sigma=sigma)))
+    seq = _sequence(kind, seed=seed, n=8)
+    cases = _biased(seq, seed) if bias else _biased(seq, seed, 0.0, 0.0, 0.0)
+    ea, ep, pinned_ea, captured, failures = _score(pipeline, cases, kind)
+    assert failures == 0
+    assert np.percentile(ea, 95) <= 5.0, ea
+    assert np.percentile(ep, 95) <= 0.5, ep
+    assert captured == 0
+    if bias:  # the scene discriminates: a shape through the biased A2 would miss the target
+        assert np.percentile(pinned_ea, 95) > 5.0
+
+
+def test_rope_points_outweigh_a_biased_gps_only_when_they_are_trusted():
+    """The same biased frames with a2_sigma claimed at 1 mm (an RTK fix that is wrong): the GPS then
+    decides A2 and the estimate follows the biased A2 — the weighting is by the configured precision."""
+    s = PerceptionSettings(rope_length=L)
+    trusting = RopePipeline(s.replace(weights=dataclasses.replace(s.weights, a2_sigma=0.001)))
+    cases = _biased(_sequence("grass", seed=24, n=3), 24)
+    for frame, truth, _, pinned in cases:
+        est = trusting.process(frame)
+        located = trusting.debug.a2_located
+        assert est.ok and located is not None
+        # in the rope plane (A2's y, z in frame P at the estimated yaw) the located A2 is the GPS's
+        y_l, z_l = world_to_parabola(located[None], frame.a1, est.psi)[0, 1:]
+        y_g, z_g = world_to_parabola(frame.a2[None], frame.a1, est.psi)[0, 1:]
+        assert abs(y_l - y_g) < 0.03 and abs(z_l - z_g) < 0.03   # the bias is 0.1-0.2 m in each
+
+
+@pytest.mark.parametrize("d,dz", [(1.2, 0.0), (1.7, 0.12), (2.5, -0.1)])
+def test_anchor_locates_a2_on_the_lead_catenary_from_its_middle_part(d, dz):
+    """perception.anchor against planner.catenary (an independent solver): the middle 60 % of a catenary's
+    points (as the camera sees it: not near the robots), 1 cm noise, and a GPS prior 0.3 m off with
+    σ = 0.3 m: the located A2 is within 2 cm of the true end, where the prior alone is 30 cm off."""
+    from perception.anchor import fit_anchor, initial_theta
+    from planner.catenary import Catenary
+
+    rng = np.random.default_rng(int(d * 10))
+    a1, a2 = np.zeros(3), np.array([0.0, -d, dz])  # a vertical plane: world y, z are the plane's y, z
+    pts = Catenary.between(a1, a2, L).points(400)[80:320]
+    y, z = pts[:, 1], pts[:, 2] + rng.normal(0, 0.01, len(pts))
+    prior = (-d + 0.2, dz - 0.22)
+    an = fit_anchor(y, z, prior, L, 0.01, 0.3, initial_theta(1.0, 0.0), 0.05)
+    assert an.converged
+    assert math.hypot(an.y_b + d, an.z_b - dz) < 0.02, an

@@ -5,14 +5,17 @@ start / abort / status` commands are thin wrappers that map the outcomes to exit
 Sequence of a mission (robot states are mission.runner_core.State values):
 
     push   : PlanMessage(counter, digest, plan) signed -> put + served to late joiners;
-             done when both robots acknowledge the digest (PlanAck, or State.plan_digest)
+             done when both robots have answered: each robot's runner checks the plan (geofence,
+             separation, validity) and accepts it (PlanAck, or State.plan_digest) or rejects it
+             (PlanAck accepted=false with its reasons -> `PlanRejected`, naming the robot)
     start  : both robots must report the same plan digest; Command "prepare" -> robots take over
              (offboard) and fly to the start pose -> both report "ready"; then Command "start" with
              t0 = now + lead (Unix s, the robots' clocks are GPS-disciplined) -> both "executing"
     abort  : Command "abort", repeated every 0.5 s until both report aborted/passive/finished
 
 Failures are exceptions carrying what a field team needs: `RobotTimeout` (which robot did not
-answer, its last state and a hint), `RobotFailed` (a robot aborted or refused, with its reason).
+answer, its last state and a hint), `RobotFailed` (a robot aborted or refused, with its reason),
+`PlanRejected` (a RobotFailed: which robots refused the pushed plan, and why).
 """
 from __future__ import annotations
 
@@ -66,6 +69,18 @@ class RobotFailed(GroundError):
     def __init__(self, message: str, robot: int, state: str, reason: str):
         self.robot, self.state, self.reason = robot, state, reason
         super().__init__(message)
+
+
+class PlanRejected(RobotFailed):
+    """Robots refused the pushed plan: `rejections` {robot: reasons}; `robot`/`reason` are the
+    first of them; `accepted` the robots that took it, `silent` those that did not answer."""
+
+    def __init__(self, message: str, digest: str, rejections: dict[int, tuple[str, ...]],
+                 accepted: Sequence[int] = (), silent: Sequence[int] = (), state: str = ""):
+        first = min(rejections)
+        self.digest, self.rejections = digest, dict(rejections)
+        self.accepted, self.silent = tuple(accepted), tuple(silent)
+        super().__init__(message, first, state, "; ".join(rejections[first]))
 
 
 # -- configuration --------------------------------------------------------------------------------
@@ -146,11 +161,37 @@ class PushResult:
     ack_s: dict[int, float] = field(default_factory=dict)   #: seconds from put to each ack
 
 
+#: Runner states in which a new plan is checked (mission.runner_core: plans are considered only
+#: while the runner waits; waiting_autopilot: once the autopilot is ready).
+CHECKS_PLANS = ("waiting_plan", "waiting_takeoff")
+
+
+def _silent_reason(robot: int, state: State | None, digest: str, alive: bool) -> str:
+    """Why `robot` may not have answered the push of plan `digest` (for the timeout message)."""
+    if state is not None and state.state == "waiting_autopilot":
+        return (f"robot{robot} waits for its autopilot and checks a plan only once the autopilot is ready "
+                f"({_hint(state)})")
+    if state is not None and state.state not in CHECKS_PLANS:
+        return (f"robot{robot} is {state.state} and checks a new plan only while waiting for a plan or for "
+                f"take-off ({_hint(state)})")
+    if state is not None and state.plan_digest and state.plan_digest != digest:
+        return (f"robot{robot} still holds plan {state.plan_digest[:12]} and refused or missed the new one "
+                "(see its log: signature/key, counter, plan validity)")
+    if not alive:
+        return f"robot{robot} is not on the link: {HINTS[None]}"
+    return (f"robot{robot} is on the link but did not acknowledge: see its log "
+            "(a different key file, or a runner still checking the plan, is named there)")
+
+
 async def push_plan(link: Link, plan: dict, signer: GroundSigner, timeout: float,
                     robots: Sequence[int] = ROBOTS) -> PushResult:
-    """Sign and publish `plan` (served to late joiners too); wait for every robot's PlanAck with
-    its digest (a State reporting that digest counts as well). `RobotTimeout` names the robots
-    that did not acknowledge."""
+    """Sign and publish `plan` (served to late joiners too); wait until every robot has answered
+    for its digest: accepted (its PlanAck, or a State reporting that digest) or rejected (a PlanAck
+    with accepted=false and the reasons of its runner's check).
+
+    Ends as soon as every robot has answered, or at `timeout` (s). `PlanRejected` (exit code 1 in
+    `mission push`) names each robot that rejected the plan with its reasons (and any that stayed
+    silent); `RobotTimeout` names the robots that did not answer, with the likely cause."""
     acks = {r: link.acks(r) for r in robots}
     states = {r: link.states(r) for r in robots}
     msg, signed = signer.plan(plan)
@@ -159,14 +200,22 @@ async def push_plan(link: Link, plan: dict, signer: GroundSigner, timeout: float
     log.info("plan %s (counter %d, %d bytes) published; waiting for %s", msg.digest[:12], msg.counter,
              len(signed), _names(robots))
     result = PushResult(msg.digest, msg.counter)
+    rejections: dict[int, tuple[str, ...]] = {}
     pending = set(robots)
     deadline = t_put + timeout
     try:
         while pending and time.monotonic() < deadline:
             for r in list(pending):
-                got = any(a.digest == msg.digest for a in acks[r].drain())
-                got = got or any(s.plan_digest == msg.digest for s in states[r].drain())
-                if got:
+                answers = [a for a in acks[r].drain() if a.digest == msg.digest]
+                refusal = next((a for a in answers if not a.accepted), None)
+                accepted = any(a.accepted for a in answers)
+                accepted = accepted or any(s.plan_digest == msg.digest for s in states[r].drain())
+                if refusal is not None and not accepted:
+                    rejections[r] = refusal.reasons
+                    pending.discard(r)
+                    log.warning("robot%d rejected plan %s: %s", r, msg.digest[:12],
+                                "; ".join(refusal.reasons) or "no reason given")
+                elif accepted:
                     result.ack_s[r] = time.monotonic() - t_put
                     pending.discard(r)
                     log.info("robot%d acknowledged plan %s after %.3f s", r, msg.digest[:12], result.ack_s[r])
@@ -175,20 +224,24 @@ async def push_plan(link: Link, plan: dict, signer: GroundSigner, timeout: float
     finally:
         for sub in (*acks.values(), *states.values()):
             sub.close()
+    silent = [_silent_reason(r, states[r].latest, msg.digest, f"robot{r}" in link.alive) for r in sorted(pending)]
+    if rejections:
+        parts = [f"robot{r} rejected it: " + ("; ".join(why) if why else "no reason given")
+                 for r, why in sorted(rejections.items())]
+        if result.ack_s:
+            parts.append(f"{_names(sorted(result.ack_s))} accepted it, but a mission starts only when both robots "
+                         "hold the same plan")
+        if pending:
+            parts.append(f"no answer within {timeout:g} s from {_names(sorted(pending))}: " + "; ".join(silent))
+        first = min(rejections)
+        st = states[first].latest
+        raise PlanRejected(f"plan {msg.digest[:12]} rejected: " + "; ".join(parts)
+                           + " -- fix the plan (or the robot's limits) and push again",
+                           msg.digest, rejections, sorted(result.ack_s), sorted(pending),
+                           st.state if st is not None else "")
     if pending:
-        lines = []
-        for r in sorted(pending):
-            st = states[r].latest
-            if st is not None and st.plan_digest and st.plan_digest != msg.digest:
-                lines.append(f"robot{r} still holds plan {st.plan_digest[:12]} and refused or missed the new one "
-                             "(see its log: signature/key, counter, plan validity)")
-            elif "robot%d" % r not in link.alive:
-                lines.append(f"robot{r} is not on the link: {HINTS[None]}")
-            else:
-                lines.append(f"robot{r} is on the link but did not acknowledge: see its log "
-                             "(a different key file, or a plan it finds invalid, is named there)")
-        raise RobotTimeout(f"no acknowledgement of plan {msg.digest[:12]} within {timeout:g} s from "
-                           f"{_names(sorted(pending))}: " + "; ".join(lines), sorted(pending))
+        raise RobotTimeout(f"no answer to plan {msg.digest[:12]} within {timeout:g} s from "
+                           f"{_names(sorted(pending))}: " + "; ".join(silent), sorted(pending))
     return result
 
 

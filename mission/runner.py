@@ -9,15 +9,17 @@ deadlines rather than bursting), in this order:
 1. observe: the vehicle's telemetry (MAVSDK, local NED) converted to the world frame through ITS OWN
    EKF origin (`mission.frames.WorldNedTransform`, rebuilt if the origin changes), the peer's latest
    pose and liveliness, the ground's signed commands (checked by `CommandReceiver`), the newest
-   authentic plan (`PlanReceiver`, fed by `Link.follow_plans`: puts, late-join queries, acks by
-   digest), the correction for this robot (robot 2: robot 1's Correction messages; robot 1: its
-   own servo), a peer that reports aborted/passive (-> Abort from "peer"), failed actions;
+   authentic plan (`PlanReceiver`, fed by `Link.follow_plans`: puts, late-join queries), the
+   correction for this robot (robot 2: robot 1's Correction messages; robot 1: its own servo), a
+   peer that reports aborted/passive (-> Abort from "peer"), failed actions;
 2. `decision = core.tick(now, observation)` (pure);
 3. the world setpoint -> this vehicle's NED (position, velocity feed-forward, yaw) -> MAVSDK;
 4. the actions, in order, by one worker task (a slow MAVSDK command never stalls the setpoint
    stream; a failure comes back to the core as `ActionFailure` on the next tick);
 5. publish: pose (world frame, wall-clock stamped) every tick, State on every change / published
-   event and at 1 Hz, Correction to robot 2 (robot 1, servo on, <= 30 Hz);
+   event and at 1 Hz, Correction to robot 2 (robot 1, servo on, <= 30 Hz), the plan verdict (PlanAck:
+   acceptance, or rejection with the core's reasons) when the core has checked a plan
+   (`mission.link.verdicts.PlanVerdicts`; a plan delivered again is answered by the link at once);
 6. the flight log (MCAP): the decision's records, plus loop timing, servo and estimate records.
 
 Never fighting the pilot is the core's rule (mode switch while commanding -> passive, no setpoint,
@@ -48,6 +50,7 @@ from mission.config import RobotConfig
 from mission.flightlog import FlightLog
 from mission.link.messages import Correction as CorrectionMessage
 from mission.link.messages import Pose, State
+from mission.link.verdicts import PlanVerdicts
 from mission.link.receivers import CommandReceiver, PlanReceiver
 from mission.observation import Abort, ActionFailure, Command, Correction, Observation, PeerPose
 from mission.runner_adapt import (DeadlineSchedule, FrameCache, JitterStats, PeerHaltWatch, RateLimiter,
@@ -128,6 +131,7 @@ class Runner:
         self._last_state_pub = -math.inf
         self._last_reason = ""
         self._published_state: Optional[str] = None
+        self.plan_verdicts = PlanVerdicts(cfg.robot)   # the core's verdicts, answered to the ground
         self._corr_limiter = RateLimiter(CORRECTION_INTERVAL)
         self._corr_seq = 0
         self._own_correction: Optional[tuple[np.ndarray, float]] = None   # robot 1: (Δp1, monotonic time)
@@ -221,7 +225,7 @@ class Runner:
                           stop: asyncio.Event) -> None:
         cfg = self.cfg
         loop = asyncio.get_running_loop()
-        link.follow_plans(plans, robot=self.robot)
+        link.follow_plans(plans, robot=self.robot, answer=self.plan_verdicts.answer)
         self._cmd_sub = link.commands_raw()
         self._peer_pose = link.poses(self.peer)
         self._peer_state = link.states(self.peer)
@@ -427,6 +431,13 @@ class Runner:
                 self._last_reason = ev.reason
             if ev.publish:
                 publish_now = True
+            if ev.kind in ("plan_accepted", "plan_rejected"):
+                # the ground's push waits for this: acknowledge only what the core accepted
+                held = self._plans.message
+                counter = held.counter if held is not None and held.digest == ev.data.get("digest") else None
+                ack = self.plan_verdicts.record(ev.kind, ev.data, ev.reason, counter)
+                if ack is not None:
+                    link.publish_ack(ack)
         if publish_now or now_mono - self._last_state_pub >= STATE_PERIOD:
             self._publish_state(link, state, tel, now)
             self._last_state_pub = now_mono

@@ -10,7 +10,7 @@ from mission.link.auth import sign
 from mission.link.messages import Command, Correction, PlanMessage, Pose, State
 from mission.link.receivers import CommandReceiver, PlanReceiver
 from mission.link.session import Link
-from mission.ground import GroundSigner, push_plan
+from mission.ground import GroundSigner, PlanRejected, RobotTimeout, push_plan
 from tests.fixtures.zenoh import make_tiny_plan
 
 pytestmark = pytest.mark.usefixtures("no_thread_leak")
@@ -60,11 +60,11 @@ async def test_poses_both_ways_corrections_and_liveliness(link_net):
         print(f"leave seen after {1000 * (left[0][2] - t_close):.1f} ms")
 
 
-async def _robot(link_net, i, **kw):
+async def _robot(link_net, i, answer=None, **kw):
     link = Link(link_net.settings(f"robot{i}"), f"robot{i}")
     await link.__aenter__()
     receiver = PlanReceiver(link_net.key, link_net.prefix, **kw)
-    link.follow_plans(receiver, robot=i)
+    link.follow_plans(receiver, robot=i, answer=answer)
     return link, receiver
 
 
@@ -129,6 +129,54 @@ async def test_bad_plans_over_the_link_are_refused_and_the_plan_kept(link_net, c
             assert rec1.counter > good.counter
     finally:
         await r1.__aexit__(None, None, None)
+
+
+async def test_a_plan_the_robot_cannot_read_is_rejected_with_the_reason(link_net):
+    """Authentic and new, but invalid for planner.plan.Plan: the push fails at once, naming the
+    robot and the offending key (not a timeout telling the team to read the robot's log)."""
+    signer = GroundSigner(link_net.key, link_net.prefix)
+    r1, rec1 = await _robot(link_net, 1)                   # the real parser: Plan.from_dict
+    try:
+        async with Link(link_net.settings("ground"), "ground") as ground:
+            await _until(lambda: "robot1" in ground.alive)
+            await asyncio.sleep(0.05)
+            bad = make_tiny_plan()
+            bad["d"] = [-x for x in bad["d"]]
+            t = time.monotonic()
+            with pytest.raises(PlanRejected) as err:
+                await push_plan(ground, bad, signer, timeout=5.0, robots=(1,))
+            assert time.monotonic() - t < 4.0                 # answered, not timed out
+            assert err.value.robot == 1 and set(err.value.rejections) == {1}
+            assert "robot1 rejected it: invalid plan" in str(err.value) and "separations must be positive" in str(err.value)
+            assert rec1.plan is None
+            # a readable plan afterwards is acknowledged as before
+            assert set((await push_plan(ground, make_tiny_plan(), signer, timeout=3.0, robots=(1,))).ack_s) == {1}
+    finally:
+        await r1.__aexit__(None, None, None)
+
+
+async def test_a_plan_not_yet_checked_is_not_acknowledged_but_still_served_to_late_joiners(link_net):
+    """A robot whose runner has not decided (answer None) stays silent: the push times out naming
+    it -- yet it serves the signed plan, so a robot joining after the ground left still gets it."""
+    signer = GroundSigner(link_net.key, link_net.prefix)
+    asked = []
+    r1, rec1 = await _robot(link_net, 1, answer=lambda digest, counter: asked.append(digest), parse=None)
+    links = [r1]
+    try:
+        async with Link(link_net.settings("ground"), "ground") as ground:
+            await _until(lambda: "robot1" in ground.alive)
+            await asyncio.sleep(0.05)
+            with pytest.raises(RobotTimeout) as err:
+                await push_plan(ground, make_tiny_plan(), signer, timeout=1.0, robots=(1,))
+            assert err.value.robots == (1,) and "within 1 s from robot1" in str(err.value)
+        digest = PlanMessage.create(0, make_tiny_plan()).digest
+        assert rec1.digest == digest and asked == [digest]
+        r2, rec2 = await _robot(link_net, 2, parse=None)
+        links.append(r2)
+        await _until(lambda: rec2.digest == digest)            # from robot 1's cache: the ground is gone
+    finally:
+        for link in links:
+            await link.__aexit__(None, None, None)
 
 
 async def test_commands_over_the_link(link_net):

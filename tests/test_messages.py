@@ -21,6 +21,8 @@ EXAMPLES = [
     Command(kind="abort", counter=3, issued_at=2.0),
     PlanMessage(counter=7, digest=D, plan={"format": "litter-plan/1", "t": [0.0, 0.1]}),
     PlanAck(robot=1, digest=D, counter=7),
+    PlanAck(robot=2, digest=D, counter=7, accepted=False,
+            reasons=("planned trajectory at t = 0.00 s: position (-0.6, 3.0) m outside the geofence polygon",)),
 ]
 
 
@@ -29,7 +31,9 @@ def test_round_trip_is_exact(msg):
     data = msg.to_bytes()
     assert type(msg).from_bytes(data) == msg
     d = json.loads(data)
-    assert d["type"] == type(msg).TYPE and d["v"] == SCHEMA_VERSION
+    # every message is v1 except a plan rejection (v2: a v1-only receiver must not read it as an ack)
+    rejection = isinstance(msg, PlanAck) and not msg.accepted
+    assert d["type"] == type(msg).TYPE and d["v"] == (2 if rejection else SCHEMA_VERSION)
 
 
 def test_numpy_inputs_become_plain_json_numbers():
@@ -138,3 +142,45 @@ def test_plan_digest_checked_on_the_payload_bytes(tiny_plan):
     decoded = PlanMessage.from_bytes(other)
     assert decoded.digest_matches(other)
     assert not PlanMessage(3, "0" * 64, tiny_plan).digest_matches(other)
+
+
+def test_plan_ack_acceptance_is_the_v1_wire_format_and_a_rejection_is_v2():
+    # the exact bytes a v1 robot sent: grounds that predate verdicts still read acceptances
+    v1 = '{"type":"plan_ack","v":1,"robot":1,"digest":"%s","counter":7}' % D
+    assert PlanAck(robot=1, digest=D, counter=7).to_bytes() == v1.encode()
+    assert PlanAck.from_bytes(v1.encode()) == PlanAck(1, D, 7, accepted=True, reasons=())
+    rejection = json.loads(PlanAck.rejection(2, D, 8, ["outside the geofence"]).to_bytes())
+    assert rejection == {"type": "plan_ack", "v": 2, "robot": 2, "digest": D, "counter": 8, "accepted": False,
+                         "reasons": ["outside the geofence"]}
+    # a receiver that speaks only v1 (every other message type here) refuses v2
+    with pytest.raises(MessageError, match="unsupported schema version 2"):
+        State.from_dict({**json.loads(EXAMPLES[2].to_bytes()), "v": 2})
+    # and a v1 message carrying a verdict is still read as the verdict it states (never as an ack)
+    assert not PlanAck.from_dict({**json.loads(v1), "accepted": False, "reasons": ["x"]}).accepted
+    for v in (3, 0, True, "1", None):
+        with pytest.raises(MessageError) as err:
+            PlanAck.from_dict({**json.loads(v1), "v": v})
+        assert err.value.field == "v"
+
+
+@pytest.mark.parametrize("changes, field", [
+    ({"accepted": "no"}, "accepted"),
+    ({"accepted": 0}, "accepted"),
+    ({"reasons": "outside"}, "reasons"),
+    ({"reasons": ["ok", 3]}, "reasons[1]"),
+    ({"reasons": ["x" * 513]}, "reasons[0]"),
+    ({"reasons": ["x"] * 33}, "reasons"),
+    ({"accepted": True, "reasons": ["why?"]}, "reasons"),
+])
+def test_malformed_plan_ack_names_the_field(changes, field):
+    d = {"type": "plan_ack", "v": 2, "robot": 2, "digest": D, "counter": 1, "accepted": False, "reasons": []}
+    with pytest.raises(MessageError) as err:
+        PlanAck.from_dict({**d, **changes})
+    assert err.value.field == field and f"plan_ack.{field}" in str(err.value)
+
+
+def test_plan_rejection_cuts_overlong_reasons_to_what_the_message_carries():
+    ack = PlanAck.rejection(1, D, None, ["y" * 2000] + [f"r{i}" for i in range(40)])
+    assert not ack.accepted and len(ack.reasons) == 32
+    assert ack.reasons[0] == "y" * 512 and ack.reasons[1:] == tuple(f"r{i}" for i in range(31))
+    assert PlanAck.from_bytes(ack.to_bytes()) == ack

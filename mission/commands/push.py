@@ -1,8 +1,11 @@
 """``mission push PLAN.json --config ground.yaml``: sign the plan, publish it (served to robots
-that join later too) and wait until both robots acknowledge its digest.
+that join later too) and wait until both robots have answered for its digest. A robot answers once
+its runner has checked the plan against its own limits (geofence, separation, validity): it
+accepts it, or rejects it with the reasons.
 
-Exit codes: 0 both acknowledged; 2 bad plan file / config / key file; 3 a robot did not
-acknowledge within ack_timeout_s (named, with the likely cause); 1 link failure."""
+Exit codes: 0 both accepted; 1 a robot rejected the plan (each named with its reasons: nothing
+can start until both hold it), or link failure; 2 bad plan file / config / key file; 3 a robot did
+not answer within ack_timeout_s (named, with the likely cause)."""
 from __future__ import annotations
 
 import argparse
@@ -15,7 +18,7 @@ from planner.validate import InputError
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("plan", help="plan file written by mission plan (JSON, litter-plan/1)")
     parser.add_argument("--config", required=True, help="ground config (YAML with a link: section)")
-    parser.add_argument("--timeout", type=float, default=None, help="seconds to wait for both acknowledgements "
+    parser.add_argument("--timeout", type=float, default=None, help="seconds to wait for both robots' answers "
                         "(default: ack_timeout_s of the config)")
 
 

@@ -6,6 +6,12 @@ finiteness) and raises `MessageError` naming the field; unknown extra fields are
 newer sender may add optional fields without breaking older receivers (a breaking change bumps
 ``v``, and a receiver refuses versions it does not speak).
 
+Versions are per message type: a type lists the versions it reads (`READS`) and each message
+says which one it is written as (`version()`, default `SCHEMA_VERSION`). `PlanAck` v2 adds the
+robot's verdict (``accepted``, ``reasons``). An acceptance is still written as v1 (byte for byte
+what v1 receivers read); a rejection is written as v2, so that a receiver speaking only v1 drops
+it (and times out naming the robot) instead of reading it as an acknowledgement.
+
 Units and frames: SI; positions/velocities in the WORLD frame W (x north, y west, z up, metres,
 m/s, origin at the RTK base); yaw ψ in radians in W (from north, counter-clockwise about up);
 times ``t`` / ``issued_at`` / ``t0`` in Unix seconds (the robots' clocks are GPS-disciplined).
@@ -119,6 +125,8 @@ class _Message:
     """Shared JSON (de)serialisation. Subclasses set TYPE and implement `_check()`."""
 
     TYPE: ClassVar[str] = ""
+    #: schema versions `from_dict` reads for this type
+    READS: ClassVar[tuple[int, ...]] = (SCHEMA_VERSION,)
 
     def __post_init__(self) -> None:
         try:
@@ -132,9 +140,20 @@ class _Message:
     def _check(self) -> None:  # pragma: no cover - overridden
         raise NotImplementedError
 
+    def version(self) -> int:
+        """The schema version this message is written as (one of READS)."""
+        return SCHEMA_VERSION
+
+    def _omitted(self) -> tuple[str, ...]:
+        """Fields left out of the written form (those its version does not have)."""
+        return ()
+
     def to_dict(self) -> dict:
-        d = {"type": self.TYPE, "v": SCHEMA_VERSION}
+        d = {"type": self.TYPE, "v": self.version()}
+        omitted = self._omitted()
         for f in dataclasses.fields(self):
+            if f.name in omitted:
+                continue
             value = getattr(self, f.name)
             d[f.name] = list(value) if isinstance(value, tuple) else value
         return d
@@ -149,8 +168,9 @@ class _Message:
         if d.get("type") != cls.TYPE:
             raise MessageError(f"expected a {cls.TYPE!r} message, got type {d.get('type')!r}", "type", cls.TYPE)
         v = d.get("v")
-        if v != SCHEMA_VERSION:
-            raise MessageError(f"unsupported schema version {v!r} (this software speaks {SCHEMA_VERSION})",
+        if isinstance(v, bool) or v not in cls.READS:
+            speaks = " and ".join(str(x) for x in cls.READS)
+            raise MessageError(f"unsupported schema version {v!r} (this software speaks {speaks})",
                                "v", cls.TYPE)
         kwargs = {}
         for f in dataclasses.fields(cls):
@@ -321,14 +341,48 @@ class PlanMessage(_Message):
 
 @dataclass(frozen=True)
 class PlanAck(_Message):
-    """A robot's acknowledgement of an accepted plan, by digest (and the counter it came with)."""
+    """A robot's verdict on a plan, by digest (and the counter it came with), sent once its runner
+    has checked the plan (geofence, separation, validity: mission.runner_core).
+
+    `accepted` True: the robot holds the plan (written as v1, as before verdicts existed).
+    `accepted` False: the robot refused it, `reasons` (each a sentence naming the rule, e.g. the
+    geofence and where the planned path leaves it) say why; written as v2 (see the module
+    docstring). Both versions are read with whatever verdict fields they carry (a v1 sender
+    writes none: an acceptance)."""
 
     TYPE: ClassVar[str] = "plan_ack"
+    READS: ClassVar[tuple[int, ...]] = (1, 2)
+    #: at most this many reasons, each at most 512 characters
+    MAX_REASONS: ClassVar[int] = 32
     robot: int
     digest: str
     counter: int | None = None
+    accepted: bool = True
+    reasons: tuple[str, ...] = ()
 
     def _check(self) -> None:
         self._set("robot", _robot(self.robot))
         self._set("digest", _digest(self.digest, "digest"))
         self._set("counter", _opt(_int, self.counter, "counter", lo=0))
+        self._set("accepted", _bool(self.accepted, "accepted"))
+        reasons = self.reasons
+        if isinstance(reasons, (str, bytes, dict)) or not hasattr(reasons, "__len__"):
+            raise MessageError(f"must be a list of strings, got {reasons!r}", "reasons")
+        if len(reasons) > self.MAX_REASONS:
+            raise MessageError(f"more than {self.MAX_REASONS} reasons", "reasons")
+        self._set("reasons", tuple(_str(r, f"reasons[{i}]") for i, r in enumerate(reasons)))
+        if self.accepted and self.reasons:
+            raise MessageError("only a rejection (accepted false) has reasons", "reasons")
+
+    @classmethod
+    def rejection(cls, robot: int, digest: str, counter: int | None, reasons) -> "PlanAck":
+        """A rejection with `reasons` cut to what the message carries (the first MAX_REASONS, each
+        to 512 characters), so that an over-long explanation never stops the rejection itself."""
+        return cls(robot, digest, counter, accepted=False,
+                   reasons=tuple(str(r)[:512] for r in list(reasons)[:cls.MAX_REASONS]))
+
+    def version(self) -> int:
+        return 1 if self.accepted else 2
+
+    def _omitted(self) -> tuple[str, ...]:
+        return ("accepted", "reasons") if self.accepted else ()

@@ -426,21 +426,38 @@ class Link:
                             consolidation=zenoh.ConsolidationMode.NONE)
 
     def follow_plans(self, receiver, robot: int | None = None,
-                     on_plan: Callable[[Any], None] | None = None) -> Subscription[bytes]:
+                     on_plan: Callable[[Any], None] | None = None,
+                     answer: Callable[[str, int | None], PlanAck | None] | None = None) -> Subscription[bytes]:
         """Robot: feed every plan (puts, and replies to queries sent now and on each join) to
-        `receiver` (a `PlanReceiver`). On acceptance: serve the signed bytes to others, publish a
-        PlanAck when `robot` is given, and call `on_plan(receiver.plan)` in the loop.
+        `receiver` (a `PlanReceiver`). On acceptance: serve the signed bytes to others (whatever the
+        robot's runner later decides: the ground's signed bytes are what late joiners need), answer
+        the ground when `robot` is given, and call `on_plan(receiver.plan)` in the loop.
+
+        The answer (a PlanAck on ``robot{robot}/ack``): with `answer`, ``answer(digest, counter)``
+        gives it -- a runner returns its core's verdict (acceptance, or rejection with reasons) on a
+        plan it has already checked, or None while the check is still to come, and then publishes
+        the verdict itself (`publish_ack`) when its core has decided. Without `answer`, a plan is
+        acknowledged as soon as `receiver` accepts it. Either way an exact re-put of the held plan
+        (the ground re-sent it) is answered again, and an authentic, new plan that `receiver`
+        refuses for its content (format, digest, `Plan.from_dict`) is rejected with that reason.
 
         Checking a plan costs tens to hundreds of ms for a long plan (JSON, digest, Plan.from_dict):
         it runs in a worker thread, one plan at a time, so the runner's loop keeps its rate. An exact
         re-delivery of the held plan is recognised in the loop at once and costs nothing."""
         pending: asyncio.Queue[tuple[bytes, str]] = asyncio.Queue()
 
+        def reply(digest: str, counter: int | None) -> None:
+            if robot is None:
+                return
+            ack = PlanAck(robot, digest, counter) if answer is None else answer(digest, counter)
+            if ack is not None:
+                self.publish_ack(ack)
+
         def offer(data: bytes, source: str) -> None:
             if receiver.signed is not None and data == receiver.signed:
-                if robot is not None and source == "put":
-                    # the ground re-sent what we hold (e.g. it restarted): acknowledge again
-                    self.publish_ack(PlanAck(robot, receiver.digest, receiver.counter))
+                if source == "put":
+                    # the ground re-sent what we hold (e.g. it restarted): answer again
+                    reply(receiver.digest, receiver.counter)
                 return
             pending.put_nowait((data, source))
 
@@ -448,11 +465,18 @@ class Link:
             while True:
                 data, source = await pending.get()
                 verdict = await _in_thread(receiver.offer, data, source)
-                if not verdict.accepted or self.session is None:
+                if self.session is None:
+                    continue
+                if not verdict.accepted:
+                    msg = verdict.message
+                    if (robot is not None and source == "put" and msg is not None and not verdict.duplicate
+                            and receiver.guard.check(msg.counter) is None):
+                        # authentic and new, yet no plan this robot can read (format, content): say why,
+                        # rather than let the ground wait. Forged and replayed plans get no answer.
+                        self.publish_ack(PlanAck.rejection(robot, msg.digest, msg.counter, [verdict.reason]))
                     continue
                 self.serve_plan(data)
-                if robot is not None:
-                    self.publish_ack(PlanAck(robot, verdict.message.digest, verdict.message.counter))
+                reply(verdict.message.digest, verdict.message.counter)
                 if on_plan is not None:
                     on_plan(receiver.plan)
 

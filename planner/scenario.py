@@ -14,6 +14,8 @@ angles are degrees in the file (keys ending in `_deg`) and radians in code.
       rate_hz: 50
       start: [-3.6, 3.0, 0.0]
       litter_tolerance: 0.5                # m, optional: `until: litter` must pass this close
+      max_accel: 0.25                      # m/s², optional: start and end at rest, blend velocity changes
+                                           # with |acceleration| <= max_accel; null = velocity steps (as given)
       segments:
         - {line: {velocity: [0, 0.5, 0], until: litter}}          # or duration: s
         - {arc: {center: [0, 0], speed: 0.5, angle_deg: 90}}       # or until: litter; direction: ccw|cw
@@ -73,12 +75,17 @@ class Weights:
     k_pos: float  # distance [m] where the sigmoid passes w/2
 
 
+#: Default hook_reference.max_accel [m/s²]: a 0.5 m/s sweep is reached from rest in 3 s over 0.75 m.
+DEFAULT_MAX_ACCEL = 0.25
+
+
 @dataclass(frozen=True)
 class HookReferenceSpec:
     rate_hz: float
     start: np.ndarray  # (3,) [m]
     segments: tuple[SegmentSpec, ...]
     litter_tolerance: float = 0.5  # [m]
+    max_accel: float | None = DEFAULT_MAX_ACCEL  # [m/s²]; None = segments chained with velocity steps
 
 
 @dataclass
@@ -129,9 +136,11 @@ class Scenario:
             rate = s.number("rate_hz", min=1.0, max=1000.0)
             start = s.vector("start", 3)
             tol = s.number("litter_tolerance", 0.5, min=0.0, min_exclusive=True)
+            max_accel = s.number("max_accel", DEFAULT_MAX_ACCEL, min=0.0, min_exclusive=True, max=20.0,
+                                 allow_none=True)
             raw_segments = s.sequence("segments", min_len=1)
             segments = tuple(_segment(item, f"{s.key_path('segments')}[{i}]", src) for i, item in enumerate(raw_segments))
-            hook = HookReferenceSpec(rate, start, segments, tol)
+            hook = HookReferenceSpec(rate, start, segments, tol, max_accel)
         simulation = top.raw("simulation", {})
         if simulation is None:
             simulation = {}
@@ -197,4 +206,4 @@ def _one_of(seg: Section, until: bool, value: Any, name: str) -> None:
         raise seg.error(None, f"needs {name} or until: litter")
 
 
-__all__ = ["Scenario", "RopeParams", "RobotLimits", "Weights", "HookReferenceSpec", "load_scenario"]
+__all__ = ["Scenario", "RopeParams", "RobotLimits", "Weights", "HookReferenceSpec", "load_scenario", "DEFAULT_MAX_ACCEL"]

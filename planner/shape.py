@@ -385,7 +385,8 @@ class PerStepIpopt:
 def hook_reference(scenario: Scenario) -> HookReference:
     """The scenario's hook reference as a continuous-time trajectory."""
     spec = scenario.hook_reference
-    return build_reference(spec.start, spec.segments, scenario.litter, spec.litter_tolerance, scenario.source)
+    return build_reference(spec.start, spec.segments, scenario.litter, spec.litter_tolerance, scenario.source,
+                           max_accel=spec.max_accel)
 
 
 def separation_limits(scenario: Scenario, z_hook: np.ndarray) -> tuple[np.ndarray, np.ndarray, float]:

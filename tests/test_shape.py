@@ -100,6 +100,7 @@ def test_rate_limited_horizon_matches_an_independent_optimiser():
     d = scenario_dict("grass_straight")
     d["hook_reference"].update(rate_hz=10, start=[-3.6, 4.5, 0.0])
     d["hook_reference"]["segments"] = [{"line": {"velocity": [0.0, 0.5, 0.0], "duration": 10.0}}]
+    d["hook_reference"]["max_accel"] = None  # a constant-speed sweep: the limit binds over the whole horizon
     d["weights"]["w"] = 4.0
     free = plan_scenario(Scenario.from_dict(copy.deepcopy(d)))
     rate = 0.05
@@ -255,8 +256,9 @@ def test_litter_never_approached_is_an_error():
 
 def test_abrupt_turn_is_an_error_naming_the_segment():
     d = scenario_dict()
-    d["hook_reference"]["segments"] = [{"line": {"velocity": [0, 0.5, 0], "duration": 3}},
-                                       {"line": {"velocity": [0, -0.5, 0], "duration": 3}}]
+    # blended (max_accel), the reversal passes through rest and flips the yaw by 180° at once
+    d["hook_reference"]["segments"] = [{"line": {"velocity": [0, 0.5, 0], "duration": 5}},
+                                       {"line": {"velocity": [0, -0.5, 0], "duration": 5}}]
     with pytest.raises(InputError, match="max_yaw_rate_deg") as err:
         plan_scenario(Scenario.from_dict(d))
     assert err.value.key == "hook_reference.segments[1].line"

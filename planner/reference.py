@@ -240,6 +240,7 @@ class HookReference:
 
     segments: tuple[Segment, ...]
     start_times: np.ndarray  # (n_segments,) [s]
+    ends_at_rest: bool = False  # smoothed (max_accel): `sample` then ends on a sample at rest
 
     @property
     def duration(self) -> float:
@@ -304,8 +305,12 @@ class HookReference:
         return psi, psi_dot
 
     def sample(self, rate_hz: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-        """(t, p, v, a) at the uniform times k / rate_hz, k = 0 … ⌊duration·rate⌋."""
-        n = int(math.floor(self.duration * rate_hz + 1e-9)) + 1
+        """(t, p, v, a) at the uniform times k / rate_hz, k = 0 … ⌊duration·rate⌋ (⌈duration·rate⌉ when the
+        reference ends at rest: the last sample is then the final pose at rest, held past the end)."""
+        if self.ends_at_rest:
+            n = int(math.ceil(self.duration * rate_hz - 1e-9)) + 1
+        else:
+            n = int(math.floor(self.duration * rate_hz + 1e-9)) + 1
         t = np.arange(n) / rate_hz
         return (t, *self.evaluate(t))
 
@@ -645,7 +650,7 @@ def _build_smooth(start: np.ndarray, specs, litter: np.ndarray, tol: float, sour
     durations = np.array([s.duration for s in segments])
     if durations.sum() <= 0.0:
         raise InputError("the reference has zero duration", key, source)
-    return HookReference(tuple(segments), np.concatenate([[0.0], np.cumsum(durations)[:-1]]))
+    return HookReference(tuple(segments), np.concatenate([[0.0], np.cumsum(durations)[:-1]]), ends_at_rest=True)
 
 
 def _check_litter_after_blends(segments: list[Segment], spec_of: list[SegmentSpec], litter: np.ndarray,

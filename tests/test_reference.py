@@ -178,3 +178,121 @@ def test_travel_yaw_and_its_rate():
     # a start with vertical motion takes the first valid direction
     v2 = np.array([[0, 0, 1.0], [0, 0, 1.0], [0, 1.0, 0]])
     assert np.allclose(travel_yaw(v2, np.zeros((3, 3)))[0], math.pi / 2)
+
+
+# --------------------------------------------------------------------------------------------------
+# max_accel: from rest, to rest, blended joins (checked by finite differences and brute force)
+# --------------------------------------------------------------------------------------------------
+A_MAX = 0.25
+CHANNEL = dict(start=[-4.0, 0.0, 0.0], litter=np.zeros(3), tol=0.3,
+               specs=[LineSpec(np.array([0.24, 0, 0]), until_litter=True, key="s0"),
+                      LineSpec(np.array([0.24, 0, 0.1]), 10.0, key="s1")])
+SEMICIRCLE = dict(start=[4.0, 0.0, 0.0], litter=np.array([0.0, 4.0, 0.0]), tol=0.3,
+                  specs=[ArcSpec(np.zeros(2), 0.5, until_litter=True, key="s0"),
+                         LineSpec(np.array([0, 0, 0.1]), 10.0, key="s1")])
+# the litter 0.2 m beside a sweep that then turns left while climbing: the join changes the direction
+TURN = dict(start=[0.0, 0.0, 0.0], litter=np.array([4.0, 0.2, 0.0]), tol=0.3,
+            specs=[LineSpec(np.array([0.5, 0, 0]), until_litter=True, key="s0"),
+                   LineSpec(np.array([0.45, 0.15, 0.1]), 6.0, key="s1")])
+CHAIN = dict(start=[4.0, 0.0, 0.0], litter=np.zeros(3), tol=0.5,
+             specs=[ArcSpec(np.zeros(2), 0.5, angle=math.pi / 2, key="s0"), LineSpec(np.array([0, 0, 0.1]), 3.0, key="s1"),
+                    WaypointsSpec(np.array([[-1.0, 5.0, 0.5], [-3.0, 6.0, 0.5]]), 0.3, key="s2"),
+                    LineSpec(np.array([-0.3, 0.0, 0.0]), 4.0, key="s3")])
+WAYPOINTS_ONLY = dict(start=[0.0, 0.0, 0.0], litter=np.array([3.0, 3.2, 0.0]), tol=0.5,
+                      specs=[WaypointsSpec(np.array([[2.0, 1.0, 0.0], [3.0, 3.0, 0.3], [1.0, 4.0, 0.3], [0.0, 6.0, 0.0]]),
+                                           0.3, key="s0")])
+CASES = {"channel": CHANNEL, "semicircle": SEMICIRCLE, "turn": TURN, "chain": CHAIN, "waypoints": WAYPOINTS_ONLY}
+
+
+def _smooth(case, max_accel=A_MAX):
+    return build_reference(case["start"], case["specs"], case["litter"], case["tol"], max_accel=max_accel)
+
+
+@pytest.mark.parametrize("name", list(CASES))
+def test_smoothed_reference_starts_and_ends_at_rest_with_bounded_acceleration(name):
+    ref = _smooth(CASES[name])
+    h = 1e-3
+    t = np.arange(0.0, ref.duration, h)
+    p, v, a = ref.evaluate(t)
+    assert np.allclose(p[0], CASES[name]["start"], atol=1e-12)
+    assert np.all(ref.evaluate(np.array([0.0, ref.duration]))[1] == pytest.approx(0.0, abs=1e-9))
+    # the reported velocity and acceleration are the derivatives of the sampled positions / velocities
+    assert np.max(np.abs(np.gradient(p, t, axis=0) - v)[1:-1]) < 1e-6
+    assert np.max(np.abs(np.gradient(v, t, axis=0) - a)[1:-1]) < 1e-3
+    # continuous velocity and |a| <= max_accel, measured by finite differences of the velocity
+    assert np.max(np.linalg.norm(np.diff(v, axis=0), axis=1)) / h <= A_MAX * (1 + 1e-3)
+    # continuous acceleration too (C²): no jump larger than a small jerk times the step
+    assert np.max(np.linalg.norm(np.diff(a, axis=0), axis=1)) < 2e-3
+
+
+@pytest.mark.parametrize("name", ["channel", "semicircle", "turn"])
+def test_until_litter_ends_at_the_closest_approach_of_the_smoothed_path(name):
+    case = CASES[name]
+    ref = _smooth(case)
+    t_star = closest_time_brute(lambda s: ref.evaluate(s)[0], ref.duration, case["litter"], n=400001)
+    # the until-litter segment (after its start ramp) ends where the next piece starts
+    assert [s.key for s in ref.segments].count("s0") >= 2
+    end = max(ref.start_times[i] + s.duration for i, s in enumerate(ref.segments) if s.key == "s0"
+              and not type(s).__name__ == "Blend")
+    assert t_star == pytest.approx(end, abs=2 * ref.duration / 400000)
+    p = ref.evaluate(np.array([t_star]))[0][0]
+    assert math.hypot(p[0] - case["litter"][0], p[1] - case["litter"][1]) <= case["tol"]
+
+
+def test_litter_tolerance_is_checked_on_the_smoothed_path():
+    # from rest the arc keeps its radius (4 m), so a litter 0.35 m inside it is out of a 0.3 m tolerance
+    with pytest.raises(InputError, match="never reaches") as err:
+        build_reference([4.0, 0, 0], [ArcSpec(np.zeros(2), 0.5, until_litter=True, key="k")], np.array([0, 3.65, 0]),
+                        0.3, max_accel=A_MAX)
+    assert err.value.key == "k"
+    ref = build_reference([4.0, 0, 0], [ArcSpec(np.zeros(2), 0.5, until_litter=True, key="k")], np.array([0, 3.75, 0]),
+                          0.3, max_accel=A_MAX)
+    p = ref.evaluate(np.linspace(0, ref.duration, 20001))[0]
+    assert np.allclose(np.hypot(p[:, 0], p[:, 1]), 4.0)  # the start and stop ramps stay on the circle
+
+
+def test_ramps_of_a_line_take_the_smoothstep_time():
+    # from rest to 0.5 m/s with a smoothstep velocity: |a| peaks at 1.5 v / T, so T = 1.5 * 0.5 / 0.25 = 3 s,
+    # covering half the distance of full speed; the end mirrors it: the line still ends where it did
+    ref = build_reference([0, 0, 0], [LineSpec(np.array([0.5, 0, 0]), 10.0)], np.zeros(3), max_accel=A_MAX)
+    assert ref.duration == pytest.approx(10.0 + 3.0, rel=1e-9)
+    p = ref.evaluate(np.array([ref.duration]))[0][0]
+    assert np.allclose(p, [5.0, 0, 0], atol=1e-12)
+    t = np.linspace(0, ref.duration, 13001)
+    assert np.max(np.abs(np.gradient(ref.evaluate(t)[1][:, 0], t))) == pytest.approx(A_MAX, rel=1e-3)
+
+
+def test_null_max_accel_reproduces_the_velocity_steps_exactly():
+    ref = build_reference(CHANNEL["start"], CHANNEL["specs"], CHANNEL["litter"], 0.3, max_accel=None)
+    t_star = 4.0 / 0.24  # the channel's closest approach, by hand
+    t = np.linspace(0.0, ref.duration, 3001)
+    p, v, _ = ref.evaluate(t)
+    first = t < t_star
+    expect = np.where(first[:, None], [-4.0, 0, 0] + t[:, None] * [0.24, 0, 0],
+                      (t[:, None] - t_star) * [0.24, 0, 0.1])
+    assert ref.duration == pytest.approx(t_star + 10.0, rel=1e-12)
+    assert np.max(np.abs(p - expect)) < 1e-12
+    assert np.allclose(v[0], [0.24, 0, 0]) and np.allclose(v[-1], [0.24, 0, 0.1])
+
+
+def test_smoothing_errors_name_the_segment():
+    with pytest.raises(InputError, match="too short") as err:
+        build_reference([0, 0, 0], [LineSpec(np.array([0.5, 0, 0]), 1.0, key="k")], np.zeros(3), max_accel=A_MAX)
+    assert err.value.key == "k"
+    with pytest.raises(InputError, match="max_accel") as err:  # 1 m/s on a 2 m circle: 0.5 m/s²
+        build_reference([2.0, 0, 0], [ArcSpec(np.zeros(2), 1.0, angle=math.pi, key="arc")], np.zeros(3), max_accel=A_MAX)
+    assert err.value.key == "arc"
+
+
+def test_yaw_through_the_ramps_is_continuous_and_held_after_the_stop():
+    ref = _smooth(SEMICIRCLE)
+    t, p, v, a = ref.sample(500)
+    psi, psi_dot = ref.travel_yaw(t, v, a)
+    # from rest along the arc the yaw is the arc's tangent (north-west... here +y at the start)
+    assert psi[0] == pytest.approx(math.pi / 2, abs=1e-9)
+    fd = np.gradient(np.unwrap(psi), t)
+    moving = np.hypot(v[:, 0], v[:, 1]) > 1e-6
+    inner = moving & np.roll(moving, 1) & np.roll(moving, -1)
+    inner[[0, -1]] = False
+    assert np.max(np.abs(fd - psi_dot)[inner]) < 1e-3
+    assert np.max(np.abs(np.diff(np.unwrap(psi)))) < math.radians(0.1)  # no jump anywhere

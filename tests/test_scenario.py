@@ -138,3 +138,17 @@ def test_missing_file_and_bad_yaml(tmp_path):
 def test_arrays_are_numpy():
     sc = Scenario.from_dict(base())
     assert isinstance(sc.litter, np.ndarray) and sc.litter.shape == (3,)
+
+
+def test_max_accel_default_null_and_bad_values():
+    assert Scenario.from_dict(base()).hook_reference.max_accel == 0.25
+    d = base()
+    d["hook_reference"]["max_accel"] = None
+    assert Scenario.from_dict(d).hook_reference.max_accel is None
+    d["hook_reference"]["max_accel"] = 0.4
+    assert Scenario.from_dict(d).hook_reference.max_accel == 0.4
+    for bad in (0.0, -1.0, "fast", [1]):
+        d["hook_reference"]["max_accel"] = bad
+        with pytest.raises(InputError) as err:
+            Scenario.from_dict(d, "s.yaml")
+        assert err.value.key == "hook_reference.max_accel" and err.value.source == "s.yaml"

@@ -254,11 +254,34 @@ def test_litter_never_approached_is_an_error():
     assert err.value.key == "hook_reference.segments[0].line"
 
 
-def test_abrupt_turn_is_an_error_naming_the_segment():
+@pytest.mark.parametrize("max_accel", [None, 0.25])
+def test_abrupt_turn_is_an_error_naming_the_segment(max_accel):
     d = scenario_dict()
+    d["hook_reference"]["max_accel"] = max_accel
     # blended (max_accel), the reversal passes through rest and flips the yaw by 180° at once
     d["hook_reference"]["segments"] = [{"line": {"velocity": [0, 0.5, 0], "duration": 5}},
                                        {"line": {"velocity": [0, -0.5, 0], "duration": 5}}]
     with pytest.raises(InputError, match="max_yaw_rate_deg") as err:
         plan_scenario(Scenario.from_dict(d))
     assert err.value.key == "hook_reference.segments[1].line"
+
+
+def test_robots_start_and_end_at_rest_and_follow_the_smoothed_hook():
+    from planner.shape import hook_reference
+
+    d = scenario_dict("water_channel")
+    d["hook_reference"]["rate_hz"] = 100
+    sc = Scenario.from_dict(d)
+    plan = plan_scenario(sc)
+    smooth = _regimes(plan, hook_reference(sc).start_times)
+    smooth[1:200] = True  # the first two seconds: the start ramp, where the old plans stepped
+    for r in (plan.robot1, plan.robot2):
+        assert np.allclose(r.velocity[[0, -1]], 0.0, atol=1e-9)
+        # the feed-forward velocity is the derivative of the planned positions (no velocity step)
+        fd = np.gradient(r.position, plan.t, axis=0)
+        assert np.max(np.abs(fd - r.velocity)[smooth]) < 2e-4
+        # over the start and stop ramps it changes by at most max_accel (plus the rope's slow motion);
+        # elsewhere the per-step optimum's own kinks (d leaving d_min, the cusp of ‖p - litter‖) remain
+        step = np.linalg.norm(np.diff(r.velocity, axis=0), axis=1) * 100
+        assert np.max(step[:200]) < 0.26 and np.max(step[-200:]) < 0.26
+    assert np.allclose(plan.hook_velocity[[0, -1]], 0.0, atol=1e-9)

@@ -17,7 +17,7 @@ plane these are frame P's (y, z). A uniform rope hanging from A1 is the catenary
     s(y) = c·(sinh(-y0/c) - sinh((y - y0)/c)) = L   ⇒   y_B = y0 + c·asinh(sinh(-y0/c) - L/c),  z_B = z(y_B).
 
 Start: a RANSAC parabola through the points alone (`robust_parabola`; its inliers are the first
-points used) gives the lowest point y0 = -b/2a and c = 1/2a. Estimate: Levenberg-Marquardt on θ minimising
+points used) gives the lowest point (y0, z0); the start is the catenary through A1 with that lowest point. Estimate: Levenberg-Marquardt on θ minimising
 
     Σ_i (d_i/σ_d)² + |A2(θ) - A2_gps|²/σ_A2²,     d_i = (z_i - z(y_i)) / √(1 + z'(y_i)²)
 
@@ -69,9 +69,35 @@ def initial_theta(a: float, b: float) -> np.ndarray:
     return np.array([min(max(math.log(1.0 / (2.0 * a)), LN_C_BOUNDS[0]), LN_C_BOUNDS[1]), -b / (2.0 * a)])
 
 
-def robust_parabola(y: np.ndarray, z: np.ndarray, tol: float, samples: int = 32) -> tuple[np.ndarray, np.ndarray]:
+def theta_through_vertex(y_v: float, z_v: float) -> np.ndarray | None:
+    """θ of the catenary through A1 (the origin) whose lowest point is (y_v, z_v), z_v < 0: solves
+    c·(cosh(y_v/c) - 1) = -z_v for c (Newton in ln c; the left side grows as c falls). None if the
+    vertex is not below A1 or the solve fails."""
+    H, Y = -float(z_v), abs(float(y_v))
+    if not (H > 1e-3 and Y > 1e-3):
+        return None
+    lc = math.log(max(Y * Y / (2.0 * H), 1e-3))  # the parabola's c: a start on the right side
+    for _ in range(30):
+        c = math.exp(lc)
+        x = Y / c
+        if x > 700:
+            return None
+        f = c * (math.cosh(x) - 1.0) - H
+        df = c * (math.cosh(x) - 1.0) - Y * math.sinh(x)  # d f / d ln c
+        if df == 0:
+            return None
+        step = f / df
+        lc -= max(min(step, 1.0), -1.0)
+        if abs(step) < 1e-10:
+            break
+    lc = min(max(lc, LN_C_BOUNDS[0]), LN_C_BOUNDS[1])
+    return np.array([lc, float(y_v)])
+
+
+def robust_parabola(y: np.ndarray, z: np.ndarray, tol: float, samples: int = 24) -> tuple[np.ndarray, np.ndarray]:
     """(a, b, c), inlier mask: a RANSAC parabola z = a y² + b y + c through the points alone (3-point
-    samples, one from each third of the points ordered by y, most points within `tol` vertically),
+    samples, one from each third of the points ordered by y; score: points within `tol` vertically
+    minus twice those more than 2·tol above it),
     refined by least squares on its inliers. Deterministic (fixed sample pattern). It is the start of
     the catenary fit: near the rope's lowest part a parabola and the catenary agree, and litter that
     would pull a least-squares start does not decide it."""
@@ -81,105 +107,143 @@ def robust_parabola(y: np.ndarray, z: np.ndarray, tol: float, samples: int = 32)
     k = np.arange(samples)
     idx = np.stack([order[(k * 7) % third], order[third + (k * 11) % max(n - 2 * third, 1)],
                     order[np.minimum(n - 1, 2 * third + (k * 13) % max(n - 2 * third, 1))]], 1)
-    A = np.stack([y[idx] ** 2, y[idx], np.ones_like(y[idx])], -1)  # (S, 3, 3)
-    det = np.linalg.det(A)
-    ok = np.abs(det) > 1e-9
+    # the parabola through each sample's three points by divided differences (no linear algebra)
+    y1, y2, y3 = y[idx[:, 0]], y[idx[:, 1]], y[idx[:, 2]]
+    z1, z2, z3 = z[idx[:, 0]], z[idx[:, 1]], z[idx[:, 2]]
+    ok = (np.abs(y2 - y1) > 1e-3) & (np.abs(y3 - y2) > 1e-3) & (np.abs(y3 - y1) > 1e-3)
     if not ok.any():
         return np.array([math.nan] * 3), np.zeros(n, bool)
-    theta = np.linalg.solve(A[ok], z[idx[ok]][..., None])[..., 0]  # (S', 3)
+    y1, y2, y3, z1, z2, z3 = y1[ok], y2[ok], y3[ok], z1[ok], z2[ok], z3[ok]
+    s12, s13 = (z2 - z1) / (y2 - y1), (z3 - z1) / (y3 - y1)
+    a = (s13 - s12) / (y3 - y2)
+    b = s12 - a * (y1 + y2)
+    theta = np.column_stack([a, b, z1 - a * y1 * y1 - b * y1])  # (S', 3)
     Phi = np.column_stack([y * y, y, np.ones(n)])
-    inl = np.abs(Phi @ theta.T - z[:, None]) < tol  # (N, S')
-    best = theta[int(np.argmax(inl.sum(0)))]
-    for _ in range(2):
+    res = z[:, None] - Phi @ theta.T  # (N, S'), > 0: the point is above the candidate
+    # score: inliers, minus twice the points well above the candidate. The rope hangs above the water
+    # and litter floats on it, so red points above a candidate rope are evidence against it (a curve
+    # through the rope's flank and litter under its lowest part has the rope's other flank above it)
+    score = (np.abs(res) < tol).sum(0) - 2 * (res > 2.0 * tol).sum(0)
+    best = theta[int(np.argmax(score))]
+    keep = np.abs(Phi @ best - z) < tol
+    if keep.sum() >= 3:  # least squares on the inliers (normal equations: 3x3)
+        Pk = Phi[keep]
+        try:
+            best = np.linalg.solve(Pk.T @ Pk, Pk.T @ z[keep])
+        except np.linalg.LinAlgError:
+            pass
         keep = np.abs(Phi @ best - z) < tol
-        if keep.sum() < 3:
-            break
-        best = np.linalg.lstsq(Phi[keep], z[keep], rcond=None)[0]
-    return best, np.abs(Phi @ best - z) < tol
+    return best, keep
 
 
-def _residuals(theta, y, z, prior, rope_length, sigma_d, sigma_a2, jacobian=False):
-    """Scaled residuals (points' orthogonal distances / σ_d, then A2's two / σ_A2) and, if asked, their
-    Jacobian in θ: analytic for the points (1 + sinh² = cosh², so d = (z_i - z)/cosh u), forward
-    differences for the end point (two scalars)."""
+def _end_and_jacobian(theta, rope_length: float):
+    """(y_B, z_B) and their derivatives in θ = (ln c, y0), analytic. With w0 = y0/c and
+    S = sinh(-w0) - L/c: y_B = y0 + c·asinh S, z_B = c·(√(1+S²) - cosh w0)."""
+    c, y0 = math.exp(theta[0]), float(theta[1])
+    w0 = y0 / c
+    chw, shw = math.cosh(w0), math.sinh(w0)
+    S = -shw - rope_length / c
+    R = math.sqrt(1.0 + S * S)
+    dS_dc = chw * y0 / (c * c) + rope_length / (c * c)
+    dS_dy0 = -chw / c
+    y_b = y0 + c * math.asinh(S)
+    z_b = c * (R - chw)
+    dyb_dc = math.asinh(S) + c / R * dS_dc
+    dyb_dy0 = 1.0 + c / R * dS_dy0
+    dzb_dc = (R - chw) + c * (S / R * dS_dc + shw * y0 / (c * c))
+    dzb_dy0 = c * (S / R * dS_dy0 - shw / c)
+    return y_b, z_b, (c * dyb_dc, dyb_dy0), (c * dzb_dc, dzb_dy0)
+
+
+def _normal_equations(theta, y, z, prior, rope_length, sigma_d, sigma_a2):
+    """(cost, A = JᵀJ (2x2), g = Jᵀr) of the scaled residuals: the points' orthogonal distances / σ_d
+    (1 + sinh² = cosh², so d = (z_i - z(y_i))/cosh u) and A2's two / σ_A2; analytic Jacobian."""
     c, y0 = math.exp(theta[0]), float(theta[1])
     u = (y - y0) / c
     w0 = y0 / c
-    ch, sh = np.cosh(u), np.sinh(u)
     chw, shw = math.cosh(w0), math.sinh(w0)
+    ch, sh = np.cosh(u), np.sinh(u)
+    inv = 1.0 / (ch * sigma_d)
     e = z - c * (ch - chw)
-    r = np.empty(len(y) + 2)
-    r[:-2] = e / ch / sigma_d
-    yb, zb = end_point(theta, rope_length)
-    r[-2], r[-1] = (yb - prior[0]) / sigma_a2, (zb - prior[1]) / sigma_a2
-    if not jacobian:
-        return r
-    J = np.empty((len(r), 2))
-    th = sh / ch
-    J[:-2, 0] = (-c * (ch - chw - u * sh + w0 * shw) + e * th * u) / ch / sigma_d
-    J[:-2, 1] = ((sh + shw) + e * th / c) / ch / sigma_d
-    for k, step in enumerate((1e-7, 1e-7 * (1.0 + abs(y0)))):
-        tp = np.array(theta, float)
-        tp[k] += step
-        ybp, zbp = end_point(tp, rope_length)
-        J[-2, k] = (ybp - yb) / step / sigma_a2
-        J[-1, k] = (zbp - zb) / step / sigma_a2
-    return r, J
+    r = e * inv
+    eth = e * sh / ch
+    j0 = (eth * u - c * (ch - chw - u * sh + w0 * shw)) * inv
+    j1 = (sh + shw + eth / c) * inv
+    yb, zb, dyb, dzb = _end_and_jacobian(theta, rope_length)
+    ry, rz = (yb - prior[0]) / sigma_a2, (zb - prior[1]) / sigma_a2
+    k = 1.0 / sigma_a2
+    A = np.array([[j0 @ j0 + k * k * (dyb[0] ** 2 + dzb[0] ** 2), j0 @ j1 + k * k * (dyb[0] * dyb[1] + dzb[0] * dzb[1])],
+                  [0.0, j1 @ j1 + k * k * (dyb[1] ** 2 + dzb[1] ** 2)]])
+    A[1, 0] = A[0, 1]
+    g = np.array([j0 @ r + k * (dyb[0] * ry + dzb[0] * rz), j1 @ r + k * (dyb[1] * ry + dzb[1] * rz)])
+    return float(r @ r) + ry * ry + rz * rz, A, g
 
 
 def _solve(theta, y, z, prior, rope_length, sigma_d, sigma_a2, iterations=20):
-    """Levenberg-Marquardt on θ (ln c clipped to LN_C_BOUNDS): (θ, cost, converged)."""
-    lam = 1e-3
-    r, J = _residuals(theta, y, z, prior, rope_length, sigma_d, sigma_a2, True)
-    cost = float(r @ r)
-    converged = False
+    """Levenberg-Marquardt on θ (ln c clipped to LN_C_BOUNDS): (θ, cost, converged). A trial step is
+    judged by the normal equations at the trial point (which carry its cost), so an accepted step
+    costs one evaluation."""
+    lam = 1e-4
+    args = (y, z, prior, rope_length, sigma_d, sigma_a2)
+    cost, A, g = _normal_equations(theta, *args)
     for _ in range(iterations):
-        A = J.T @ J
-        g = J.T @ r
+        # stationary: the Gauss-Newton decrease gᵀA⁻¹g is at round-off level (a step would be rejected)
+        det0 = A[0, 0] * A[1, 1] - A[0, 1] ** 2
+        if det0 > 0 and (A[1, 1] * g[0] ** 2 - 2 * A[0, 1] * g[0] * g[1] + A[0, 0] * g[1] ** 2) / det0 <= 1e-9 * (1.0 + cost):
+            return theta, cost, True
         while True:
-            try:
-                delta = -np.linalg.solve(A + lam * np.diag(np.diag(A) + 1e-12), g)
-            except np.linalg.LinAlgError:
+            a00, a01, a11 = A[0, 0] * (1 + lam) + 1e-12, A[0, 1], A[1, 1] * (1 + lam) + 1e-12
+            det = a00 * a11 - a01 * a01
+            if not det > 0:
                 return theta, cost, False
-            new = theta + delta
+            new = np.array([theta[0] - (a11 * g[0] - a01 * g[1]) / det, theta[1] - (a00 * g[1] - a01 * g[0]) / det])
             new[0] = min(max(new[0], LN_C_BOUNDS[0]), LN_C_BOUNDS[1])
-            rn, Jn = _residuals(new, y, z, prior, rope_length, sigma_d, sigma_a2, True)
-            cn = float(rn @ rn)
-            if np.isfinite(cn) and cn <= cost:
+            cn, An, gn = _normal_equations(new, *args)
+            if math.isfinite(cn) and cn <= cost:
                 lam = max(lam / 10.0, 1e-9)
                 break
             lam *= 10.0
             if lam > 1e8:
-                return theta, cost, converged
-        small = cost - cn <= 1e-9 * (1.0 + cost) or np.max(np.abs(new - theta)) < 1e-8
-        theta, r, J, cost = new, rn, Jn, cn
+                return theta, cost, False
+        small = cost - cn <= 1e-8 * (1.0 + cost) or max(abs(new[0] - theta[0]), abs(new[1] - theta[1])) < 1e-7
+        theta, cost, A, g = new, cn, An, gn
         if small:
-            converged = True
-            break
-    return theta, cost, converged
+            return theta, cost, True
+    return theta, cost, False
 
 
 def fit_anchor(y: np.ndarray, z: np.ndarray, prior: tuple[float, float], rope_length: float,
-               sigma_d: float, sigma_a2: float, theta0: np.ndarray, trim: float) -> Anchor:
+               sigma_d: float, sigma_a2: float, theta0: np.ndarray, trim: float, max_points: int = 120) -> Anchor:
     """A2 from rope points (y, z) in the plane's 2-D frame [m], the GPS prior (y, z) of A2 [m] and
-    their 1-σ uncertainties [m] — see the module docstring. `theta0`: start (`initial_theta`)."""
+    their 1-σ uncertainties [m] — see the module docstring. `theta0`: start when the RANSAC parabola
+    fails (`initial_theta`). At most `max_points` evenly strided points are fitted (1 cm voxels give a
+    few hundred; a third of them locate A2 as well, at a third of the cost); `keep` covers all points."""
+    y_all, z_all = y, z
+    step = max(1, -(-len(y) // max_points))
+    y, z = y[::step], z[::step]
     theta = np.asarray(theta0, float).copy()
     keep = np.ones(len(y), bool)
     par, inl = robust_parabola(y, z, min(trim, max(2.0 * sigma_d, 0.02)))
     if np.all(np.isfinite(par)) and par[0] > 0 and inl.sum() >= 3:
-        theta, keep = initial_theta(par[0], par[1]), inl
+        y_v = -par[1] / (2.0 * par[0])
+        start = theta_through_vertex(y_v, par[2] - par[1] ** 2 / (4.0 * par[0]))
+        theta, keep = (initial_theta(par[0], par[1]) if start is None else start), inl
     converged = False
-    for k in range(5):
+    threshold = trim
+    for _ in range(3):
         theta, _, converged = _solve(theta, y[keep], z[keep], prior, rope_length, sigma_d, sigma_a2)
         zc, slope = curve(theta, y)
         dist = np.abs(z - zc) / np.sqrt(1.0 + slope * slope)
-        # trim beyond 3 robust σ of the kept points (never below 2 σ_d, never above `trim`)
-        spread = 1.4826 * float(np.median(dist[keep]))
-        new_keep = dist < min(trim, max(3.0 * spread, 2.0 * sigma_d))
+        # trim beyond 3 robust σ of the kept points (never below 2 σ_d, never above `trim`), so litter
+        # and mixed pixels near the rope lose their say
+        threshold = min(trim, max(3.0 * 1.4826 * float(np.median(dist[keep])), 2.0 * sigma_d))
+        new_keep = dist < threshold
         if new_keep.sum() < 3 or np.array_equal(new_keep, keep):
             break
         keep = new_keep
-    zc, slope = curve(theta, y[keep])
-    rms = float(np.sqrt(np.mean(((z[keep] - zc) / np.sqrt(1.0 + slope * slope)) ** 2))) if keep.any() else math.nan
+    zc, slope = curve(theta, y_all)
+    dist = np.abs(z_all - zc) / np.sqrt(1.0 + slope * slope)
+    keep_all = dist < threshold
+    rms = float(np.sqrt(np.mean(dist[keep_all] ** 2))) if keep_all.any() else math.nan
     y_b, z_b = end_point(theta, rope_length)
-    return Anchor(y_b, z_b, math.exp(theta[0]), float(theta[1]), rms, int(keep.sum()), converged, keep)
+    return Anchor(y_b, z_b, math.exp(theta[0]), float(theta[1]), rms, int(keep_all.sum()), converged, keep_all)

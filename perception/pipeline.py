@@ -6,8 +6,11 @@ Stages (paper, Methods "Parabola shape estimation", with the fixes of DESIGN.md 
 2. deproject mask pixels with a valid depth -> camera points (perception.cloud)
 3. voxel     voxel-grid centroids, camera frame; then to the world frame with T_world_camera
 4. gate      ellipsoid |p - A1| + |p - A2| ≤ L + margin (rejects litter away from the rope)
-5. plane     planes through the A1-A2 line, most inliers, least-squares refit -> ψ, roll (perception.plane)
-6. fit       points to frame P (planner.frames.world_to_parabola at the estimated ψ), weighted
+5. plane     planes through A1 and pairs of points, most inliers, least-squares refit (perception.plane)
+6. anchor    A2 located on the catenary through A1 fitted to the rope points, robot 2's GPS A2 as a
+             prior of its own precision (perception.anchor); the plane refitted to that catenary's
+             points -> ψ, roll
+7. fit       points to frame P (planner.frames.world_to_parabola at the estimated ψ), weighted
              parabola fit with A1 (w_m), depth points (w_d), A2 (w_p) and the length band, exact
              (perception.fit); depth points with |residual| > fit_tol are dropped and the fit repeated
              (flying pixels and litter in the rope plane right under the rope).
@@ -39,7 +42,7 @@ from perception.settings import PerceptionSettings
 from perception.sources import Frame, FrameError, check_frame
 from planner.frames import world_to_parabola
 
-STAGES = ("segment", "deproject", "voxel", "gate", "plane", "fit")
+STAGES = ("segment", "deproject", "voxel", "gate", "plane", "anchor", "fit")
 
 
 @dataclass
@@ -161,6 +164,7 @@ class RopePipeline:
                     psi = plane.psi
                     dbg.a2_located = a2_used
                 dbg.anchor = anchor
+        c_anchor = clock()
         y_b, z_b = world_to_parabola(a2_used[None], a1, psi)[0, 1:]
         if y_b > -1e-3:
             raise PlaneError("A2 is not beside A1 along the rope plane (attachments too close horizontally)")
@@ -217,7 +221,8 @@ class RopePipeline:
             reason = (reason + "; " if reason else "") + "plane unobservable: vertical plane through A1-A2"
         dbg.rope_points = used
         c6 = clock()
-        for name, (ta, tb) in zip(STAGES, ((c0, c1), (c1, c2), (c2, c3), (c3, c4), (c4, c5), (c5, c6))):
+        for name, (ta, tb) in zip(STAGES, ((c0, c1), (c1, c2), (c2, c3), (c3, c4), (c4, c5), (c5, c_anchor),
+                                           (c_anchor, c6))):
             stage[name] = (tb - ta) * 1e3
         return RopeEstimate(t=t, a=fit.a, b=fit.b, c=fit.c, psi=psi, roll=plane.roll, n_points=len(used),
                             ok=ok, endpoints_only=endpoints_only, reason=reason, length=fit.length)

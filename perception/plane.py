@@ -145,26 +145,26 @@ def fit_plane_at_a1(points: np.ndarray, a1: np.ndarray, a2: np.ndarray, tol: flo
     k = max(1, min(n_candidates, half))
     first = order[np.linspace(0, half - 1, k).astype(int)]
     second = order[half + np.linspace(0, len(order) - half - 1, k).astype(int)]
-    # pair the i-th of the first half with points shifted through the second half: varied spans
-    normals = np.concatenate([np.cross(rel[first], rel[second]), np.cross(rel[first], rel[second[::-1]])])
+    # pair the first half's points with the second half's, alternately in the same and reversed order:
+    # varied spans, `n_candidates` planes in all
+    second = np.where(np.arange(k) % 2 == 0, second, second[::-1])
+    normals = np.cross(rel[first], rel[second])
     norm = np.linalg.norm(normals, axis=1)
     good = norm > 1e-6 * (1.0 + float(np.max(norm, initial=0.0)))
     normals = normals[good] / norm[good, None]
     normals = normals[np.abs(normals[:, 2]) <= math.sin(max_roll)]
     if len(normals) == 0:
         return fit_plane(points, a1, a2, tol, n_candidates, min_spread)
-    dist = np.abs(normals @ rel.T)  # (C, N)
+    score = rel[:: max(1, len(rel) // 200)]  # candidates are scored on ≤ ~200 points (cost ∝ C·N)
+    dist = np.abs(normals @ score.T)  # (C, N')
     inl = dist < tol
     counts = inl.sum(1)
     tied = np.flatnonzero(counts == counts.max())
     cost = np.where(inl[tied], dist[tied] ** 2, 0.0).sum(1)
     n = normals[tied[np.argmin(cost)]]
-    for _ in range(2):  # least-squares refinement on the inliers, then re-select them
-        qi = rel[np.abs(rel @ n) < tol]
-        if len(qi) < 3:
-            break
-        w, v = np.linalg.eigh(qi.T @ qi)
-        n = v[:, 0]
+    qi = rel[np.abs(rel @ n) < tol]  # least-squares refinement on all the inliers, then re-select them
+    if len(qi) >= 3:
+        n = np.linalg.eigh(qi.T @ qi)[1][:, 0]
     inliers = np.abs(rel @ n) < tol
     n, psi, roll = yaw_roll(n, a1, a2)
     return Plane(n, inliers, psi, roll, False)

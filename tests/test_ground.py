@@ -21,10 +21,11 @@ pytestmark = pytest.mark.usefixtures("no_thread_leak")
 
 class Responder:
     """A stand-in for a robot's runner: acknowledges plans, follows prepare/start/abort, publishes
-    its State every 50 ms and its Pose. `on_prepare`: "ready" | "aborted" | "stay"."""
+    its State every 50 ms and its Pose. `on_prepare`: "ready" | "aborted" | "stay". `answer`: the
+    verdict on a plan (Link.follow_plans), for a runner whose core has not accepted it."""
 
-    def __init__(self, link_net, robot, on_prepare="ready", initial="waiting_takeoff"):
-        self.link_net, self.robot, self.on_prepare = link_net, robot, on_prepare
+    def __init__(self, link_net, robot, on_prepare="ready", initial="waiting_takeoff", answer=None):
+        self.link_net, self.robot, self.on_prepare, self.answer = link_net, robot, on_prepare, answer
         self.state, self.reason, self.t0 = initial, "", None
         self.link = Link(link_net.settings(f"robot{robot}"), f"robot{robot}")
         self.plans = PlanReceiver(link_net.key, link_net.prefix, parse=None)
@@ -33,7 +34,7 @@ class Responder:
 
     async def __aenter__(self):
         await self.link.__aenter__()
-        self.link.follow_plans(self.plans, robot=self.robot)
+        self.link.follow_plans(self.plans, robot=self.robot, answer=self.answer)
         self.cmds = self.link.commands_raw()
         self.task = asyncio.create_task(self._run())
         return self
@@ -62,7 +63,9 @@ class Responder:
             if self.t0 is not None and time.time() >= self.t0 and self.state == "ready":
                 self.state = "executing"
             self.link.publish_state(State(robot=self.robot, t=time.time(), state=self.state, reason=self.reason,
-                                          plan_digest=self.plans.digest, gps_fix="rtk_fixed", battery_percent=76.0,
+                                          # with `answer`, its (stand-in) runner core holds no plan
+                                          plan_digest=self.plans.digest if self.answer is None else None,
+                                          gps_fix="rtk_fixed", battery_percent=76.0,
                                           flight_mode="OFFBOARD", t0=self.t0))
             self.link.publish_pose(Pose(robot=self.robot, t=time.time(), position=[1.0 * self.robot, -2.0, 3.5],
                                         velocity=[0, 0, 0], yaw=0.0, state=self.state, mode="OFFBOARD"))
@@ -138,6 +141,34 @@ async def test_robot_with_another_key_refuses_and_push_says_where_to_look(link_n
     assert rc == cli.EXIT_TIMEOUT
     assert "robot2 is on the link but did not acknowledge: see its log (a different key file" in err
     assert "within 1 s from robot2: " in err                           # robot 1 did acknowledge
+
+
+async def test_push_to_robots_that_do_not_check_plans_now_says_why(link_net, ground_yaml, plan_file, capsys):
+    """Runners check a plan only while waiting (and once the autopilot is ready): a silent robot's
+    state says which case it is."""
+    silent = lambda digest, counter: None              # noqa: E731 - the runner has not decided
+    async with Responder(link_net, 1, initial="waiting_autopilot", answer=silent), \
+            Responder(link_net, 2, initial="executing", answer=silent):
+        rc = await run_cli("push", plan_file, "--config", ground_yaml, "--timeout", "1")
+    err = capsys.readouterr().err
+    assert rc == cli.EXIT_TIMEOUT
+    assert "within 1 s from robot1 and robot2" in err
+    assert "robot1 waits for its autopilot and checks a plan only once the autopilot is ready" in err
+    assert "robot2 is executing and checks a new plan only while waiting for a plan or for take-off" in err
+
+
+async def test_push_rejected_by_one_robot_exits_1_naming_it_and_its_reasons(link_net, ground_yaml, plan_file,
+                                                                             capsys):
+    from mission.link.messages import PlanAck
+
+    why = ["planned trajectory at t = 1.20 s: position (0.40, 3.00) m outside the geofence polygon"]
+    refuse = lambda digest, counter: PlanAck.rejection(2, digest, counter, why)   # noqa: E731
+    async with Responder(link_net, 1), Responder(link_net, 2, answer=refuse):
+        rc = await run_cli("push", plan_file, "--config", ground_yaml, "--timeout", "5")
+    err = capsys.readouterr().err
+    assert rc == cli.EXIT_FAILED
+    assert "mission push: FAILED: plan" in err and f"robot2 rejected it: {why[0]}" in err
+    assert "robot1 accepted it" in err
 
 
 async def test_start_without_a_robot_on_the_link_times_out_naming_it(link_net, ground_yaml, capsys):

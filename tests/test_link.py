@@ -7,7 +7,7 @@ import pytest
 
 from mission.link import keys
 from mission.link.auth import sign
-from mission.link.messages import Command, Correction, PlanMessage, Pose, State
+from mission.link.messages import Correction, PlanMessage, Pose, State
 from mission.link.receivers import CommandReceiver, PlanReceiver
 from mission.link.session import Link
 from mission.ground import GroundSigner, PlanRejected, RobotTimeout, push_plan

@@ -25,6 +25,27 @@ away from the litter, or whose closest approach is farther than `litter_toleranc
 
 `travel_yaw` gives ψ_ref = atan2(ẏ, ẋ) of the hook and its rate ψ̇ = (ẋ ÿ - ẏ ẍ)/(ẋ² + ẏ²),
 holding the last valid yaw while the hook moves (almost) only vertically.
+
+Smoothing (`hook_reference.max_accel` = A [m/s²]; None chains the segments as given, with velocity
+steps at t = 0, between segments and at the end):
+    start / stop   `Warp`: the first (last) segment re-timed along its own path, σ̇ = smoothstep 0 → 1
+                   (1 → 0) over T ≥ 1.5 |v| / A (exact for a line: |a| peaks at 1.5 |v| / T); the hook
+                   leaves `start` at rest and ends at rest at the segment's own end point. Each adds
+                   T/2 to the plan. A first waypoint path starts at rest and a last one ends at rest
+                   (its spline's clamped end velocities), so they need no warp.
+    joins          `Blend`: v(τ) the cubic Hermite interpolant from (v0, a0) at the end of a segment
+                   to (v1, a1) at the start of the next, T from 1.5 |v1 - v0| / A (and 1.5 |a1 - a0| /
+                   BLEND_JERK) grown until max |a| ≤ A; half of T is taken from each neighbour of given
+                   duration, so a join of two lines is the classic corner blend and the raw timing of
+                   everything after it is kept. Waypoint paths start with the incoming velocity and
+                   acceleration instead.
+    result         C² (position, velocity, acceleration continuous), |a| ≤ A everywhere (every raw
+                   segment is checked too: an arc needs speed²/R ≤ A), v = 0 at both ends, velocities
+                   and accelerations in closed form.
+    until: litter  the segment keeps its whole length: it still ends at its closest approach, the
+                   start warp keeps its path and the blend after it starts there; a blend that would
+                   pass closer than that end is an `InputError`, so the closest approach of the
+                   smoothed path is the segment's end. `litter_tolerance` is checked on it.
 """
 from __future__ import annotations
 

@@ -20,6 +20,8 @@ hook_reference:
   rate_hz: 50
   start: [4.0, 0.0, 0.0]
   litter_tolerance: 0.3
+  max_accel: 0.25            # m/s²: from rest along the arc in 3.2 s; after the litter the hook slows from 0.5 m/s
+                             # while it starts climbing (3.2 s, ~0.8 m past the litter); stop at rest (null: velocity steps)
   segments:
     - arc: {center: [0.0, 0.0, 0.0], speed: 0.5, direction: ccw, until: litter}
     - line: {velocity: [0.0, 0.0, 0.1], duration: 10.0}

@@ -20,6 +20,7 @@ hook_reference:
   rate_hz: 50
   start: [-3.6, 3.0, 0.0]     # the hook touches the ground/water at z = 0
   litter_tolerance: 0.3       # m: `until: litter` must pass this close
+  max_accel: 0.25             # m/s²: from rest to 0.5 m/s in 3 s, 0.6 s blend into the ascent, stop at rest (null: velocity steps)
   segments:
     - line: {velocity: [0.0, 0.5, 0.0], until: litter}
     - line: {velocity: [0.0, 0.5, 0.1], duration: 10.0}   # lift the litter to 1 m

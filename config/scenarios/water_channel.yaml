@@ -21,6 +21,7 @@ hook_reference:
   rate_hz: 50
   start: [-4.0, 0.0, 0.0]
   litter_tolerance: 0.3
+  max_accel: 0.25            # m/s²: from rest to 0.24 m/s in 1.4 s, 0.6 s blend into the ascent, stop at rest (null: velocity steps)
   segments:
     - line: {velocity: [0.24, 0.0, 0.0], until: litter}
     - line: {velocity: [0.24, 0.0, 0.1], duration: 10.0}

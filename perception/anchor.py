@@ -156,6 +156,18 @@ def _end_and_jacobian(theta, rope_length: float):
 
 
 def _normal_equations(theta, y, z, prior, rope_length, sigma_d, sigma_a2):
+    """`_normal_equations_raw`, with cost = inf where the hyperbolic functions overflow (a far-off θ)."""
+    try:
+        with np.errstate(over="ignore", invalid="ignore"):
+            out = _normal_equations_raw(theta, y, z, prior, rope_length, sigma_d, sigma_a2)
+    except (OverflowError, ValueError, ZeroDivisionError):
+        return math.inf, np.zeros((2, 2)), np.zeros(2)
+    if not (math.isfinite(out[0]) and np.all(np.isfinite(out[1])) and np.all(np.isfinite(out[2]))):
+        return math.inf, out[1], out[2]
+    return out
+
+
+def _normal_equations_raw(theta, y, z, prior, rope_length, sigma_d, sigma_a2):
     """(cost, A = JᵀJ (2x2), g = Jᵀr) of the scaled residuals: the points' orthogonal distances / σ_d
     (1 + sinh² = cosh², so d = (z_i - z(y_i))/cosh u) and A2's two / σ_A2; analytic Jacobian."""
     c, y0 = math.exp(theta[0]), float(theta[1])
@@ -186,6 +198,8 @@ def _solve(theta, y, z, prior, rope_length, sigma_d, sigma_a2, iterations=20):
     lam = 1e-4
     args = (y, z, prior, rope_length, sigma_d, sigma_a2)
     cost, A, g = _normal_equations(theta, *args)
+    if not math.isfinite(cost):
+        return theta, cost, False
     for _ in range(iterations):
         # stationary: the Gauss-Newton decrease gᵀA⁻¹g is at round-off level (a step would be rejected)
         det0 = A[0, 0] * A[1, 1] - A[0, 1] ** 2
@@ -232,8 +246,9 @@ def fit_anchor(y: np.ndarray, z: np.ndarray, prior: tuple[float, float], rope_le
     threshold = trim
     for _ in range(3):
         theta, _, converged = _solve(theta, y[keep], z[keep], prior, rope_length, sigma_d, sigma_a2)
-        zc, slope = curve(theta, y)
-        dist = np.abs(z - zc) / np.sqrt(1.0 + slope * slope)
+        with np.errstate(over="ignore", invalid="ignore"):
+            zc, slope = curve(theta, y)
+            dist = np.abs(z - zc) / np.sqrt(1.0 + slope * slope)
         # trim beyond 3 robust σ of the kept points (never below 2 σ_d, never above `trim`), so litter
         # and mixed pixels near the rope lose their say
         threshold = min(trim, max(3.0 * 1.4826 * float(np.median(dist[keep])), 2.0 * sigma_d))
@@ -241,9 +256,13 @@ def fit_anchor(y: np.ndarray, z: np.ndarray, prior: tuple[float, float], rope_le
         if new_keep.sum() < 3 or np.array_equal(new_keep, keep):
             break
         keep = new_keep
-    zc, slope = curve(theta, y_all)
-    dist = np.abs(z_all - zc) / np.sqrt(1.0 + slope * slope)
+    with np.errstate(over="ignore", invalid="ignore"):
+        zc, slope = curve(theta, y_all)
+        dist = np.abs(z_all - zc) / np.sqrt(1.0 + slope * slope)
     keep_all = dist < threshold
     rms = float(np.sqrt(np.mean(dist[keep_all] ** 2))) if keep_all.any() else math.nan
-    y_b, z_b = end_point(theta, rope_length)
+    try:
+        y_b, z_b = end_point(theta, rope_length)
+    except (OverflowError, ValueError):
+        y_b = z_b = math.nan
     return Anchor(y_b, z_b, math.exp(theta[0]), float(theta[1]), rms, int(keep_all.sum()), converged, keep_all)

@@ -145,6 +145,7 @@ class RopePipeline:
         psi = plane.psi
         a2_used = a2
         anchor_keep = None
+        anchor_note = None
         dbg.a2_located = dbg.anchor = None
         if len(rope) >= g.min_points and not plane.vertical_fallback:
             # locate A2 from the rope (camera, relative to A1) with the GPS as a prior (perception.anchor)
@@ -153,17 +154,25 @@ class RopePipeline:
             prior = (float((a2 - a1) @ h), float((a2 - a1) @ v))
             if prior[0] < -1e-3:
                 start = self.fitter.endpoints_only(*prior)
-                anchor = fit_anchor(rel @ h, rel @ v, prior, L, w.depth_sigma, w.a2_sigma,
-                                    initial_theta(start.a, start.b), g.fit_tol)
-                if math.isfinite(anchor.y_b) and math.isfinite(anchor.z_b) and anchor.y_b < -1e-3:
+                try:
+                    anchor = fit_anchor(rel @ h, rel @ v, prior, L, w.depth_sigma, w.a2_sigma,
+                                        initial_theta(start.a, start.b), g.fit_tol)
+                except (ArithmeticError, ValueError, np.linalg.LinAlgError):
+                    anchor = None  # (fit_anchor guards its own overflows: a last line of defence)
+                dbg.anchor = anchor
+                # plausibility: the located A2 within the GPS's uncertainty region (as wide as the gate's)
+                limit = g.ellipsoid_margin + max(g.a2_sigmas, 1.0) * w.a2_sigma * math.sqrt(3.0)
+                if (anchor is not None and math.isfinite(anchor.y_b) and math.isfinite(anchor.z_b)
+                        and anchor.y_b < -1e-3 and math.hypot(anchor.y_b - prior[0], anchor.z_b - prior[1]) <= limit):
                     a2_used = a1 + anchor.y_b * h + anchor.z_b * v
+                    dbg.a2_located = a2_used
                     anchor_keep = anchor.keep
                     # the plane again, through A1 and the points on that catenary only (litter right under
                     # the hook is near the plane and would tilt it)
                     plane = refit_plane(plane, rope, a1, a2, anchor.keep)
                     psi = plane.psi
-                    dbg.a2_located = a2_used
-                dbg.anchor = anchor
+                else:
+                    anchor_note = "A2 not located from the rope: GPS A2 used"
         c_anchor = clock()
         y_b, z_b = world_to_parabola(a2_used[None], a1, psi)[0, 1:]
         if y_b > -1e-3:
@@ -217,6 +226,8 @@ class RopePipeline:
             ok = True
             if fit.active not in ("none", "endpoints"):
                 reason = (reason + "; " if reason else "") + f"constraint active: {fit.active}"
+        if anchor_note and not endpoints_only:
+            reason = (reason + "; " if reason else "") + anchor_note
         if plane.vertical_fallback and not endpoints_only:
             reason = (reason + "; " if reason else "") + "plane unobservable: vertical plane through A1-A2"
         dbg.rope_points = used

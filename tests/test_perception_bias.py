@@ -100,3 +100,14 @@ def test_anchor_locates_a2_on_the_lead_catenary_from_its_middle_part(d, dz):
     an = fit_anchor(y, z, prior, L, 0.01, 0.3, initial_theta(1.0, 0.0), 0.05)
     assert an.converged
     assert math.hypot(an.y_b + d, an.z_b - dz) < 0.02, an
+
+
+def test_anchor_survives_points_that_overflow_the_hyperbolic_functions():
+    """Points far from A1 (a wrong transform) drive cosh past the float range: no exception, and the
+    pipeline then falls back to the GPS A2 (its plausibility gate rejects a non-finite or far end)."""
+    from perception.anchor import fit_anchor, initial_theta
+
+    y = np.linspace(-400.0, -390.0, 30)
+    an = fit_anchor(y, 0.01 * y ** 2, (-1.0, 0.0), L, 0.01, 0.2, initial_theta(5.0, 3.0), 0.05)
+    limit = 0.05 + 2.0 * 0.2 * math.sqrt(3.0)  # the pipeline's plausibility limit at the default settings
+    assert not (math.isfinite(an.y_b) and math.isfinite(an.z_b) and math.hypot(an.y_b + 1.0, an.z_b) <= limit)

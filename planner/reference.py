@@ -486,7 +486,7 @@ def build_reference(start: np.ndarray, specs: list[SegmentSpec] | tuple[SegmentS
 # --------------------------------------------------------------------------------------------------
 #: Jerk [m/s³] that sizes a blend changing only the acceleration (an arc joining a line tangentially).
 BLEND_JERK = 1.0
-_BLEND_X = np.linspace(0.0, 1.0, 401)  # where a blend's |a| is checked (it is a quadratic in x: exact at 0, ½, 1)
+_BLEND_X = np.linspace(0.0, 1.0, 401)  # where a ramp's |a| is checked (smooth in x: its peak to far below 0.1 %)
 _ZERO = np.zeros(3)
 
 

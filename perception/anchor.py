@@ -266,3 +266,20 @@ def fit_anchor(y: np.ndarray, z: np.ndarray, prior: tuple[float, float], rope_le
     except (OverflowError, ValueError):
         y_b = z_b = math.nan
     return Anchor(y_b, z_b, math.exp(theta[0]), float(theta[1]), rms, int(keep_all.sum()), converged, keep_all)
+
+
+def shape_parabola(anchor: Anchor, vertical_scale: float = 1.0, n: int = 65) -> tuple[float, float]:
+    """(a, b) of the shape's definition applied to the located catenary: its least-squares parabola
+    z = a y² + b y through both ends (A1 at the origin, A2 at (y_B, z_B)), fitted to points spaced
+    uniformly in y — the form the planner and the servo use (docs/decisions.md). `vertical_scale`
+    maps the plane's z to frame P's (v·e_z: 1 for a vertical plane, cos roll for a swung one).
+
+    With z = a·y(y - y_B) + (z_B/y_B)·y the fit is linear in a: a = Σ φ r / Σ φ², φ = y(y - y_B),
+    r = z - (z_B/y_B)·y."""
+    y_b = anchor.y_b
+    ys = np.linspace(y_b, 0.0, n)
+    zs = curve(np.array([math.log(anchor.c), anchor.y0]), ys)[0] * vertical_scale
+    z_b = anchor.z_b * vertical_scale
+    phi = ys * (ys - y_b)
+    a = float(phi @ (zs - z_b / y_b * ys) / (phi @ phi))
+    return a, float(z_b / y_b - a * y_b)

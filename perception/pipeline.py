@@ -33,9 +33,9 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from perception.cloud import deproject_mask, ellipsoid_gate, to_world, voxel_centroids
-from perception.fit import ParabolaFitter
+from perception.fit import ParabolaFit, ParabolaFitter, arc_length
 from perception.kalman import ShapeKalman
-from perception.anchor import fit_anchor, initial_theta
+from perception.anchor import fit_anchor, initial_theta, shape_parabola
 from perception.plane import PlaneError, fit_plane_at_a1, plane_axes, refit_plane
 from perception.segment import red_mask
 from perception.settings import PerceptionSettings
@@ -144,6 +144,7 @@ class RopePipeline:
         c5 = clock()
         psi = plane.psi
         a2_used = a2
+        located = None  # the Anchor, when A2 was located from the rope
         anchor_keep = None
         anchor_note = None
         dbg.a2_located = dbg.anchor = None
@@ -166,6 +167,7 @@ class RopePipeline:
                         and anchor.y_b < -1e-3 and math.hypot(anchor.y_b - prior[0], anchor.z_b - prior[1]) <= limit):
                     a2_used = a1 + anchor.y_b * h + anchor.z_b * v
                     dbg.a2_located = a2_used
+                    located = anchor
                     anchor_keep = anchor.keep
                     # the plane again, through A1 and the points on that catenary only (litter right under
                     # the hook is near the plane and would tilt it)
@@ -185,6 +187,13 @@ class RopePipeline:
             reason = "no rope pixels" if len(pts_c) == 0 else f"only {len(rope)} rope points (< {g.min_points})"
             if len(pts_c) == 0 and _saturated(frame.rgb):
                 reason = "saturated image"
+        elif located is not None:
+            # the shape's definition applied to the located catenary (perception.anchor.shape_parabola):
+            # no parabola-vs-catenary bias from which part of the rope happens to be in view
+            endpoints_only = False
+            a_s, b_s = shape_parabola(located, float(plane_axes(plane)[1][2]))
+            fit = ParabolaFit(a_s, b_s, 0.0, float(arc_length(a_s, b_s, y_b)), "catenary", 0.0)
+            used = rope[located.keep]
         else:
             endpoints_only = False
             P = world_to_parabola(rope, a1, psi)
@@ -224,7 +233,7 @@ class RopePipeline:
             reason = f"attachments {-y_b:.2f} m apart exceed the rope length band (g_hi = {self.fitter.g_hi:.2f} m)"
         else:
             ok = True
-            if fit.active not in ("none", "endpoints"):
+            if fit.active not in ("none", "endpoints", "catenary"):
                 reason = (reason + "; " if reason else "") + f"constraint active: {fit.active}"
         if anchor_note and not endpoints_only:
             reason = (reason + "; " if reason else "") + anchor_note

@@ -64,6 +64,8 @@ log_dir: ../out/logs         # one MCAP flight log per run is written here (open
 
 camera:                     # RGB-D source for the rope perception (robot 1 only)
   source: synthetic         # realsense, recorded (replay a .npz), synthetic (simulation) or none
+  worker: process           # where camera + estimator run: process (a child process: the
+                            # 50 Hz setpoint loop keeps its timing) or thread (in the runner)
 
 servo:                      # shape visual-servoing controller (mission/servo.py)
   enabled: true             # false: fly the plan without corrections

@@ -35,6 +35,9 @@ from planner.validate import InputError, Section, check_number, check_vector
 
 ROLES = ("leader", "follower")
 CAMERA_SOURCES = ("realsense", "recorded", "synthetic", "none")
+#: where robot 1's camera + estimator run (mission.runner_perception): a child process (default: the
+#: estimator's Python never holds the control loop's GIL; measured in bench/runner.py) or a thread
+CAMERA_WORKERS = ("process", "thread")
 
 _NET_URL = re.compile(r"^(udpin|udpout|tcpin|tcpout)://(?P<host>[^:/\s]+):(?P<port>\d{1,5})$")
 _SERIAL_URL = re.compile(r"^serial://(?P<dev>/[^:\s]+)(:(?P<baud>\d+))?$")
@@ -66,6 +69,7 @@ class CameraSelection:
     source: str = "none"
     recording: Optional[Path] = None     # .npz for source "recorded"
     loop: bool = False                   # replay the recording from the start when it ends
+    worker: str = "process"              # "process" (PerceptionProcess) or "thread" (PerceptionWorker)
 
 
 @dataclass(frozen=True)
@@ -161,16 +165,17 @@ def _camera(c: Section, base: Path) -> CameraSelection:
         source = c.string("source", "none", choices=CAMERA_SOURCES)
         recording = c.string("recording", None)
         loop = c.boolean("loop", False)
+        worker = c.string("worker", "process", choices=CAMERA_WORKERS)
         if source == "recorded":
             if recording is None:
                 raise c.error("recording", "missing (required for source: recorded): the .npz file to replay")
             path = _resolve(base, recording)
             if not path.is_file():
                 raise c.error("recording", f"file not found: {path}")
-            return CameraSelection(source, path, loop)
+            return CameraSelection(source, path, loop, worker)
         if recording is not None:
             raise c.error("recording", f"only used with source: recorded (source is {source!r})")
-        return CameraSelection(source, None, loop)
+        return CameraSelection(source, None, loop, worker)
 
 
 def _geofence(g: Section) -> Geofence:
@@ -230,4 +235,4 @@ def _limits(lim: Section) -> tuple[CorrectionLimits, SafetyLimits]:
     return corrections, limits
 
 
-__all__ = ["RobotConfig", "CameraSelection", "check_autopilot_url", "ROLES", "CAMERA_SOURCES"]
+__all__ = ["RobotConfig", "CameraSelection", "check_autopilot_url", "ROLES", "CAMERA_SOURCES", "CAMERA_WORKERS"]

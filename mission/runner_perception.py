@@ -17,6 +17,23 @@ runner lowers the interpreter's switch interval (`sys.setswitchinterval`, 1 ms) 
 so the 50 Hz loop waits at most ~1 ms for the GIL instead of the default 5 ms. (Lowering the worker
 thread's OS priority makes it worse: the worker is preempted while holding the GIL.)
 
+Two workers with the same interface (``start()``, ``latest()``, ``latest_raw()``, ``close()``,
+``frames``, ``errors``, ``process_ms``), chosen by ``camera.worker`` of the robot config:
+
+- ``process`` (default), `PerceptionProcess`: the camera source and the estimator run in a CHILD
+  PROCESS (multiprocessing, *spawn*: the parent runs Zenoh and MAVSDK threads, a fork would copy
+  them half-locked), so the estimator's Python glue never holds the control loop's GIL. The child
+  builds its own source from a picklable factory; what the source needs of the runner (the `Scene`:
+  robot 1's pose, robot 2's position, z_att) goes to it through 11 doubles of shared memory, written
+  by `latest()` (the runner calls it every tick) with a non-blocking try-lock (the loop never waits for the child); estimates come
+  back through a pipe that `latest()` drains without blocking (a sender thread in the child keeps
+  only the newest, so a parent that stops reading never stalls the estimator). The child dies with
+  the parent (``prctl(PR_SET_PDEATHSIG)``, daemon, and the end of the control pipe), runs at a
+  lower priority (`PROCESS_NICE`: no shared lock, so no priority inversion), and `close()` stops it
+  (ask, then SIGTERM, then SIGKILL). Linux sends the death signal when the THREAD that started the
+  child ends: call `start()` from the thread that runs the loop;
+- ``thread``, `PerceptionWorker`: the same loop in a thread of the runner's process (below).
+
 Sources (``camera.source`` of the robot config):
 - ``synthetic`` (simulation): `perception.sources.synthetic.SyntheticCamera` renders the rope
   between the attachment points of the runner's own telemetry and the peer's pose (what the runner
@@ -30,8 +47,11 @@ World frame W; attachment point A_i = p_i - z_att·e_z (level flight), z_att = t
 from __future__ import annotations
 
 import dataclasses
+import functools
 import logging
+import multiprocessing
 import os
+import signal
 import sys
 import threading
 import time
@@ -46,6 +66,14 @@ SWITCH_INTERVAL = 0.001
 #: nice increment of the worker thread. 0: a nicer worker is preempted while it holds the GIL, and
 #: the control loop then waits for it (priority inversion; measured worse in bench/runner.py)
 WORKER_NICE = 0
+#: nice increment of the child process: the control loop wins a contended core; nothing is shared
+#: but a try-locked scene slot, so a preempted child never makes the loop wait
+PROCESS_NICE = 10
+#: seconds `PerceptionProcess.close()` waits for the child to stop when asked (it stops within one
+#: frame), then after SIGTERM: close() blocks its caller (the runner's shutdown) at most ~2x this
+STOP_TIMEOUT = 1.0
+#: the shared scene slot: [seq, t, p1 (3), yaw1, has_p2, p2 (3), z_att]
+_SCENE_LEN = 11
 
 
 @dataclasses.dataclass(frozen=True)
@@ -128,85 +156,418 @@ class PerceptionWorker:
                 os.setpriority(os.PRIO_PROCESS, threading.get_native_id(), self.nice)
             except (AttributeError, OSError) as exc:
                 log.debug("%s: cannot lower the worker's priority: %s", self.name, exc)
-        period = 1.0 / self.rate_hz
-        next_t = time.monotonic()
-        while not self._stop.is_set():
-            t = self.wall_clock()
+        run_frames(self.read_frame, self.pipeline, self.rate_hz, self._stop, self.wall_clock, self._publish,
+                   self._count_error, self.name)
+
+    def _publish(self, raw, filtered) -> None:
+        with self._lock:
+            self._latest, self._raw = filtered, raw
+        self.frames += 1
+        if len(self.process_ms) < 100_000:
+            self.process_ms.append(raw.ms)
+
+    def _count_error(self) -> int:
+        self.errors += 1
+        return self.errors
+
+
+def run_frames(read_frame: Callable[[], Any], pipeline, rate_hz: float, stop: threading.Event,
+               wall_clock: Callable[[], float], publish: Callable[[Any, Any], None],
+               count_error: Callable[[], int], name: str) -> None:
+    """The worker loop (thread or child process): at most `rate_hz` frames per second, each stamped
+    with `wall_clock()` when grabbed, through `pipeline` (FilteredPipeline) -> publish(raw, filtered).
+    A failing read or estimator is counted and logged; the loop goes on. Ends on `stop` or when the
+    source raises StopIteration."""
+    period = 1.0 / rate_hz
+    next_t = time.monotonic()
+    while not stop.is_set():
+        t = wall_clock()
+        try:
+            frame = read_frame()
+        except StopIteration:
+            log.info("%s: the camera source has no more frames", name)
+            return
+        except Exception:
+            n = count_error()
+            if n in (1, 10, 100):
+                log.exception("%s: reading a frame failed (%d so far)", name, n)
+            frame = None
+        if frame is not None:
             try:
-                frame = self.read_frame()
-            except StopIteration:
-                log.info("%s: the camera source has no more frames", self.name)
-                return
-            except Exception:
-                self.errors += 1
-                if self.errors in (1, 10, 100):
-                    log.exception("%s: reading a frame failed (%d so far)", self.name, self.errors)
-                frame = None
-            if frame is not None:
                 frame = dataclasses.replace(frame, t=t)
-                try:
-                    raw, filtered = self.pipeline.process(frame)
-                except Exception:   # the pipeline flags bad frames itself; anything else is a bug
-                    self.errors += 1
-                    log.exception("%s: the estimator failed on a frame", self.name)
-                else:
-                    with self._lock:
-                        self._latest, self._raw = filtered, raw
-                    self.frames += 1
+                raw, filtered = pipeline.process(frame)
+            except Exception:   # the pipeline flags bad frames itself; anything else is a bug
+                n = count_error()
+                if n in (1, 10, 100):
+                    log.exception("%s: the estimator failed on a frame (%d so far)", name, n)
+            else:
+                publish(raw, filtered)
+        next_t += period
+        delay = next_t - time.monotonic()
+        if delay < 0:
+            next_t = time.monotonic()
+            delay = 0.0
+        stop.wait(delay)
+
+
+# -- camera sources, built where the worker runs (picklable factories for the child process) ----
+# A factory is called as factory(settings, scene) with `scene()` -> the runner's newest Scene or None,
+# and returns (read_frame, close): read_frame() -> Frame | None, close() -> None or None.
+
+def synthetic_source(settings, scene: Callable[[], Optional[Scene]], background: str = "grass"):
+    """Render the rope between the attachment points of the scene the runner knows (simulation)."""
+    from perception.sources.synthetic import SyntheticCamera
+
+    camera = SyntheticCamera(settings)
+    rng = np.random.default_rng()
+
+    def read():
+        pose = pose_from_scene(scene())
+        if pose is None:
+            return None
+        T_body, a1, a2 = pose
+        return camera.render(T_body @ camera.T_body_camera, a1, a2, settings.rope_length,
+                             background=background, rng=rng)
+    return read, None
+
+
+def recorded_source(settings, scene, path: str, loop: bool = False):
+    """The frames of a recorded .npz file in order (from the start again with `loop`)."""
+    from perception.sources.recorded import RecordedSource
+
+    source = RecordedSource(path)
+    state = {"it": iter(source)}
+
+    def read():
+        try:
+            return next(state["it"])
+        except StopIteration:
+            if not loop:
+                raise
+            state["it"] = iter(source)
+            return next(state["it"])
+    return read, source.close
+
+
+def realsense_source(settings, scene):
+    """A RealSense posed from the runner's scene; raises RealSenseUnavailable when it cannot start."""
+    from perception.sources.realsense import RealSenseSource
+
+    source = RealSenseSource(settings, lambda t: pose_from_scene(scene()))
+    source.start()
+    return source.read, source.stop
+
+
+class SceneSlot:
+    """The runner's newest `Scene` in shared memory (11 doubles + a process-shared lock).
+
+    The writer (the parent's loop) only TRIES the lock: a child preempted, or killed, while it holds
+    the lock costs one skipped scene, never a wait. The reader (the child) waits for it briefly."""
+
+    def __init__(self, ctx):
+        self.array = ctx.RawArray("d", _SCENE_LEN)
+        self.lock = ctx.Lock()
+        self._seq = 0
+
+    def write(self, scene: Scene) -> bool:
+        if not self.lock.acquire(block=False):
+            return False
+        try:
+            self._seq += 1
+            p2 = scene.p2
+            a = self.array
+            a[1] = scene.t
+            a[2], a[3], a[4] = (float(v) for v in scene.p1)
+            a[5] = scene.yaw1
+            if p2 is None:
+                a[6] = 0.0
+            else:
+                a[6] = 1.0
+                a[7], a[8], a[9] = (float(v) for v in p2)
+            a[10] = scene.z_att
+            a[0] = self._seq
+        finally:
+            self.lock.release()
+        return True
+
+    def read(self) -> Optional[Scene]:
+        if not self.lock.acquire(timeout=0.05):
+            return None
+        try:
+            v = list(self.array)
+        finally:
+            self.lock.release()
+        if v[0] == 0:
+            return None
+        return Scene(v[1], np.array(v[2:5]), v[5], np.array(v[7:10]) if v[6] else None, v[10])
+
+
+class PerceptionProcess:
+    """`PerceptionWorker`'s interface with the source and the estimator in a child process.
+
+    `source_factory(settings, scene)` (picklable: a module-level function or a functools.partial of
+    one) builds the camera source in the child (see `synthetic_source`); `scene_provider()` (parent
+    side, e.g. ``lambda: runner.scene``) is read by `latest()`, which hands a new Scene to the child.
+    Estimates are stamped with the wall clock (time.time) when the frame was grabbed, as in the thread
+    worker. A child that dies is logged once; `latest()` then keeps the last estimate (the servo's
+    staleness rule freezes the corrections) and `alive` is False."""
+
+    def __init__(self, source_factory: Callable, settings, *, rate_hz: float = 30.0,
+                 scene_provider: Optional[Callable[[], Optional[Scene]]] = None, name: str = "perception",
+                 nice: int = PROCESS_NICE):
+        import perception.pipeline  # noqa: F401 - unpickling the child's estimates must not import in the loop
+
+        if not rate_hz > 0:
+            raise ValueError(f"rate_hz must be > 0, got {rate_hz}")
+        self.factory, self.settings, self.rate_hz = source_factory, settings, float(rate_hz)
+        self.scene_provider, self.name, self.nice = scene_provider, name, int(nice)
+        self._ctx = multiprocessing.get_context("spawn")
+        self._slot = SceneSlot(self._ctx)
+        self._proc = None
+        self._conn = None          # parent end of the results pipe
+        self._ctrl = None          # parent end of the control pipe (its closing stops the child)
+        self._latest = None
+        self._raw = None
+        self._last_scene: Optional[Scene] = None
+        self._dead_logged = False
+        self.frames = 0
+        self.errors = 0
+        self.fatal: Optional[str] = None     # the child's reason for giving up (source failed to open)
+        self.process_ms: list[float] = []
+
+    @property
+    def pid(self) -> Optional[int]:
+        return None if self._proc is None else self._proc.pid
+
+    @property
+    def alive(self) -> bool:
+        return self._proc is not None and self._proc.is_alive()
+
+    def start(self) -> None:
+        """Start the child (returns at once; the child imports and opens its source on its own)."""
+        if self._proc is not None:
+            return
+        res_child, self._conn = self._ctx.Pipe(duplex=False)[::-1]
+        ctrl_read, self._ctrl = self._ctx.Pipe(duplex=False)
+        self._proc = self._ctx.Process(
+            target=_child_main, name=self.name, daemon=True,
+            args=(self.factory, self.settings, self.rate_hz, self.name, self.nice, os.getpid(),
+                  self._slot, ctrl_read, res_child))
+        self._proc.start()
+        # the child holds its own ends now
+        ctrl_read.close()
+        res_child.close()
+        log.info("%s: estimator process %d started", self.name, self._proc.pid)
+
+    def wait_ready(self, timeout: float) -> bool:
+        """Block until the first estimate arrived (tests, benchmarks; not for the control loop)."""
+        deadline = time.monotonic() + timeout
+        while self.latest() is None and time.monotonic() < deadline:
+            if self._proc is None or (not self._proc.is_alive() and not self._poll_ready()):
+                return False
+            time.sleep(0.02)
+        return self._latest is not None
+
+    def _poll_ready(self) -> bool:
+        try:
+            return self._conn is not None and self._conn.poll()
+        except (OSError, EOFError):
+            return False
+
+    def latest(self):
+        """The newest filtered estimate (perception.pipeline.RopeEstimate, t = wall clock), or None.
+        Non-blocking: hands the runner's newest Scene to the child and drains the results pipe."""
+        self._push_scene()
+        self._drain()
+        return self._latest
+
+    def latest_raw(self):
+        self._drain()
+        return self._raw
+
+    def _push_scene(self) -> None:
+        if self.scene_provider is None or self._proc is None:
+            return
+        scene = self.scene_provider()
+        if scene is not None and scene is not self._last_scene and self._slot.write(scene):
+            self._last_scene = scene
+
+    def _drain(self) -> None:
+        conn = self._conn
+        if conn is None:
+            return
+        try:
+            while conn.poll():
+                kind, *body = conn.recv()
+                if kind == "estimate":
+                    raw, filtered, self.frames, self.errors = body
+                    self._latest, self._raw = filtered, raw
                     if len(self.process_ms) < 100_000:
                         self.process_ms.append(raw.ms)
-            next_t += period
-            delay = next_t - time.monotonic()
-            if delay < 0:
-                next_t = time.monotonic()
-                delay = 0.0
-            self._stop.wait(delay)
+                elif kind == "fatal":
+                    self.fatal = body[0]
+                    log.error("%s: the estimator process gave up: %s", self.name, self.fatal)
+        except (EOFError, OSError):
+            self._conn = None
+            conn.close()
+            if not self._dead_logged:
+                self._dead_logged = True
+                code = self._proc.exitcode if self._proc is not None else None
+                log.error("%s: the estimator process ended (exit code %s): no more rope estimates", self.name,
+                          code)
+
+    def close(self) -> None:
+        """Stop the child: ask (close the control pipe), then SIGTERM, then SIGKILL; reap it."""
+        proc, self._proc = self._proc, None
+        t_close = time.monotonic()
+        if self._ctrl is not None:
+            try:
+                self._ctrl.send("stop")
+            except (OSError, ValueError):
+                pass
+            self._ctrl.close()
+            self._ctrl = None
+        if proc is not None:
+            proc.join(STOP_TIMEOUT)
+            if proc.is_alive():
+                log.warning("%s: estimator process %d did not stop when asked: SIGTERM", self.name, proc.pid)
+                proc.terminate()
+                proc.join(STOP_TIMEOUT)
+            if proc.is_alive():
+                proc.kill()
+                proc.join(STOP_TIMEOUT)
+            log.info("%s: estimator process %d stopped (exit code %s) in %.2f s", self.name, proc.pid,
+                     proc.exitcode, time.monotonic() - t_close)
+            proc.close()
+        if self._conn is not None:
+            self._conn.close()
+            self._conn = None
 
 
-def perception_for_config(cfg, runner) -> PerceptionWorker:
-    """The worker of `cfg.camera` (synthetic / recorded / realsense), posed from `runner.scene`."""
+def _die_with_parent(parent_pid: int) -> None:
+    """Linux: SIGTERM to this process when the parent (thread) dies; exit if it is already gone."""
+    try:
+        import ctypes
+
+        ctypes.CDLL(None, use_errno=True).prctl(1, signal.SIGTERM, 0, 0, 0)   # PR_SET_PDEATHSIG = 1
+    except (OSError, AttributeError):    # not Linux: the control pipe's end still stops the child
+        pass
+    if os.getppid() != parent_pid:
+        os._exit(1)
+
+
+def _child_main(factory, settings, rate_hz, name, nice, parent_pid, slot: SceneSlot, ctrl, out) -> None:
+    """The estimator process: source -> FilteredPipeline -> the newest result to the parent."""
+    _die_with_parent(parent_pid)
+    # Ctrl-C reaches the whole process group: the runner stops cleanly and then closes this child
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    logging.basicConfig(level=logging.INFO, format=f"%(asctime)s %(levelname)s {name}[{os.getpid()}] %(message)s")
+    if nice:
+        try:
+            os.nice(nice)
+        except OSError:
+            pass
+    stop = threading.Event()
+
+    def watch_ctrl():   # "stop", or the pipe's end (the parent closed it or died)
+        try:
+            ctrl.recv()
+        except (EOFError, OSError):
+            pass
+        stop.set()
+    threading.Thread(target=watch_ctrl, name="ctrl", daemon=True).start()
+
+    cond = threading.Condition()
+    box: dict = {}
+
+    def sender():       # blocks on a full pipe without stalling the estimator: only the newest waits
+        while True:
+            with cond:
+                cond.wait_for(lambda: box or stop.is_set())
+                if not box:
+                    return
+                msg = box.pop("msg")
+            try:
+                out.send(msg)
+            except (OSError, ValueError):
+                stop.set()
+                return
+    send_thread = threading.Thread(target=sender, name="send", daemon=True)
+    send_thread.start()
+
+    def post(msg) -> None:
+        with cond:
+            box["msg"] = msg
+            cond.notify()
+
+    counts = {"frames": 0, "errors": 0}
+
+    def publish(raw, filtered):
+        counts["frames"] += 1
+        post(("estimate", raw, filtered, counts["frames"], counts["errors"]))
+
+    def count_error():
+        counts["errors"] += 1
+        return counts["errors"]
+
+    close = None
+    try:
+        from perception.pipeline import FilteredPipeline
+
+        try:
+            read, close = factory(settings, slot.read)
+        except Exception as exc:
+            log.exception("cannot open the camera source")
+            post(("fatal", f"cannot open the camera source: {exc}"))
+            return
+        run_frames(read, FilteredPipeline(settings), rate_hz, stop, time.time, publish, count_error, name)
+    finally:
+        if close is not None:
+            try:
+                close()
+            except Exception:
+                log.exception("closing the camera source failed")
+        with cond:
+            stop.set()
+            cond.notify()
+        send_thread.join(1.0)
+        out.close()
+
+
+def perception_for_config(cfg, runner):
+    """The worker of `cfg.camera` (source synthetic / recorded / realsense; worker process / thread),
+    posed from `runner.scene`."""
     from planner.validate import InputError
 
     cam, settings = cfg.camera, cfg.perception
     if cam.source == "synthetic":
-        from perception.sources.synthetic import SyntheticCamera
-
-        camera = SyntheticCamera(settings)
-        rng = np.random.default_rng()
-
-        def read():
-            pose = pose_from_scene(runner.scene)
-            if pose is None:
-                return None
-            T_body, a1, a2 = pose
-            return camera.render(T_body @ camera.T_body_camera, a1, a2, settings.rope_length,
-                                 background="grass", rng=rng)
-        return PerceptionWorker(read, settings)
-    if cam.source == "recorded":
+        factory = functools.partial(synthetic_source, background="grass")
+    elif cam.source == "recorded":
         from perception.sources.recorded import RecordedSource
 
-        source = RecordedSource(cam.recording)
-        state = {"it": iter(source)}
+        RecordedSource(cam.recording).close()   # a bad file is a start-up error (InputError) in both workers
+        factory = functools.partial(recorded_source, path=str(cam.recording), loop=cam.loop)
+    elif cam.source == "realsense":
+        from perception.sources.realsense import RealSenseUnavailable, _import_rs
 
-        def read():
-            try:
-                return next(state["it"])
-            except StopIteration:
-                if not cam.loop:
-                    raise
-                state["it"] = iter(source)
-                return next(state["it"])
-        return PerceptionWorker(read, settings)
-    if cam.source == "realsense":
-        from perception.sources.realsense import RealSenseSource, RealSenseUnavailable
-
-        source = RealSenseSource(settings, lambda t: pose_from_scene(runner.scene))
         try:
-            source.start()
+            _import_rs()          # a missing pyrealsense2 is a start-up error in both workers
         except RealSenseUnavailable as exc:
             raise InputError(str(exc), "camera.source", cfg.source) from None
-        return PerceptionWorker(source.read, settings, on_close=source.stop)
-    raise InputError(f"no camera for source {cam.source!r}", "camera.source", cfg.source)
+        factory = realsense_source
+    else:
+        raise InputError(f"no camera for source {cam.source!r}", "camera.source", cfg.source)
+    worker = getattr(cam, "worker", "thread")
+    if worker == "process":
+        return PerceptionProcess(factory, settings, scene_provider=lambda: runner.scene)
+    try:
+        read, close = factory(settings, lambda: runner.scene)
+    except InputError:
+        raise
+    except Exception as exc:      # RealSenseUnavailable: no device
+        raise InputError(str(exc), "camera.source", cfg.source) from None
+    return PerceptionWorker(read, settings, on_close=close)
 
 
-__all__ = ["PerceptionWorker", "Scene", "pose_from_scene", "perception_for_config", "SWITCH_INTERVAL"]
+__all__ = ["PerceptionWorker", "PerceptionProcess", "SceneSlot", "Scene", "pose_from_scene", "perception_for_config",
+           "run_frames", "synthetic_source", "recorded_source", "realsense_source", "SWITCH_INTERVAL", "PROCESS_NICE"]

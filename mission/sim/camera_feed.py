@@ -11,7 +11,10 @@ Here robot 1's runner gets its rope estimates from it, as `mission.runner.Runner
   its autopilot reports, ``estimated`` in the truth message) — the camera sees the world, the
   estimator works in the robot's estimate of it, as in the field. The runner shell's own
   `mission.runner_perception.PerceptionWorker` grabs frames at ``camera_rate_hz`` and runs the
-  filtered pipeline off the control loop's thread, exactly as with a RealSense;
+  filtered pipeline off the control loop's thread, exactly as with a RealSense; with
+  ``worker="process"`` (robot config ``camera.worker``) the rendering, its own truth subscription
+  and the estimator run in the runner's `PerceptionProcess` child instead (`truth_camera_source`:
+  the Zenoh config travels as its JSON text);
 - camera off: `ExactEstimator`, the exact-model shape of the true rope
   (`mission.servo_model.shape_from_attachments`) plus white noise of std ``estimate_noise`` (a, b, ψ)
   at ``camera_rate_hz`` — the `--fast` mode's model, for speed.
@@ -121,6 +124,18 @@ class TruthCameraSource:
         return None if truth is None else self.render(truth)
 
 
+def truth_camera_source(perception_settings: Any, scene: Any, zenoh_json: str, prefix: str, sim: SimSettings,
+                        rope_length: float, rope_mass: float, attach_offset: float, seed: int):
+    """`PerceptionProcess` source factory: a TruthCameraSource on its own truth subscription, built in
+    the child (`scene` unused: the truth has the poses). Returns (read_frame, close)."""
+    import zenoh
+
+    follower = TruthFollower(zenoh.Config.from_json5(zenoh_json), prefix)
+    source = TruthCameraSource(follower, perception_settings, sim, rope_length, rope_mass, attach_offset,
+                               np.random.default_rng(seed))
+    return source.read_frame, follower.close
+
+
 class ExactEstimator:
     """Camera off: the exact-model shape of the true rope plus noise, at the camera rate (a thread)."""
 
@@ -175,8 +190,10 @@ class SimPerception:
     """The runner's perception object for robot 1 in the real-time simulation (see the module doc)."""
 
     def __init__(self, zenoh_config: Any, prefix: str, sim: SimSettings, perception_settings: Any,
-                 rope_length: float, rope_mass: float, attach_offset: float):
-        self.sim = sim
+                 rope_length: float, rope_mass: float, attach_offset: float, worker: str = "thread"):
+        if worker not in ("thread", "process"):
+            raise ValueError(f"worker must be 'thread' or 'process', got {worker!r}")
+        self.sim, self.worker = sim, worker
         self._args = (zenoh_config, prefix)
         self.L, self.m, self.z_att = rope_length, rope_mass, attach_offset
         self.ps = camera_perception_settings(perception_settings, sim, rope_length)
@@ -187,6 +204,19 @@ class SimPerception:
         self._exact: Optional[ExactEstimator] = None
 
     def start(self) -> None:
+        if self.sim.camera.enabled and self.worker == "process":
+            import functools
+
+            from mission.runner_perception import PerceptionProcess
+
+            zenoh_config, prefix = self._args
+            factory = functools.partial(truth_camera_source, zenoh_json=str(zenoh_config), prefix=prefix, sim=self.sim,
+                                        rope_length=self.L, rope_mass=self.m, attach_offset=self.z_att,
+                                        seed=self.sim.seed + 101)
+            self._worker = PerceptionProcess(factory, self.ps, rate_hz=self.sim.camera_rate_hz, name="sim-camera")
+            self._worker.start()
+            log.info("robot1: simulated camera on the world's truth, in estimator process %d", self._worker.pid)
+            return
         self.follower = TruthFollower(*self._args)
         if self.sim.camera.enabled:
             from mission.runner_perception import PerceptionWorker
@@ -219,4 +249,5 @@ class SimPerception:
             self.follower = None
 
 
-__all__ = ["TruthFollower", "TruthCameraSource", "ExactEstimator", "SimPerception", "camera_perception_settings"]
+__all__ = ["TruthFollower", "TruthCameraSource", "ExactEstimator", "SimPerception", "camera_perception_settings",
+           "truth_camera_source"]

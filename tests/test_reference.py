@@ -296,3 +296,15 @@ def test_yaw_through_the_ramps_is_continuous_and_held_after_the_stop():
     inner[[0, -1]] = False
     assert np.max(np.abs(fd - psi_dot)[inner]) < 1e-3
     assert np.max(np.abs(np.diff(np.unwrap(psi)))) < math.radians(0.1)  # no jump anywhere
+
+
+def test_blend_turning_towards_the_litter_after_until_litter_is_an_error():
+    # a slow sweep passing 0.25 m beside the litter, then turning towards it: the blend after the closest
+    # point of the first line comes closer still, so the segment would not end at the closest approach
+    specs = [LineSpec(np.array([0.1, 0, 0]), until_litter=True, key="s0"), LineSpec(np.array([0, 0.1, 0]), 5.0, key="s1")]
+    with pytest.raises(InputError, match="passes closer") as err:
+        build_reference([0, 0, 0], specs, np.array([4.0, 0.25, 0]), 0.3, max_accel=A_MAX)
+    assert err.value.key == "s0"
+    # unsmoothed the segment simply ends at the first line's closest point (the old behaviour)
+    ref = build_reference([0, 0, 0], specs, np.array([4.0, 0.25, 0]), 0.3)
+    assert ref.start_times[1] == pytest.approx(40.0, rel=1e-12)

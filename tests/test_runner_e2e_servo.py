@@ -7,7 +7,12 @@ between the TRUE attachment points of the mocks (converted to the world frame wi
 own home), seen from robot 1's true pose; the estimator gets A1 from robot 1 and A2 from robot 2's
 reported (biased) pose, as on the real robots. The same flight is flown with `servo.enabled` false
 and true; the shape error e = ŝ - s_ref (estimated shape minus the plan's servo reference at the
-same plan time) is computed in the test from the logged estimates and the plan file."""
+same plan time) is computed in the test from the logged estimates and the plan file.
+
+Issue 6's requirement is on the TRUE rope: the estimator locates A2 from the rope it sees (robot 2's
+GPS is only a prior), so the servo brings the true robot-to-robot vector r = p2 - p1 towards the plan.
+The test asserts that, and that the estimates follow the true rope (the catenary's shape through the
+true attachment points) rather than the biased GPS."""
 import asyncio
 import dataclasses
 import threading
@@ -21,7 +26,7 @@ from mission.flightlog import read_records
 from mission.link.session import Link
 from mission.runner_perception import PerceptionWorker
 from perception.settings import PerceptionSettings
-from perception.sources.synthetic import SyntheticCamera
+from perception.sources.synthetic import SyntheticCamera, true_shape
 from tests.runner_e2e_rig import fly_to_ready, make_robot, short_plan, threads_started_since, wait_until
 
 pytestmark = [pytest.mark.timeout(90), pytest.mark.usefixtures("no_python_thread_leak")]
@@ -116,6 +121,7 @@ async def test_servo_reduces_the_shape_error_under_gps_bias(mock_vehicle_factory
         runs[servo_on] = await fly(servo_on, mock_vehicle_factory, link_net, tmp_path / f"servo-{servo_on}")
     report = []
     rms = {}
+    dr_mean = {}
     for servo_on, (plan, t0, est, truth, corrections, summaries, worker) in runs.items():
         e = shape_errors(plan, t0, est, (4.0, plan.duration))      # after the servo had time to act
         assert len(e) > 20, f"only {len(e)} usable estimates"
@@ -123,9 +129,23 @@ async def test_servo_reduces_the_shape_error_under_gps_bias(mock_vehicle_factory
         r_true = np.array([p2 - p1 for _, p1, p2 in truth])
         r_plan = np.array([plan.robot(2).sample(t - t0)[0] - plan.robot(1).sample(t - t0)[0] for t, _, _ in truth])
         dr = np.linalg.norm(r_true - r_plan, axis=1)[len(truth) // 2:]
+        dr_mean[servo_on] = float(dr.mean())
+        # the estimate against the true rope's shape (truth camera: the catenary between the true A1, A2)
+        z_att = np.array([0.0, 0.0, plan.attach_offset])
+        t_truth = np.array([t for t, _, _ in truth])
+        est_vs_true = []
+        for _, d in est[::8]:
+            tau = d["t"] - t0
+            if 4.0 <= tau <= plan.duration and d["ok"] and not d["endpoints_only"]:
+                _, q1, q2 = truth[int(np.argmin(np.abs(t_truth - d["t"])))]
+                ts = true_shape(q1 - z_att, q2 - z_att, plan.rope_length)
+                est_vs_true.append(d["a"] / ts["a"] - 1.0)
+        est_vs_true = np.abs(est_vs_true)
+        assert len(est_vs_true) >= 3 and np.median(est_vs_true) < 0.05, est_vs_true   # sees the true rope
         report.append(f"servo {'on ' if servo_on else 'off'}: shape error RMS a {rms[servo_on][0]:.3f} 1/m, "
                       f"b {rms[servo_on][1]:.3f}, psi {np.degrees(rms[servo_on][2]):.2f} deg; "
-                      f"|r_true - r_plan| mean {dr.mean() * 100:.1f} cm; {len(est)} estimates, "
+                      f"|r_true - r_plan| mean {dr.mean() * 100:.1f} cm; estimated a vs the true rope's "
+                      f"{np.median(est_vs_true) * 100:.1f} % median; {len(est)} estimates, "
                       f"estimator {np.median(worker.process_ms):.1f} ms median; corrections sent {corrections}; "
                       f"loop p99 {summaries[1].jitter['p99_ms']:.2f} ms")
         if servo_on:
@@ -142,3 +162,6 @@ async def test_servo_reduces_the_shape_error_under_gps_bias(mock_vehicle_factory
     # the servo brings a and b (the sag and the slope at A1) closer to the plan
     assert rms[True][0] < 0.7 * rms[False][0], report
     assert rms[True][1] < 0.7 * rms[False][1], report
+    # ... and with them the TRUE robots: open loop keeps the 0.2 m bias, the servo removes most of it
+    assert dr_mean[False] > 0.15, report
+    assert dr_mean[True] < 0.6 * dr_mean[False], report

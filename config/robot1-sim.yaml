@@ -76,4 +76,7 @@ servo:                      # shape visual-servoing controller (mission/servo.py
 
 perception:                 # rope estimator (perception/settings.py documents every key)
   rope_length: 2.8          # m
+  weights:                  # trust in each source (the rope points locate A2; robot 2's GPS is a prior)
+    depth_sigma: 0.01       # m, 1-σ of a rope point measured by robot 1's camera
+    a2_sigma: 0.2          # m, 1-σ of A2 from robot 2's position: the simulated robot 2's GPS; RTK: 0.02-0.05
   synthetic: {width: 640, height: 480}   # the synthetic RGB-D camera

@@ -75,4 +75,7 @@ servo:                      # shape visual-servoing controller (mission/servo.py
 
 perception:                 # rope estimator (perception/settings.py documents every key)
   rope_length: 2.8          # m
+  weights:                  # trust in each source (the rope points locate A2; robot 2's GPS is a prior)
+    depth_sigma: 0.01       # m, 1-σ of a rope point measured by robot 1's camera
+    a2_sigma: 0.05          # m, 1-σ of A2 from robot 2's position: RTK float on robot 2 (gps_fix_min rtk_float); plain GPS: 0.5
   realsense: {width: 640, height: 480, fps: 30}

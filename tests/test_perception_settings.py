@@ -42,6 +42,9 @@ def test_camera_from_pan_tilt_and_from_a_matrix():
     ({"depth": {"min": 2.0, "max": 1.0}}, "perception.depth.max", "must be > depth.min"),
     ({"length_band": [1.1, 0.9]}, "perception.length_band", "0 < low <= 1 <= high"),
     ({"weights": {"w_d": 0}}, "perception.weights.w_d", "must be > 0"),
+    ({"weights": {"a2_sigma": 0}}, "perception.weights.a2_sigma", "must be > 0"),
+    ({"weights": {"depth_sigma": -0.01}}, "perception.weights.depth_sigma", "must be > 0"),
+    ({"gate": {"max_roll_deg": 95}}, "perception.gate.max_roll_deg", "must be <= 89"),
     ({"segmentation": {"stride": 1.5}}, "perception.segmentation.stride", "must be an integer"),
     ({"voxel_siz": 0.01}, "perception.voxel_siz", "did you mean 'voxel_size'"),
 ])

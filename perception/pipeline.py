@@ -33,9 +33,9 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from perception.cloud import deproject_mask, ellipsoid_gate, to_world, voxel_centroids
-from perception.fit import ParabolaFit, ParabolaFitter, arc_length
+from perception.fit import ParabolaFit, ParabolaFitter, _g_scalar
 from perception.kalman import ShapeKalman
-from perception.anchor import fit_anchor, initial_theta, shape_parabola
+from perception.anchor import fit_anchor, initial_theta, shape_parabola, theta_through_vertex
 from perception.plane import PlaneError, fit_plane_at_a1, plane_axes, refit_plane
 from perception.segment import red_mask
 from perception.settings import PerceptionSettings
@@ -154,10 +154,12 @@ class RopePipeline:
             rel = rope - a1
             prior = (float((a2 - a1) @ h), float((a2 - a1) @ v))
             if prior[0] < -1e-3:
-                start = self.fitter.endpoints_only(*prior)
+                # fallback start (the RANSAC parabola normally gives it): the lowest point of a V-shaped rope
+                # of length L between A1 and the GPS A2
+                start = theta_through_vertex(0.5 * prior[0], 0.5 * (prior[1] - math.sqrt(max(L * L - prior[0] ** 2, 1e-6))))
                 try:
                     anchor = fit_anchor(rel @ h, rel @ v, prior, L, w.depth_sigma, w.a2_sigma,
-                                        initial_theta(start.a, start.b), g.fit_tol)
+                                        start if start is not None else initial_theta(1.0, 0.0), g.fit_tol)
                 except (ArithmeticError, ValueError, np.linalg.LinAlgError):
                     anchor = None  # (fit_anchor guards its own overflows: a last line of defence)
                 dbg.anchor = anchor
@@ -192,7 +194,7 @@ class RopePipeline:
             # no parabola-vs-catenary bias from which part of the rope happens to be in view
             endpoints_only = False
             a_s, b_s = shape_parabola(located, float(plane_axes(plane)[1][2]))
-            fit = ParabolaFit(a_s, b_s, 0.0, float(arc_length(a_s, b_s, y_b)), "catenary", 0.0)
+            fit = ParabolaFit(a_s, b_s, 0.0, _g_scalar(b_s + a_s * y_b, -a_s * y_b, -y_b), "catenary", 0.0)
             used = rope[located.keep]
         else:
             endpoints_only = False

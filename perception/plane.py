@@ -23,8 +23,6 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from planner.frames import tool_y_axis
-
 E_Z = np.array([0.0, 0.0, 1.0])
 
 
@@ -171,13 +169,16 @@ def fit_plane_at_a1(points: np.ndarray, a1: np.ndarray, a2: np.ndarray, tol: flo
 
 
 def plane_axes(plane: Plane) -> tuple[np.ndarray, np.ndarray]:
-    """(h, v): the plane's horizontal unit trace y_T (oriented A2 -> A1, yaw ψ) and the in-plane unit
-    vector perpendicular to it pointing up (v = n × h; e_z when the plane is vertical)."""
-    h = tool_y_axis(plane.psi)
-    v = np.cross(plane.normal, h)
-    if v[2] < 0:
-        v = -v
-    return h, v / np.linalg.norm(v)
+    """(h, v): the plane's horizontal unit trace y_T (oriented A2 -> A1, yaw ψ; planner.frames.tool_y_axis)
+    and the in-plane unit vector perpendicular to it pointing up (v = ±n × h; e_z when the plane is
+    vertical). Plain floats: this runs per frame."""
+    hx, hy = -math.sin(plane.psi), math.cos(plane.psi)  # tool_y_axis(ψ)
+    nx, ny, nz = (float(c) for c in plane.normal)
+    vx, vy, vz = -nz * hy, nz * hx, nx * hy - ny * hx  # n × (hx, hy, 0)
+    norm = math.sqrt(vx * vx + vy * vy + vz * vz)
+    if vz < 0:
+        norm = -norm
+    return np.array([hx, hy, 0.0]), np.array([vx / norm, vy / norm, vz / norm])
 
 
 def refit_plane(plane: Plane, points: np.ndarray, a1: np.ndarray, a2: np.ndarray, use: np.ndarray) -> Plane:

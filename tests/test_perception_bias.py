@@ -111,3 +111,18 @@ def test_anchor_survives_points_that_overflow_the_hyperbolic_functions():
     an = fit_anchor(y, 0.01 * y ** 2, (-1.0, 0.0), L, 0.01, 0.2, initial_theta(5.0, 3.0), 0.05)
     limit = 0.05 + 2.0 * 0.2 * math.sqrt(3.0)  # the pipeline's plausibility limit at the default settings
     assert not (math.isfinite(an.y_b) and math.isfinite(an.z_b) and math.hypot(an.y_b + 1.0, an.z_b) <= limit)
+
+
+def test_plane_axes_span_the_rope_plane():
+    """h (y_T at the plane's yaw) and v (up in the plane) are orthonormal, both in the plane, v up."""
+    from perception.plane import Plane, plane_axes, yaw_roll
+
+    rng = np.random.default_rng(5)
+    for _ in range(20):
+        a1, a2 = rng.normal(0, 2, 3), rng.normal(0, 2, 3)
+        n = np.cross(a2 - a1, [0.0, 0.0, 1.0]) + rng.normal(0, 0.1, 3)  # a near-vertical plane
+        n, psi, roll = yaw_roll(n, a1, a2)
+        h, v = plane_axes(Plane(n, np.zeros(0, bool), psi, roll, False))
+        np.testing.assert_allclose(h, tool_y_axis(psi), atol=1e-12)
+        np.testing.assert_allclose([h @ n, v @ n, h @ v, h @ h, v @ v], [0, 0, 0, 1, 1], atol=1e-12)
+        assert v[2] > 0

@@ -14,11 +14,21 @@ Figures, per condition:
   Pose's stamp (taken at the start of robot 1's tick, published right after reading the telemetry;
   p50/p99, ms), both Zenoh sessions in this process, loopback.
 
-Conditions: "idle"; "worker": robot 1 runs the rope estimator in its worker thread at 30 Hz on
-640x480 frames (pre-rendered synthetic frames, as a camera would deliver them); "loaded": the same
-AND a CPU hog process busy-loops on another core (on a 2-core machine: the only other one). Targets: lateness p99 <= 5 ms, pose latency p99 <= 3 ms.
+Conditions: "idle"; "worker": robot 1 runs the rope estimator at 30 Hz on 640x480 frames
+(pre-rendered synthetic frames replayed from an uncompressed .npz, as a camera would deliver them)
+in a worker THREAD (`PerceptionWorker`, camera.worker: thread); "process": the same in a child
+PROCESS (`PerceptionProcess`, camera.worker: process); "loaded" / "loaded-process": the same as
+worker / process AND a CPU hog process busy-loops (on a 2-core machine it takes the other core).
+Targets: lateness p99 <= 5 ms, pose latency p99 <= 3 ms.
 
-    OMP_NUM_THREADS=1 .venv/bin/python bench/runner.py [--conditions idle worker loaded]
+Measured on the 2-core dev machine (shared with other test runs: expect several ms of noise), one
+run, conditions interleaved, child under SCHED_IDLE + nice 10 (tick lateness p99 / max over the whole run):
+worker-thread 4.5 / 15 ms vs process 2.3 / 9 ms; loaded (thread) 8.3 / 14 and 18 / 45 ms vs
+loaded-process 2.9 / 24 and 9.3 / 41 ms (the loaded child starves: 206-650 estimates instead of ~830).
+With nice alone (no SCHED_IDLE) the loaded process condition was WORSE than the thread (p99 13-16 ms):
+EEVDF lets the running child finish its slice before the woken loop runs.
+
+    OMP_NUM_THREADS=1 .venv/bin/python bench/runner.py [--conditions idle worker process loaded loaded-process]
 """
 from __future__ import annotations
 
@@ -97,8 +107,14 @@ def prerendered_frames(plan, n=8):
     return frames
 
 
+CONDITIONS = ("idle", "worker", "process", "loaded", "loaded-process")
+
+
 async def one_run(condition: str, plan, tmp: Path) -> dict:
-    from mission.runner_perception import PerceptionWorker
+    import functools
+
+    from mission.runner_perception import PerceptionProcess, PerceptionWorker, recorded_source
+    from perception.sources.recorded import write_npz
 
     tcp = [free_port() for _ in range(3)]
     udp = [free_port(socket.SOCK_DGRAM) for _ in range(2)]
@@ -121,18 +137,18 @@ async def one_run(condition: str, plan, tmp: Path) -> dict:
                                   cwd=ROOT, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL))
     hog = None
     worker = None
-    if condition in ("worker", "loaded"):
-        if condition == "loaded":
+    if condition != "idle":
+        if condition.startswith("loaded"):
             hog = subprocess.Popen([py, "-c", "while True: pass"])
-        frames = prerendered_frames(plan)
-        state = {"i": 0}
-
-        def read():
-            state["i"] += 1
-            return frames[state["i"] % len(frames)]
-
+        recording = tmp / "frames.npz"
+        write_npz(recording, prerendered_frames(plan), 2.8, compress=False)
         cfg1 = RobotConfig.load(paths[1])
-        worker = PerceptionWorker(read, cfg1.perception, rate_hz=30.0)
+        factory = functools.partial(recorded_source, path=str(recording), loop=True)
+        if condition.endswith("process"):
+            worker = PerceptionProcess(factory, cfg1.perception, rate_hz=30.0)
+        else:
+            read, close = factory(cfg1.perception, lambda: None)
+            worker = PerceptionWorker(read, cfg1.perception, rate_hz=30.0, on_close=close)
     cfg1 = RobotConfig.load(paths[1])
     runner = Runner(cfg1, perception=worker, connect_timeout=30.0)
     stop = asyncio.Event()
@@ -209,7 +225,7 @@ async def one_run(condition: str, plan, tmp: Path) -> dict:
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    ap.add_argument("--conditions", nargs="+", default=["idle", "loaded"], choices=["idle", "worker", "loaded"])
+    ap.add_argument("--conditions", nargs="+", default=list(CONDITIONS), choices=CONDITIONS)
     args = ap.parse_args()
     import logging
 
@@ -220,9 +236,11 @@ def main() -> None:
     plan = plan_scenario(load_scenario(SCENARIO))
     print(f"runner benchmark: plan {SCENARIO.name} ({plan.duration:.1f} s), 50 Hz setpoints, "
           f"{os.cpu_count()} cores")
+    results = []
     for cond in args.conditions:
         with tempfile.TemporaryDirectory(prefix="bench-runner-") as tmp:
             r = asyncio.run(one_run(cond, plan, Path(tmp)))
+        results.append(r)
         print(f"\n[{cond}] {r['ticks']} ticks ({r['executing_ticks']} executing), {r['skipped']} deadlines skipped")
         print(f"  tick lateness, whole run:  p50 {r['late_p50']:.2f} ms  p99 {r['late_p99']:.2f} ms  "
               f"max {r['late_max']:.2f} ms   (target p99 <= 5 ms)")
@@ -233,8 +251,15 @@ def main() -> None:
         print(f"  pose latency robot1 -> ground (stamp at tick start): p50 {r['pose_lat_p50']:.2f} ms  "
               f"p99 {r['pose_lat_p99']:.2f} ms over {r['poses']} poses   (target p99 <= 3 ms)")
         if r["estimates"]:
-            print(f"  rope estimator in the worker thread: {r['estimates']} estimates, "
+            where = "child process" if r["condition"].endswith("process") else "worker thread"
+            print(f"  rope estimator in the {where}: {r['estimates']} estimates, "
                   f"{r['estimator_ms_p50']:.1f} ms median per 640x480 frame")
+    print("\nside by side (ms; lateness over the whole run, pose latency while executing):")
+    print(f"  {'condition':<15} {'late p50':>9} {'late p99':>9} {'late max':>9} {'exec p99':>9} {'pose p99':>9} "
+          f"{'estimates':>10} {'est. ms':>8}")
+    for r in results:
+        print(f"  {r['condition']:<15} {r['late_p50']:9.2f} {r['late_p99']:9.2f} {r['late_max']:9.2f} "
+              f"{r['late_exec_p99']:9.2f} {r['pose_lat_p99']:9.2f} {r['estimates']:10d} {r['estimator_ms_p50']:8.1f}")
 
 
 if __name__ == "__main__":

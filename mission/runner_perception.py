@@ -28,8 +28,9 @@ Two workers with the same interface (``start()``, ``latest()``, ``latest_raw()``
   by `latest()` (the runner calls it every tick) with a non-blocking try-lock (the loop never waits for the child); estimates come
   back through a pipe that `latest()` drains without blocking (a sender thread in the child keeps
   only the newest, so a parent that stops reading never stalls the estimator). The child dies with
-  the parent (``prctl(PR_SET_PDEATHSIG)``, daemon, and the end of the control pipe), runs at a
-  lower priority (`PROCESS_NICE`: no shared lock, so no priority inversion), and `close()` stops it
+  the parent (``prctl(PR_SET_PDEATHSIG)``, daemon, and the end of the control pipe), runs at the
+  lowest priority (SCHED_IDLE and `PROCESS_NICE`: no shared lock, so no priority inversion; the loop
+  preempts it at once), and `close()` stops it
   (ask, then SIGTERM, then SIGKILL). Linux sends the death signal when the THREAD that started the
   child ends: call `start()` from the thread that runs the loop;
 - ``thread``, `PerceptionWorker`: the same loop in a thread of the runner's process (below).
@@ -69,6 +70,11 @@ WORKER_NICE = 0
 #: nice increment of the child process: the control loop wins a contended core; nothing is shared
 #: but a try-locked scene slot, so a preempted child never makes the loop wait
 PROCESS_NICE = 10
+#: the child runs under SCHED_IDLE (Linux): any waking normal task (the 50 Hz loop, MAVSDK, Zenoh)
+#: preempts it AT ONCE; a nice value alone does not (EEVDF lets the running task finish its slice,
+#: ~3 ms). On a CPU saturated by other work the estimator then starves: its estimates go stale and the
+#: servo freezes the corrections (its staleness rule) -- setpoints before estimates
+PROCESS_SCHED_IDLE = True
 #: seconds `PerceptionProcess.close()` waits for the child to stop when asked (it stops within one
 #: frame), then after SIGTERM: close() blocks its caller (the runner's shutdown) at most ~2x this
 STOP_TIMEOUT = 1.0
@@ -314,13 +320,14 @@ class PerceptionProcess:
 
     def __init__(self, source_factory: Callable, settings, *, rate_hz: float = 30.0,
                  scene_provider: Optional[Callable[[], Optional[Scene]]] = None, name: str = "perception",
-                 nice: int = PROCESS_NICE):
+                 nice: int = PROCESS_NICE, sched_idle: bool = PROCESS_SCHED_IDLE):
         import perception.pipeline  # noqa: F401 - unpickling the child's estimates must not import in the loop
 
         if not rate_hz > 0:
             raise ValueError(f"rate_hz must be > 0, got {rate_hz}")
         self.factory, self.settings, self.rate_hz = source_factory, settings, float(rate_hz)
         self.scene_provider, self.name, self.nice = scene_provider, name, int(nice)
+        self.sched_idle = bool(sched_idle)
         self._ctx = multiprocessing.get_context("spawn")
         self._slot = SceneSlot(self._ctx)
         self._proc = None
@@ -351,7 +358,7 @@ class PerceptionProcess:
         ctrl_read, self._ctrl = self._ctx.Pipe(duplex=False)
         self._proc = self._ctx.Process(
             target=_child_main, name=self.name, daemon=True,
-            args=(self.factory, self.settings, self.rate_hz, self.name, self.nice, os.getpid(),
+            args=(self.factory, self.settings, self.rate_hz, self.name, (self.nice, self.sched_idle), os.getpid(),
                   self._slot, ctrl_read, res_child))
         self._proc.start()
         # the child holds its own ends now
@@ -456,17 +463,23 @@ def _die_with_parent(parent_pid: int) -> None:
         os._exit(1)
 
 
-def _child_main(factory, settings, rate_hz, name, nice, parent_pid, slot: SceneSlot, ctrl, out) -> None:
+def _lower_priority(nice: int, sched_idle: bool) -> None:
+    """This process (all its threads) to SCHED_IDLE and/or a higher nice value (Linux)."""
+    try:
+        if sched_idle:
+            os.sched_setscheduler(0, os.SCHED_IDLE, os.sched_param(0))
+        if nice:
+            os.nice(nice)
+    except (AttributeError, OSError) as exc:     # not Linux: normal priority
+        log.warning("cannot lower the estimator's priority: %s", exc)
+
+
+def _child_main(factory, settings, rate_hz, name, priority, parent_pid, slot: SceneSlot, ctrl, out) -> None:
     """The estimator process: source -> FilteredPipeline -> the newest result to the parent."""
     _die_with_parent(parent_pid)
     # Ctrl-C reaches the whole process group: the runner stops cleanly and then closes this child
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     logging.basicConfig(level=logging.INFO, format=f"%(asctime)s %(levelname)s {name}[{os.getpid()}] %(message)s")
-    if nice:
-        try:
-            os.nice(nice)
-        except OSError:
-            pass
     stop = threading.Event()
 
     def watch_ctrl():   # "stop", or the pipe's end (the parent closed it or died)
@@ -520,7 +533,9 @@ def _child_main(factory, settings, rate_hz, name, nice, parent_pid, slot: SceneS
             log.exception("cannot open the camera source")
             post(("fatal", f"cannot open the camera source: {exc}"))
             return
-        run_frames(read, FilteredPipeline(settings), rate_hz, stop, time.time, publish, count_error, name)
+        pipeline = FilteredPipeline(settings)
+        _lower_priority(*priority)    # after the imports and the source's start-up, done at normal priority
+        run_frames(read, pipeline, rate_hz, stop, time.time, publish, count_error, name)
     finally:
         if close is not None:
             try:
@@ -569,5 +584,5 @@ def perception_for_config(cfg, runner):
     return PerceptionWorker(read, settings, on_close=close)
 
 
-__all__ = ["PerceptionWorker", "PerceptionProcess", "SceneSlot", "Scene", "pose_from_scene", "perception_for_config",
+__all__ = ["PROCESS_SCHED_IDLE", "PerceptionWorker", "PerceptionProcess", "SceneSlot", "Scene", "pose_from_scene", "perception_for_config",
            "run_frames", "synthetic_source", "recorded_source", "realsense_source", "SWITCH_INTERVAL", "PROCESS_NICE"]

@@ -92,6 +92,9 @@ def test_process_and_thread_workers_estimate_the_same_on_recorded_frames(tmp_pat
         assert p_raw.psi == pytest.approx(yaw_last, abs=np.radians(2.0))
         assert proc.latest().ok and proc.errors == 0
         assert len(proc.process_ms) >= 1
+        # the loop preempts the estimator at once: it runs under SCHED_IDLE, nice 10
+        assert os.sched_getscheduler(pid) == os.SCHED_IDLE
+        assert os.getpriority(os.PRIO_PROCESS, pid) == os.getpriority(os.PRIO_PROCESS, 0) + 10
     finally:
         proc.close()
         thread.close()

@@ -213,7 +213,10 @@ class SimPerception:
             factory = functools.partial(truth_camera_source, zenoh_json=str(zenoh_config), prefix=prefix, sim=self.sim,
                                         rope_length=self.L, rope_mass=self.m, attach_offset=self.z_att,
                                         seed=self.sim.seed + 101)
-            self._worker = PerceptionProcess(factory, self.ps, rate_hz=self.sim.camera_rate_hz, name="sim-camera")
+            # not SCHED_IDLE: the simulation saturates the CPU (world, two PX4 mocks, runners) and the
+            # simulated estimator must keep its rate to be a fair model of the real one
+            self._worker = PerceptionProcess(factory, self.ps, rate_hz=self.sim.camera_rate_hz, name="sim-camera",
+                                             sched_idle=False)
             self._worker.start()
             log.info("robot1: simulated camera on the world's truth, in estimator process %d", self._worker.pid)
             return

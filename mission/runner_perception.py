@@ -78,6 +78,8 @@ PROCESS_SCHED_IDLE = True
 #: seconds `PerceptionProcess.close()` waits for the child to stop when asked (it stops within one
 #: frame), then after SIGTERM: close() blocks its caller (the runner's shutdown) at most ~2x this
 STOP_TIMEOUT = 1.0
+#: seconds the runner waits at start-up for the estimator process to open a RealSense
+REALSENSE_OPEN_TIMEOUT = 20.0
 #: the shared scene slot: [seq, t, p1 (3), yaw1, has_p2, p2 (3), z_att]
 _SCENE_LEN = 11
 
@@ -320,7 +322,8 @@ class PerceptionProcess:
 
     def __init__(self, source_factory: Callable, settings, *, rate_hz: float = 30.0,
                  scene_provider: Optional[Callable[[], Optional[Scene]]] = None, name: str = "perception",
-                 nice: int = PROCESS_NICE, sched_idle: bool = PROCESS_SCHED_IDLE):
+                 nice: int = PROCESS_NICE, sched_idle: bool = PROCESS_SCHED_IDLE,
+                 open_timeout: Optional[float] = None, config_source: Any = None):
         import perception.pipeline  # noqa: F401 - unpickling the child's estimates must not import in the loop
 
         if not rate_hz > 0:
@@ -328,6 +331,11 @@ class PerceptionProcess:
         self.factory, self.settings, self.rate_hz = source_factory, settings, float(rate_hz)
         self.scene_provider, self.name, self.nice = scene_provider, name, int(nice)
         self.sched_idle = bool(sched_idle)
+        # with open_timeout, start() waits (at most that long, s) until the child has opened its source
+        # and raises InputError (key camera.source of `config_source`) when it could not: a RealSense
+        # that is unplugged stops the runner at start-up, as with the thread worker
+        self.open_timeout, self.config_source = open_timeout, config_source
+        self.opened = False
         self._ctx = multiprocessing.get_context("spawn")
         self._slot = SceneSlot(self._ctx)
         self._proc = None
@@ -365,6 +373,23 @@ class PerceptionProcess:
         ctrl_read.close()
         res_child.close()
         log.info("%s: estimator process %d started", self.name, self._proc.pid)
+        if self.open_timeout is not None:
+            self._wait_opened(self.open_timeout)
+
+    def _wait_opened(self, timeout: float) -> None:
+        from planner.validate import InputError
+
+        deadline = time.monotonic() + timeout
+        while not self.opened and self.fatal is None and time.monotonic() < deadline:
+            if self._conn is None or not self._conn.poll(0.05):
+                if self._conn is None or not self._proc.is_alive():
+                    break
+                continue
+            self._drain()
+        if not self.opened:
+            why = self.fatal or f"the estimator process did not open its camera within {timeout:g} s"
+            self.close()
+            raise InputError(why, "camera.source", self.config_source)
 
     def wait_ready(self, timeout: float) -> bool:
         """Block until the first estimate arrived (tests, benchmarks; not for the control loop)."""
@@ -411,6 +436,8 @@ class PerceptionProcess:
                     self._latest, self._raw = filtered, raw
                     if len(self.process_ms) < 100_000:
                         self.process_ms.append(raw.ms)
+                elif kind == "opened":
+                    self.opened = True
                 elif kind == "fatal":
                     self.fatal = body[0]
                     log.error("%s: the estimator process gave up: %s", self.name, self.fatal)
@@ -534,6 +561,7 @@ def _child_main(factory, settings, rate_hz, name, priority, parent_pid, slot: Sc
             post(("fatal", f"cannot open the camera source: {exc}"))
             return
         pipeline = FilteredPipeline(settings)
+        out.send(("opened",))         # before the sender thread has anything to send
         _lower_priority(*priority)    # after the imports and the source's start-up, done at normal priority
         run_frames(read, pipeline, rate_hz, stop, time.time, publish, count_error, name)
     finally:
@@ -574,7 +602,9 @@ def perception_for_config(cfg, runner):
         raise InputError(f"no camera for source {cam.source!r}", "camera.source", cfg.source)
     worker = getattr(cam, "worker", "thread")
     if worker == "process":
-        return PerceptionProcess(factory, settings, scene_provider=lambda: runner.scene)
+        return PerceptionProcess(factory, settings, scene_provider=lambda: runner.scene,
+                                 open_timeout=REALSENSE_OPEN_TIMEOUT if cam.source == "realsense" else None,
+                                 config_source=cfg.source)
     try:
         read, close = factory(settings, lambda: runner.scene)
     except InputError:

@@ -155,6 +155,28 @@ def test_a_source_that_cannot_open_is_reported_and_the_child_ends():
         proc.close()
 
 
+def test_with_open_timeout_start_waits_for_the_source_and_a_failure_is_an_input_error(tmp_path):
+    """The runner's RealSense case: a camera that cannot be opened stops the runner at start-up
+    (InputError naming camera.source), the child is gone; a good source is opened before start() returns."""
+    from planner.validate import InputError
+
+    proc = PerceptionProcess(failing_source, small_settings(), open_timeout=30.0, config_source="robot1.yaml")
+    with pytest.raises(InputError, match=r"robot1.yaml.*camera\.source.*no camera on this port"):
+        proc.start()
+    assert proc.pid is None and not proc.alive
+    path = tmp_path / "rec.npz"
+    record(path, 1)
+    ok = PerceptionProcess(functools.partial(recorded_source, path=str(path), loop=True), small_settings(),
+                           open_timeout=30.0)
+    ok.start()
+    pid = ok.pid
+    try:
+        assert ok.opened and ok.alive
+    finally:
+        ok.close()
+    assert gone(pid)
+
+
 def test_the_child_dies_with_its_parent_killed_by_sigkill(tmp_path):
     """A runner killed hard (SIGKILL: no close()) leaves no estimator behind."""
     path = tmp_path / "rec.npz"

@@ -27,6 +27,7 @@ with few points or an RTK fix the GPS does. The hook's mass (a kink at the middl
 """
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass, field
 
@@ -94,6 +95,18 @@ def theta_through_vertex(y_v: float, z_v: float) -> np.ndarray | None:
     return np.array([lc, float(y_v)])
 
 
+@functools.lru_cache(maxsize=64)
+def _sample_ranks(n: int, samples: int) -> np.ndarray:
+    """(samples, 3) ranks (positions in the y order) of `robust_parabola`'s fixed sample pattern for n
+    points: one from each third. Cached: the pattern depends on n only, and frames repeat n values."""
+    third = max(n // 3, 1)
+    k = np.arange(samples)
+    ranks = np.stack([(k * 7) % third, third + (k * 11) % max(n - 2 * third, 1),
+                      np.minimum(n - 1, 2 * third + (k * 13) % max(n - 2 * third, 1))], 1)
+    ranks.setflags(write=False)
+    return ranks
+
+
 def robust_parabola(y: np.ndarray, z: np.ndarray, tol: float, samples: int = 24) -> tuple[np.ndarray, np.ndarray]:
     """(a, b, c), inlier mask: a RANSAC parabola z = a y² + b y + c through the points alone (3-point
     samples, one from each third of the points ordered by y; score: points within `tol` vertically
@@ -102,11 +115,7 @@ def robust_parabola(y: np.ndarray, z: np.ndarray, tol: float, samples: int = 24)
     the catenary fit: near the rope's lowest part a parabola and the catenary agree, and litter that
     would pull a least-squares start does not decide it."""
     n = len(y)
-    order = np.argsort(y)
-    third = max(n // 3, 1)
-    k = np.arange(samples)
-    idx = np.stack([order[(k * 7) % third], order[third + (k * 11) % max(n - 2 * third, 1)],
-                    order[np.minimum(n - 1, 2 * third + (k * 13) % max(n - 2 * third, 1))]], 1)
+    idx = np.argsort(y)[_sample_ranks(n, samples)]
     # the parabola through each sample's three points by divided differences (no linear algebra)
     y1, y2, y3 = y[idx[:, 0]], y[idx[:, 1]], y[idx[:, 2]]
     z1, z2, z3 = z[idx[:, 0]], z[idx[:, 1]], z[idx[:, 2]]
@@ -129,7 +138,7 @@ def robust_parabola(y: np.ndarray, z: np.ndarray, tol: float, samples: int = 24)
     if keep.sum() >= 3:  # least squares on the inliers (normal equations: 3x3)
         Pk = Phi[keep]
         try:
-            best = np.linalg.solve(Pk.T @ Pk, Pk.T @ z[keep])
+            best = _solve3(Pk.T @ Pk, Pk.T @ z[keep])
         except np.linalg.LinAlgError:
             pass
         keep = np.abs(Phi @ best - z) < tol
@@ -251,7 +260,7 @@ def fit_anchor(y: np.ndarray, z: np.ndarray, prior: tuple[float, float], rope_le
             dist = np.abs(z - zc) / np.sqrt(1.0 + slope * slope)
         # trim beyond 3 robust σ of the kept points (never below 2 σ_d, never above `trim`), so litter
         # and mixed pixels near the rope lose their say
-        threshold = min(trim, max(3.0 * 1.4826 * float(np.median(dist[keep])), 2.0 * sigma_d))
+        threshold = min(trim, max(3.0 * 1.4826 * _median(dist[keep]), 2.0 * sigma_d))
         new_keep = dist < threshold
         if new_keep.sum() < 3 or np.array_equal(new_keep, keep):
             break
@@ -266,6 +275,26 @@ def fit_anchor(y: np.ndarray, z: np.ndarray, prior: tuple[float, float], rope_le
     except (OverflowError, ValueError):
         y_b = z_b = math.nan
     return Anchor(y_b, z_b, math.exp(theta[0]), float(theta[1]), rms, int(keep_all.sum()), converged, keep_all)
+
+
+def _median(x: np.ndarray) -> float:
+    """np.median of a non-empty 1-D array by one sort (np.median's overhead is ~10x a sort of ~100 values)."""
+    s = np.sort(x)
+    n = len(s)
+    return float(0.5 * (s[(n - 1) // 2] + s[n // 2]))
+
+
+def _solve3(M: np.ndarray, r: np.ndarray) -> np.ndarray:
+    """M⁻¹ r for a symmetric 3x3 M by Cramer's rule (np.linalg.solve's call overhead dominates at this
+    size); raises np.linalg.LinAlgError when M is singular to round-off."""
+    (a, b, c), (_, d, e), (_, _, f) = M.tolist()
+    r0, r1, r2 = r.tolist()
+    A0, A1, A2 = d * f - e * e, c * e - b * f, b * e - c * d  # cofactors of the first row (M symmetric)
+    det = a * A0 + b * A1 + c * A2
+    if not abs(det) > 1e-12 * (abs(a) * abs(d) * abs(f) + 1e-300):
+        raise np.linalg.LinAlgError("singular 3x3 normal matrix")
+    B1, B2, C2 = a * f - c * c, b * c - a * e, a * d - b * b
+    return np.array([A0 * r0 + A1 * r1 + A2 * r2, A1 * r0 + B1 * r1 + B2 * r2, A2 * r0 + B2 * r1 + C2 * r2]) / det
 
 
 def shape_parabola(anchor: Anchor, vertical_scale: float = 1.0, n: int = 65) -> tuple[float, float]:

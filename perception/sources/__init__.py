@@ -31,6 +31,9 @@ class Frame:
     t: float = 0.0  # timestamp [s]
 
 
+_EYE3 = np.eye(3)
+
+
 class FrameError(ValueError):
     """A frame that cannot be processed; the message names the field and the cause."""
 
@@ -67,7 +70,8 @@ def check_frame(frame: Frame) -> None:
     if K[0, 0] <= 0 or K[1, 1] <= 0:
         raise FrameError("K: focal lengths must be > 0")
     R = np.asarray(frame.T_world_camera, float)[:3, :3]
-    if not np.allclose(R @ R.T, np.eye(3), atol=1e-3):
+    # |R Rᵀ - I| ≤ 1e-3 elementwise (np.allclose(atol=1e-3) less its call overhead)
+    if not float(np.abs(R @ R.T - _EYE3).max()) <= 1e-3:
         raise FrameError("T_world_camera: rotation part is not orthonormal")
     if not math.isfinite(float(frame.t)):
         raise FrameError(f"t: must be finite, got {frame.t!r}")

@@ -21,12 +21,14 @@ PROCESS (`PerceptionProcess`, camera.worker: process); "loaded" / "loaded-proces
 worker / process AND a CPU hog process busy-loops (on a 2-core machine it takes the other core).
 Targets: lateness p99 <= 5 ms, pose latency p99 <= 3 ms.
 
-Measured on the 2-core dev machine (shared with other test runs: expect several ms of noise), one
-run, conditions interleaved, child under SCHED_IDLE + nice 10 (tick lateness p99 / max over the whole run):
-worker-thread 4.5 / 15 ms vs process 2.3 / 9 ms; loaded (thread) 8.3 / 14 and 18 / 45 ms vs
-loaded-process 2.9 / 24 and 9.3 / 41 ms (the loaded child starves: 206-650 estimates instead of ~830).
-With nice alone (no SCHED_IDLE) the loaded process condition was WORSE than the thread (p99 13-16 ms):
-EEVDF lets the running child finish its slice before the woken loop runs.
+Measured on the 2-core dev machine, shared with other engineers' test runs (even "idle" ranged
+1.9-11 ms p99 between runs: compare only conditions of the same run). Tick lateness p99 over the
+whole run, thread vs process, pairs of the same run, child under SCHED_IDLE + nice 10: worker 4.5 vs
+process 2.3 ms, loaded 8.3 vs 2.9 and 18 vs 9.3 ms (one run); 4.6 vs 21 and loaded 27 vs 12 ms
+(another); 9.8 vs 15 and 19 vs 17 ms (a third): the process wins 5 of 7 pairs, but the machine's
+noise is as large as the effect. The loaded child starves (206-741 estimates instead of ~830).
+With nice alone (no SCHED_IDLE) the loaded process condition was worse than the thread (p99 13-16
+vs 5-22 ms): EEVDF lets the running child finish its slice before the woken loop runs.
 
     OMP_NUM_THREADS=1 .venv/bin/python bench/runner.py [--conditions idle worker process loaded loaded-process]
 """

@@ -1,7 +1,9 @@
 """Benchmark of the rope estimator, one core: the project's pipeline vs the straightforward baseline.
 
 Both run on the same rendered 640x480 frames (grass; water with red litter; litter right under the
-hook), in one run, single-threaded (OMP_NUM_THREADS=1, cv2.setNumThreads(1)):
+hook), in one run, single-threaded (OMP_NUM_THREADS=1, cv2.setNumThreads(1)). The frames are short
+sequences at 30 Hz (the rope moves and turns), processed in order as a camera delivers them: the
+project's pipeline warm-starts each frame's anchor fit from the previous frame's (the count is printed).
 
 - project  perception.pipeline.RopePipeline with the default settings (segmentation stride 2), and
            the same with stride 1 (full-resolution segmentation);
@@ -41,8 +43,9 @@ from planner.frames import tool_y_axis, world_to_parabola, wrap_angle  # noqa: E
 
 cv2.setNumThreads(1)
 L = 2.8
-N_PER_SCENE = 20
-REPEAT = 8  # the project's pipeline runs each frame this often (it is fast; the statistics need samples)
+N_SEQUENCES = 4  # per scene kind
+N_PER_SEQUENCE = 15  # frames per sequence (0.5 s at 30 Hz)
+REPEAT = 4  # the project's pipeline runs the whole set of sequences this often (the statistics need samples)
 
 
 def plane_yaw(a1, a2, swing):
@@ -57,28 +60,47 @@ def plane_yaw(a1, a2, swing):
 
 
 def render_frames():
+    """Short sequences at camera rate (30 Hz), as a camera delivers them: the hook drifts, the rope
+    turns, the robots' distance and robot 2's height change, the rope swings; litter floats in place
+    (water) or stays right under the moving hook. Timestamps jump by 100 s between sequences (the
+    estimator's warm start is dropped there)."""
     cam = SyntheticCamera()
     rng = np.random.default_rng(2024)
     frames = []
+    dt = 1.0 / 30.0
     for kind in ("grass", "water_litter", "litter_under"):
-        for _ in range(N_PER_SCENE):
-            d = rng.uniform(1.2, 1.9)
-            psi = rng.uniform(-math.pi, math.pi)
-            hook = np.array([rng.uniform(-5, 5), rng.uniform(-5, 5), 0.10])
-            a1, a2 = attachments_for(hook, d, psi, L)
-            a2 = a2 + [0.0, 0.0, rng.uniform(-0.15, 0.15)]  # robot 2 a little higher or lower
-            swing = math.radians(rng.uniform(-8, 8))  # the rope swung about the A1-A2 line
-            x_t, y_t = np.array([math.cos(psi), math.sin(psi), 0.0]), tool_y_axis(psi)
-            g = hook * [1, 1, 0]
+        for _ in range(N_SEQUENCES):
+            t0 = 100.0 * (len(frames) // N_PER_SEQUENCE + 1)
+            d0, d_rate = rng.uniform(1.3, 1.8), rng.uniform(-0.3, 0.3)  # [m], [m/s]
+            psi0, psi_rate = rng.uniform(-math.pi, math.pi), math.radians(rng.uniform(-15, 15))  # [rad], [rad/s]
+            hook0 = np.array([rng.uniform(-5, 5), rng.uniform(-5, 5), 0.10])
+            heading, speed = rng.uniform(-math.pi, math.pi), rng.uniform(0.0, 0.5)  # hook drift [m/s]
+            drift = speed * np.array([math.cos(heading), math.sin(heading), 0.0])
+            dz0, dz_rate = rng.uniform(-0.15, 0.15), rng.uniform(-0.1, 0.1)  # robot 2 higher or lower
+            swing_amp, swing_phase = math.radians(rng.uniform(0, 8)), rng.uniform(0, 2 * math.pi)
+            x0, y0 = np.array([math.cos(psi0), math.sin(psi0), 0.0]), tool_y_axis(psi0)
+            g0 = hook0 * [1, 1, 0]
             if kind == "water_litter":
-                litter = [g + rng.uniform(-1.5, 1.5) * x_t + rng.uniform(-1, 1) * d * y_t for _ in range(6)]
-            elif kind == "litter_under":
-                litter = [g + rng.normal(0, 0.04) * x_t + rng.normal(0, 0.04) * y_t for _ in range(3)]
-            else:
-                litter = []
-            f = cam.render(cam.camera_pose(robot1_position(a1), psi), a1, a2, L, litter=litter,
-                           background="grass" if kind == "grass" else "water", rng=rng, swing=swing)
-            frames.append((kind, f, true_shape(a1, a2, L, swing=swing, psi=plane_yaw(a1, a2, swing))))
+                fixed = [g0 + rng.uniform(-1.5, 1.5) * x0 + rng.uniform(-1, 1) * d0 * y0 for _ in range(6)]
+            under = [rng.normal(0, 0.04, 2) for _ in range(3)] if kind == "litter_under" else []
+            for k in range(N_PER_SEQUENCE):
+                tk = k * dt
+                d = float(np.clip(d0 + d_rate * tk, 1.2, 1.9))
+                psi = psi0 + psi_rate * tk
+                hook = hook0 + drift * tk
+                a1, a2 = attachments_for(hook, d, psi, L)
+                a2 = a2 + [0.0, 0.0, float(np.clip(dz0 + dz_rate * tk, -0.15, 0.15))]
+                swing = swing_amp * math.sin(swing_phase + math.pi * tk)  # a 2 s swing period
+                x_t, y_t = np.array([math.cos(psi), math.sin(psi), 0.0]), tool_y_axis(psi)
+                g = hook * [1, 1, 0]
+                if kind == "water_litter":
+                    litter = fixed
+                else:
+                    litter = [g + o[0] * x_t + o[1] * y_t for o in under]
+                f = cam.render(cam.camera_pose(robot1_position(a1), psi), a1, a2, L, litter=litter,
+                               background="grass" if kind == "grass" else "water", rng=rng, swing=swing,
+                               t=t0 + tk)
+                frames.append((kind, f, true_shape(a1, a2, L, swing=swing, psi=plane_yaw(a1, a2, swing))))
     return frames
 
 
@@ -174,18 +196,22 @@ def main() -> None:
     for name, pipe in variants.items():
         for _, f, _ in frames[:5]:
             pipe.process(f)  # warm-up
-        totals, cpu, stages, rows = [], [], {}, []
+        totals, cpu, stages, rows, warm = [], [], {}, [], 0
         for _ in range(REPEAT):
-            for _, f, truth in frames:
+            pipe.reset()  # each pass starts cold, as at camera start
+            for _, f, truth in frames:  # in order: a sequence, as the camera delivers it
                 c0 = time.thread_time()
                 est = pipe.process(f)
                 cpu.append((time.thread_time() - c0) * 1e3)
                 totals.append(est.ms)
+                anchor = pipe.debug.anchor
+                warm += anchor is not None and anchor.start == "warm"
                 for k, v in pipe.debug.stage_ms.items():
                     stages.setdefault(k, []).append(v)
                 if len(rows) < len(frames):
                     rows.append((100 * (est.a / truth["a"] - 1), math.degrees(abs(wrap_angle(est.psi - truth["psi"])))))
         results[name] = (totals, stages, rows, cpu)
+        print(f"  {name}: anchor fit warm-started on {warm}/{len(totals)} frames")
     base = Baseline(PerceptionSettings(rope_length=L))
     totals, cpu, stages, rows = [], [], {}, []
     for _, f, truth in frames:

@@ -17,7 +17,9 @@ plane these are frame P's (y, z). A uniform rope hanging from A1 is the catenary
     s(y) = c·(sinh(-y0/c) - sinh((y - y0)/c)) = L   ⇒   y_B = y0 + c·asinh(sinh(-y0/c) - L/c),  z_B = z(y_B).
 
 Start: a RANSAC parabola through the points alone (`robust_parabola`; its inliers are the first
-points used) gives the lowest point (y0, z0); the start is the catenary through A1 with that lowest point. Estimate: Levenberg-Marquardt on θ minimising
+points used) gives the lowest point (y0, z0); the start is the catenary through A1 with that lowest point.
+Frame to frame (camera rate), the previous frame's θ is the start instead when most points still lie
+near its curve (`fit_anchor(warm=...)`): no RANSAC, and two or three fewer iterations. Estimate: Levenberg-Marquardt on θ minimising
 
     Σ_i (d_i/σ_d)² + |A2(θ) - A2_gps|²/σ_A2²,     d_i = (z_i - z(y_i)) / √(1 + z'(y_i)²)
 
@@ -34,6 +36,9 @@ from dataclasses import dataclass, field
 import numpy as np
 
 LN_C_BOUNDS = (math.log(0.02), math.log(200.0))  # catenary parameter c [m]: from very slack to taut
+# a warm start (the previous frame's catenary) is taken when this share of the points still fits it
+# (the pipeline asks for a share relative to the previous frame's own, `Anchor.fit_fraction`)
+WARM_FRACTION = 0.8
 
 
 @dataclass(frozen=True)
@@ -48,6 +53,13 @@ class Anchor:
     n_used: int
     converged: bool
     keep: np.ndarray = field(repr=False)  # bool mask over the input points: those the final catenary was fitted to
+    start: str = "ransac"  # where the fit started: "warm" (the previous frame's θ), "ransac", "fallback" (theta0)
+    fit_fraction: float = math.nan  # share of all the points within the RANSAC tolerance of the final curve
+
+    @property
+    def theta(self) -> np.ndarray:
+        """θ = (ln c, y0) of the located catenary (the next frame's warm start)."""
+        return np.array([math.log(self.c), self.y0])
 
 
 def curve(theta: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -236,21 +248,37 @@ def _solve(theta, y, z, prior, rope_length, sigma_d, sigma_a2, iterations=20):
 
 
 def fit_anchor(y: np.ndarray, z: np.ndarray, prior: tuple[float, float], rope_length: float,
-               sigma_d: float, sigma_a2: float, theta0: np.ndarray, trim: float, max_points: int = 120) -> Anchor:
+               sigma_d: float, sigma_a2: float, theta0: np.ndarray, trim: float, max_points: int = 120,
+               warm: np.ndarray | None = None, warm_fraction: float = WARM_FRACTION) -> Anchor:
     """A2 from rope points (y, z) in the plane's 2-D frame [m], the GPS prior (y, z) of A2 [m] and
     their 1-σ uncertainties [m] — see the module docstring. `theta0`: start when the RANSAC parabola
     fails (`initial_theta`). At most `max_points` evenly strided points are fitted (1 cm voxels give a
-    few hundred; a third of them locate A2 as well, at a third of the cost); `keep` covers all points."""
+    few hundred; a third of them locate A2 as well, at a third of the cost); `keep` covers all points.
+
+    `warm`: θ of the previous frame's catenary. When at least `warm_fraction` of the (strided) points
+    lie within the RANSAC tolerance of it, it is the start and those points the first ones used — the
+    RANSAC parabola is skipped and Levenberg-Marquardt starts next to its minimum (a rope seen at
+    camera rate moves little between frames). Otherwise (a jump, a new scene) the fit starts cold."""
     y_all, z_all = y, z
     step = max(1, -(-len(y) // max_points))
     y, z = y[::step], z[::step]
     theta = np.asarray(theta0, float).copy()
     keep = np.ones(len(y), bool)
-    par, inl = robust_parabola(y, z, min(trim, max(2.0 * sigma_d, 0.02)))
-    if np.all(np.isfinite(par)) and par[0] > 0 and inl.sum() >= 3:
-        y_v = -par[1] / (2.0 * par[0])
-        start = theta_through_vertex(y_v, par[2] - par[1] ** 2 / (4.0 * par[0]))
-        theta, keep = (initial_theta(par[0], par[1]) if start is None else start), inl
+    tol = min(trim, max(2.0 * sigma_d, 0.02))
+    how = "fallback"
+    if warm is not None and len(y) >= 3:
+        warm = np.asarray(warm, float)
+        with np.errstate(over="ignore", invalid="ignore"):
+            zc, slope = curve(warm, y)
+            inl = np.abs(z - zc) < tol * np.sqrt(1.0 + slope * slope)  # orthogonal distance < tol (NaN: out)
+        if np.isfinite(warm).all() and inl.sum() >= max(3.0, warm_fraction * len(y)):
+            theta, keep, how = warm.copy(), inl, "warm"
+    if how != "warm":
+        par, inl = robust_parabola(y, z, tol)
+        if np.all(np.isfinite(par)) and par[0] > 0 and inl.sum() >= 3:
+            y_v = -par[1] / (2.0 * par[0])
+            start = theta_through_vertex(y_v, par[2] - par[1] ** 2 / (4.0 * par[0]))
+            theta, keep, how = (initial_theta(par[0], par[1]) if start is None else start), inl, "ransac"
     converged = False
     threshold = trim
     for _ in range(3):
@@ -269,12 +297,13 @@ def fit_anchor(y: np.ndarray, z: np.ndarray, prior: tuple[float, float], rope_le
         zc, slope = curve(theta, y_all)
         dist = np.abs(z_all - zc) / np.sqrt(1.0 + slope * slope)
     keep_all = dist < threshold
+    fit_fraction = float(np.count_nonzero(dist < tol)) / max(len(dist), 1)
     rms = float(np.sqrt(np.mean(dist[keep_all] ** 2))) if keep_all.any() else math.nan
     try:
         y_b, z_b = end_point(theta, rope_length)
     except (OverflowError, ValueError):
         y_b = z_b = math.nan
-    return Anchor(y_b, z_b, math.exp(theta[0]), float(theta[1]), rms, int(keep_all.sum()), converged, keep_all)
+    return Anchor(y_b, z_b, math.exp(theta[0]), float(theta[1]), rms, int(keep_all.sum()), converged, keep_all, how, fit_fraction)
 
 
 def _median(x: np.ndarray) -> float:

@@ -9,7 +9,9 @@ Stages (paper, Methods "Parabola shape estimation", with the fixes of DESIGN.md 
 5. plane     planes through A1 and pairs of points, most inliers, least-squares refit (perception.plane)
 6. anchor    A2 located on the catenary through A1 fitted to the rope points, robot 2's GPS A2 as a
              prior of its own precision (perception.anchor); the plane refitted to that catenary's
-             points -> ψ, roll
+             points -> ψ, roll. The pipeline keeps the last located catenary: the next frame's fit
+             starts from it when ≥ WARM_SHARE of the points it fitted still fit it and ≤ WARM_MAX_GAP has passed (frames
+             come as a sequence); a bad frame, an unlocated A2 or a gap starts the next fit cold
 7. fit       points to frame P (planner.frames.world_to_parabola at the estimated ψ), weighted
              parabola fit with A1 (w_m), depth points (w_d), A2 (w_p) and the length band, exact
              (perception.fit); depth points with |residual| > fit_tol are dropped and the fit repeated
@@ -43,6 +45,10 @@ from perception.sources import Frame, FrameError, check_frame
 from planner.frames import world_to_parabola
 
 STAGES = ("segment", "deproject", "voxel", "gate", "plane", "anchor", "fit")
+WARM_MAX_GAP = 0.5  # [s] the anchor fit starts from the previous frame's catenary only within this gap
+# ... and only when its curve still fits this share of the points it fitted on its own frame: the share
+# depends on the cloud (stride, mixed pixels: 75-95 %); a jump or a new scene loses most of it
+WARM_SHARE = 0.9
 
 
 @dataclass
@@ -93,6 +99,11 @@ class RopePipeline:
         s = self.settings
         self.fitter = ParabolaFitter(s.rope_length, s.length_band)
         self.debug = Debug()
+        self._warm: tuple[np.ndarray, float, float] | None = None  # (θ, t, fit_fraction): last located catenary
+
+    def reset(self) -> None:
+        """Forget the previous frame (the next anchor fit starts cold); e.g. after a camera restart."""
+        self._warm = None
 
     def with_rope_length(self, rope_length: float) -> "RopePipeline":
         return RopePipeline(self.settings.replace(rope_length=float(rope_length)))
@@ -106,6 +117,8 @@ class RopePipeline:
             est = RopeEstimate(t=t, ok=False, reason=f"bad frame: {exc}")
         except PlaneError as exc:
             est = RopeEstimate(t=t, ok=False, reason=f"rope plane: {exc}")
+        if not est.ok or est.endpoints_only:
+            self._warm = None  # a bad frame: the next one starts cold
         est.ms = (time.perf_counter() - t_start) * 1e3
         return est
 
@@ -148,6 +161,7 @@ class RopePipeline:
         anchor_keep = None
         anchor_note = None
         dbg.a2_located = dbg.anchor = None
+        warm, self._warm = self._warm, None  # set again below if A2 is located on this frame
         if len(rope) >= g.min_points and not plane.vertical_fallback:
             # locate A2 from the rope (camera, relative to A1) with the GPS as a prior (perception.anchor)
             h, v = plane_axes(plane)
@@ -157,9 +171,13 @@ class RopePipeline:
                 # fallback start (the RANSAC parabola normally gives it): the lowest point of a V-shaped rope
                 # of length L between A1 and the GPS A2
                 start = theta_through_vertex(0.5 * prior[0], 0.5 * (prior[1] - math.sqrt(max(L * L - prior[0] ** 2, 1e-6))))
+                if warm is not None and not (math.isfinite(t) and 0.0 <= t - warm[1] <= WARM_MAX_GAP):
+                    warm = None  # a gap (or time going backwards): the rope may have moved anywhere
                 try:
                     anchor = fit_anchor(rel @ h, rel @ v, prior, L, w.depth_sigma, w.a2_sigma,
-                                        start if start is not None else initial_theta(1.0, 0.0), g.fit_tol)
+                                        start if start is not None else initial_theta(1.0, 0.0), g.fit_tol,
+                                        warm=None if warm is None else warm[0],
+                                        warm_fraction=WARM_SHARE * warm[2] if warm is not None else 1.0)
                 except (ArithmeticError, ValueError, np.linalg.LinAlgError):
                     anchor = None  # (fit_anchor guards its own overflows: a last line of defence)
                 dbg.anchor = anchor
@@ -168,6 +186,8 @@ class RopePipeline:
                 if (anchor is not None and math.isfinite(anchor.y_b) and math.isfinite(anchor.z_b)
                         and anchor.y_b < -1e-3 and math.hypot(anchor.y_b - prior[0], anchor.z_b - prior[1]) <= limit):
                     a2_used = a1 + anchor.y_b * h + anchor.z_b * v
+                    if math.isfinite(anchor.fit_fraction):
+                        self._warm = (anchor.theta, t, anchor.fit_fraction)
                     dbg.a2_located = a2_used
                     located = anchor
                     anchor_keep = anchor.keep

@@ -70,6 +70,23 @@ STOP_HOLD_TIMEOUT = 3.0
 DEFAULT_ATTACH_OFFSET = 0.12
 #: Bound on one action (s): MAVSDK's own command timeout is ~2 s with retries.
 ACTION_TIMEOUT = 5.0
+#: Bound on ending the loop's worker tasks at stop (s); one that is still running then is logged and left.
+STOP_WORKERS_TIMEOUT = 1.0
+#: Bound on one setpoint call (s): MAVSDK runs it in the loop's default executor, which a burst of slow
+#: commands can keep busy; a tick never waits longer than this (the stop stays observable).
+SETPOINT_TIMEOUT = 0.5
+
+
+async def bounded(aw, timeout: float):
+    """``await aw`` with a timeout (TimeoutError), without ever losing a cancellation.
+
+    Not `asyncio.wait_for`: in Python 3.11 it runs `aw` as a task of its own and, when the caller is
+    cancelled in the same loop iteration as that task completes, RETURNS the result and swallows the
+    cancellation (issue 4: the action worker then went on waiting for the next action and the stop's
+    `gather` never returned). `asyncio.timeout` awaits `aw` in the caller's own task, so a cancellation
+    is always delivered."""
+    async with asyncio.timeout(timeout):
+        return await aw
 
 
 @dataclass
@@ -259,9 +276,20 @@ class Runner:
                 sched.advance(loop.time())
             self.stop_cause = self.stop_cause or "stop requested"
         finally:
-            for w in workers:
-                w.cancel()
-            await asyncio.gather(*workers, return_exceptions=True)
+            await self._end_workers(workers)
+
+    async def _end_workers(self, workers: list[asyncio.Task]) -> None:
+        """Cancel the loop's workers and wait for them, bounded: a worker that does not end within
+        STOP_WORKERS_TIMEOUT (a cancellation lost in a library) is logged by name, not waited for."""
+        for w in workers:
+            w.cancel()
+        done, pending = await asyncio.wait(workers, timeout=STOP_WORKERS_TIMEOUT)
+        for w in done:
+            if not w.cancelled() and w.exception() is not None:
+                log.error("robot%d: %s ended with %r", self.robot, w.get_name(), w.exception())
+        for w in pending:
+            log.error("robot%d: %s did not end within %.1f s of its cancellation; stopping without it",
+                      self.robot, w.get_name(), STOP_WORKERS_TIMEOUT)
 
     async def _connect(self, vehicle, stop: asyncio.Event) -> None:
         from mission.vehicle import VehicleError
@@ -371,13 +399,13 @@ class Runner:
         if sp is not None and tf is not None and self._vehicle_ready:
             p, v, yaw = setpoint_to_ned(sp, tf)
             try:
-                await vehicle.set_setpoint(p, v, yaw)
+                await bounded(vehicle.set_setpoint(p, v, yaw), SETPOINT_TIMEOUT)
                 self.counters.setpoints_sent += 1
-            except Exception as exc:  # VehicleError, ValueError: the tracking rule sees the result
+            except Exception as exc:  # VehicleError, ValueError, TimeoutError: the tracking rule sees the result
                 self.counters.setpoint_errors += 1
                 if self.counters.setpoint_errors in (1, 10, 100) or self.counters.setpoint_errors % 1000 == 0:
                     log.warning("robot%d: setpoint not sent (%d so far): %s", self.robot,
-                                self.counters.setpoint_errors, exc)
+                                self.counters.setpoint_errors, str(exc) or type(exc).__name__)
         for action in decision.actions:
             self._actions.put_nowait(action)
 
@@ -385,7 +413,7 @@ class Runner:
         while True:
             action = await self._actions.get()
             try:
-                await asyncio.wait_for(self._do_action(vehicle, action), ACTION_TIMEOUT)
+                await bounded(self._do_action(vehicle, action), ACTION_TIMEOUT)
                 log.info("robot%d: action %s done", self.robot, action.value)
             except asyncio.CancelledError:
                 raise
@@ -504,11 +532,11 @@ class Runner:
                 self._publish_state(link, core.state.value, tel, now)
             if vs is not None and vs.flight_mode == "OFFBOARD":
                 try:
-                    await asyncio.wait_for(vehicle.hold(), STOP_HOLD_TIMEOUT)
+                    await bounded(vehicle.hold(), STOP_HOLD_TIMEOUT)
                     log.info("robot%d: stopped: vehicle in HOLD", self.robot)
-                except Exception as exc:
+                except Exception as exc:  # TimeoutError: the autopilot is gone or does not answer
                     log.error("robot%d: HOLD on stop failed (%s); PX4's offboard-loss failsafe takes over",
-                              self.robot, exc)
+                              self.robot, str(exc) or type(exc).__name__)
         except Exception:
             log.exception("robot%d: clean stop failed", self.robot)
 

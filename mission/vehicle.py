@@ -25,6 +25,7 @@ of who flies is the flight mode in telemetry (the pilot may have switched).
 from __future__ import annotations
 
 import asyncio
+import concurrent.futures
 import logging
 import math
 import threading
@@ -37,6 +38,10 @@ import numpy as np
 from mission.frames import GeoPoint
 
 log = logging.getLogger(__name__)
+
+
+#: close() waits this long (s) for MAVSDK calls in flight (its command timeout with retries is a few s)
+CLOSE_CALLS_TIMEOUT_S = 6.0
 
 
 class VehicleError(RuntimeError):
@@ -161,6 +166,11 @@ class Vehicle:
         self._v: dict[str, Any] = {}
         self._connected = False
         self._offboard_started = False
+        #: MAVSDK's blocking calls (commands, setpoints) run in this pool, not the loop's default
+        #: executor: close() waits for the ones in flight before destroying MAVSDK (a call still in
+        #: flight when Mavsdk is destroyed never returns, and the process could not exit: issue 4)
+        self._pool: concurrent.futures.ThreadPoolExecutor | None = None
+        self._inflight: set[concurrent.futures.Future] = set()
 
     # -- lifecycle --------------------------------------------------------------------------------
     async def __aenter__(self) -> "Vehicle":
@@ -169,6 +179,7 @@ class Vehicle:
         route_mavsdk_log()
         ctype = getattr(ComponentType, self._component_type)
         self._sdk = Mavsdk(Configuration.create_with_component_type(ctype))
+        self._pool = concurrent.futures.ThreadPoolExecutor(max_workers=4, thread_name_prefix="mavsdk-call")
         return self
 
     async def __aexit__(self, *exc) -> None:
@@ -178,12 +189,27 @@ class Vehicle:
         """Stop the watchdog, cancel the subscriptions, destroy the plugins, then MAVSDK (in that order)."""
         self._watchdog_stop.set()
         if self._watchdog is not None:
-            await asyncio.get_running_loop().run_in_executor(None, self._watchdog.join, 2.0)
+            # polled, not joined in the default executor: MAVSDK's blocking calls (a command waiting for
+            # an ack the autopilot will never send) can hold every executor thread at stop (issue 4)
+            deadline = time.monotonic() + 2.0
+            while self._watchdog.is_alive() and time.monotonic() < deadline:
+                await asyncio.sleep(0.01)
+            if self._watchdog.is_alive():
+                log.error("%s: the setpoint watchdog thread did not end within 2 s", self.url)
             self._watchdog = None
         tasks, self._tasks = self._tasks, []
         for t in tasks:
             t.cancel()
         await asyncio.gather(*tasks, return_exceptions=True)
+        # calls still in flight (a HOLD whose ack never comes) end with MAVSDK's own command timeout
+        deadline = time.monotonic() + CLOSE_CALLS_TIMEOUT_S
+        while any(not f.done() for f in self._inflight) and time.monotonic() < deadline:
+            await asyncio.sleep(0.02)
+        if any(not f.done() for f in self._inflight):
+            log.error("%s: MAVSDK calls still in flight after %.0f s at close", self.url, CLOSE_CALLS_TIMEOUT_S)
+        if self._pool is not None:
+            self._pool.shutdown(wait=False, cancel_futures=True)
+            self._pool = None
         for p in (self._tel, self._act, self._off):
             if p is not None:
                 p.destroy()
@@ -299,7 +325,7 @@ class Vehicle:
 
         while True:
             try:
-                o = await self._tel.get_gps_global_origin()
+                o = await self._blocking(self._tel._plugin.get_gps_global_origin)
                 if all(map(math.isfinite, (o.latitude_deg, o.longitude_deg, o.altitude_m))):
                     self._v["ekf_origin"] = GeoPoint(o.latitude_deg, o.longitude_deg, o.altitude_m)
                     log.info("%s: EKF origin %s", self.url, self._v["ekf_origin"])
@@ -362,8 +388,16 @@ class Vehicle:
 
     # -- commands ---------------------------------------------------------------------------------
     def _require(self):
-        if self._system is None:
+        if self._system is None or self._pool is None:
             raise VehicleError(self.url, "not connected", "call connect() first")
+
+    async def _blocking(self, fn: Callable[[], Any]) -> Any:
+        """fn() (a blocking MAVSDK call) in this vehicle's pool; tracked until it returns, even when
+        the awaiting task is cancelled (close() waits for it)."""
+        cf = self._pool.submit(fn)
+        self._inflight.add(cf)
+        cf.add_done_callback(self._inflight.discard)
+        return await asyncio.wrap_future(cf)
 
     async def set_setpoint(self, position_ned, velocity_ned, yaw_ned_rad: float) -> None:
         """Position (m) + velocity feed-forward (m/s), local NED, and yaw (rad, NED). Starts MAVSDK's
@@ -378,8 +412,8 @@ class Vehicle:
         yaw_deg = math.degrees(yaw_ned_rad)
         self._last_setpoint_call = time.monotonic()
         try:
-            await self._off.set_position_velocity_ned(PositionNedYaw(*p.tolist(), yaw_deg),
-                                                      VelocityNedYaw(*vel.tolist(), yaw_deg))
+            pos, velo = PositionNedYaw(*p.tolist(), yaw_deg), VelocityNedYaw(*vel.tolist(), yaw_deg)
+            await self._blocking(lambda: self._off._plugin.set_position_velocity_ned(pos, velo))
         except OffboardError as exc:
             raise VehicleError(self.url, "set setpoint", exc.result.name) from None
 
@@ -389,7 +423,7 @@ class Vehicle:
 
         self._require()
         try:
-            await self._off.start()
+            await self._blocking(self._off._plugin.start)
         except OffboardError as exc:
             raise VehicleError(self.url, "start offboard", exc.result.name) from None
         self._offboard_started = True
@@ -404,9 +438,9 @@ class Vehicle:
         try:
             if self._offboard_started:
                 self._offboard_started = False
-                await self._off.stop()
+                await self._blocking(self._off._plugin.stop)
             else:
-                await self._act.hold()
+                await self._blocking(self._act._plugin.hold)
         except OffboardError as exc:
             raise VehicleError(self.url, "hold", exc.result.name) from None
         except ActionError as exc:
@@ -417,26 +451,26 @@ class Vehicle:
 
         self._require()
         try:
-            await call()
+            await self._blocking(call)
         except ActionError as exc:
             raise VehicleError(self.url, what, exc.result.name) from None
 
     async def arm(self) -> None:
-        await self._action("arm", self._act.arm)
+        await self._action("arm", self._act._plugin.arm)
 
     async def disarm(self) -> None:
-        await self._action("disarm", self._act.disarm)
+        await self._action("disarm", self._act._plugin.disarm)
 
     async def land(self) -> None:
         self._offboard_started = False
-        await self._action("land", self._act.land)
+        await self._action("land", self._act._plugin.land)
 
     async def takeoff(self, altitude_m: float) -> None:
         """Take off to altitude_m above home (sets PX4's MIS_TAKEOFF_ALT, then MAV_CMD_NAV_TAKEOFF)."""
         if not (math.isfinite(altitude_m) and altitude_m > 0):
             raise ValueError(f"takeoff altitude must be > 0 m, got {altitude_m}")
-        await self._action("set takeoff altitude", lambda: self._act.set_takeoff_altitude(float(altitude_m)))
-        await self._action("takeoff", self._act.takeoff)
+        await self._action("set takeoff altitude", lambda: self._act._plugin.set_takeoff_altitude(float(altitude_m)))
+        await self._action("takeoff", self._act._plugin.takeoff)
 
 
 def _rad(deg: float) -> float | None:

@@ -28,7 +28,10 @@ no mode change); the shell only executes. Stopping:
 - clean stop (SIGINT/SIGTERM -> `stop` event, or the task cancelled): one last tick with a local
   Abort, so a robot commanding offboard is put in HOLD (awaited, bounded) and the peer is told (it
   holds too); then MAVSDK subscriptions are cancelled before MAVSDK is destroyed, the Zenoh session
-  is closed and the flight log is finished;
+  is closed and the flight log is finished. Every await on this path is bounded (`bounded`, never
+  `asyncio.wait_for`, which can lose the stop's cancellation in Python 3.11; the loop's workers get
+  STOP_WORKERS_TIMEOUT; a HOLD the autopilot does not acknowledge is logged after STOP_HOLD_TIMEOUT),
+  so a stop completes within a few seconds whatever the autopilot and the link do;
 - hard kill (power, SIGKILL): nothing runs here; PX4's offboard-loss failsafe (COM_OF_LOSS_T) holds
   the vehicle and the peer sees the liveliness token vanish (abort after limits.peer_timeout).
 

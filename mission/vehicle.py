@@ -14,7 +14,10 @@ yaw from north clockwise, rad) plus geodetic positions (degrees, m AMSL). World-
 
 Telemetry arrives through MAVSDK subscriptions running as background tasks; `state()` reads what they
 last stored. The tasks are cancelled (and MAVSDK's plugins destroyed) before the Mavsdk object is, as
-a subscription's `async for` hangs forever after `destroy()` (DESIGN.md §6).
+a subscription's `async for` hangs forever after `destroy()` (DESIGN.md §6). Blocking MAVSDK calls
+(commands, setpoints, the origin request) run in this Vehicle's own thread pool and `close()` waits
+(bounded) for those still in flight before destroying MAVSDK: a call in flight at `destroy()` never
+returns (measured: a HOLD to an autopilot that is gone, > 60 s), which kept the process from exiting.
 
 MAVSDK facts this relies on (checked in the installed package): `PositionNedYaw` and `VelocityNedYaw`
 take yaw in degrees and `set_position_velocity_ned` sends the position's yaw (radians on the wire);

@@ -132,9 +132,9 @@ class Baseline:
         o3d.utility.random.seed(0)
         model, inl = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(both)).segment_plane(s.gate.plane_tol, 3, 1000)
         try:
-            _, psi, roll = yaw_roll(np.array(model[:3]), frame.a1, frame.a2)
+            _, psi, _roll = yaw_roll(np.array(model[:3]), frame.a1, frame.a2)
         except ValueError:  # a horizontal plane (the water): no yaw at all
-            psi, roll = float("nan"), float("nan")
+            psi = float("nan")
         rope = both[np.asarray(inl, int)]
         c4 = clock()
         a = b = c = float("nan")

@@ -31,7 +31,7 @@ from mission.runner_core import CoreSettings, CorrectionLimits, TransitSettings
 from mission.safety import Geofence, SafetyLimits
 from mission.servo import ServoSettings
 from perception.settings import PerceptionSettings
-from planner.validate import InputError, Section, check_number, check_vector
+from planner.validate import InputError, Section, check_vector
 
 ROLES = ("leader", "follower")
 CAMERA_SOURCES = ("realsense", "recorded", "synthetic", "none")

@@ -200,7 +200,6 @@ def polish_with_casadi(u0: np.ndarray, problem: StepProblem) -> tuple[np.ndarray
     u0 and its exact multiplier λ_k = w_gr,k L / (F(u) √(1+v²)); it converges in an iteration or two.
     Per step the better of the two (by the exact J_k) is kept. Returns (u, report).
     """
-    n = u0.size
     L = problem.length
     grad = problem.gradient(u0)
     at_hi = u0 >= problem.u_hi * (1 - 1e-12)

@@ -7,7 +7,6 @@ from pathlib import Path
 
 import pytest
 
-from mission.frames import GeoPoint
 from mission.vehicle import Vehicle
 
 ROOT = Path(__file__).resolve().parents[1]

@@ -9,7 +9,6 @@ from pathlib import Path
 
 import jsonschema
 import numpy as np
-import pytest
 from mcap.reader import make_reader
 
 from mission.flightlog import FlightLog, read_records

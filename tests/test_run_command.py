@@ -3,7 +3,6 @@ flying in offboard and stopped with SIGINT puts its vehicle in HOLD, tells its p
 too), finishes its flight log and exits 130. Robot 1 runs in the test's loop, robot 2 is the
 subprocess; both on real MAVSDK + mock PX4s and real Zenoh."""
 import asyncio
-import json
 import os
 import signal
 import subprocess

@@ -403,7 +403,7 @@ def test_prepare_refused_before_takeoff_before_a_plan_and_when_transits_would_cr
     d = h.step([Prepare()])
     assert "not in the air" in _refusals(d, "prepare")[0].reason and d.state is State.WAITING_TAKEOFF
     h = Harness()
-    h.plan, plan = None, h.plan
+    h.plan = None
     h.step(), h.step()
     assert _refusals(h.step([Prepare()]), "prepare") and h.core.state is State.WAITING_PLAN
     # Robots on the wrong sides: robot 1 (goal y = +0.75) starts at y = -1, the peer (goal -0.75) at +1.
@@ -448,7 +448,7 @@ def test_flies_a_real_planner_plan_the_same_way():
     plan = real_plan(line)
     h = Harness(plan=plan)
     t0 = h.to_executing()
-    d = h.run_until(State.FINISHED, max_s=4.0)
+    h.run_until(State.FINISHED, max_s=4.0)
     for t, dec in h.decisions:
         if dec.state is State.EXECUTING:
             p, v, yaw = line.robot1.sample(t - t0)

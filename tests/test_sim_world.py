@@ -3,7 +3,7 @@ import math
 
 import numpy as np
 import pytest
-from scipy.integrate import quad, solve_ivp
+from scipy.integrate import solve_ivp
 
 from mission.sim.disturbances import GaussMarkov, Gps, Wind
 from mission.sim.litter import (Litter, distance_xy_to_pieces, downwash_velocity, hook_segment,

@@ -1,5 +1,4 @@
 """`mission simulate --fast`: whole missions in-process, faults, the report and the ablation."""
-import dataclasses
 import json
 import math
 from pathlib import Path
@@ -9,7 +8,6 @@ import pytest
 from mcap.reader import make_reader
 
 from mission.cli import main
-from mission.servo_model import shape_from_attachments
 from mission.sim.ablation import parse_sweep, run_ablation, table
 from mission.sim.fast import FastOptions, run_fast
 from mission.sim.settings import Event, parse_simulation

@@ -352,7 +352,6 @@ class FastSimulation:
         record_every = max(1, int(round(s.physics_rate_hz / self.opt.record_rate_hz)))
         next_cam = 0.0
         duration = float(self.plan.duration)
-        total_guess = duration + s.duration_margin + 10.0
         k = 0
         wall0 = time.perf_counter()
         while True:

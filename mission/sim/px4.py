@@ -29,7 +29,7 @@ Behaviour reproduced (PX4 defaults; parameter names in `Px4Params`):
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from enum import IntEnum
 
 import numpy as np

@@ -14,7 +14,7 @@ Modules (one idea each):
   `Correction` (30 Hz, robot 1 -> robot 2, world frame Δp in m, `seq`, `frozen`), `State` (on change
   and >= 1 Hz: runner state, reason, plan_digest, gps_fix, battery_percent, flight_mode, armed,
   t0), `Command` (prepare | start with t0 | abort; counter, issued_at, plan_digest, reason),
-  `PlanMessage` (counter, digest, plan dict), `PlanAck` (robot, digest, counter); `plan_digest()`.
+  `PlanMessage` (counter, digest, plan dict), `PlanAck` (robot, digest, counter, accepted, reasons: the robot's verdict on a plan); `plan_digest()`.
 - `auth`      -- HMAC-SHA256 sign/verify bound to the key expression, key file loading (>= 32
   bytes hex; generated race-free for simulation configs), the ground's persisted
   `MonotonicCounter`, the receivers' `ReplayGuard`.
@@ -30,7 +30,8 @@ How the runner uses it (robot ``i``, peer ``j``)::
     plans = PlanReceiver(key, settings.prefix)                  # parses with Plan.from_dict
     commands = CommandReceiver(key, settings.prefix, settings.command_max_age_s)
     async with Link(settings, node=f"robot{i}") as link:
-        link.follow_plans(plans, robot=i)          # puts + late-join queries; acks by digest;
+        link.follow_plans(plans, robot=i, answer=verdicts.answer)  # puts + late-join queries; the
+                                                   # runner core's verdict (PlanVerdicts) is the ack;
                                                    # plans.plan is the newest valid Plan (or None)
         cmd_sub = link.commands_raw()              # for data in cmd_sub.drain(): v = commands.offer(data, time.time())
         peer = link.poses(j)                       # .latest (Pose), .age(), .clock_offset()

@@ -6,7 +6,7 @@ Zenoh wildcard/reserved characters ``* $ ? #`` (so a prefix can never match anot
 
     {prefix}/robot{i}/pose         Pose, 50 Hz, each robot            (world frame)
     {prefix}/robot{i}/state        State, on change and >= 1 Hz       (heartbeat for the ground)
-    {prefix}/robot{i}/ack          PlanAck, when a plan was accepted
+    {prefix}/robot{i}/ack          PlanAck: the robot's verdict (accepted, or rejected with reasons)
     {prefix}/robot1/correction     Correction, 30 Hz, robot 1 -> robot 2
     {prefix}/ground/plan           signed PlanMessage (put + queryable for late joiners)
     {prefix}/ground/command        signed Command (prepare / start / abort)

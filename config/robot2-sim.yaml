@@ -54,8 +54,9 @@ limits:
   gps_fix_min: fix_3d       # fix_2d, fix_3d, fix_dgps, rtk_float, rtk_fixed; below it: abort / refuse
   peer_timeout:             # robot 1 silent (liveliness lost or no pose)
     freeze_after: 0.3       # s: corrections freeze (held) at once
-    abort_after: 0.8        # s: both robots abort (hold); a crashed peer is seen at once,
-                            # a frozen one within the link lease (1 s)
+    abort_after: 2.0        # s of stale poses from a peer that is still on the link: both abort (hold)
+    lost_abort_after: 0.3   # s after the peer's liveliness is lost (its session ended: a crash or kill is
+                            # seen at once, a frozen peer within the link lease, 1 s): both abort (hold)
   clock_skew_max: 0.05      # s; start is refused when the two robots' clocks disagree by more
   start_lead_max: 30        # s; a start time t0 further ahead than this is refused (so is one already past)
   telemetry_timeout: 1.0    # s without a position from the autopilot = autopilot lost (abort)

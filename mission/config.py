@@ -219,6 +219,9 @@ def _limits(lim: Section) -> tuple[CorrectionLimits, SafetyLimits]:
         abort = pt.number("abort_after", d.peer_abort_after, min=0.0, max=60.0, min_exclusive=True)
         if abort < freeze:
             raise pt.error("abort_after", f"must be >= freeze_after ({freeze:g}), got {abort:g}")
+        lost_abort = pt.number("lost_abort_after", d.peer_lost_abort_after, min=0.0, max=60.0)
+        if lost_abort > abort:
+            raise pt.error("lost_abort_after", f"must be <= abort_after ({abort:g}), got {lost_abort:g}")
     limits = SafetyLimits(
         geofence=geofence,
         min_separation=lim.number("min_separation", d.min_separation, min=0.1, max=10.0),
@@ -228,6 +231,7 @@ def _limits(lim: Section) -> tuple[CorrectionLimits, SafetyLimits]:
         gps_fix_min=GPS_FIX_TYPES[lim.string("gps_fix_min", "fix_3d", choices=tuple(GPS_FIX_TYPES)[2:])],
         peer_freeze_after=freeze,
         peer_abort_after=abort,
+        peer_lost_abort_after=lost_abort,
         clock_skew_max=lim.number("clock_skew_max", d.clock_skew_max, min=0.0, max=5.0, min_exclusive=True),
         start_lead_max=lim.number("start_lead_max", d.start_lead_max, min=1.0, max=600.0),
         telemetry_timeout=lim.number("telemetry_timeout", d.telemetry_timeout, min=0.05, max=10.0),

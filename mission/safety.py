@@ -167,6 +167,7 @@ class SafetyLimits:
     gps_fix_min: int = GPS_FIX_TYPES["fix_3d"]
     peer_freeze_after: float = 0.3       # s of peer silence before corrections freeze
     peer_abort_after: float = 2.0        # s of peer silence before an abort
+    peer_lost_abort_after: float = 0.3   # s after the peer's liveliness was lost before an abort
     clock_skew_max: float = 0.05         # s, |peer clock - own clock| allowed at start
     start_lead_max: float = 30.0         # s, t0 may be at most this far ahead of now
     telemetry_timeout: float = 1.0       # s without a position update = autopilot lost
@@ -259,15 +260,22 @@ class TrackingErrorRule:
 
 
 class PeerWatchdog:
-    """Peer silence from liveliness and the pose age: FREEZE at once, ABORT after `abort_after`.
+    """Peer silence from liveliness and the pose age: FREEZE at once, ABORT after `abort_after`, or
+    after `lost_abort_after` when the peer's liveliness is lost.
+
+    Lost liveliness is definite: the peer's Zenoh session is gone (a crash or kill is seen within
+    milliseconds, a frozen peer within the link lease), so the abort comes quickly and both robots
+    hold within a second. Stale poses from a peer that is still alive are most often a loaded link or
+    CPU, so they get the longer `abort_after`.
 
     The silence lasts max(pose age, time since the first silent tick): the pose age counts from the
     last pose received, the second term covers a peer never heard from or one whose liveliness
     dropped while its last pose is still young.
     """
 
-    def __init__(self, freeze_after: float, abort_after: float):
+    def __init__(self, freeze_after: float, abort_after: float, lost_abort_after: Optional[float] = None):
         self.freeze_after, self.abort_after = freeze_after, abort_after
+        self.lost_abort_after = abort_after if lost_abort_after is None else lost_abort_after
         self._since: Optional[float] = None
 
     def reset(self) -> None:
@@ -282,9 +290,10 @@ class PeerWatchdog:
             self._since = now
         silence = max(now - self._since, pose_age if pose_age is not None else 0.0)
         what = "liveliness lost" if not alive else ("no pose received" if pose_age is None else "pose stale")
-        if silence > self.abort_after:
+        limit, key = ((self.lost_abort_after, "lost_abort_after") if not alive else (self.abort_after, "abort_after"))
+        if silence > limit:
             return Violation("peer_silent", Response.ABORT,
-                             f"peer silent for {silence:.1f} s ({what}; limits.peer_abort_after {self.abort_after:g} s)")
+                             f"peer silent for {silence:.1f} s ({what}; limits.peer_timeout.{key} {limit:g} s)")
         return Violation("peer_silent", Response.FREEZE, f"peer silent for {silence:.2f} s ({what}): corrections frozen")
 
 
@@ -299,7 +308,7 @@ class SafetySupervisor:
     def __init__(self, limits: SafetyLimits):
         self.limits = limits
         self.tracking = TrackingErrorRule(limits.tracking_error_max, limits.tracking_error_time)
-        self.peer = PeerWatchdog(limits.peer_freeze_after, limits.peer_abort_after)
+        self.peer = PeerWatchdog(limits.peer_freeze_after, limits.peer_abort_after, limits.peer_lost_abort_after)
 
     def reset(self) -> None:
         """Forget the durations (called when the runner starts or stops commanding)."""

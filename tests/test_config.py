@@ -112,6 +112,7 @@ def _delete(path):
     (_set("limits.geofence.z_max", 0.1), "limits.geofence.z_max", "above z_min"),
     (_set("limits.geofence.box", {"min": [5, 5], "max": [0, 10]}), "limits.geofence.box.max", "above min"),
     (_set("limits.peer_timeout", {"freeze_after": 1.0, "abort_after": 0.5}), "limits.peer_timeout.abort_after", ">="),
+    (_set("limits.peer_timeout", {"abort_after": 1.0, "lost_abort_after": 2.0}), "limits.peer_timeout.lost_abort_after", "<="),
     (_set("limits.gps_fix_min", "rtk"), "limits.gps_fix_min", "rtk_fixed"),
     (_set("transit.speed", 0), "transit.speed", "> 0"),
     (_set("camera", {"source": "none"}), "camera.source", "needs a camera"),

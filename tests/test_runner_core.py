@@ -241,7 +241,7 @@ def test_peer_silence_freezes_corrections_in_the_core_then_aborts():
     h.peer_alive = False                                  # liveliness lost: freeze at once
     h.corr = correction([0.0, -0.3, 0.0])                 # a new correction must not be applied
     held = []
-    for _ in range(int(1.9 / DT)):
+    for _ in range(int(0.25 / DT)):                       # abort after limits.peer_lost_abort_after (0.3 s)
         t = h.t
         d = h.step()
         assert d.state is State.EXECUTING

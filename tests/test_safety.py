@@ -93,6 +93,19 @@ def test_peer_watchdog_freezes_at_once_and_aborts_after_the_timeout():
     assert dog.check(12.2, True, 0.01) is None                   # heard again: all clear
 
 
+def test_lost_liveliness_aborts_sooner_than_stale_poses():
+    dog = PeerWatchdog(freeze_after=0.3, abort_after=2.0, lost_abort_after=0.3)
+    assert dog.check(0.0, True, 0.01) is None
+    assert dog.check(0.1, False, 0.03).response is Response.FREEZE   # the peer's session just ended
+    v = dog.check(0.45, False, 0.38)
+    assert v.response is Response.ABORT and "lost_abort_after" in v.reason
+    dog.reset()
+    # the same silence with the peer still alive (a slow link) only freezes
+    assert dog.check(5.0, True, 0.45).response is Response.FREEZE
+    assert dog.check(6.5, True, 1.95).response is Response.FREEZE
+    assert "abort_after 2" in dog.check(6.6, True, 2.05).reason
+
+
 # -- supervisor -------------------------------------------------------------------------------
 
 def _rules(violations):

@@ -15,7 +15,6 @@ The test asserts that, and that the estimates follow the true rope (the catenary
 true attachment points) rather than the biased GPS."""
 import asyncio
 import dataclasses
-import threading
 import time
 
 import numpy as np
@@ -27,21 +26,10 @@ from mission.link.session import Link
 from mission.runner_perception import PerceptionWorker
 from perception.settings import PerceptionSettings
 from perception.sources.synthetic import SyntheticCamera, true_shape
-from tests.runner_e2e_rig import fly_to_ready, make_robot, short_plan, threads_started_since, wait_until
+from tests.runner_e2e_rig import fly_to_ready, make_robot, short_plan
 
 pytestmark = [pytest.mark.timeout(90), pytest.mark.usefixtures("no_python_thread_leak")]
 
-@pytest.fixture
-def no_python_thread_leak():
-    """Fail when a Python thread started by the test (runners, camera worker, mocks) still runs."""
-    before = set(threading.enumerate())
-    yield
-    for _ in range(100):
-        extra = threads_started_since(before)
-        if not extra:
-            return
-        time.sleep(0.02)
-    pytest.fail(f"threads left running: {[t.name for t in extra]}")
 
 
 BIAS_NED = (0.2, 0.0, 0.0)   # robot 2 reads 0.2 m further north than it is: it sits 0.2 m south of the plan

@@ -30,7 +30,7 @@ from typing import Any
 import numpy as np
 
 from planner.frames import wrap_angle
-from planner.validate import InputError, check_array, check_number
+from planner.validate import InputError, check_array, check_number, read_input
 
 FORMAT = "litter-plan/1"
 
@@ -216,12 +216,7 @@ class Plan:
     def load(cls, path: str | Path) -> "Plan":
         """Read and validate a plan file; `InputError` names the file and the key."""
         path = Path(path)
-        try:
-            text = path.read_bytes()
-        except FileNotFoundError:
-            raise InputError("file not found", source=path) from None
-        except OSError as exc:
-            raise InputError(f"cannot read: {exc.strerror}", source=path) from None
+        text = read_input(path)
         try:
             data = json.loads(text)
         except (json.JSONDecodeError, UnicodeDecodeError) as exc:

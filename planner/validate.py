@@ -35,15 +35,21 @@ class InputError(ValueError):
 _REQUIRED: Any = object()
 
 
-def load_yaml(path: str | Path) -> Any:
-    """Parse a YAML file; a missing file or a syntax error is an `InputError` naming the file."""
+def read_input(path: str | Path) -> bytes:
+    """The bytes of an input file; a missing or unreadable file is an `InputError` naming it."""
     path = Path(path)
     try:
-        text = path.read_text()
+        return path.read_bytes()
     except FileNotFoundError:
         raise InputError("file not found", source=path) from None
     except OSError as exc:
         raise InputError(f"cannot read: {exc.strerror}", source=path) from None
+
+
+def load_yaml(path: str | Path) -> Any:
+    """Parse a YAML file; a missing file or a syntax error is an `InputError` naming the file."""
+    path = Path(path)
+    text = read_input(path)
     try:
         return yaml.safe_load(text)
     except yaml.YAMLError as exc:

@@ -59,6 +59,29 @@ def _last_mode(log_dir: Path, robot: int) -> str:
     return modes[-1]
 
 
+def _orchestrator_in_flight(tmp_path: Path):
+    """Start `python -m mission.sim.realtime` as a process and return (proc, out, log_path) once the
+    ground has sent the start (the robots are about to fly)."""
+    out = tmp_path / "out"
+    log_path = tmp_path / "orchestrator.log"
+    env = dict(os.environ, PYTHONPATH=str(REPO))
+    with open(log_path, "w") as log:
+        proc = subprocess.Popen([sys.executable, "-m", "mission.sim.realtime", str(SCENARIO), "--out", str(out),
+                                 "--no-figures", "--no-progress"], cwd=REPO, env=env, stdout=log,
+                                stderr=subprocess.STDOUT)
+    try:
+        deadline = time.monotonic() + 60.0
+        while "start sent" not in log_path.read_text() and time.monotonic() < deadline:
+            assert proc.poll() is None, log_path.read_text()[-3000:]
+            time.sleep(0.1)
+        assert "start sent" in log_path.read_text(), log_path.read_text()[-3000:]
+    except BaseException:
+        proc.kill()
+        proc.wait()
+        raise
+    return proc, out, log_path
+
+
 def test_nominal_flight_captures_the_litter_and_writes_the_outputs(nominal):
     out, summary, before = nominal
     why = json.dumps({k: v for k, v in summary.items() if k != "events"}, indent=1)[:4000]
@@ -117,19 +140,8 @@ def test_killed_robot2_leaves_robot1_holding_with_the_reason(plan, tmp_path):
 
 
 def test_sigint_to_the_orchestrator_mid_flight_leaves_no_process(plan, tmp_path):
-    out = tmp_path / "out"
-    log_path = tmp_path / "orchestrator.log"
-    env = dict(os.environ, PYTHONPATH=str(REPO))
-    with open(log_path, "w") as log:
-        proc = subprocess.Popen([sys.executable, "-m", "mission.sim.realtime", str(SCENARIO), "--out", str(out),
-                                 "--no-figures", "--no-progress"], cwd=REPO, env=env, stdout=log,
-                                stderr=subprocess.STDOUT)
+    proc, out, log_path = _orchestrator_in_flight(tmp_path)
     try:
-        deadline = time.monotonic() + 60.0
-        while "start sent" not in log_path.read_text() and time.monotonic() < deadline:
-            assert proc.poll() is None, log_path.read_text()[-3000:]
-            time.sleep(0.1)
-        assert "start sent" in log_path.read_text(), log_path.read_text()[-3000:]
         time.sleep(3.0)                                 # in flight: t0 + ~1 s
         descendants = psutil.Process(proc.pid).children(recursive=True)
         assert len(descendants) >= 3
@@ -168,18 +180,8 @@ def test_pilot_rc_switch_on_robot1_ends_with_robot2_holding(plan, tmp_path):
 def test_a_crashed_world_process_stops_the_run_and_is_named(tmp_path):
     """One part dies on its own (the world, SIGKILLed from outside): the orchestrator aborts the
     robots, stops the rest, names the dead part and why, and leaves no process behind."""
-    out = tmp_path / "out"
-    log_path = tmp_path / "orchestrator.log"
-    env = dict(os.environ, PYTHONPATH=str(REPO))
-    with open(log_path, "w") as log:
-        proc = subprocess.Popen([sys.executable, "-m", "mission.sim.realtime", str(SCENARIO), "--out", str(out),
-                                 "--no-figures", "--no-progress"], cwd=REPO, env=env, stdout=log,
-                                stderr=subprocess.STDOUT)
+    proc, out, log_path = _orchestrator_in_flight(tmp_path)
     try:
-        deadline = time.monotonic() + 60.0
-        while "start sent" not in log_path.read_text() and time.monotonic() < deadline:
-            assert proc.poll() is None, log_path.read_text()[-3000:]
-            time.sleep(0.1)
         time.sleep(5.0)                                 # t0 + ~3 s: a record checkpoint (every 2 s) after t0
         descendants = psutil.Process(proc.pid).children(recursive=True)
         (world,) = [p for p in descendants if "mission.sim.world_process" in " ".join(p.cmdline())]

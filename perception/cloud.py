@@ -18,15 +18,16 @@ import numpy as np
 
 
 def deproject_mask(mask: np.ndarray, depth: np.ndarray, depth_scale: float, K: np.ndarray,
-                   z_min: float, z_max: float, stride: int = 1) -> np.ndarray:
+                   z_min: float, z_max: float, stride: int = 1, origin: tuple[int, int] = (0, 0)) -> np.ndarray:
     """Camera-frame points (N, 3) [m] of the mask pixels with a valid depth in (z_min, z_max).
-    `stride`: the mask was computed on every stride-th pixel (perception.segment.red_mask)."""
-    nz = cv2.findNonZero(mask)
+    `stride`, `origin` (u0, v0): the mask was computed on every stride-th pixel of the region starting
+    at image pixel (u0, v0) (perception.segment.red_mask): mask pixel (i, j) is (u0 + s·j, v0 + s·i)."""
+    nz = cv2.findNonZero(mask) if mask.size else None
     if nz is None:
         return np.empty((0, 3))
     nz = nz.reshape(-1, 2)  # OpenCV 4 returns (N, 1, 2), OpenCV 5 (N, 2)
-    u = nz[:, 0] * stride
-    v = nz[:, 1] * stride
+    u = nz[:, 0] * stride + origin[0]
+    v = nz[:, 1] * stride + origin[1]
     z = depth[v, u].astype(np.float64) * depth_scale
     keep = (z > z_min) & (z < z_max)
     u, v, z = u[keep], v[keep], z[keep]
@@ -34,22 +35,34 @@ def deproject_mask(mask: np.ndarray, depth: np.ndarray, depth_scale: float, K: n
     return np.column_stack([(u - cx) * (z / fx), (v - cy) * (z / fy), z])
 
 
+_KEY_LIMIT = 1 << 20  # |voxel index| below this per axis: the three pack into one int64 (below)
+_KEY_PACK = np.array([1 << 42, 1 << 21, 1], np.int64)
+
+
 def voxel_centroids(points: np.ndarray, voxel: float, origin: np.ndarray | None = None) -> np.ndarray:
     """Centroids (M, 3) of the points in each occupied cube of side `voxel` [m] of a grid anchored at
-    `origin` (default 0). Order: by voxel key."""
+    `origin` (default 0). Order: by voxel key (lexicographic in x, y, z).
+
+    The integer keys (kx, ky, kz), |k| < 2^20 (10 km at 1 cm), pack into one int64
+    kx·2^42 + ky·2^21 + kz, unique and ordered like the keys; one sort groups the points."""
     if len(points) == 0:
         return np.empty((0, 3))
     rel = points if origin is None else points - origin
     keys = np.floor(rel * (1.0 / voxel)).astype(np.int64)
-    kmin = keys.min(0)
-    keys -= kmin
-    span = keys.max(0) + 1
-    flat = (keys[:, 0] * span[1] + keys[:, 1]) * span[2] + keys[:, 2]
+    if not int(np.abs(keys).max()) < _KEY_LIMIT:  # a cloud too large for the packing: shift it first
+        keys -= keys.min(0)
+        span = keys.max(0) + 1
+        flat = (keys[:, 0] * span[1] + keys[:, 1]) * span[2] + keys[:, 2]
+    else:
+        flat = keys @ _KEY_PACK
     order = np.argsort(flat)
     sorted_keys = flat[order]
-    starts = np.flatnonzero(np.concatenate([[True], sorted_keys[1:] != sorted_keys[:-1]]))
+    first = np.empty(len(sorted_keys), bool)  # first point of each voxel in the sorted order
+    first[0] = True
+    np.not_equal(sorted_keys[1:], sorted_keys[:-1], out=first[1:])
+    starts = np.flatnonzero(first)
     sums = np.add.reduceat(points[order], starts, axis=0)
-    counts = np.diff(np.append(starts, len(sorted_keys)))
+    counts = np.diff(starts, append=len(sorted_keys))
     return sums / counts[:, None]
 
 

@@ -166,10 +166,10 @@ def test_plane_with_no_points_is_the_vertical_plane_and_vertical_line_is_an_erro
 
 
 # -- cloud -----------------------------------------------------------------------------------------
-def test_voxel_centroids_match_open3d():
+@pytest.mark.parametrize("offset,voxel", [((0.3, -1.0, 1.2), 0.01), ((-0.2, 0.1, 0.9), 0.002)])
+def test_voxel_centroids_match_open3d(offset, voxel):
     rng = np.random.default_rng(0)
-    pts = rng.normal(0, 0.2, (5000, 3)) + [0.3, -1.0, 1.2]
-    voxel = 0.01
+    pts = rng.normal(0, 0.2, (5000, 3)) + offset
     pcd = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(pts))
     ref = np.asarray(pcd.voxel_down_sample(voxel).points)
     origin = pts.min(0) - voxel * 0.5  # open3d anchors its grid half a voxel below the minimum
@@ -177,6 +177,15 @@ def test_voxel_centroids_match_open3d():
     assert len(ours) == len(ref)
     key = lambda p: np.lexsort(np.round(p, 9).T)  # noqa: E731
     np.testing.assert_allclose(ours[key(ours)], ref[key(ref)], atol=1e-12)
+
+
+def test_voxel_centroids_come_in_key_order_and_average_their_points():
+    pts = np.array([[0.015, 0.0, 0.0], [-0.005, 0.0, 0.0], [0.012, 0.0, 0.0], [-0.001, 0.004, -0.02]])
+    out = voxel_centroids(pts, 0.01)
+    # keys: (1,0,0) twice, (-1,0,0), (-1,0,-2): lexicographic order (-1,0,-2), (-1,0,0), (1,0,0)
+    np.testing.assert_allclose(out, [[-0.001, 0.004, -0.02], [-0.005, 0.0, 0.0], [0.0135, 0.0, 0.0]])
+    far = pts + [3.0e4, 0.0, 0.0]  # keys beyond the packing's range: the same grouping
+    np.testing.assert_allclose(voxel_centroids(far, 0.01), out + [3.0e4, 0.0, 0.0], atol=1e-9)
 
 
 def test_ellipsoid_gate_against_direct_distances():

@@ -37,6 +37,13 @@ class Plane:
     psi: float  # rope yaw [rad]
     roll: float  # tilt of the plane from vertical [rad]
     vertical_fallback: bool  # too few off-line points: the vertical plane through A1-A2 was used
+    warm: bool = False  # started from the previous frame's plane (`fit_plane_at_a1(warm_normal=...)`)
+
+    @property
+    def inlier_fraction(self) -> float:
+        """Share of the input points within the tolerance of the plane (NaN without points)."""
+        n = len(self.inliers)
+        return float(np.count_nonzero(self.inliers)) / n if n else math.nan
 
 
 def line_basis(a1: np.ndarray, a2: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -79,6 +86,40 @@ def _smallest_eigenvector(S: np.ndarray) -> np.ndarray:
     return np.array([-math.sin(theta), math.cos(theta)])
 
 
+def smallest_eigenvector3(S: np.ndarray) -> np.ndarray:
+    """Unit eigenvector of the smallest eigenvalue of a symmetric positive semi-definite 3x3 matrix, in
+    closed form (np.linalg.eigh's call overhead is ~20 µs at this size; this runs twice per frame).
+
+    Eigenvalues by the trigonometric solution of the characteristic cubic: with q = tr S / 3,
+    p = √(|S - qI|²_F / 6) and B = (S - qI)/p, the eigenvalues are q + 2p·cos(φ + 2πk/3), φ = acos(det B / 2)/3;
+    k = 1 gives the smallest. Its eigenvector is orthogonal to the rows of S - λI: the largest of their
+    pairwise cross products, normalised (accurate while λ is apart from the middle eigenvalue; a rope's
+    cloud has one thin direction, the plane normal)."""
+    (a, b, c), (_, d, e), (_, _, f) = S.tolist()
+    q = (a + d + f) / 3.0
+    p2 = (a - q) ** 2 + (d - q) ** 2 + (f - q) ** 2 + 2.0 * (b * b + c * c + e * e)
+    if p2 <= 1e-300:
+        return np.array([0.0, 0.0, 1.0])  # S = qI: every direction is an eigenvector
+    p = math.sqrt(p2 / 6.0)
+    ba, bd, bf, bb, bc, be = (a - q) / p, (d - q) / p, (f - q) / p, b / p, c / p, e / p
+    r = 0.5 * (ba * (bd * bf - be * be) - bb * (bb * bf - be * bc) + bc * (bb * be - bd * bc))
+    phi = math.acos(min(max(r, -1.0), 1.0)) / 3.0
+    lam = q + 2.0 * p * math.cos(phi + 2.0 * math.pi / 3.0)
+    r0 = (a - lam, b, c)
+    r1 = (b, d - lam, e)
+    r2 = (c, e, f - lam)
+    best, best_n = (0.0, 0.0, 1.0), 0.0
+    for x, y in ((r0, r1), (r0, r2), (r1, r2)):
+        v = (x[1] * y[2] - x[2] * y[1], x[2] * y[0] - x[0] * y[2], x[0] * y[1] - x[1] * y[0])
+        n = v[0] * v[0] + v[1] * v[1] + v[2] * v[2]
+        if n > best_n:
+            best, best_n = v, n
+    if best_n <= 0.0:
+        return np.array([0.0, 0.0, 1.0])
+    inv = 1.0 / math.sqrt(best_n)
+    return np.array([best[0] * inv, best[1] * inv, best[2] * inv])
+
+
 def fit_plane(points: np.ndarray, a1: np.ndarray, a2: np.ndarray, tol: float, n_candidates: int = 48,
               min_spread: float | None = None) -> Plane:
     """The rope plane through A1 and A2 from world points (N, 3) [m] — see the module docstring.
@@ -117,7 +158,8 @@ def fit_plane(points: np.ndarray, a1: np.ndarray, a2: np.ndarray, tol: float, n_
 
 
 def fit_plane_at_a1(points: np.ndarray, a1: np.ndarray, a2: np.ndarray, tol: float, n_candidates: int = 48,
-                    max_roll: float = math.radians(30.0), min_spread: float | None = None) -> Plane:
+                    max_roll: float = math.radians(30.0), min_spread: float | None = None,
+                    warm_normal: np.ndarray | None = None, warm_fraction: float = 1.0) -> Plane:
     """The rope plane through A1 alone, fitted to the rope points (N, 3) [m, world].
 
     Unlike `fit_plane`, A2 (robot 2's GPS, possibly biased) does not constrain the plane: it only
@@ -129,15 +171,24 @@ def fit_plane_at_a1(points: np.ndarray, a1: np.ndarray, a2: np.ndarray, tol: flo
     refined: n = the eigenvector of the smallest eigenvalue of Σ q qᵀ over the inliers (no centring:
     the plane contains A1 exactly). Falls back to `fit_plane`'s vertical plane through A1-A2 when
     fewer than 3 points lie farther than `min_spread` (default 2·tol) from the A1-A2 line, or when no
-    candidate passes the roll gate."""
+    candidate passes the roll gate.
+
+    `warm_normal`: the previous frame's plane normal. When it passes the roll gate and at least
+    `warm_fraction` of the points lie within `tol` of its plane through A1, those points start the
+    refinement and no candidates are drawn (`Plane.warm`); otherwise the candidates decide."""
     a1 = np.asarray(a1, float)
     u, e1, _ = line_basis(a1, a2)
     min_spread = 2.0 * tol if min_spread is None else min_spread
     rel = points - a1 if len(points) else np.empty((0, 3))
     along = rel @ u
-    off = np.linalg.norm(rel - along[:, None] * u, axis=1)
-    if np.count_nonzero(off > min_spread) < 3:
+    off2 = np.einsum("ij,ij->i", rel, rel) - along * along  # squared distance to the A1-A2 line
+    if np.count_nonzero(off2 > min_spread * min_spread) < 3:
         return fit_plane(points, a1, a2, tol, n_candidates, min_spread)
+    sin_max_roll = math.sin(max_roll)
+    if warm_normal is not None and abs(float(warm_normal[2])) <= sin_max_roll:
+        start = np.abs(rel @ warm_normal) < tol
+        if np.count_nonzero(start) >= max(3.0, warm_fraction * len(rel)):
+            return _refined(rel, rel[start], a1, a2, tol, warm=True)
     order = np.argsort(along)
     half = len(order) // 2
     k = max(1, min(n_candidates, half))
@@ -146,11 +197,13 @@ def fit_plane_at_a1(points: np.ndarray, a1: np.ndarray, a2: np.ndarray, tol: flo
     # pair the first half's points with the second half's, alternately in the same and reversed order:
     # varied spans, `n_candidates` planes in all
     second = np.where(np.arange(k) % 2 == 0, second, second[::-1])
-    normals = np.cross(rel[first], rel[second])
-    norm = np.linalg.norm(normals, axis=1)
+    p, q = rel[first], rel[second]
+    normals = np.column_stack([p[:, 1] * q[:, 2] - p[:, 2] * q[:, 1], p[:, 2] * q[:, 0] - p[:, 0] * q[:, 2],
+                               p[:, 0] * q[:, 1] - p[:, 1] * q[:, 0]])  # p × q (np.cross is ~5x slower here)
+    norm = np.sqrt(np.einsum("ij,ij->i", normals, normals))
     good = norm > 1e-6 * (1.0 + float(np.max(norm, initial=0.0)))
     normals = normals[good] / norm[good, None]
-    normals = normals[np.abs(normals[:, 2]) <= math.sin(max_roll)]
+    normals = normals[np.abs(normals[:, 2]) <= sin_max_roll]
     if len(normals) == 0:
         return fit_plane(points, a1, a2, tol, n_candidates, min_spread)
     score = rel[:: max(1, len(rel) // 200)]  # candidates are scored on ≤ ~200 points (cost ∝ C·N)
@@ -160,12 +213,18 @@ def fit_plane_at_a1(points: np.ndarray, a1: np.ndarray, a2: np.ndarray, tol: flo
     tied = np.flatnonzero(counts == counts.max())
     cost = np.where(inl[tied], dist[tied] ** 2, 0.0).sum(1)
     n = normals[tied[np.argmin(cost)]]
-    qi = rel[np.abs(rel @ n) < tol]  # least-squares refinement on all the inliers, then re-select them
-    if len(qi) >= 3:
-        n = np.linalg.eigh(qi.T @ qi)[1][:, 0]
+    return _refined(rel, rel[np.abs(rel @ n) < tol], a1, a2, tol, warm=False, fallback=n)
+
+
+def _refined(rel: np.ndarray, start: np.ndarray, a1, a2, tol: float, warm: bool,
+             fallback: np.ndarray | None = None) -> Plane:
+    """The plane through A1 fitted by least squares to the points `start` (relative to A1), its inliers
+    among all the points `rel` re-selected (`fit_plane_at_a1`'s refinement). With fewer than 3 start
+    points the plane of normal `fallback` is kept."""
+    n = smallest_eigenvector3(start.T @ start) if len(start) >= 3 else fallback
     inliers = np.abs(rel @ n) < tol
     n, psi, roll = yaw_roll(n, a1, a2)
-    return Plane(n, inliers, psi, roll, False)
+    return Plane(n, inliers, psi, roll, False, warm)
 
 
 def plane_axes(plane: Plane) -> tuple[np.ndarray, np.ndarray]:
@@ -188,8 +247,8 @@ def refit_plane(plane: Plane, points: np.ndarray, a1: np.ndarray, a2: np.ndarray
     q = points[use] - np.asarray(a1, float)
     if len(q) < 3:
         return plane
-    n = np.linalg.eigh(q.T @ q)[1][:, 0]
+    n = smallest_eigenvector3(q.T @ q)
     if abs(n[2]) > 0.999:
         return plane
     n, psi, roll = yaw_roll(n, a1, a2)
-    return Plane(n, plane.inliers, psi, roll, plane.vertical_fallback)
+    return Plane(n, plane.inliers, psi, roll, plane.vertical_fallback, plane.warm)

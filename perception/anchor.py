@@ -31,6 +31,7 @@ from __future__ import annotations
 
 import functools
 import math
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -182,34 +183,37 @@ def _normal_equations(theta, y, z, prior, rope_length, sigma_d, sigma_a2):
         with np.errstate(over="ignore", invalid="ignore"):
             out = _normal_equations_raw(theta, y, z, prior, rope_length, sigma_d, sigma_a2)
     except (OverflowError, ValueError, ZeroDivisionError):
-        return math.inf, np.zeros((2, 2)), np.zeros(2)
-    if not (math.isfinite(out[0]) and np.all(np.isfinite(out[1])) and np.all(np.isfinite(out[2]))):
+        return math.inf, (0.0, 0.0, 0.0), (0.0, 0.0)
+    if not all(math.isfinite(v) for v in (out[0], *out[1], *out[2])):
         return math.inf, out[1], out[2]
     return out
 
 
 def _normal_equations_raw(theta, y, z, prior, rope_length, sigma_d, sigma_a2):
-    """(cost, A = JᵀJ (2x2), g = Jᵀr) of the scaled residuals: the points' orthogonal distances / σ_d
-    (1 + sinh² = cosh², so d = (z_i - z(y_i))/cosh u) and A2's two / σ_A2; analytic Jacobian."""
+    """(cost, A = JᵀJ as (A00, A01, A11), g = Jᵀr as (g0, g1)) of the scaled residuals: the points'
+    orthogonal distances / σ_d (1 + sinh² = cosh², so d = (z_i - z(y_i))/cosh u) and A2's two / σ_A2;
+    analytic Jacobian. Plain floats out: the 2x2 step is solved by hand (numpy's scalar overhead
+    would dominate)."""
     c, y0 = math.exp(theta[0]), float(theta[1])
     u = (y - y0) / c
     w0 = y0 / c
     chw, shw = math.cosh(w0), math.sinh(w0)
     ch, sh = np.cosh(u), np.sinh(u)
     inv = 1.0 / (ch * sigma_d)
-    e = z - c * (ch - chw)
-    r = e * inv
-    eth = e * sh / ch
-    j0 = (eth * u - c * (ch - chw - u * sh + w0 * shw)) * inv
-    j1 = (sh + shw + eth / c) * inv
+    dch = ch - chw
+    e = z - c * dch
+    eth = e * np.tanh(u)
+    # rows: the Jacobian's two columns (d r / d ln c, d r / d y0) and the residuals r; one product
+    # gives all six sums
+    M = np.array([eth * u - c * (dch - u * sh) - c * w0 * shw, sh + shw + eth / c, e]) * inv
+    G = (M @ M.T).tolist()
     yb, zb, dyb, dzb = _end_and_jacobian(theta, rope_length)
     ry, rz = (yb - prior[0]) / sigma_a2, (zb - prior[1]) / sigma_a2
     k = 1.0 / sigma_a2
-    A = np.array([[j0 @ j0 + k * k * (dyb[0] ** 2 + dzb[0] ** 2), j0 @ j1 + k * k * (dyb[0] * dyb[1] + dzb[0] * dzb[1])],
-                  [0.0, j1 @ j1 + k * k * (dyb[1] ** 2 + dzb[1] ** 2)]])
-    A[1, 0] = A[0, 1]
-    g = np.array([j0 @ r + k * (dyb[0] * ry + dzb[0] * rz), j1 @ r + k * (dyb[1] * ry + dzb[1] * rz)])
-    return float(r @ r) + ry * ry + rz * rz, A, g
+    A = (G[0][0] + k * k * (dyb[0] ** 2 + dzb[0] ** 2), G[0][1] + k * k * (dyb[0] * dyb[1] + dzb[0] * dzb[1]),
+         G[1][1] + k * k * (dyb[1] ** 2 + dzb[1] ** 2))
+    g = (G[0][2] + k * (dyb[0] * ry + dzb[0] * rz), G[1][2] + k * (dyb[1] * ry + dzb[1] * rz))
+    return G[2][2] + ry * ry + rz * rz, A, g
 
 
 def _solve(theta, y, z, prior, rope_length, sigma_d, sigma_a2, iterations=20):
@@ -221,38 +225,41 @@ def _solve(theta, y, z, prior, rope_length, sigma_d, sigma_a2, iterations=20):
     cost, A, g = _normal_equations(theta, *args)
     if not math.isfinite(cost):
         return theta, cost, False
+    t0, t1 = float(theta[0]), float(theta[1])
     for _ in range(iterations):
+        (A00, A01, A11), (g0, g1) = A, g
         # stationary: the Gauss-Newton decrease gᵀA⁻¹g is at round-off level (a step would be rejected)
-        det0 = A[0, 0] * A[1, 1] - A[0, 1] ** 2
-        if det0 > 0 and (A[1, 1] * g[0] ** 2 - 2 * A[0, 1] * g[0] * g[1] + A[0, 0] * g[1] ** 2) / det0 <= 1e-9 * (1.0 + cost):
-            return theta, cost, True
+        det0 = A00 * A11 - A01 * A01
+        if det0 > 0 and (A11 * g0 * g0 - 2 * A01 * g0 * g1 + A00 * g1 * g1) / det0 <= 1e-9 * (1.0 + cost):
+            return np.array([t0, t1]), cost, True
         while True:
-            a00, a01, a11 = A[0, 0] * (1 + lam) + 1e-12, A[0, 1], A[1, 1] * (1 + lam) + 1e-12
-            det = a00 * a11 - a01 * a01
+            a00, a11 = A00 * (1 + lam) + 1e-12, A11 * (1 + lam) + 1e-12
+            det = a00 * a11 - A01 * A01
             if not det > 0:
-                return theta, cost, False
-            new = np.array([theta[0] - (a11 * g[0] - a01 * g[1]) / det, theta[1] - (a00 * g[1] - a01 * g[0]) / det])
-            new[0] = min(max(new[0], LN_C_BOUNDS[0]), LN_C_BOUNDS[1])
-            cn, An, gn = _normal_equations(new, *args)
+                return np.array([t0, t1]), cost, False
+            n0 = min(max(t0 - (a11 * g0 - A01 * g1) / det, LN_C_BOUNDS[0]), LN_C_BOUNDS[1])
+            n1 = t1 - (a00 * g1 - A01 * g0) / det
+            cn, An, gn = _normal_equations((n0, n1), *args)
             if math.isfinite(cn) and cn <= cost:
                 lam = max(lam / 10.0, 1e-9)
                 break
             lam *= 10.0
             if lam > 1e8:
-                return theta, cost, False
-        small = cost - cn <= 1e-8 * (1.0 + cost) or max(abs(new[0] - theta[0]), abs(new[1] - theta[1])) < 1e-7
-        theta, cost, A, g = new, cn, An, gn
+                return np.array([t0, t1]), cost, False
+        small = cost - cn <= 1e-8 * (1.0 + cost) or max(abs(n0 - t0), abs(n1 - t1)) < 1e-7
+        t0, t1, cost, A, g = n0, n1, cn, An, gn
         if small:
-            return theta, cost, True
-    return theta, cost, False
+            return np.array([t0, t1]), cost, True
+    return np.array([t0, t1]), cost, False
 
 
 def fit_anchor(y: np.ndarray, z: np.ndarray, prior: tuple[float, float], rope_length: float,
-               sigma_d: float, sigma_a2: float, theta0: np.ndarray, trim: float, max_points: int = 120,
+               sigma_d: float, sigma_a2: float, theta0: np.ndarray | Callable[[], np.ndarray], trim: float,
+               max_points: int = 120,
                warm: np.ndarray | None = None, warm_fraction: float = WARM_FRACTION) -> Anchor:
     """A2 from rope points (y, z) in the plane's 2-D frame [m], the GPS prior (y, z) of A2 [m] and
     their 1-σ uncertainties [m] — see the module docstring. `theta0`: start when the RANSAC parabola
-    fails (`initial_theta`). At most `max_points` evenly strided points are fitted (1 cm voxels give a
+    fails (`initial_theta`), or a function giving it (called only then). At most `max_points` evenly strided points are fitted (1 cm voxels give a
     few hundred; a third of them locate A2 as well, at a third of the cost); `keep` covers all points.
 
     `warm`: θ of the previous frame's catenary. When at least `warm_fraction` of the (strided) points
@@ -262,7 +269,7 @@ def fit_anchor(y: np.ndarray, z: np.ndarray, prior: tuple[float, float], rope_le
     y_all, z_all = y, z
     step = max(1, -(-len(y) // max_points))
     y, z = y[::step], z[::step]
-    theta = np.asarray(theta0, float).copy()
+    theta = None
     keep = np.ones(len(y), bool)
     tol = min(trim, max(2.0 * sigma_d, 0.02))
     how = "fallback"
@@ -279,6 +286,8 @@ def fit_anchor(y: np.ndarray, z: np.ndarray, prior: tuple[float, float], rope_le
             y_v = -par[1] / (2.0 * par[0])
             start = theta_through_vertex(y_v, par[2] - par[1] ** 2 / (4.0 * par[0]))
             theta, keep, how = (initial_theta(par[0], par[1]) if start is None else start), inl, "ransac"
+    if theta is None:
+        theta = np.array(theta0() if callable(theta0) else theta0, float)
     converged = False
     threshold = trim
     for _ in range(3):

@@ -2,16 +2,19 @@
 
 Stages (paper, Methods "Parabola shape estimation", with the fixes of DESIGN.md §5):
 
-1. segment   HSV red mask (perception.segment)
+1. segment   HSV red mask (perception.segment), of the region of interest the last frame's rope leaves
+             (perception.track) or of the whole image
 2. deproject mask pixels with a valid depth -> camera points (perception.cloud)
 3. voxel     voxel-grid centroids, camera frame; then to the world frame with T_world_camera
 4. gate      ellipsoid |p - A1| + |p - A2| ≤ L + margin (rejects litter away from the rope)
-5. plane     planes through A1 and pairs of points, most inliers, least-squares refit (perception.plane)
+5. plane     planes through A1 and pairs of points, most inliers, least-squares refit (perception.plane);
+             from the last frame's plane when its inliers still hold
 6. anchor    A2 located on the catenary through A1 fitted to the rope points, robot 2's GPS A2 as a
              prior of its own precision (perception.anchor); the plane refitted to that catenary's
-             points -> ψ, roll. The pipeline keeps the last located catenary: the next frame's fit
-             starts from it when ≥ WARM_SHARE of the points it fitted still fit it and ≤ WARM_MAX_GAP has passed (frames
-             come as a sequence); a bad frame, an unlocated A2 or a gap starts the next fit cold
+             points -> ψ, roll. The pipeline keeps the last located catenary (perception.track): the next
+             frame's fit starts from it when ≥ WARM_SHARE of the points it fitted still fit it and
+             ≤ WARM_MAX_GAP has passed (frames come as a sequence); a bad frame, an unlocated A2 or a gap
+             starts the next frame cold (whole image, plane candidates, RANSAC start)
 7. fit       points to frame P (planner.frames.world_to_parabola at the estimated ψ), weighted
              parabola fit with A1 (w_m), depth points (w_d), A2 (w_p) and the length band, exact
              (perception.fit); depth points with |residual| > fit_tol are dropped and the fit repeated
@@ -28,6 +31,7 @@ for bad frame content.
 """
 from __future__ import annotations
 
+import dataclasses
 import math
 import time
 from dataclasses import dataclass, field
@@ -39,9 +43,10 @@ from perception.fit import ParabolaFit, ParabolaFitter, _g_scalar
 from perception.kalman import ShapeKalman
 from perception.anchor import fit_anchor, initial_theta, shape_parabola, theta_through_vertex
 from perception.plane import PlaneError, fit_plane_at_a1, plane_axes, refit_plane
-from perception.segment import red_mask
+from perception.segment import Roi, red_mask
 from perception.settings import PerceptionSettings
 from perception.sources import Frame, FrameError, check_frame
+from perception.track import Track, next_roi, segment_region
 from planner.frames import world_to_parabola
 
 STAGES = ("segment", "deproject", "voxel", "gate", "plane", "anchor", "fit")
@@ -49,6 +54,9 @@ WARM_MAX_GAP = 0.5  # [s] the anchor fit starts from the previous frame's catena
 # ... and only when its curve still fits this share of the points it fitted on its own frame: the share
 # depends on the cloud (stride, mixed pixels: 75-95 %); a jump or a new scene loses most of it
 WARM_SHARE = 0.9
+# a region-of-interest frame is followed by a whole-image one at least this often [s]: whatever the ROI
+# missed (the rope reappearing elsewhere after an occlusion) is found again within this time
+ROI_REFRESH = 1.0
 
 
 @dataclass
@@ -87,7 +95,10 @@ class Debug:
     gated: np.ndarray = field(default_factory=lambda: np.zeros(0, bool))  # passed the ellipsoid gate
     rope_points: np.ndarray = field(default_factory=lambda: np.empty((0, 3)))  # used in the final fit
     a2_located: np.ndarray | None = None  # A2 located from the rope (world), None: the GPS A2 was used
+    roi: Roi | None = None  # the image region segmented (u0, v0, u1, v1) [px]; None: the whole image
+    retried_whole: bool = False  # a region of interest lost the rope: the frame was processed again whole
     anchor: object = None  # the perception.anchor.Anchor of the last frame, if any
+    plane: object = None  # the perception.plane.Plane of the last frame (before the refit), if any
     stage_ms: dict = field(default_factory=dict)
 
 
@@ -99,11 +110,11 @@ class RopePipeline:
         s = self.settings
         self.fitter = ParabolaFitter(s.rope_length, s.length_band)
         self.debug = Debug()
-        self._warm: tuple[np.ndarray, float, float] | None = None  # (θ, t, fit_fraction): last located catenary
+        self._track: Track | None = None  # what the last good frame leaves the next (perception.track)
 
     def reset(self) -> None:
-        """Forget the previous frame (the next anchor fit starts cold); e.g. after a camera restart."""
-        self._warm = None
+        """Forget the previous frame (the next one starts cold); e.g. after a camera restart."""
+        self._track = None
 
     def with_rope_length(self, rope_length: float) -> "RopePipeline":
         return RopePipeline(self.settings.replace(rope_length=float(rope_length)))
@@ -111,21 +122,30 @@ class RopePipeline:
     def process(self, frame: Frame) -> RopeEstimate:
         t_start = time.perf_counter()
         t = float(getattr(frame, "t", math.nan)) if _is_number(getattr(frame, "t", None)) else math.nan
+        track, self._track = self._track, None  # set again by _process when this frame locates the rope
+        if track is not None and not (math.isfinite(t) and 0.0 <= t - track.t <= WARM_MAX_GAP):
+            track = None  # a gap (or time going backwards): the rope may have moved anywhere
+        stage: dict[str, float] = {}
         try:
-            est = self._process(frame, t)
+            est = self._process(frame, t, track, stage)
+            if self.debug.roi is not None and self._track is None:
+                # the region of interest lost the rope (it jumped, or a new scene): the whole image, now
+                est = self._process(frame, t, dataclasses.replace(track, roi=None), stage)
+                self.debug.retried_whole = True
         except FrameError as exc:
             est = RopeEstimate(t=t, ok=False, reason=f"bad frame: {exc}")
         except PlaneError as exc:
             est = RopeEstimate(t=t, ok=False, reason=f"rope plane: {exc}")
         if not est.ok or est.endpoints_only:
-            self._warm = None  # a bad frame: the next one starts cold
+            self._track = None  # a bad frame: the next one starts cold
         est.ms = (time.perf_counter() - t_start) * 1e3
         return est
 
-    def _process(self, frame: Frame, t: float) -> RopeEstimate:
+    def _process(self, frame: Frame, t: float, track: Track | None, stage: dict[str, float]) -> RopeEstimate:
+        """One pass over `frame` starting from `track` (the last frame's results, None: cold); sets
+        `self._track` when it locates the rope, and adds its stage times [ms] to `stage`."""
         s = self.settings
         g = s.gate
-        stage = {}
         clock = time.perf_counter
         check_frame(frame)
         if frame.rgb.size == 0:
@@ -135,13 +155,23 @@ class RopePipeline:
         T = np.asarray(frame.T_world_camera, float)
         L = s.rope_length
         self.debug = dbg = Debug(stage_ms=stage)
+        roi = None
+        if track is not None and track.roi is not None and t - track.whole_t < ROI_REFRESH:
+            roi = _clip_roi(track.roi, frame.rgb.shape)
+        dbg.roi = roi
 
         c0 = clock()
-        mask = red_mask(frame.rgb, s.segmentation)
+        if roi is None:
+            mask = red_mask(frame.rgb, s.segmentation)
+        else:  # grown where red pixels reach its border (the rope may go on outside): perception.track
+            seg = s.segmentation
+            mask, roi = segment_region(frame.rgb, seg, roi, seg.roi_margin_px, max(seg.roi_margin_px // 4, 2 * seg.stride))
+            dbg.roi = roi
         dbg.mask = mask
         c1 = clock()
-        pts_c = deproject_mask(mask, frame.depth, float(frame.depth_scale), np.asarray(frame.K, float),
-                               s.depth_min, s.depth_max, s.segmentation.stride)
+        K = np.asarray(frame.K, float)
+        pts_c = deproject_mask(mask, frame.depth, float(frame.depth_scale), K, s.depth_min, s.depth_max,
+                               s.segmentation.stride, (0, 0) if roi is None else roi[:2])
         c2 = clock()
         vox = voxel_centroids(pts_c, s.voxel_size)
         pts_w = to_world(vox, T)
@@ -152,8 +182,11 @@ class RopePipeline:
         pts = pts_w[gate]
         dbg.points_world, dbg.gated = pts_w, gate
         c4 = clock()
-        plane = fit_plane_at_a1(pts, a1, a2, g.plane_tol, g.plane_candidates, math.radians(g.max_roll_deg))
+        plane = fit_plane_at_a1(pts, a1, a2, g.plane_tol, g.plane_candidates, math.radians(g.max_roll_deg),
+                                warm_normal=None if track is None else track.normal,
+                                warm_fraction=1.0 if track is None else WARM_SHARE * track.plane_fraction)
         rope = pts[plane.inliers] if len(pts) else pts
+        dbg.plane = plane
         c5 = clock()
         psi = plane.psi
         a2_used = a2
@@ -161,23 +194,22 @@ class RopePipeline:
         anchor_keep = None
         anchor_note = None
         dbg.a2_located = dbg.anchor = None
-        warm, self._warm = self._warm, None  # set again below if A2 is located on this frame
         if len(rope) >= g.min_points and not plane.vertical_fallback:
             # locate A2 from the rope (camera, relative to A1) with the GPS as a prior (perception.anchor)
             h, v = plane_axes(plane)
             rel = rope - a1
             prior = (float((a2 - a1) @ h), float((a2 - a1) @ v))
             if prior[0] < -1e-3:
-                # fallback start (the RANSAC parabola normally gives it): the lowest point of a V-shaped rope
-                # of length L between A1 and the GPS A2
-                start = theta_through_vertex(0.5 * prior[0], 0.5 * (prior[1] - math.sqrt(max(L * L - prior[0] ** 2, 1e-6))))
-                if warm is not None and not (math.isfinite(t) and 0.0 <= t - warm[1] <= WARM_MAX_GAP):
-                    warm = None  # a gap (or time going backwards): the rope may have moved anywhere
+                def fallback_start(prior=prior):
+                    """The lowest point of a V-shaped rope of length L between A1 and the GPS A2 (the warm
+                    start or the RANSAC parabola normally gives the start)."""
+                    vertex = theta_through_vertex(0.5 * prior[0], 0.5 * (prior[1] - math.sqrt(max(L * L - prior[0] ** 2, 1e-6))))
+                    return initial_theta(1.0, 0.0) if vertex is None else vertex
+
                 try:
-                    anchor = fit_anchor(rel @ h, rel @ v, prior, L, w.depth_sigma, w.a2_sigma,
-                                        start if start is not None else initial_theta(1.0, 0.0), g.fit_tol,
-                                        warm=None if warm is None else warm[0],
-                                        warm_fraction=WARM_SHARE * warm[2] if warm is not None else 1.0)
+                    anchor = fit_anchor(rel @ h, rel @ v, prior, L, w.depth_sigma, w.a2_sigma, fallback_start, g.fit_tol,
+                                        warm=None if track is None else track.theta,
+                                        warm_fraction=1.0 if track is None else WARM_SHARE * track.fit_fraction)
                 except (ArithmeticError, ValueError, np.linalg.LinAlgError):
                     anchor = None  # (fit_anchor guards its own overflows: a last line of defence)
                 dbg.anchor = anchor
@@ -186,8 +218,6 @@ class RopePipeline:
                 if (anchor is not None and math.isfinite(anchor.y_b) and math.isfinite(anchor.z_b)
                         and anchor.y_b < -1e-3 and math.hypot(anchor.y_b - prior[0], anchor.z_b - prior[1]) <= limit):
                     a2_used = a1 + anchor.y_b * h + anchor.z_b * v
-                    if math.isfinite(anchor.fit_fraction):
-                        self._warm = (anchor.theta, t, anchor.fit_fraction)
                     dbg.a2_located = a2_used
                     located = anchor
                     anchor_keep = anchor.keep
@@ -198,7 +228,9 @@ class RopePipeline:
                 else:
                     anchor_note = "A2 not located from the rope: GPS A2 used"
         c_anchor = clock()
-        y_b, z_b = world_to_parabola(a2_used[None], a1, psi)[0, 1:]
+        # A2 in frame P (planner.frames.world_to_parabola, written out for one point: y along y_T(ψ))
+        y_b = -math.sin(psi) * float(a2_used[0] - a1[0]) + math.cos(psi) * float(a2_used[1] - a1[1])
+        z_b = float(a2_used[2] - a1[2])
         if y_b > -1e-3:
             raise PlaneError("A2 is not beside A1 along the rope plane (attachments too close horizontally)")
         reason = None
@@ -262,12 +294,26 @@ class RopePipeline:
         if plane.vertical_fallback and not endpoints_only:
             reason = (reason + "; " if reason else "") + "plane unobservable: vertical plane through A1-A2"
         dbg.rope_points = used
+        if ok and located is not None and math.isfinite(located.fit_fraction):
+            # the next frame starts from this one: its catenary, its plane and the image region of its rope
+            whole_t = t if roi is None else track.whole_t
+            margin = s.segmentation.roi_margin_px
+            self._track = Track(t, located.theta, located.fit_fraction, plane.normal,
+                                float(np.count_nonzero(np.abs((pts - a1) @ plane.normal) < g.plane_tol)) / len(pts),
+                                next_roi(used, T, K, frame.rgb.shape[:2], s.segmentation.stride, margin), whole_t)
         c6 = clock()
         for name, (ta, tb) in zip(STAGES, ((c0, c1), (c1, c2), (c2, c3), (c3, c4), (c4, c5), (c5, c_anchor),
                                            (c_anchor, c6))):
-            stage[name] = (tb - ta) * 1e3
+            stage[name] = stage.get(name, 0.0) + (tb - ta) * 1e3
         return RopeEstimate(t=t, a=fit.a, b=fit.b, c=fit.c, psi=psi, roll=plane.roll, n_points=len(used),
                             ok=ok, endpoints_only=endpoints_only, reason=reason, length=fit.length)
+
+
+def _clip_roi(roi: Roi, shape) -> Roi | None:
+    """`roi` within an image of `shape` (a camera may change resolution); None if nothing is left."""
+    u0, v0, u1, v1 = roi
+    u1, v1 = min(u1, shape[1]), min(v1, shape[0])
+    return (u0, v0, u1, v1) if u1 > u0 and v1 > v0 else None
 
 
 def _is_number(v) -> bool:

@@ -6,7 +6,8 @@ the file and the dotted key, e.g. ``robot1.yaml: perception.weights.w_d: must be
 
     perception:
       rope_length: 2.8                  # L [m]; the .npz file's rope_length overrides it
-      segmentation: {hue_low_max: 10, hue_high_min: 170, sat_min: 120, val_min: 60, open_px: 0, stride: 2}
+      segmentation: {hue_low_max: 10, hue_high_min: 170, sat_min: 120, val_min: 60, open_px: 0, stride: 2,
+                     roi_margin_px: 64}  # segment the last frame's rope region grown by this; 0: whole image
       depth: {min: 0.2, max: 6.0}       # valid depth range [m]
       voxel_size: 0.01                  # [m], voxel grid in the camera frame
       gate: {ellipsoid_margin: 0.05, plane_tol: 0.03, fit_tol: 0.05, min_points: 8, plane_candidates: 48,
@@ -50,6 +51,10 @@ class SegmentationSettings:
     val_min: int = 60
     open_px: int = 0  # morphological opening kernel [px]; 0 = off (the gate does the cleaning)
     stride: int = 2  # segment every stride-th pixel and row (2: 4x fewer pixels; the rope stays >= 3 px wide to ~2.5 m)
+    # after a frame that located the rope, the next one segments only the image region of its rope
+    # grown by this many pixels (perception.track; ~0.1 m at 1 m with fx 615): the rope moves a few
+    # pixels per frame at 30 Hz. 0: the whole image every frame
+    roi_margin_px: int = 64
 
 
 @dataclass(frozen=True)
@@ -182,6 +187,7 @@ class PerceptionSettings:
             val_min=seg.number("val_min", ds.val_min, min=0, max=255, integer=True),
             open_px=seg.number("open_px", ds.open_px, min=0, max=15, integer=True),
             stride=seg.number("stride", ds.stride, min=1, max=8, integer=True),
+            roi_margin_px=seg.number("roi_margin_px", ds.roi_margin_px, min=0, max=10000, integer=True),
         )
         seg.done()
 

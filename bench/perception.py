@@ -7,14 +7,16 @@ project's pipeline warm-starts each frame's anchor fit from the previous frame's
 
 - project  perception.pipeline.RopePipeline with the default settings (segmentation stride 2), and
            the same with stride 1 (full-resolution segmentation);
-- baseline the textbook version (DESIGN.md §5): HSV mask, whole-image deprojection then the mask,
+- baseline the textbook version (DESIGN.md §5): HSV mask (two hue ranges, whole image), whole-image
+           deprojection then the mask,
            open3d voxel grid, open3d generic RANSAC plane (no gate, no line constraint), and a CasADi
            IPOPT solver of the same weighted, length-banded fit built for every frame.
 
 Prints per-stage and total p50/p95 [ms], the speed-up, and the accuracy of each against the catenary
 truth (a error %, ψ error °, frames captured by litter). Targets: project ≤ 4 ms p95 on this machine,
 ≥ 10x faster than the baseline. Run: ``OMP_NUM_THREADS=1 .venv/bin/python bench/perception.py``
-(``make bench`` runs it with the others). Takes about a minute.
+(``make bench`` runs it with the others). Takes about a minute: every variant and the baseline run
+on each frame in turn, the whole set of sequences REPEAT times.
 """
 from __future__ import annotations
 
@@ -22,6 +24,7 @@ import os
 
 os.environ.setdefault("OMP_NUM_THREADS", "1")
 
+import dataclasses  # noqa: E402
 import math  # noqa: E402
 import sys  # noqa: E402
 import time  # noqa: E402
@@ -36,7 +39,6 @@ import open3d as o3d  # noqa: E402
 
 from perception.pipeline import RopePipeline  # noqa: E402
 from perception.plane import yaw_roll  # noqa: E402
-from perception.segment import red_mask  # noqa: E402
 from perception.settings import PerceptionSettings, SegmentationSettings  # noqa: E402
 from perception.sources.synthetic import SyntheticCamera, attachments_for, robot1_position, true_shape  # noqa: E402
 from planner.frames import tool_y_axis, world_to_parabola, wrap_angle  # noqa: E402
@@ -104,6 +106,15 @@ def render_frames():
     return frames
 
 
+def textbook_red_mask(rgb, seg):
+    """The usual HSV red test at full resolution: two hue ranges (red wraps at 0/180), OR-ed. (The
+    project's perception.segment.red_mask tests one range after a red/blue swap, on a stride and a region.)"""
+    hsv = cv2.cvtColor(rgb, cv2.COLOR_RGB2HSV)
+    low = cv2.inRange(hsv, (0, seg.sat_min, seg.val_min), (seg.hue_low_max, 255, 255))
+    high = cv2.inRange(hsv, (seg.hue_high_min, seg.sat_min, seg.val_min), (180, 255, 255))
+    return cv2.bitwise_or(low, high)
+
+
 class Baseline:
     """The straightforward pipeline, stage by stage (no gate, generic RANSAC, solver built per frame)."""
 
@@ -114,7 +125,7 @@ class Baseline:
     def process(self, frame):
         s, clock, st = self.s, time.perf_counter, {}
         c0 = clock()
-        mask = red_mask(frame.rgb, SegmentationSettings(stride=1))  # full resolution
+        mask = textbook_red_mask(frame.rgb, s.segmentation)  # full resolution
         c1 = clock()
         h, w = frame.depth.shape
         u, v = np.meshgrid(np.arange(w), np.arange(h))
@@ -161,6 +172,22 @@ class Baseline:
         return a, psi, (c5 - c0) * 1e3
 
 
+class _Tally:
+    """One variant's figures over the run: per-frame wall and CPU times [ms], stage times, accuracy rows."""
+
+    def __init__(self):
+        self.totals, self.cpu, self.stages, self.rows = [], [], {}, []
+        self.warm = self.plane_warm = self.roi = self.retried = 0
+
+    def add(self, ms, cpu_ms, stage_ms, row):
+        self.totals.append(ms)
+        self.cpu.append(cpu_ms)
+        for k, v in stage_ms.items():
+            self.stages.setdefault(k, []).append(v)
+        if row is not None:
+            self.rows.append(row)
+
+
 def pct(values, q):
     return float(np.percentile(values, q))
 
@@ -191,39 +218,52 @@ def main() -> None:
     variants = {
         "project (stride 2)": RopePipeline(PerceptionSettings(rope_length=L)),
         "project (stride 1)": RopePipeline(PerceptionSettings(rope_length=L, segmentation=SegmentationSettings(stride=1))),
+        "project (stride 2, no ROI)": RopePipeline(PerceptionSettings(
+            rope_length=L, segmentation=SegmentationSettings(roi_margin_px=0))),
     }
-    results = {}
-    for name, pipe in variants.items():
+    base = Baseline(PerceptionSettings(rope_length=L))
+    runs = {name: _Tally() for name in (*variants, "baseline")}
+    # each variant reads its own copy of the images: none finds a frame in the cache because another
+    # variant has just read it (a camera's frame arrives fresh in memory)
+    copies = {name: [dataclasses.replace(f, rgb=f.rgb.copy(), depth=f.depth.copy()) for _, f, _ in frames]
+              for name in runs}
+    for pipe in variants.values():
         for _, f, _ in frames[:5]:
             pipe.process(f)  # warm-up
-        totals, cpu, stages, rows, warm = [], [], {}, [], 0
-        for _ in range(REPEAT):
+    order = list(runs)
+    shuffle = np.random.default_rng(5)
+    for rep in range(REPEAT):
+        for pipe in variants.values():
             pipe.reset()  # each pass starts cold, as at camera start
-            for _, f, truth in frames:  # in order: a sequence, as the camera delivers it
+        # in order, a sequence as the camera delivers it; every variant and the baseline on each frame in
+        # turn, in a random order, so that a change of the machine's speed during the run (a shared
+        # machine) and what the one before leaves in the caches affect all alike
+        for i, (_, _, truth) in enumerate(frames):
+            for name in shuffle.permutation(order):
+                f = copies[name][i]
                 c0 = time.thread_time()
+                if name == "baseline":
+                    a, psi, ms = base.process(f)
+                    runs[name].add(ms, (time.thread_time() - c0) * 1e3, base.stage_ms,
+                                   (100 * (a / truth["a"] - 1) if math.isfinite(a) else float("nan"),
+                                    math.degrees(abs(wrap_angle(psi - truth["psi"]))) if math.isfinite(psi) else float("nan"))
+                                   if rep == 0 else None)
+                    continue
+                pipe = variants[name]
                 est = pipe.process(f)
-                cpu.append((time.thread_time() - c0) * 1e3)
-                totals.append(est.ms)
-                anchor = pipe.debug.anchor
-                warm += anchor is not None and anchor.start == "warm"
-                for k, v in pipe.debug.stage_ms.items():
-                    stages.setdefault(k, []).append(v)
-                if len(rows) < len(frames):
-                    rows.append((100 * (est.a / truth["a"] - 1), math.degrees(abs(wrap_angle(est.psi - truth["psi"])))))
-        results[name] = (totals, stages, rows, cpu)
-        print(f"  {name}: anchor fit warm-started on {warm}/{len(totals)} frames")
-    base = Baseline(PerceptionSettings(rope_length=L))
-    totals, cpu, stages, rows = [], [], {}, []
-    for _, f, truth in frames:
-        c0 = time.thread_time()
-        a, psi, ms = base.process(f)
-        cpu.append((time.thread_time() - c0) * 1e3)
-        totals.append(ms)
-        for k, v in base.stage_ms.items():
-            stages.setdefault(k, []).append(v)
-        rows.append((100 * (a / truth["a"] - 1) if math.isfinite(a) else float("nan"),
-                     math.degrees(abs(wrap_angle(psi - truth["psi"]))) if math.isfinite(psi) else float("nan")))
-    results["baseline"] = (totals, stages, rows, cpu)
+                runs[name].add(est.ms, (time.thread_time() - c0) * 1e3, pipe.debug.stage_ms,
+                               (100 * (est.a / truth["a"] - 1), math.degrees(abs(wrap_angle(est.psi - truth["psi"]))))
+                               if rep == 0 else None)
+                anchor, plane, tally = pipe.debug.anchor, pipe.debug.plane, runs[name]
+                tally.warm += anchor is not None and anchor.start == "warm"
+                tally.plane_warm += plane is not None and plane.warm
+                tally.roi += pipe.debug.roi is not None
+                tally.retried += pipe.debug.retried_whole
+    for name in variants:
+        t = runs[name]
+        print(f"  {name}: warm-started anchor fit on {t.warm}/{len(t.totals)} frames, plane on {t.plane_warm}; "
+              f"a region of interest segmented on {t.roi} (processed again whole: {t.retried})")
+    results = {name: (t.totals, t.stages, t.rows, t.cpu) for name, t in runs.items()}
 
     print("\ntime per frame (wall clock; includes preemption by other processes on a shared machine)")
     for name, (tot, st, _, _) in results.items():

@@ -1,6 +1,7 @@
 """Figures of one processed frame (the paper's three panels) and point-cloud export.
 
-Panels: (1) the camera image with the fitted parabola drawn on it, (2) the binary mask, (3) the point
+Panels: (1) the camera image with the fitted parabola drawn on it, (2) the binary mask (with the
+region of interest segmented, perception.track, as a dashed rectangle), (3) the point
 cloud in frame P seen from the side (y right, z up): points used in the fit, points rejected by the
 gates, the fitted parabola and the attachment points.
 
@@ -14,11 +15,11 @@ from __future__ import annotations
 import math
 from pathlib import Path
 
-import cv2
 import numpy as np
 
 from perception.pipeline import Debug, RopeEstimate
 from perception.sources import Frame
+from perception.track import project as track_project
 from planner.frames import parabola_to_world, world_to_parabola
 
 
@@ -34,11 +35,33 @@ def parabola_points_world(est: RopeEstimate, a1, a2, n: int = 100) -> np.ndarray
 
 def project(points_W: np.ndarray, frame: Frame) -> np.ndarray:
     """Pixel coordinates (N, 2) of world points (those behind the camera are dropped)."""
-    T = np.asarray(frame.T_world_camera, float)
-    pc = (points_W - T[:3, 3]) @ T[:3, :3]
-    pc = pc[pc[:, 2] > 0.05]
-    K = np.asarray(frame.K, float)
-    return np.column_stack([K[0, 0] * pc[:, 0] / pc[:, 2] + K[0, 2], K[1, 1] * pc[:, 1] / pc[:, 2] + K[1, 2]])
+    u, v, z = track_project(np.asarray(points_W, float), np.asarray(frame.T_world_camera, float),
+                            np.asarray(frame.K, float))
+    front = z > 0.05
+    return np.column_stack([u[front], v[front]])
+
+
+def full_mask(debug: Debug, shape: tuple[int, int]) -> np.ndarray:
+    """The estimator's mask at the image's resolution (H, W): a strided mask's pixels repeated, a
+    region's mask placed where it was taken (the rest black: not segmented on that frame)."""
+    h, w = shape
+    out = np.zeros((h, w), np.uint8)
+    if debug.mask is None or debug.mask.size == 0:
+        return out
+    s = max(int(debug.mask_stride), 1)
+    u0, v0 = (0, 0) if debug.roi is None else debug.roi[:2]
+    big = np.repeat(np.repeat(debug.mask, s, axis=0), s, axis=1)
+    big = big[: h - v0, : w - u0]
+    out[v0:v0 + big.shape[0], u0:u0 + big.shape[1]] = big
+    return out
+
+
+def _draw_roi(ax, roi) -> None:
+    """The region of interest segmented on this frame, as a dashed rectangle."""
+    if roi is None:
+        return
+    u0, v0, u1, v1 = roi
+    ax.plot([u0, u1, u1, u0, u0], [v0, v0, v1, v1, v0], "--", color="yellow", lw=1.0, label="region segmented")
 
 
 def save_overlay(path: str | Path, frame: Frame, est: RopeEstimate, debug: Debug) -> Path:
@@ -64,6 +87,8 @@ def save_overlay(path: str | Path, frame: Frame, est: RopeEstimate, debug: Debug
     if ok:
         uv = project(parabola_points_world(est, frame.a1, frame.a2), frame)
         ax.plot(uv[:, 0], uv[:, 1], "-", color="cyan", lw=1.5, label="fitted parabola")
+    _draw_roi(ax, debug.roi)
+    if ok or debug.roi is not None:
         ax.legend(loc="lower right", fontsize=8)
     h, w = frame.rgb.shape[:2]
     ax.set_xlim(0, w)
@@ -72,11 +97,11 @@ def save_overlay(path: str | Path, frame: Frame, est: RopeEstimate, debug: Debug
     ax.axis("off")
 
     ax = axes[1]
-    mask = debug.mask if debug.mask is not None else np.zeros(frame.rgb.shape[:2], np.uint8)
-    if mask.shape != frame.rgb.shape[:2]:
-        mask = cv2.resize(mask, (w, h), interpolation=cv2.INTER_NEAREST)
-    ax.imshow(mask, cmap="gray", vmin=0, vmax=255)
-    ax.set_title("binary mask")
+    ax.imshow(full_mask(debug, (h, w)), cmap="gray", vmin=0, vmax=255)
+    _draw_roi(ax, debug.roi)
+    ax.set_xlim(0, w)
+    ax.set_ylim(h, 0)
+    ax.set_title("binary mask" if debug.roi is None else "binary mask (of the region segmented)")
     ax.axis("off")
 
     ax = axes[2]

@@ -96,6 +96,7 @@ class Debug:
     rope_points: np.ndarray = field(default_factory=lambda: np.empty((0, 3)))  # used in the final fit
     a2_located: np.ndarray | None = None  # A2 located from the rope (world), None: the GPS A2 was used
     roi: Roi | None = None  # the image region segmented (u0, v0, u1, v1) [px]; None: the whole image
+    mask_stride: int = 1  # mask pixel (i, j) is image pixel (u0 + s·j, v0 + s·i) (perception.segment)
     retried_whole: bool = False  # a region of interest lost the rope: the frame was processed again whole
     anchor: object = None  # the perception.anchor.Anchor of the last frame, if any
     plane: object = None  # the perception.plane.Plane of the last frame (before the refit), if any
@@ -167,7 +168,7 @@ class RopePipeline:
             seg = s.segmentation
             mask, roi = segment_region(frame.rgb, seg, roi, seg.roi_margin_px, max(seg.roi_margin_px // 4, 2 * seg.stride))
             dbg.roi = roi
-        dbg.mask = mask
+        dbg.mask, dbg.mask_stride = mask, s.segmentation.stride
         c1 = clock()
         K = np.asarray(frame.K, float)
         pts_c = deproject_mask(mask, frame.depth, float(frame.depth_scale), K, s.depth_min, s.depth_max,

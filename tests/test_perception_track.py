@@ -179,3 +179,27 @@ def test_closed_form_smallest_eigenvector_against_numpy():
         v = smallest_eigenvector3(S)
         assert abs(np.linalg.norm(v) - 1) < 1e-12
         assert np.linalg.norm(S @ v - np.linalg.eigh(S)[0][0] * v) < 1e-9
+
+
+def test_the_overlay_places_a_regions_mask_where_it_was_taken(tmp_path):
+    from perception.overlay import full_mask, save_overlay
+
+    seq = _moving(seed=34, n=2, kind="litter_under")
+    pipe, _ = _pair()
+    pipe.process(seq[0][0])
+    rgb = seq[1][0].rgb.copy()
+    cv2.circle(rgb, (40, 60), 20, (210, 30, 20), -1)  # red litter far from the rope: outside the region
+    frame = dataclasses.replace(seq[1][0], rgb=rgb)
+    est = pipe.process(frame)
+    dbg = pipe.debug
+    u0, v0, u1, v1 = dbg.roi
+    full = full_mask(dbg, frame.rgb.shape[:2])
+    assert full.shape == frame.rgb.shape[:2]
+    whole = red_mask(frame.rgb, SEG)  # stride 2: pixel (2i, 2j)
+    inside = np.zeros(full.shape, bool)
+    inside[v0:v1, u0:u1] = True
+    sampled = full[::2, ::2]
+    assert np.array_equal(sampled[inside[::2, ::2]] > 0, whole[inside[::2, ::2]] > 0)
+    assert not full[~inside].any() and whole[~inside[::2, ::2]].any()  # litter outside, not segmented
+    png = save_overlay(tmp_path / "roi.png", frame, est, dbg)
+    assert png.stat().st_size > 10_000

@@ -34,8 +34,9 @@ def build_perception(cfg, scenario_path: str, truth_connect: list[str]):
     scenario = load_scenario(scenario_path)
     sim = parse_simulation(scenario.simulation, scenario_path)
     link = dataclasses.replace(cfg.link, listen=(), connect=tuple(truth_connect), open_delay_ms=0)
+    # the estimator where the robot config puts it (`camera.worker`), as `mission run` does in the field
     return SimPerception(link.to_zenoh_config(), cfg.link.prefix, sim, cfg.perception, scenario.rope.length,
-                         scenario.rope.mass, scenario.rope.attach_offset)
+                         scenario.rope.mass, scenario.rope.attach_offset, worker=cfg.camera.worker)
 
 
 def main(argv=None) -> int:

@@ -29,7 +29,9 @@ def red_mask(rgb: np.ndarray, seg: SegmentationSettings, roi: Roi | None = None)
     With ``seg.stride`` = s > 1 the mask is computed on every s-th pixel of every s-th row: shape
     (H // s, W // s); mask pixel (i, j) is image pixel (s·i, s·j). With `roi` = (u0, v0, u1, v1)
     (u0, v0 multiples of s) only that part of the image is segmented: mask pixel (i, j) is image pixel
-    (u0 + s·j, v0 + s·i) — the same pixels, and the same values, as the whole image's mask there."""
+    (u0 + s·j, v0 + s·i) — the same pixels, and the same values, as the whole image's mask there
+    (with ``seg.open_px`` > 0, up to open_px/2 mask pixels from the region's border may differ: the
+    opening sees the region's border as background)."""
     if roi is not None:
         u0, v0, u1, v1 = roi
         rgb = rgb[v0:v1, u0:u1]  # a view: OpenCV reads the rows in place

@@ -12,14 +12,13 @@ from __future__ import annotations
 import math
 import sys
 import time
-from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from mission.servo import ServoSettings, ShapeServo  # noqa: E402
+from mission.servo import ServoSettings, ShapeSample as Estimate, ShapeServo  # noqa: E402
 from mission.servo_model import shape_from_attachments  # noqa: E402
 from planner.frames import tool_y_axis  # noqa: E402
 
@@ -29,16 +28,6 @@ DT = 1.0 / RATE_HZ
 D_REF, PSI_REF = 1.3, 0.4
 HOOK = np.array([1.0, 2.0, 3.0])
 OUT = Path(__file__).resolve().parents[1] / "out" / "servo_closed_loop.png"
-
-
-@dataclass
-class Estimate:
-    t: float
-    a: float
-    b: float
-    psi: float
-    ok: bool = True
-    endpoints_only: bool = False
 
 
 def pair(d: float, psi: float) -> tuple[np.ndarray, np.ndarray]:
@@ -95,10 +84,10 @@ def main() -> int:
           f"servo after 10 s {np.linalg.norm(e_closed[-1]):.2e}")
 
     servo = ShapeServo(pi, L)
-    est = Estimate(0.0, *shape_from_attachments(a1, a2, L))
+    shape = shape_from_attachments(a1, a2, L)
     costs = []
     for n in range(2000):
-        est.t = n * DT
+        est = Estimate(n * DT, *shape)
         t0 = time.perf_counter()
         servo.update(n * DT, est, S_REF, True)
         costs.append(time.perf_counter() - t0)

@@ -69,6 +69,19 @@ class ShapeEstimate(Protocol):
 
 
 @dataclass(frozen=True)
+class ShapeSample:
+    """A `ShapeEstimate` given directly (the exact-model simulation, benchmarks and tests): a shape seen
+    at time t [s], (a [1/m], b [-]) in frame P at yaw ψ [rad]."""
+
+    t: float
+    a: float
+    b: float
+    psi: float
+    ok: bool = True
+    endpoints_only: bool = False
+
+
+@dataclass(frozen=True)
 class ServoSettings:
     """Gains and limits of the shape servo (robot config, section `servo`)."""
 

@@ -1,22 +1,17 @@
 """Constant-velocity Kalman filter on (a, b, ψ): no lag on ramps, ψ wrap-around, skipped frames."""
 import math
-from dataclasses import dataclass
 
 import numpy as np
 import pytest
 
 from perception.kalman import ShapeKalman
+from perception.pipeline import RopeEstimate
 from perception.settings import KalmanSettings
 
 
-@dataclass
-class Est:
-    t: float
-    a: float
-    b: float
-    psi: float
-    ok: bool = True
-    endpoints_only: bool = False
+def Est(t, a, b, psi, ok=True, endpoints_only=False) -> RopeEstimate:
+    """The estimator's own output type, as the filter gets it."""
+    return RopeEstimate(t=t, a=a, b=b, psi=psi, ok=ok, endpoints_only=endpoints_only)
 
 
 def _wrap(x):

@@ -1,30 +1,17 @@
 """The shape servo law in closed loop on the exact rope model (mission/servo_model.py): signs,
 decay rate, bias rejection, symmetry, limits, anti-windup and freezing."""
 import math
-from dataclasses import dataclass
 
 import numpy as np
 import pytest
 
-from mission.servo import ServoSettings, ShapeServo, damped_pinv
+from mission.servo import ServoSettings, ShapeSample as Estimate, ShapeServo, damped_pinv
 from mission.servo_model import shape_from_attachments
 from planner.frames import tool_y_axis
 from planner.validate import InputError, Section
 
 L = 2.8
 DT = 1.0 / 15.0  # camera rate
-
-
-@dataclass
-class Estimate:
-    """Only the attributes the law may use (perception's RopeEstimate has these)."""
-
-    t: float
-    a: float
-    b: float
-    psi: float
-    ok: bool = True
-    endpoints_only: bool = False
 
 
 def planned_pair(d, psi, hook=(1.0, 2.0, 3.0)):

@@ -38,7 +38,7 @@ from mission.observation import (Abort, ActionFailure, Correction, Observation, 
                                  Telemetry)
 from mission.runner_core import Action, CoreSettings, RunnerCore, State
 from mission.safety import Geofence, SafetyLimits
-from mission.servo import ServoSettings, ShapeServo
+from mission.servo import ServoSettings, ShapeSample, ShapeServo
 from mission.servo_model import shape_from_attachments
 from mission.sim.dynamics import Setpoint as VehicleSetpoint
 from mission.sim.recording import Recorder, Recording
@@ -71,17 +71,6 @@ class FastOptions:
     robot_core: Optional[dict[int, CoreSettings]] = None     # from robot configs; None = simulation defaults
     servo_settings: Optional[ServoSettings] = None
     perception_settings: Any = None
-
-
-@dataclass
-class SimEstimate:
-    """The exact-model estimate (camera off): the servo's `ShapeEstimate` protocol."""
-    t: float
-    a: float
-    b: float
-    psi: float
-    ok: bool = True
-    endpoints_only: bool = False
 
 
 # -- plan access (planner.plan.Plan) ------------------------------------------------------------------
@@ -223,7 +212,7 @@ class FastSimulation:
         if not self.camera_on:
             a, b, psi = shape_from_attachments(a1_true, a2_true, self.L)
             na, nb, npsi = s.estimate_noise
-            return SimEstimate(now, a + na * self.rng.standard_normal(), b + nb * self.rng.standard_normal(),
+            return ShapeSample(now, a + na * self.rng.standard_normal(), b + nb * self.rng.standard_normal(),
                                float(wrap_angle(psi + npsi * self.rng.standard_normal())))
         # The camera sees the true scene; the pipeline is given the poses the robots believe (GPS).
         T_true = self._camera.camera_pose(w.position("robot1"), w.yaw("robot1"))

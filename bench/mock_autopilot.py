@@ -23,6 +23,7 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 from mission.frames import GeoPoint  # noqa: E402
+from mission.ports import free_port  # noqa: E402
 from mission.sim.autopilot import MockAutopilot  # noqa: E402
 from mission.sim.dynamics import Setpoint  # noqa: E402
 from mission.sim.px4 import Px4Vehicle  # noqa: E402
@@ -34,12 +35,6 @@ HOME = GeoPoint(37.41, -5.99, 30.0)
 def pct(values_ms) -> str:
     a = np.asarray(values_ms)
     return f"p50 {np.percentile(a, 50):.3f} ms  p99 {np.percentile(a, 99):.3f} ms  max {a.max():.3f} ms  (n={a.size})"
-
-
-def free_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 def bench_pure(steps: int = 3000) -> None:
@@ -57,7 +52,7 @@ def bench_pure(steps: int = 3000) -> None:
 
 
 def bench_mocks(n: int, seconds: float) -> None:
-    mocks = [MockAutopilot(free_port(), HOME, sysid=i + 1) for i in range(n)]
+    mocks = [MockAutopilot(free_port(socket.SOCK_DGRAM), HOME, sysid=i + 1) for i in range(n)]
     for m in mocks:
         m.start()
     try:
@@ -72,7 +67,7 @@ def bench_mocks(n: int, seconds: float) -> None:
 
 
 async def bench_vehicle(seconds: float) -> None:
-    with MockAutopilot(free_port(), HOME) as ap:
+    with MockAutopilot(free_port(socket.SOCK_DGRAM), HOME) as ap:
         async with Vehicle(f"udpin://127.0.0.1:{ap.port}") as v:
             await v.connect(10.0)
             await v.wait_for(lambda s: s.health.armable, 5.0, "armable")

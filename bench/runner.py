@@ -57,16 +57,11 @@ from mission.frames import GeoPoint, world_to_geodetic  # noqa: E402
 from mission.link.auth import generate_key_file  # noqa: E402
 from mission.link.session import Link  # noqa: E402
 from mission.link.settings import LinkSettings  # noqa: E402
+from mission.ports import free_port  # noqa: E402
 from mission.runner import Runner  # noqa: E402
 
 BASE = GeoPoint(37.4125, -6.0011, 10.0)
 SCENARIO = ROOT / "config" / "scenarios" / "grass_straight.yaml"
-
-
-def free_port(kind=socket.SOCK_STREAM) -> int:
-    with socket.socket(socket.AF_INET, kind) as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 def pct(a, q):

@@ -51,6 +51,7 @@ from typing import Any, Optional
 
 import numpy as np
 
+from mission.ports import free_ports
 from mission.sim.procs import Supervisor, describe_exit
 from mission.sim.settings import ROBOTS, Event, SimSettings, parse_simulation
 
@@ -76,20 +77,6 @@ class RealtimeOptions:
 
 
 # -- small pure helpers ---------------------------------------------------------------------------
-def free_ports(n: int, kind: int = socket.SOCK_STREAM) -> list[int]:
-    """`n` distinct free loopback ports (TCP or UDP), held open together while choosing them."""
-    socks = []
-    try:
-        for _ in range(n):
-            s = socket.socket(socket.AF_INET, kind)
-            s.bind(("127.0.0.1", 0))
-            socks.append(s)
-        return [s.getsockname()[1] for s in socks]
-    finally:
-        for s in socks:
-            s.close()
-
-
 def _geofence_section(core_settings) -> dict:
     g = core_settings.limits.geofence
     return {"polygon": [[float(x), float(y)] for x, y in g.polygon], "z_min": float(g.z_min),

@@ -49,6 +49,7 @@ from typing import Any, Callable, Optional
 
 import numpy as np
 
+from mission import compat
 from mission.config import RobotConfig
 from mission.flightlog import FlightLog
 from mission.link.messages import Correction as CorrectionMessage
@@ -81,14 +82,15 @@ SETPOINT_TIMEOUT = 0.5
 
 
 async def bounded(aw, timeout: float):
-    """``await aw`` with a timeout (TimeoutError), without ever losing a cancellation.
+    """``await aw`` with a timeout (`asyncio.TimeoutError`), without losing a cancellation.
 
-    Not `asyncio.wait_for`: in Python 3.11 it runs `aw` as a task of its own and, when the caller is
-    cancelled in the same loop iteration as that task completes, RETURNS the result and swallows the
-    cancellation (issue 4: the action worker then went on waiting for the next action and the stop's
-    `gather` never returned). `asyncio.timeout` awaits `aw` in the caller's own task, so a cancellation
-    is always delivered."""
-    async with asyncio.timeout(timeout):
+    Not `asyncio.wait_for`: in Python 3.10 and 3.11 it runs `aw` as a task of its own and, when the
+    caller is cancelled in the same loop iteration as that task completes, RETURNS the result and
+    swallows the cancellation (issue 4: the action worker then went on waiting for the next action and
+    the stop's `gather` never returned). `mission.compat.timeout` (asyncio.timeout; async_timeout on
+    3.10) awaits `aw` in the caller's own task, so the cancellation is delivered (on 3.10, one narrower
+    coincidence remains: see `mission.compat`)."""
+    async with compat.timeout(timeout):
         return await aw
 
 

@@ -67,7 +67,7 @@ async def test_bounded_times_out_and_cancels_the_operation():
             raise
 
     t = time.monotonic()
-    with pytest.raises(TimeoutError):
+    with pytest.raises(asyncio.TimeoutError):    # the builtin TimeoutError only from Python 3.11
         await bounded(never(), 0.05)
     assert cancelled.is_set() and time.monotonic() - t < 1.0
 

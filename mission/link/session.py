@@ -32,6 +32,8 @@ from typing import Any, Callable, Generic, Iterable, TypeVar
 
 import zenoh
 
+from mission import compat
+
 from . import keys
 from .messages import Correction, MessageError, Pose, PlanAck, State
 from .settings import LinkSettings
@@ -162,15 +164,16 @@ class Subscription(Generic[T]):
         return out
 
     async def next(self, timeout: float | None = None) -> T:
-        """The next queued message; asyncio.TimeoutError after `timeout` s."""
-        while not self._queue:
-            if self._closed:
-                raise StopAsyncIteration
-            self._event.clear()
-            if timeout is None:
+        """The next queued message; asyncio.TimeoutError after `timeout` s (None: wait for ever).
+
+        Waits under `mission.compat.timeout`, not `asyncio.wait_for`, so a caller cancelled just as a
+        message arrives is cancelled (see `mission.runner.bounded`); the message stays queued."""
+        async with compat.timeout(timeout):
+            while not self._queue:
+                if self._closed:
+                    raise StopAsyncIteration
+                self._event.clear()
                 await self._event.wait()
-            else:
-                await asyncio.wait_for(self._event.wait(), timeout)
         msg = self._queue.popleft()
         if not self._queue:
             self._event.clear()

@@ -117,9 +117,12 @@ class Supervisor:
         run_env = dict(self.env)
         run_env.update(env or {})
         run_env[_PARENT_ENV] = str(os.getpid())
+        # start_new_session: setsid() in the child before exec (no Python preexec_fn), so the child
+        # leads a new process group (pgid = its pid, what send/killpg use) in a session of its own;
+        # not process_group=0, which Popen accepts only from Python 3.11.
         with open(log_path, "ab") as out:
             popen = subprocess.Popen(full, stdin=subprocess.DEVNULL, stdout=out, stderr=subprocess.STDOUT,
-                                     cwd=cwd, env=run_env, process_group=0, close_fds=True)
+                                     cwd=cwd, env=run_env, start_new_session=True, close_fds=True)
         child = Child(name, list(argv), popen, log_path)
         self.children[name] = child
         log.debug("started %s (pid %d): %s", name, popen.pid, " ".join(argv))

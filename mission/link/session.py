@@ -180,7 +180,7 @@ class Subscription(Generic[T]):
         return msg
 
     async def wait_for(self, predicate: Callable[[T], bool], timeout: float) -> T:
-        """The first message (queued or future) with `predicate(msg)`; TimeoutError otherwise."""
+        """The first message (queued or future) with `predicate(msg)`; asyncio.TimeoutError otherwise."""
         deadline = time.monotonic() + timeout
         while True:
             remaining = deadline - time.monotonic()

@@ -60,7 +60,7 @@ from mission.observation import Abort, ActionFailure, Command, Correction, Obser
 from mission.runner_adapt import (DeadlineSchedule, FrameCache, JitterStats, PeerHaltWatch, RateLimiter,
                                   command_from_message, gps_fix_name, setpoint_to_ned, telemetry_from_state)
 from mission.runner_perception import Scene
-from mission.runner_core import COMMANDING, Action, Decision, RunnerCore, State as CoreState
+from mission.runner_core import COMMANDING, PLAN_STATES, Action, Decision, RunnerCore, State as CoreState
 
 log = logging.getLogger(__name__)
 
@@ -247,7 +247,10 @@ class Runner:
                           stop: asyncio.Event) -> None:
         cfg = self.cfg
         loop = asyncio.get_running_loop()
-        link.follow_plans(plans, robot=self.robot, answer=self.plan_verdicts.answer)
+        # a new plan is read only in the states where the core takes one: decoding a long plan while the
+        # loop commands the vehicle would stall it for tens of ms (the GIL)
+        link.follow_plans(plans, robot=self.robot, answer=self.plan_verdicts.answer,
+                          checking=lambda: self.core.state in PLAN_STATES)
         self._cmd_sub = link.commands_raw()
         self._peer_pose = link.poses(self.peer)
         self._peer_state = link.states(self.peer)

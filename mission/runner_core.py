@@ -60,6 +60,8 @@ class State(str, enum.Enum):
 
 #: States in which the runner streams setpoints in offboard (the pilot has handed over).
 COMMANDING = frozenset({State.TRANSIT, State.READY, State.EXECUTING, State.FINISHED})
+#: States in which the runner takes a new plan (once its autopilot is ready); in the others it is not read.
+PLAN_STATES = frozenset({State.WAITING_AUTOPILOT, State.WAITING_PLAN, State.WAITING_TAKEOFF})
 
 
 class Action(str, enum.Enum):
@@ -319,7 +321,7 @@ class RunnerCore:
     def _advance(self, now: float, dt: float, obs: Observation) -> Optional[Setpoint]:
         tel = obs.telemetry
         st = self.state
-        if st in (State.WAITING_AUTOPILOT, State.WAITING_PLAN, State.WAITING_TAKEOFF):
+        if st in PLAN_STATES:
             for cmd in obs.commands:
                 if isinstance(cmd, Start):
                     self._refuse("start", [f"state is {self.state.value}, not ready"])

@@ -101,6 +101,26 @@ async def test_link_loss_to_one_autopilot_aborts_both(duo):
     assert "autopilot" in r2.runner.reason or "telemetry" in r2.runner.reason
 
 
+async def test_a_plan_pushed_while_executing_is_not_read_and_the_run_goes_on(duo, caplog):
+    """Runners take a plan only while waiting: mid-run, a push is dropped unread (decoding a long plan
+    would stall the 50 Hz loop), the robots fly on with their plan and the ground's push times out."""
+    await duo.executing()
+    r1, r2 = duo[1], duo[2]
+    held = {r: duo[r].runner._plans.message for r in (1, 2)}
+    digest = {r: duo[r].runner.core.plan_digest for r in (1, 2)}
+    old = duo.plan.to_dict()
+    new = {**old, "scenario": {**old["scenario"], "description": "pushed mid-run"}}
+    with caplog.at_level("WARNING", logger="mission.link.session"):
+        with pytest.raises(ground.RobotTimeout):
+            await ground.push_plan(duo.glink, new, duo.signer, timeout=1.0, robots=(1, 2))
+    for r in (1, 2):
+        assert duo[r].runner._plans.message is held[r]  # not even decoded: the receiver never saw it
+        assert duo[r].runner.core.plan_digest == digest[r] is not None
+        assert duo[r].runner.state.value == "executing"
+    assert "a new plan" in caplog.text and "not read" in caplog.text
+    assert r1.ap.mode == "OFFBOARD" and r2.ap.mode == "OFFBOARD"
+
+
 async def test_offboard_denied_aborts_and_the_ground_is_told(duo):
     r1, r2 = duo[1], duo[2]
     r1.ap.deny_commands(176)  # MAV_CMD_DO_SET_MODE: PX4 refuses OFFBOARD

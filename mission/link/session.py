@@ -430,7 +430,8 @@ class Link:
 
     def follow_plans(self, receiver, robot: int | None = None,
                      on_plan: Callable[[Any], None] | None = None,
-                     answer: Callable[[str, int | None], PlanAck | None] | None = None) -> Subscription[bytes]:
+                     answer: Callable[[str, int | None], PlanAck | None] | None = None,
+                     checking: Callable[[], bool] | None = None) -> Subscription[bytes]:
         """Robot: feed every plan (puts, and replies to queries sent now and on each join) to
         `receiver` (a `PlanReceiver`). On acceptance: serve the signed bytes to others (whatever the
         robot's runner later decides: the ground's signed bytes are what late joiners need), answer
@@ -446,7 +447,12 @@ class Link:
 
         Checking a plan costs tens to hundreds of ms for a long plan (JSON, digest, Plan.from_dict):
         it runs in a worker thread, one plan at a time, so the runner's loop keeps its rate. An exact
-        re-delivery of the held plan is recognised in the loop at once and costs nothing."""
+        re-delivery of the held plan is recognised in the loop at once and costs nothing.
+
+        `checking`: whether a new plan is to be checked now. A runner takes plans only while waiting
+        (for its autopilot, a plan or take-off); while it commands the vehicle, a new plan is dropped
+        unread (logged, not answered), since decoding a long one holds the GIL for tens of ms even in
+        its thread and would stall the 50 Hz loop; the ground's push then times out naming the state."""
         pending: asyncio.Queue[tuple[bytes, str]] = asyncio.Queue()
 
         def reply(digest: str, counter: int | None) -> None:
@@ -461,6 +467,10 @@ class Link:
                 if source == "put":
                     # the ground re-sent what we hold (e.g. it restarted): answer again
                     reply(receiver.digest, receiver.counter)
+                return
+            if checking is not None and not checking():
+                self._bad.warning("plan-not-read", "%s: a new plan (%d bytes, %s) not read: a runner takes a new "
+                                  "plan only while waiting for a plan or for take-off", self.node, len(data), source)
                 return
             pending.put_nowait((data, source))
 

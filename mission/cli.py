@@ -39,6 +39,7 @@ COMMANDS: dict[str, str] = {
     "record": "record RGB-D frames with poses to a .npz file",
     "autopilot": "a PX4-free MAVLink mock autopilot on loopback (tests, simulation)",
     "simulate": "the whole mission in closed loop on this machine",
+    "log": "summarise and plot flight logs (.mcap) of mission run",
 }
 
 

@@ -176,7 +176,7 @@ async def one_run(condition: str, plan, tmp: Path) -> dict:
                     raise RuntimeError(f"robots not in the air: robot1 {runner.state.value}, robot2 "
                                        f"{states2.latest.state if states2.latest else None}")
                 await asyncio.sleep(0.05)
-            t0 = await ground.start(glink, signer, lead_s=1.0, timeout=30.0)
+            await ground.start(glink, signer, lead_s=1.0, timeout=30.0)
             exec_marks["k0"] = len(runner.jitter.samples)
             while runner.state.value != "finished":
                 if runner.state.value in ("aborted", "passive"):

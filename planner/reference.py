@@ -229,7 +229,8 @@ class Warp:
     duration: float
     key: str = "warp"
 
-    def evaluate(self, tau: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    def _time(self, tau: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(σ, σ̇, σ̈) at the warp's times τ [s] (clipped to [0, T]); σ̇, σ̈ as columns (N, 1)."""
         T = self.duration
         t = np.clip(np.asarray(tau, dtype=float), 0.0, T)
         x = t / T
@@ -237,17 +238,16 @@ class Warp:
         sigma = self.sigma0 + self.r0 * t + dr * T * (x ** 3 - x ** 4 / 2)
         rate = (self.r0 + dr * (3 * x * x - 2 * x ** 3))[:, None]
         rate_dot = (dr * 6 * x * (1 - x) / T)[:, None]
+        return sigma, rate, rate_dot
+
+    def evaluate(self, tau: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        sigma, rate, rate_dot = self._time(tau)
         p, v, a = self.path.evaluate(sigma)
         return p, v * rate, a * rate * rate + v * rate_dot
 
     def heading(self, tau: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(u, u̇): the path's own velocity, parallel to v = u σ̇ and defined at rest too."""
-        T = self.duration
-        t = np.clip(np.asarray(tau, dtype=float), 0.0, T)
-        x = t / T
-        dr = self.r1 - self.r0
-        sigma = self.sigma0 + self.r0 * t + dr * T * (x ** 3 - x ** 4 / 2)
-        rate = (self.r0 + dr * (3 * x * x - 2 * x ** 3))[:, None]
+        sigma, rate, _ = self._time(tau)
         _, v, a = self.path.evaluate(sigma)
         return v, a * rate
 

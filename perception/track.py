@@ -61,18 +61,14 @@ def next_roi(points_W: np.ndarray, T_world_camera: np.ndarray, K: np.ndarray, im
     is behind the camera."""
     if len(points_W) == 0 or margin <= 0:
         return None
-    R, t = T_world_camera[:3, :3], T_world_camera[:3, 3]
-    p = points_W @ R - t @ R  # rows p_Cᵀ = (p_W - t)ᵀ R
-    z = p[:, 2]
+    u, v, z = project(points_W, T_world_camera, K)
     if not float(z.min()) > 1e-3:
         return None  # a point behind the camera (or NaN): no region
-    x, y = p[:, 0] / z, p[:, 1] / z  # u and v grow with x/z and y/z (fx, fy > 0): their extremes suffice
-    fx, fy, cx, cy = float(K[0, 0]), float(K[1, 1]), float(K[0, 2]), float(K[1, 2])
     h, w = image_shape
-    u0 = max(0, int(math.floor(fx * float(x.min()) + cx)) - margin) // stride * stride
-    v0 = max(0, int(math.floor(fy * float(y.min()) + cy)) - margin) // stride * stride
-    u1 = min(w, int(math.ceil(fx * float(x.max()) + cx)) + 1 + margin)
-    v1 = min(h, int(math.ceil(fy * float(y.max()) + cy)) + 1 + margin)
+    u0 = max(0, int(math.floor(float(u.min()))) - margin) // stride * stride
+    v0 = max(0, int(math.floor(float(v.min()))) - margin) // stride * stride
+    u1 = min(w, int(math.ceil(float(u.max()))) + 1 + margin)
+    v1 = min(h, int(math.ceil(float(v.max()))) + 1 + margin)
     if u1 - u0 < stride or v1 - v0 < stride or (u0 == 0 and v0 == 0 and u1 == w and v1 == h):
         return None  # nothing left, or the whole image anyway
     return (u0, v0, u1, v1)

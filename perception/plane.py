@@ -39,12 +39,6 @@ class Plane:
     vertical_fallback: bool  # too few off-line points: the vertical plane through A1-A2 was used
     warm: bool = False  # started from the previous frame's plane (`fit_plane_at_a1(warm_normal=...)`)
 
-    @property
-    def inlier_fraction(self) -> float:
-        """Share of the input points within the tolerance of the plane (NaN without points)."""
-        n = len(self.inliers)
-        return float(np.count_nonzero(self.inliers)) / n if n else math.nan
-
 
 def line_basis(a1: np.ndarray, a2: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """(u, e1, e2): unit line direction A1->A2 and an orthonormal basis ⟂ u with e1 = u × e_z horizontal."""

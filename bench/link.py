@@ -31,11 +31,7 @@ from mission.link.messages import Pose  # noqa: E402
 from mission.link.receivers import PlanReceiver  # noqa: E402
 from mission.link.session import Link  # noqa: E402
 from tests.fixtures.zenoh import LinkNet, free_tcp_ports, make_tiny_plan  # noqa: E402
-
-
-def pct(values_ms) -> str:
-    a = np.asarray(values_ms)
-    return f"p50 {np.percentile(a, 50):.3f} ms  p99 {np.percentile(a, 99):.3f} ms  max {a.max():.3f} ms  (n={a.size})"
+from bench.timing import ms_summary  # noqa: E402
 
 
 async def one_way(net: LinkNet, n: int, rate_hz: float = 50.0) -> tuple[list[float], list[float]]:
@@ -164,18 +160,18 @@ def main() -> None:
             return LinkNet(key_file=key_file, ports=dict(zip(nodes, free_tcp_ports(3))))
 
         lat_latest, lat_loop = asyncio.run(one_way(net(), args.samples))
-        print(f"pose latency, one way, 2 sessions in-process, 50 Hz, publish -> Subscription.latest: {pct(lat_latest)}"
+        print(f"pose latency, one way, 2 sessions in-process, 50 Hz, publish -> Subscription.latest: {ms_summary(lat_latest)}"
               "   target p99 <= 3 ms")
-        print(f"   publish -> delivered in the receiver's asyncio loop (queue, listeners):        {pct(lat_loop)}")
+        print(f"   publish -> delivered in the receiver's asyncio loop (queue, listeners):        {ms_summary(lat_loop)}")
         rtt = asyncio.run(round_trip(net(), args.samples))
-        print(f"pose round trip to another process, 50 Hz:           {pct(rtt)}")
+        print(f"pose round trip to another process, 50 Hz:           {ms_summary(rtt)}")
         print(f"   -> one way (RTT/2): p50 {np.percentile(rtt, 50) / 2:.3f} ms  p99 {np.percentile(rtt, 99) / 2:.3f} ms")
         times, after_open, size, lags = asyncio.run(late_joiner(net()))
         print(f"plan delivery to a late joiner ({size / 1e6:.2f} MB signed plan, 3000 samples):")
-        print(f"   start of Link open -> plan accepted: {pct(times)}")
-        print(f"   Link open returned -> plan accepted: {pct(after_open)}  (open waits up to open_delay_ms=100 "
+        print(f"   start of Link open -> plan accepted: {ms_summary(times)}")
+        print(f"   Link open returned -> plan accepted: {ms_summary(after_open)}  (open waits up to open_delay_ms=100 "
               "for the absent robot 2)")
-        print(f"   lateness of a 50 Hz loop tick meanwhile (plan checked in a worker thread): {pct(lags)}")
+        print(f"   lateness of a 50 Hz loop tick meanwhile (plan checked in a worker thread): {ms_summary(lags)}")
     print(f"(cpu count {os.cpu_count()}, python {sys.version.split()[0]})")
 
 

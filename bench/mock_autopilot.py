@@ -28,13 +28,9 @@ from mission.sim.autopilot import MockAutopilot  # noqa: E402
 from mission.sim.dynamics import Setpoint  # noqa: E402
 from mission.sim.px4 import Px4Vehicle  # noqa: E402
 from mission.vehicle import Vehicle  # noqa: E402
+from bench.timing import ms_summary  # noqa: E402
 
 HOME = GeoPoint(37.41, -5.99, 30.0)
-
-
-def pct(values_ms) -> str:
-    a = np.asarray(values_ms)
-    return f"p50 {np.percentile(a, 50):.3f} ms  p99 {np.percentile(a, 99):.3f} ms  max {a.max():.3f} ms  (n={a.size})"
 
 
 def bench_pure(steps: int = 3000) -> None:
@@ -100,8 +96,8 @@ async def bench_vehicle(seconds: float) -> None:
             cpu = (time.process_time() - c0) / (time.perf_counter() - w0)
             await v.hold()
     print(f"arm command round trip (COMMAND_LONG -> COMMAND_ACK): {arm_ms:.1f} ms")
-    print(f"await Vehicle.set_setpoint(): {pct(call_ms)}")
-    print(f"set_setpoint() -> setpoint at the autopilot: {pct(latency_ms)}")
+    print(f"await Vehicle.set_setpoint(): {ms_summary(call_ms)}")
+    print(f"set_setpoint() -> setpoint at the autopilot: {ms_summary(latency_ms)}")
     print(f"Vehicle (MAVSDK + subscriptions) + 1 mock, offboard at 50 Hz: {100 * cpu:.1f} % of one core "
           f"(the mock alone: see above)")
 

@@ -25,13 +25,8 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 from mission.flightlog import FlightLog  # noqa: E402
 from mission.observation import Observation, Prepare, Start  # noqa: E402
 from mission.runner_core import RunnerCore, State, _plan_samples  # noqa: E402
+from bench.timing import ms_summary  # noqa: E402
 from tests.runner_helpers import LinePlan, correction, peer, real_plan, settings, telemetry  # noqa: E402
-
-
-def pct(values_ms) -> str:
-    a = np.asarray(values_ms)
-    return (f"p50 {np.percentile(a, 50):.3f} ms  p99 {np.percentile(a, 99):.3f} ms  "
-            f"max {a.max():.3f} ms  (n={a.size})")
 
 
 def main() -> None:
@@ -88,10 +83,10 @@ def main() -> None:
             path = log.path
         size = os.path.getsize(path)
     assert core.state in (State.EXECUTING, State.FINISHED), core.state
-    print(f"RunnerCore.tick (executing, 50 Hz plan of 60 s): {pct(ticks)}")
+    print(f"RunnerCore.tick (executing, 50 Hz plan of 60 s): {ms_summary(ticks)}")
     print(f"plan acceptance on the first tick: {t_plan:.1f} ms = Plan.digest() ({t_digest:.1f} ms) + "
           f"geofence/separation sweep over {plan.n} samples ({t_check:.2f} ms) + the rest")
-    print(f"FlightLog.log_many per tick ({len(d.log)} records): {pct(logs)}")
+    print(f"FlightLog.log_many per tick ({len(d.log)} records): {ms_summary(logs)}")
     print(f"flight log size: {size / 1e3:.0f} kB for {args.ticks * dt:.0f} s = {size / (args.ticks * dt) / 1e3:.1f} kB/s")
 
 

@@ -30,7 +30,8 @@ from mission.link.auth import generate_key_file, load_key  # noqa: E402
 from mission.link.messages import Pose  # noqa: E402
 from mission.link.receivers import PlanReceiver  # noqa: E402
 from mission.link.session import Link  # noqa: E402
-from tests.fixtures.zenoh import LinkNet, free_tcp_ports, make_tiny_plan  # noqa: E402
+from mission.ports import free_ports  # noqa: E402
+from tests.fixtures.zenoh import LinkNet, make_tiny_plan  # noqa: E402
 from bench.timing import ms_summary  # noqa: E402
 
 
@@ -157,7 +158,7 @@ def main() -> None:
         nodes = ("ground", "robot1", "robot2")
 
         def net() -> LinkNet:  # fresh ports for each part
-            return LinkNet(key_file=key_file, ports=dict(zip(nodes, free_tcp_ports(3))))
+            return LinkNet(key_file=key_file, ports=dict(zip(nodes, free_ports(3))))
 
         lat_latest, lat_loop = asyncio.run(one_way(net(), args.samples))
         print(f"pose latency, one way, 2 sessions in-process, 50 Hz, publish -> Subscription.latest: {ms_summary(lat_latest)}"

@@ -1,12 +1,14 @@
 """External forces on real-time mock vehicles: the hook the simulation uses to couple them through the rope."""
+import socket
 import time
 
 import numpy as np
 import pytest
 
+from mission.ports import free_port
 from mission.sim.autopilot import MockAutopilot
 from mission.sim.dynamics import GRAVITY, VehicleParams
-from tests.fixtures.autopilot import distinct_home, find_free_udp_port as free_port
+from tests.fixtures.autopilot import distinct_home
 
 pytestmark = pytest.mark.timeout(30)
 
@@ -15,8 +17,8 @@ def test_two_vehicles_reading_each_other_in_their_force_providers():
     """Each provider reads the OTHER vehicle's true state (as a rope would) — no deadlock — and the
     force acts: a disarmed vehicle in the air held up by exactly its weight does not fall."""
     params = VehicleParams(drag_coeff=0.0)
-    a = MockAutopilot(free_port(), distinct_home(0), position_ned=(0.0, 0.0, -5.0), vehicle_params=params)
-    b = MockAutopilot(free_port(), distinct_home(1), position_ned=(0.0, 0.0, -5.0), vehicle_params=params)
+    a = MockAutopilot(free_port(socket.SOCK_DGRAM), distinct_home(0), position_ned=(0.0, 0.0, -5.0), vehicle_params=params)
+    b = MockAutopilot(free_port(socket.SOCK_DGRAM), distinct_home(1), position_ned=(0.0, 0.0, -5.0), vehicle_params=params)
     calls = {"a": 0, "b": 0}
 
     def holding(me, other, key):

@@ -9,7 +9,8 @@ from mission.link.messages import Pose
 from mission.link.session import Link
 from mission.link.settings import LinkSettings, TlsSettings
 from planner.validate import Section
-from tests.fixtures.zenoh import free_tcp_ports, make_tls_certs
+from mission.ports import free_ports
+from tests.fixtures.zenoh import make_tls_certs
 
 pytestmark = pytest.mark.usefixtures("no_thread_leak")
 
@@ -17,7 +18,7 @@ pytestmark = pytest.mark.usefixtures("no_thread_leak")
 async def test_mutual_tls_links_peers_of_one_ca_only(tmp_path, link_net):
     good = make_tls_certs(tmp_path / "pki", names=("r1", "r2"), ca="ca")
     rogue = make_tls_certs(tmp_path / "rogue", names=("intruder",), ca="other-ca")
-    p1, p2, p3 = free_tcp_ports(3)
+    p1, p2, p3 = free_ports(3)
 
     def settings(cert, key, ca, listen, connect):
         return LinkSettings(prefix="tls", listen=(listen,), connect=connect, key_file=link_net.key_file,

@@ -320,10 +320,10 @@ def test_simulated_truth_camera_in_the_child_estimates_the_true_rope():
     from mission.sim.settings import parse_simulation
     from mission.sim.world_process import encode_truth, truth_key
     from perception.sources.synthetic import true_shape
-    from tests.fixtures.zenoh import free_tcp_ports
+    from mission.ports import free_ports
     from tests.test_sim_realtime_camera import L as L_SIM, M_ROPE, PREFIX, Z_ATT, _vehicle, _world
 
-    port = free_tcp_ports(1)[0]
+    port = free_ports(1)[0]
     session = zenoh.open(LinkSettings(prefix=PREFIX, listen=(f"tcp/127.0.0.1:{port}",), open_delay_ms=0)
                          .to_zenoh_config())
     follower = LinkSettings(prefix=PREFIX, connect=(f"tcp/127.0.0.1:{port}",), open_delay_ms=0)

@@ -40,9 +40,9 @@ def _world(sim) -> CoupledWorld:
 @pytest.fixture
 def truth_pub():
     """A Zenoh session listening on a free loopback port that publishes truth messages."""
-    from tests.fixtures.zenoh import free_tcp_ports
+    from mission.ports import free_ports
 
-    port = free_tcp_ports(1)[0]
+    port = free_ports(1)[0]
     settings = LinkSettings(prefix=PREFIX, listen=(f"tcp/127.0.0.1:{port}",), open_delay_ms=0)
     session = zenoh.open(settings.to_zenoh_config())
     try:

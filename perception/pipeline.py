@@ -229,9 +229,7 @@ class RopePipeline:
                 else:
                     anchor_note = "A2 not located from the rope: GPS A2 used"
         c_anchor = clock()
-        # A2 in frame P (planner.frames.world_to_parabola, written out for one point: y along y_T(ψ))
-        y_b = -math.sin(psi) * float(a2_used[0] - a1[0]) + math.cos(psi) * float(a2_used[1] - a1[1])
-        z_b = float(a2_used[2] - a1[2])
+        y_b, z_b = world_to_parabola(a2_used[None], a1, psi)[0, 1:]
         if y_b > -1e-3:
             raise PlaneError("A2 is not beside A1 along the rope plane (attachments too close horizontally)")
         reason = None

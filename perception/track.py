@@ -13,9 +13,9 @@ next one (perception.pipeline):
 A ROI never hides the rope: where a frame's red pixels come within a few pixels of a ROI border that
 is not the image's (the rope may go on outside it), the ROI grows on that side and is segmented again
 (`segment_region`), at once, up to the whole image; a ROI frame that does not find the rope is
-processed again whole (perception.pipeline); and the whole
-image is segmented at least every `pipeline.ROI_REFRESH` seconds (the rope reappearing elsewhere
-after an occlusion), after a gap and after a bad frame.
+processed again whole (perception.pipeline); and the whole image is segmented at least every
+`pipeline.ROI_REFRESH` seconds (the rope reappearing elsewhere after an occlusion), after a gap and
+after a bad frame.
 
 Projection (pinhole, OpenCV camera axes): a world point p_W is p_C = R_world_cameraᵀ (p_W - t) in the
 camera, and the pixel (u, v) = (fx·x/z + cx, fy·y/z + cy).

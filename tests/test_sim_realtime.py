@@ -2,6 +2,7 @@
 runners, the ground in-process) on loopback, in real time, on a 7 s water-channel plan."""
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import signal
@@ -59,9 +60,10 @@ def _last_mode(log_dir: Path, robot: int) -> str:
     return modes[-1]
 
 
+@contextlib.contextmanager
 def _orchestrator_in_flight(tmp_path: Path):
-    """Start `python -m mission.sim.realtime` as a process and return (proc, out, log_path) once the
-    ground has sent the start (the robots are about to fly)."""
+    """Start `python -m mission.sim.realtime` as a process and yield (proc, out, log_path) once the
+    ground has sent the start (the robots are about to fly); killed on the way out if still running."""
     out = tmp_path / "out"
     log_path = tmp_path / "orchestrator.log"
     env = dict(os.environ, PYTHONPATH=str(REPO))
@@ -75,11 +77,18 @@ def _orchestrator_in_flight(tmp_path: Path):
             assert proc.poll() is None, log_path.read_text()[-3000:]
             time.sleep(0.1)
         assert "start sent" in log_path.read_text(), log_path.read_text()[-3000:]
-    except BaseException:
-        proc.kill()
-        proc.wait()
-        raise
-    return proc, out, log_path
+        yield proc, out, log_path
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+
+
+def _exits_leaving_nothing(proc, log_path: Path, code: int, descendants) -> None:
+    """The orchestrator exits with `code` within 40 s and none of its `descendants` is left running."""
+    assert proc.wait(timeout=40) == code, log_path.read_text()[-3000:]
+    for p in descendants:
+        assert not p.is_running() or p.status() == psutil.STATUS_ZOMBIE, p
 
 
 def test_nominal_flight_captures_the_litter_and_writes_the_outputs(nominal):
@@ -140,19 +149,12 @@ def test_killed_robot2_leaves_robot1_holding_with_the_reason(plan, tmp_path):
 
 
 def test_sigint_to_the_orchestrator_mid_flight_leaves_no_process(plan, tmp_path):
-    proc, out, log_path = _orchestrator_in_flight(tmp_path)
-    try:
+    with _orchestrator_in_flight(tmp_path) as (proc, out, log_path):
         time.sleep(3.0)                                 # in flight: t0 + ~1 s
         descendants = psutil.Process(proc.pid).children(recursive=True)
         assert len(descendants) >= 3
         proc.send_signal(signal.SIGINT)
-        assert proc.wait(timeout=40) == 130, log_path.read_text()[-3000:]
-    finally:
-        if proc.poll() is None:
-            proc.kill()
-            proc.wait()
-    for p in descendants:
-        assert not p.is_running() or p.status() == psutil.STATUS_ZOMBIE, p
+        _exits_leaving_nothing(proc, log_path, 130, descendants)
     summary = json.loads((out / "summary.json").read_text())
     assert summary["interrupted"] == "SIGINT received" and summary["outcome"] == "interrupted"
     # The robots were told to hold before their processes were stopped.
@@ -180,19 +182,12 @@ def test_pilot_rc_switch_on_robot1_ends_with_robot2_holding(plan, tmp_path):
 def test_a_crashed_world_process_stops_the_run_and_is_named(tmp_path):
     """One part dies on its own (the world, SIGKILLed from outside): the orchestrator aborts the
     robots, stops the rest, names the dead part and why, and leaves no process behind."""
-    proc, out, log_path = _orchestrator_in_flight(tmp_path)
-    try:
+    with _orchestrator_in_flight(tmp_path) as (proc, out, log_path):
         time.sleep(5.0)                                 # t0 + ~3 s: a record checkpoint (every 2 s) after t0
         descendants = psutil.Process(proc.pid).children(recursive=True)
         (world,) = [p for p in descendants if "mission.sim.world_process" in " ".join(p.cmdline())]
         world.kill()
-        assert proc.wait(timeout=40) == 1, log_path.read_text()[-3000:]
-    finally:
-        if proc.poll() is None:
-            proc.kill()
-            proc.wait()
-    for p in descendants:
-        assert not p.is_running() or p.status() == psutil.STATUS_ZOMBIE, p
+        _exits_leaving_nothing(proc, log_path, 1, descendants)
     summary = json.loads((out / "summary.json").read_text())
     assert summary["processes"]["world"] == "killed by SIGKILL"
     assert summary["failures"] and summary["failures"][0].startswith("world killed by SIGKILL")

@@ -34,6 +34,9 @@ transit:                    # on `prepare`: fly from where the pilot left the ro
   arrive_yaw_deg: 10        # deg, and within this of the start yaw
   timeout_margin: 15        # s beyond the planned transit time before giving up (abort)
   offboard_timeout: 3       # s for PX4 to report OFFBOARD after the runner asked for it (else abort)
+  ready_timeout: 120        # s in ready (at the start pose) without a start: then HOLD (abort)
+  peer_join_timeout: 3      # s: a new run (prepare after a finished or aborted one) aborts unless the
+                            # other robot leaves its finished/aborted state within this
 
 limits:
   correction:               # shape visual-servoing corrections added to the planned position
@@ -45,7 +48,22 @@ limits:
     # polygon: [[-20, -20], [20, -20], [20, 20], [-20, 20]]   # instead of box: any simple polygon
     z_min: 0.4              # m, floor (above the water / ground at the base's height)
     z_max: 15.0             # m, ceiling
-  min_separation: 0.8       # m, the two robots closer than this abort (3-D distance)
+  min_separation: 0.8       # m, the two robots closer than this abort (3-D distance): X500 frames with
+                            # 10" props span ~0.61 m, so 0.8 m leaves ~0.2 m between the props
+  max_speed: 2.0            # m/s, fastest this vehicle is asked to fly: the plan's samples and feed-forward,
+                            # and the setpoint guard (no setpoint further from the last one than
+                            # (max_speed + correction.rate_max) x period + setpoint_tolerance)
+  max_accel: 4.0            # m/s², largest acceleration between the plan's samples
+  setpoint_tolerance: 0.02  # m added to the setpoint guard's step
+  takeover_distance: 1.0    # m: the first setpoint when the runner takes control at most this far from the
+                            # vehicle (else abort): a frame or origin error shows here, not as a dash
+  plan:                     # a plan is refused (push fails naming the rule and the time) unless it keeps
+                            # these; every rule is listed in mission/plan_rules.py and the README
+    separation_margin: 0.15 # m the planned separation keeps above min_separation (tracking, the servo's
+                            # corrections and the transit's overshoot eat into it; the scenarios plan 1.0 m)
+    slack_margin: 0.1       # m the planned separation keeps below the rope's length (a taut rope is a failure)
+    velocity_tolerance: 0.1 # m/s (+10 %): the feed-forward velocity vs the planned positions' differences
+    hook_tolerance: 0.03    # m: the hook reference vs the robots' attachment points and the rope model
   tracking_error:           # distance between the robot and its setpoint
     max: 1.0                # m ...
     duration: 2.0           # ... exceeded continuously for this long aborts

@@ -28,6 +28,7 @@ from mission.frames import GeoPoint
 from mission.link.settings import LinkSettings
 from mission.observation import GPS_FIX_TYPES
 from mission.runner_core import CoreSettings, CorrectionLimits, TransitSettings
+from mission.plan_rules import PlanRuleLimits
 from mission.safety import Geofence, SafetyLimits
 from mission.servo import ServoSettings
 from perception.settings import PerceptionSettings
@@ -95,10 +96,13 @@ class RobotConfig:
     def transit_speed(self) -> float:
         return self.transit.speed
 
+    rope_constants: Any = None           # {"rope_length": m} the config states (a plan must agree), or {}
+
     def core_settings(self) -> CoreSettings:
         """The settings of the pure runner core (`mission.runner_core.RunnerCore`)."""
         return CoreSettings(robot=self.robot, limits=self.limits, transit=self.transit,
-                            corrections=self.corrections, auto_takeoff=self.auto_takeoff)
+                            corrections=self.corrections, auto_takeoff=self.auto_takeoff,
+                            rope_constants=dict(self.rope_constants or {}))
 
     @classmethod
     def load(cls, path: str | Path) -> "RobotConfig":
@@ -137,10 +141,15 @@ class RobotConfig:
                                                  min_exclusive=True)),
                 timeout_margin=t.number("timeout_margin", d.timeout_margin, min=0.0, max=600.0),
                 offboard_timeout=t.number("offboard_timeout", d.offboard_timeout, min=0.1, max=30.0),
+                ready_timeout=t.number("ready_timeout", d.ready_timeout, min=1.0, max=3600.0),
+                peer_join_timeout=t.number("peer_join_timeout", d.peer_join_timeout, min=0.1, max=60.0),
             )
 
         with s.section("limits") as lim:
             corrections, limits = _limits(lim)
+        if transit.speed > limits.plan.max_speed:
+            raise s.error("transit.speed", f"must be <= limits.max_speed ({limits.plan.max_speed:g} m/s), "
+                                           f"got {transit.speed:g}")
 
         log_dir = _resolve(base, s.string("log_dir", "logs"))
         camera = _camera(s.section("camera", {}), base)
@@ -148,8 +157,10 @@ class RobotConfig:
             raise s.error("camera.source", "the leader runs the rope perception and needs a camera "
                                            f"(one of {', '.join(CAMERA_SOURCES[:-1])})")
         servo = ServoSettings.from_section(s.section("servo", {}))
+        stated = s.data.get("perception") if isinstance(s.data.get("perception"), dict) else {}
         perception = PerceptionSettings.from_section(s.section("perception", {}))
-        return cls(robot=robot, role=role, autopilot_url=autopilot_url, world_origin=world_origin, link=link,
+        rope_constants = {"rope_length": perception.rope_length} if "rope_length" in stated else {}
+        return cls(rope_constants=rope_constants, robot=robot, role=role, autopilot_url=autopilot_url, world_origin=world_origin, link=link,
                    setpoint_rate_hz=rate, auto_takeoff=auto_takeoff, takeoff_altitude=takeoff_altitude,
                    transit=transit, corrections=corrections, limits=limits, log_dir=log_dir, camera=camera,
                    servo=servo, perception=perception, source=path)
@@ -222,8 +233,21 @@ def _limits(lim: Section) -> tuple[CorrectionLimits, SafetyLimits]:
         lost_abort = pt.number("lost_abort_after", d.peer_lost_abort_after, min=0.0, max=60.0)
         if lost_abort > abort:
             raise pt.error("lost_abort_after", f"must be <= abort_after ({abort:g}), got {lost_abort:g}")
+    dp = PlanRuleLimits()
+    with lim.section("plan", {}) as pl:
+        plan_limits = PlanRuleLimits(
+            max_speed=lim.number("max_speed", dp.max_speed, min=0.0, max=20.0, min_exclusive=True),
+            max_accel=lim.number("max_accel", dp.max_accel, min=0.0, max=20.0, min_exclusive=True),
+            separation_margin=pl.number("separation_margin", dp.separation_margin, min=0.0, max=5.0),
+            slack_margin=pl.number("slack_margin", dp.slack_margin, min=0.0, max=5.0),
+            velocity_tolerance=pl.number("velocity_tolerance", dp.velocity_tolerance, min=0.0, max=5.0),
+            hook_tolerance=pl.number("hook_tolerance", dp.hook_tolerance, min=0.0, max=1.0),
+        )
     limits = SafetyLimits(
         geofence=geofence,
+        plan=plan_limits,
+        takeover_distance=lim.number("takeover_distance", d.takeover_distance, min=0.05, max=50.0),
+        setpoint_tolerance=lim.number("setpoint_tolerance", d.setpoint_tolerance, min=0.0, max=1.0),
         min_separation=lim.number("min_separation", d.min_separation, min=0.1, max=10.0),
         tracking_error_max=tracking_max,
         tracking_error_time=tracking_time,

@@ -163,7 +163,7 @@ class PushResult:
 
 #: Runner states in which a new plan is checked (mission.runner_core: plans are considered only
 #: while the runner waits; waiting_autopilot: once the autopilot is ready).
-CHECKS_PLANS = ("waiting_plan", "waiting_takeoff")
+CHECKS_PLANS = ("waiting_plan", "waiting_takeoff", "finished", "aborted")
 
 
 def _silent_reason(robot: int, state: State | None, digest: str, alive: bool) -> str:
@@ -208,6 +208,7 @@ async def push_plan(link: Link, plan: dict, signer: GroundSigner, timeout: float
             for r in list(pending):
                 answers = [a for a in acks[r].drain() if a.digest == msg.digest]
                 refusal = next((a for a in answers if not a.accepted), None)
+                # an acceptance is the robot's check passed; both robots hold the plan once both passed it
                 accepted = any(a.accepted for a in answers)
                 accepted = accepted or any(s.plan_digest == msg.digest for s in states[r].drain())
                 if refusal is not None and not accepted:
@@ -228,16 +229,17 @@ async def push_plan(link: Link, plan: dict, signer: GroundSigner, timeout: float
     if rejections:
         parts = [f"robot{r} rejected it: " + ("; ".join(why) if why else "no reason given")
                  for r, why in sorted(rejections.items())]
-        if result.ack_s:
-            parts.append(f"{_names(sorted(result.ack_s))} accepted it, but a mission starts only when both robots "
-                         "hold the same plan")
+        passed = sorted(result.ack_s)
+        if passed:
+            parts.append(f"{_names(passed)} accepted it, but a robot takes a plan only when both robots accept "
+                         "it: each keeps the plan it had")
         if pending:
             parts.append(f"no answer within {timeout:g} s from {_names(sorted(pending))}: " + "; ".join(silent))
         first = min(rejections)
         st = states[first].latest
         raise PlanRejected(f"plan {msg.digest[:12]} rejected: " + "; ".join(parts)
                            + " -- fix the plan (or the robot's limits) and push again",
-                           msg.digest, rejections, sorted(result.ack_s), sorted(pending),
+                           msg.digest, rejections, passed, sorted(pending),
                            st.state if st is not None else "")
     if pending:
         raise RobotTimeout(f"no answer to plan {msg.digest[:12]} within {timeout:g} s from "

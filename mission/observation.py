@@ -14,7 +14,7 @@ disagreement is measured by the link and reported as `peer_clock_offset`).
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import Any, Optional, Protocol, Sequence, Union
+from typing import Any, Mapping, Optional, Protocol, Sequence, Union
 
 import numpy as np
 
@@ -124,3 +124,6 @@ class Observation:
     commands: Sequence[Command] = ()
     plan: Optional[Any] = None           # a PlanLike with robot trajectories, or None
     failed_actions: Sequence[ActionFailure] = field(default_factory=tuple)
+    #: the peer's verdicts on plans, by digest: True = its check passed (or it holds that plan),
+    #: False = it refused it. A checked plan is held only once the peer's verdict on it is True.
+    peer_plan_votes: Mapping[str, bool] = field(default_factory=dict)

@@ -60,7 +60,8 @@ from mission.observation import Abort, ActionFailure, Command, Correction, Obser
 from mission.runner_adapt import (DeadlineSchedule, FrameCache, JitterStats, PeerHaltWatch, RateLimiter,
                                   command_from_message, gps_fix_name, setpoint_to_ned, telemetry_from_state)
 from mission.runner_perception import Scene
-from mission.runner_core import COMMANDING, PLAN_STATES, Action, Decision, RunnerCore, State as CoreState
+from mission.runner_core import (COMMANDING, MAX_VERDICTS, PLAN_STATES, Action, Decision, RunnerCore,
+                                 State as CoreState)
 
 log = logging.getLogger(__name__)
 
@@ -154,6 +155,8 @@ class Runner:
         self._last_reason = ""
         self._published_state: Optional[str] = None
         self.plan_verdicts = PlanVerdicts(cfg.robot)   # the core's verdicts, answered to the ground
+        self._peer_votes: dict[str, bool] = {}         # the peer's verdicts, by digest
+        self._last_vote_pub = -math.inf
         self._corr_limiter = RateLimiter(CORRECTION_INTERVAL)
         self._corr_seq = 0
         self._own_correction: Optional[tuple[np.ndarray, float]] = None   # robot 1: (Δp1, monotonic time)
@@ -254,6 +257,7 @@ class Runner:
         self._cmd_sub = link.commands_raw()
         self._peer_pose = link.poses(self.peer)
         self._peer_state = link.states(self.peer)
+        self._peer_acks = link.acks(self.peer)      # the peer's plan verdicts: a plan is held only when both pass
         self._corr_sub = link.corrections() if self.robot == 2 else None
         self._plans, self._commands = plans, commands
         self._actions = asyncio.Queue()
@@ -351,7 +355,20 @@ class Runner:
         failures, self._failures = tuple(self._failures), []
         return Observation(telemetry=tel, peer=peer, peer_alive=alive,
                            peer_clock_offset=self._peer_pose.clock_offset(), correction=correction,
-                           commands=tuple(cmds), plan=self._plans.plan, failed_actions=failures)
+                           commands=tuple(cmds), plan=self._plans.plan, failed_actions=failures,
+                           peer_plan_votes=self._peer_votes_now(st))
+
+    def _peer_votes_now(self, st) -> dict[str, bool]:
+        """The peer's verdicts by digest: its PlanAcks (latest per digest) and the plan its State says
+        it holds (an acceptance)."""
+        for ack in self._peer_acks.drain():
+            self._peer_votes.pop(ack.digest, None)
+            self._peer_votes[ack.digest] = bool(ack.accepted)
+        while len(self._peer_votes) > MAX_VERDICTS:
+            self._peer_votes.pop(next(iter(self._peer_votes)))
+        if st is not None and st.plan_digest:
+            return {**self._peer_votes, st.plan_digest: True}
+        return self._peer_votes
 
     async def _tick(self, vehicle, link) -> Decision:
         now, now_mono = self.wall_clock(), time.monotonic()
@@ -467,7 +484,7 @@ class Runner:
                 self._last_reason = ev.reason
             if ev.publish:
                 publish_now = True
-            if ev.kind in ("plan_accepted", "plan_rejected"):
+            if ev.kind in ("plan_checked", "plan_accepted", "plan_rejected"):
                 # the ground's push waits for this: acknowledge only what the core accepted
                 held = self._plans.message
                 counter = held.counter if held is not None and held.digest == ev.data.get("digest") else None
@@ -477,6 +494,13 @@ class Runner:
         if publish_now or now_mono - self._last_state_pub >= STATE_PERIOD:
             self._publish_state(link, state, tel, now)
             self._last_state_pub = now_mono
+        staged = self.core.staged_digest
+        if staged is not None and now_mono - self._last_vote_pub >= STATE_PERIOD:
+            # our vote again while we wait for the peer's: one lost ack must not leave the robots split
+            ack = self.plan_verdicts.answer(staged)
+            if ack is not None:
+                link.publish_ack(ack)
+            self._last_vote_pub = now_mono
 
     def _publish_state(self, link, state: str, tel, now: float) -> None:
         core = self.core

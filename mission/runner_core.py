@@ -36,13 +36,14 @@ from __future__ import annotations
 import enum
 import math
 from dataclasses import dataclass, field
-from typing import Any, Callable, Optional
+from typing import Any, Callable, Mapping, Optional
 
 import numpy as np
 
 from mission.observation import (OFFBOARD, Abort, Observation, Prepare, Start, Telemetry, Trajectory)
+from mission.plan_rules import PlanArrays
 from mission.safety import Response, SafetyLimits, SafetySupervisor
-from mission.setpoints import CorrectionFilter, Setpoint, TransitProfile, transit_min_distance
+from mission.setpoints import CorrectionFilter, Setpoint, SetpointGuard, TransitProfile, transit_min_distance
 from planner.frames import wrap_angle
 
 
@@ -61,7 +62,13 @@ class State(str, enum.Enum):
 #: States in which the runner streams setpoints in offboard (the pilot has handed over).
 COMMANDING = frozenset({State.TRANSIT, State.READY, State.EXECUTING, State.FINISHED})
 #: States in which the runner takes a new plan (once its autopilot is ready); in the others it is not read.
-PLAN_STATES = frozenset({State.WAITING_AUTOPILOT, State.WAITING_PLAN, State.WAITING_TAKEOFF})
+#: After a run (finished or aborted) a new plan and a new prepare start another run without a restart.
+PLAN_STATES = frozenset({State.WAITING_AUTOPILOT, State.WAITING_PLAN, State.WAITING_TAKEOFF,
+                         State.FINISHED, State.ABORTED})
+#: States between runs: a prepare here starts a new run of the plan held.
+AFTER_RUN = frozenset({State.FINISHED, State.ABORTED})
+#: Verdicts a core remembers (its own and the peer's are looked up by digest): a handful per flight.
+MAX_VERDICTS = 64
 
 
 class Action(str, enum.Enum):
@@ -108,6 +115,9 @@ class TransitSettings:
     arrive_yaw: float = math.radians(10)  # rad
     timeout_margin: float = 15.0        # s beyond the profile's duration before aborting
     offboard_timeout: float = 3.0       # s for PX4 to report OFFBOARD after start_offboard
+    ready_timeout: float = 120.0        # s in ready without an accepted start before holding (abort)
+    peer_join_timeout: float = 3.0      # s into a new run's transit by which the peer must have left its
+                                        # halted state (aborted / finished / passive), else abort
 
 
 @dataclass(frozen=True)
@@ -126,6 +136,8 @@ class CoreSettings:
     auto_takeoff: bool = False
     takeoff_retry: float = 5.0          # s between repeated arm/takeoff requests (auto_takeoff)
     hold_retry: float = 1.0             # s between repeated hold requests while still in OFFBOARD
+    #: the rope constants this robot's config states ({"rope_length": 2.8}); a plan must agree
+    rope_constants: Mapping[str, float] = field(default_factory=dict)
 
 
 def plan_trajectory(plan: Any, robot: int) -> Trajectory:
@@ -133,18 +145,6 @@ def plan_trajectory(plan: Any, robot: int) -> Trajectory:
     if callable(getattr(plan, "robot", None)):
         return plan.robot(robot)
     return getattr(plan, f"robot{robot}")
-
-
-def _plan_samples(own: Trajectory, peer: Trajectory, duration: float, dt: float = 0.05):
-    """(times (N,), own (N,3), peer (N,3)): the plan's own samples when it has them (a
-    `planner.plan.RobotTrajectory` with `t` and `position`), else sampled every dt s."""
-    t1, t2 = getattr(own, "t", None), getattr(peer, "t", None)
-    if t1 is not None and t2 is not None and hasattr(own, "position") and hasattr(peer, "position") \
-            and len(t1) == len(t2) and np.array_equal(t1, t2):
-        return np.asarray(t1, float), np.asarray(own.position, float), np.asarray(peer.position, float)
-    ts = np.append(np.arange(0.0, duration, dt), duration)
-    return (ts, np.array([own.sample(float(t))[0] for t in ts], float),
-            np.array([peer.sample(float(t))[0] for t in ts], float))
 
 
 def _vec(v) -> list[float]:
@@ -170,6 +170,16 @@ class RunnerCore:
         self.plan_digest: Optional[str] = None
         self._seen_digests: set[str] = set()
         self._last_plan_object: Any = None
+        #: a plan this core has checked and passed, waiting for the peer's verdict:
+        #: (plan, digest, own trajectory, peer trajectory)
+        self._staged: Optional[tuple] = None
+        self._verdicts: dict[str, bool] = {}      # own verdicts by digest (True: passed)
+        self._run_over = False                    # finished, then held: no more setpoints this run
+        self._ready_since: Optional[float] = None
+        self._new_run_since: Optional[float] = None   # transit of a run started after another one
+        lim = settings.limits
+        self.guard = SetpointGuard(lim.plan.max_speed + settings.corrections.rate_max, lim.setpoint_tolerance,
+                                   lim.takeover_distance)
         self.last_reason = ""
         self.t0: Optional[float] = None
         self._last_now: Optional[float] = None
@@ -181,6 +191,7 @@ class RunnerCore:
         self._hold_requested: Optional[float] = None
         self._hold_confirmed = False
         self._takeoff_requested: Optional[float] = None
+        self._run_count = 0                       # prepares accepted in this runner's life
         self._last_setpoint: Optional[Setpoint] = None
         # per-tick outputs
         self._actions: list[Action] = []
@@ -199,6 +210,19 @@ class RunnerCore:
         return Decision(self.state, setpoint, tuple(self._actions), tuple(self._events),
                         self._log_records(now, obs, setpoint))
 
+    @property
+    def staged_digest(self) -> Optional[str]:
+        """The plan checked and passed by this core, waiting for the peer's verdict (None: none)."""
+        return self._staged[1] if self._staged is not None else None
+
+    def plan_votes(self) -> dict[str, bool]:
+        """This core's verdicts by digest, as the peer's core takes them (`Observation.peer_plan_votes`):
+        True for a plan it passed (staged or held), False for one it refused."""
+        out = dict(self._verdicts)
+        if self.plan_digest is not None:
+            out[self.plan_digest] = True
+        return out
+
     def status(self) -> dict:
         """What the shell publishes as the robot's State message (on every change and at >= 1 Hz):
         state value, the reason of the last state change / abort / refusal, plan digest, t0."""
@@ -212,13 +236,21 @@ class RunnerCore:
         old, self.state = self.state, new
         if new in COMMANDING and old not in COMMANDING or new not in COMMANDING:
             self.supervisor.reset()
+        if new not in COMMANDING:
+            self.guard.reset()
         self._events.append(Event("state", reason, True, {"previous": old.value, "state": new.value}))
 
     def _abort(self, now: float, reason: str, origin: str = "local") -> None:
+        if self.state is State.FINISHED:
+            self._hold_finished(now, reason, origin)
+            return
         was_commanding = self.state in COMMANDING
         self._events.append(Event("abort", reason, origin == "local", {"origin": origin, "robot": self.robot,
                                                                        "state": self.state.value}))
         self._set_state(State.ABORTED, reason)
+        self._request_hold(now, was_commanding)
+
+    def _request_hold(self, now: float, was_commanding: bool) -> None:
         if was_commanding and self._offboard_confirmed:
             # We hold the vehicle: PX4 HOLD, repeated until PX4 leaves OFFBOARD.
             self._actions.append(Action.HOLD)
@@ -228,6 +260,17 @@ class RunnerCore:
             if was_commanding:
                 self._actions.append(Action.RELEASE)
             self._hold_requested, self._hold_confirmed = None, True
+
+    def _hold_finished(self, now: float, reason: str, origin: str) -> None:
+        """The run finished; now something (a stop, an abort, a limit) ends the hover on the last
+        pose: PX4 HOLD as for an abort, but the run stays what it was, finished."""
+        if self._run_over:
+            return
+        self._run_over = True
+        self.guard.reset()
+        self._events.append(Event("hold", f"finished run held: {reason}", origin == "local",
+                                  {"origin": origin, "robot": self.robot, "state": self.state.value}))
+        self._request_hold(now, True)
 
     def _go_passive(self, reason: str) -> None:
         self._actions.append(Action.RELEASE)
@@ -241,13 +284,17 @@ class RunnerCore:
                                   {"command": command, "reasons": list(reasons), "state": self.state.value}))
 
     # -- one tick ------------------------------------------------------------------------------
+    def _commanding(self) -> bool:
+        """We stream setpoints and PX4 follows them (transit, ready, executing, finished not yet held)."""
+        return self.state in COMMANDING and not (self.state is State.FINISHED and self._run_over)
+
     def _step(self, now: float, dt: float, obs: Observation) -> Optional[Setpoint]:
         tel = obs.telemetry
         if self.state is State.PASSIVE:
             return None
 
         # 1. The pilot has the last word: a mode switch or disarm while we command → passive.
-        if self.state in COMMANDING and tel is not None and (why := self._pilot_took_over(now, tel)):
+        if self._commanding() and tel is not None and (why := self._pilot_took_over(now, tel)):
             self._go_passive(why)
             return None
 
@@ -258,21 +305,26 @@ class RunnerCore:
         for failure in obs.failed_actions:
             self._on_action_failure(now, failure.action, failure.message)
 
-        if self.state is State.ABORTED:
+        if self.state is State.ABORTED or (self.state is State.FINISHED and self._run_over):
             self._keep_holding(now, tel)
-            return None
+            return self._between_runs(now, obs)
 
         # 3. State logic (including commands prepare / start).
         setpoint = self._advance(now, dt, obs)
 
         # 4. Safety while commanding (the new setpoint is checked before it is sent).
-        if self.state in COMMANDING and self.state is not State.ABORTED:
+        if self._commanding() and self.state is not State.ABORTED:
             violations = self.supervisor.check(now, obs, None if setpoint is None else setpoint.position)
             aborts = [v for v in violations if v.response is Response.ABORT]
             if aborts:
                 self._abort(now, "; ".join(f"{v.rule}: {v.reason}" for v in aborts))
                 return None
-        if self.state is State.ABORTED:
+        if not self._commanding():
+            return None
+        # 5. The last line of defence: no setpoint further than the vehicle can fly in one period.
+        if setpoint is not None and tel is not None and (why := self.guard.check(now, setpoint.position,
+                                                                                  tel.position)):
+            self._abort(now, f"setpoint guard: {why}")
             return None
         return setpoint
 
@@ -321,7 +373,7 @@ class RunnerCore:
     def _advance(self, now: float, dt: float, obs: Observation) -> Optional[Setpoint]:
         tel = obs.telemetry
         st = self.state
-        if st in PLAN_STATES:
+        if st in PLAN_STATES and st not in AFTER_RUN:
             for cmd in obs.commands:
                 if isinstance(cmd, Start):
                     self._refuse("start", [f"state is {self.state.value}, not ready"])
@@ -337,6 +389,7 @@ class RunnerCore:
                 self._set_state(State.WAITING_PLAN if self.plan is None else State.WAITING_TAKEOFF,
                                 "autopilot ready")
             self._consider_plan(obs.plan)
+            self._resolve_staged(obs)
             if self.state is State.WAITING_TAKEOFF:
                 # A prepare is only taken in a tick that began in waiting_takeoff (else it was refused above).
                 return self._waiting_takeoff(now, obs, handle_prepare=st is State.WAITING_TAKEOFF)
@@ -345,6 +398,8 @@ class RunnerCore:
         if tel is None:
             self._abort(now, "autopilot: no telemetry")
             return None
+        if st is State.FINISHED:
+            return self._between_runs(now, obs)
         for cmd in obs.commands:
             if isinstance(cmd, Start) and st is not State.READY:
                 self._refuse("start", [f"state is {st.value}, not ready"])
@@ -352,18 +407,55 @@ class RunnerCore:
                 self._events.append(Event("info", f"prepare ignored: already {st.value}", True))
 
         if st is State.TRANSIT:
-            return self._transit_step(now, tel)
+            return self._transit_step(now, tel, obs)
         if st is State.READY:
             return self._ready_step(now, dt, obs)
         if st is State.EXECUTING:
             return self._execute(now, dt, obs)
-        if st is State.FINISHED:
-            p, _, yaw = self._own.sample(self.plan.duration)
-            return Setpoint(np.asarray(p, float) + self.corrections.applied, np.zeros(3), float(yaw))
         return None
 
+    def _finished_setpoint(self) -> Setpoint:
+        p, _, yaw = self._own.sample(self.plan.duration)
+        return Setpoint(np.asarray(p, float) + self.corrections.applied, np.zeros(3), float(yaw))
+
+    def _between_runs(self, now: float, obs: Observation) -> Optional[Setpoint]:
+        """Finished (still hovering on the last pose, or held) or aborted: a new plan can be pushed
+        and a prepare starts a new run. A new plan ends the hover (PX4 HOLD) before it is held."""
+        streaming = self.state is State.FINISHED and not self._run_over
+        tel = obs.telemetry
+        ready = self._autopilot_ready(tel) is None
+        if ready:
+            self._consider_plan(obs.plan)
+            if self._resolve_staged(obs):
+                if streaming:
+                    self._hold_finished(now, "a new plan was accepted", "local")
+                self._set_state(State.WAITING_TAKEOFF, "plan accepted")
+                return None
+        for cmd in obs.commands:
+            if isinstance(cmd, Start):
+                self._refuse("start", [f"state is {self.state.value}, not ready (prepare a new run first)"])
+            elif isinstance(cmd, Prepare):
+                why = self._autopilot_ready(tel)
+                if why is None and not self._hold_confirmed and not streaming:
+                    why = "the vehicle is still switching to HOLD"
+                if why is not None:
+                    self._refuse("prepare", [why])
+                    continue
+                sp = self._prepare(now, obs, cmd, new_run=True)
+                if sp is not None:
+                    return sp
+        return self._finished_setpoint() if streaming else None
+
     # -- plan ----------------------------------------------------------------------------------
+    def _verdict(self, digest: str, passed: bool) -> None:
+        self._verdicts.pop(digest, None)
+        self._verdicts[digest] = passed
+        while len(self._verdicts) > MAX_VERDICTS:
+            self._verdicts.pop(next(iter(self._verdicts)))
+
     def _consider_plan(self, plan: Any) -> None:
+        """Check a new plan whole (mission/plan_rules.py) with this robot's limits; one that passes
+        is staged until the peer's verdict on it is known (`_resolve_staged`)."""
         if plan is None or plan is self._last_plan_object:
             return                      # Plan.digest() hashes the whole plan: once per plan object
         self._last_plan_object = plan
@@ -371,25 +463,60 @@ class RunnerCore:
         if digest == self.plan_digest or digest in self._seen_digests:
             return
         self._seen_digests.add(digest)
+        if self._staged is not None:     # a newer plan supersedes the one waiting for the peer
+            self._events.append(Event("info", f"plan {self._staged[1][:12]} superseded by plan {digest[:12]} "
+                                              "before the peer's verdict", False))
+            self._staged = None
         try:
             own = self.trajectory_of(plan, self.robot)
             peer = self.trajectory_of(plan, self.peer_robot)
             duration = float(plan.duration)
-        except (AttributeError, KeyError, TypeError) as exc:
+            arrays = PlanArrays.of(plan)
+        except (AttributeError, KeyError, TypeError, ValueError) as exc:
+            self._verdict(digest, False)
             self._events.append(Event("plan_rejected", f"plan {digest[:12]}: not a plan for two robots ({exc})",
                                       True, {"digest": digest}))
             return
-        times, p_own, p_peer = _plan_samples(own, peer, duration)
-        reasons = self.supervisor.check_plan(times, p_own, p_peer)
-        if reasons:
+        refusals = self.supervisor.check_plan(arrays, self.robot, self.settings.rope_constants)
+        if refusals:
+            self._verdict(digest, False)
+            reasons = [str(r) for r in refusals]
             self._events.append(Event("plan_rejected", f"plan {digest[:12]}: " + "; ".join(reasons), True,
-                                      {"digest": digest, "reasons": reasons}))
+                                      {"digest": digest, "reasons": reasons,
+                                       "rules": sorted({r.rule for r in refusals})}))
             return
+        self._verdict(digest, True)
+        self._staged = (plan, digest, own, peer)
+        self._events.append(Event("plan_checked", f"plan {digest[:12]} ({duration:.1f} s) passed; waiting for "
+                                                  f"robot {self.peer_robot}'s verdict", True,
+                                  {"digest": digest, "duration": duration}))
+
+    def _resolve_staged(self, obs: Observation) -> bool:
+        """Hold the staged plan once the peer has passed it too; drop it when the peer refused it
+        (each robot keeps the plan it had). True when a plan was taken."""
+        if self._staged is None:
+            return False
+        plan, digest, own, peer = self._staged
+        vote = obs.peer_plan_votes.get(digest)
+        if vote is None:
+            return False
+        self._staged = None
+        if not vote:
+            # Forget it, so that a push of the same plan after the peer's limits were fixed is checked again.
+            self._seen_digests.discard(digest)
+            self._last_plan_object = None if self._last_plan_object is plan else self._last_plan_object
+            kept = self.plan_digest[:12] if self.plan_digest else "none"
+            self._events.append(Event("plan_dropped", f"plan {digest[:12]}: robot {self.peer_robot} refused it; "
+                                                      f"keeping plan {kept}", True, {"digest": digest}))
+            return False
         self.plan, self.plan_digest = plan, digest
         self._own, self._peer_traj = own, peer
+        duration = float(plan.duration)
         self._events.append(Event("plan_accepted", f"plan {digest[:12]} ({duration:.1f} s)", True,
                                   {"digest": digest, "duration": duration}))
-        self._set_state(State.WAITING_TAKEOFF, "plan accepted")
+        if self.state in (State.WAITING_PLAN, State.WAITING_TAKEOFF):
+            self._set_state(State.WAITING_TAKEOFF, "plan accepted")
+        return True
 
     # -- waiting for take-off / prepare ---------------------------------------------------------
     def _waiting_takeoff(self, now: float, obs: Observation, handle_prepare: bool = True) -> Optional[Setpoint]:
@@ -404,37 +531,66 @@ class RunnerCore:
         for cmd in obs.commands:
             if not isinstance(cmd, Prepare) or not handle_prepare:
                 continue
-            if cmd.digest is not None and cmd.digest != self.plan_digest:
-                self._refuse("prepare", [f"the command names plan {cmd.digest[:12]}, we hold {self.plan_digest[:12]}"])
-                continue
-            t = s.transit
-            p1, _, yaw1 = self._own.sample(0.0)
-            profile = TransitProfile(tel.position, p1, tel.yaw, float(yaw1), t.speed, t.accel, t.yaw_rate)
-            clearance = None
-            if obs.peer is not None:
-                peer_goal = np.asarray(self._peer_traj.sample(0.0)[0], float)
-                peer_profile = TransitProfile(obs.peer.position, peer_goal, 0.0, 0.0, t.speed, t.accel, t.yaw_rate)
-                clearance = transit_min_distance(profile, peer_profile)
-            reasons = self.supervisor.refuse_prepare(obs, clearance)
-            steps = np.append(np.arange(0.0, profile.duration, 0.1), profile.duration)
-            if why := self.supervisor.path_leaves_fence(profile.sample(x).position for x in steps):
-                reasons.append(why)
-            if reasons:
-                self._refuse("prepare", reasons)
-                continue
-            self._transit, self._transit_started = profile, now
-            self._offboard_requested, self._mode_at_request = now, tel.flight_mode
-            self._offboard_confirmed = False
-            self._actions.append(Action.START_OFFBOARD)
-            self._set_state(State.TRANSIT, f"prepare: {profile.distance:.1f} m to the start pose")
-            return profile.sample(0.0)
+            sp = self._prepare(now, obs, cmd, new_run=self._run_count > 0)
+            if sp is not None:
+                return sp
         return None
 
-    def _transit_step(self, now: float, tel: Telemetry) -> Optional[Setpoint]:
+    def _prepare(self, now: float, obs: Observation, cmd: Prepare, new_run: bool) -> Optional[Setpoint]:
+        """Take control and fly to the start pose, if every check passes (else refuse, None)."""
+        tel = obs.telemetry
+        if self.plan is None:
+            self._refuse("prepare", ["no plan held"])
+            return None
+        if cmd.digest is not None and cmd.digest != self.plan_digest:
+            self._refuse("prepare", [f"the command names plan {cmd.digest[:12]}, we hold {self.plan_digest[:12]}"])
+            return None
+        t = self.settings.transit
+        p1, _, yaw1 = self._own.sample(0.0)
+        profile = TransitProfile(tel.position, p1, tel.yaw, float(yaw1), t.speed, t.accel, t.yaw_rate)
+        clearance = None
+        if obs.peer is not None:
+            peer_goal = np.asarray(self._peer_traj.sample(0.0)[0], float)
+            peer_profile = TransitProfile(obs.peer.position, peer_goal, 0.0, 0.0, t.speed, t.accel, t.yaw_rate)
+            clearance = transit_min_distance(profile, peer_profile)
+        reasons = self.supervisor.refuse_prepare(obs, clearance)
+        if obs.peer is not None and obs.peer.state == State.PASSIVE.value:
+            reasons.append(f"robot {self.peer_robot} is passive (its pilot has it): restart its runner first")
+        steps = np.append(np.arange(0.0, profile.duration, 0.1), profile.duration)
+        if why := self.supervisor.path_leaves_fence(profile.sample(x).position for x in steps):
+            reasons.append(why)
+        if reasons:
+            self._refuse("prepare", reasons)
+            return None
+        # a new run: nothing of the last one carries over
+        self._run_count += 1
+        self.t0, self._run_over, self._ready_since = None, False, None
+        self._hold_requested, self._hold_confirmed = None, False
+        self._new_run_since = now if new_run else None
+        self.corrections.reset()
+        self.supervisor.reset()
+        self.guard.reset()
+        self._transit, self._transit_started = profile, now
+        self._offboard_requested, self._mode_at_request = now, tel.flight_mode
+        self._offboard_confirmed = False
+        self._actions.append(Action.START_OFFBOARD)
+        self._set_state(State.TRANSIT, f"prepare: {profile.distance:.1f} m to the start pose")
+        return profile.sample(0.0)
+
+    def _transit_step(self, now: float, tel: Telemetry, obs: Observation) -> Optional[Setpoint]:
         t = self.settings.transit
         if not self._offboard_confirmed and now - self._offboard_requested > t.offboard_timeout:
             self._abort(now, f"PX4 did not switch to OFFBOARD within {t.offboard_timeout:g} s")
             return None
+        if self._new_run_since is not None:
+            # a run started after another: the peer must take part (leave aborted / finished) in time
+            peer_state = obs.peer.state if obs.peer is not None else None
+            if peer_state not in (State.ABORTED.value, State.FINISHED.value, State.PASSIVE.value):
+                self._new_run_since = None
+            elif now - self._new_run_since > t.peer_join_timeout:
+                self._abort(now, f"robot {self.peer_robot} is still {peer_state} {t.peer_join_timeout:g} s after "
+                                 "prepare (transit.peer_join_timeout): it did not start the new run")
+                return None
         tau = now - self._transit_started
         prof = self._transit
         if tau > prof.duration + t.timeout_margin:
@@ -445,6 +601,7 @@ class RunnerCore:
             _, _, yaw1 = self._own.sample(0.0)
             if (np.linalg.norm(tel.position - prof.p1) <= t.arrive_radius
                     and abs(wrap_angle(tel.yaw - float(yaw1))) <= t.arrive_yaw):
+                self._ready_since = now
                 self._set_state(State.READY, "start pose reached")
         return prof.sample(tau)
 
@@ -469,6 +626,11 @@ class RunnerCore:
             self.corrections.reset()
             self._set_state(State.EXECUTING, f"t0 = {self.t0:.3f}")
             return self._execute(now, dt, obs)
+        limit = self.settings.transit.ready_timeout
+        if self.t0 is None and self._ready_since is not None and now - self._ready_since > limit:
+            self._abort(now, f"ready for {now - self._ready_since:.0f} s without a start "
+                             f"(transit.ready_timeout {limit:g} s)")
+            return None
         return self._start_pose()
 
     def _execute(self, now: float, dt: float, obs: Observation) -> Setpoint:

@@ -30,8 +30,9 @@ Refusals (the command is answered with the reasons and the state does not change
 - start: t0 already past or more than ``start_lead_max`` ahead ("plan not valid for now"), the
   command names another plan, the clocks of the two robots disagree by more than ``clock_skew_max``
   or the disagreement is unknown, battery / GPS / peer as for prepare;
-- plan: any point of either trajectory outside the geofence, or the two planned robots closer than
-  ``min_separation`` (checked when the plan arrives, so a bad plan is refused on the ground).
+- plan: the plan rules of mission/plan_rules.py (own trajectory in the geofence, the separation band,
+  speed, acceleration, feed-forward, time base, NaN, hook and rope model, the rope's constants),
+  checked when the plan arrives, so a bad plan is refused on the ground.
 
 A missing battery reading refuses prepare/start but does not abort a flight (a telemetry glitch must
 not drop the rope); a missing peer pose while commanding counts as silence from the first tick seen.
@@ -41,11 +42,12 @@ from __future__ import annotations
 import enum
 import math
 from dataclasses import dataclass
-from typing import Optional, Sequence
+from typing import Mapping, Optional, Sequence
 
 import numpy as np
 
 from mission.observation import GPS_FIX_TYPES, Observation
+from mission.plan_rules import PlanArrays, PlanRuleLimits, Refusal, check_plan
 
 # ---------------------------------------------------------------------------------------------
 # Geofence
@@ -171,6 +173,9 @@ class SafetyLimits:
     clock_skew_max: float = 0.05         # s, |peer clock - own clock| allowed at start
     start_lead_max: float = 30.0         # s, t0 may be at most this far ahead of now
     telemetry_timeout: float = 1.0       # s without a position update = autopilot lost
+    plan: PlanRuleLimits = PlanRuleLimits()   # the plan rules' margins and the vehicle's max speed/accel
+    takeover_distance: float = 1.0       # m: the first setpoint when taking control at most this far away
+    setpoint_tolerance: float = 0.02     # m added to the setpoint guard's (max_speed + correction rate) · Δt
 
 
 class Response(str, enum.Enum):
@@ -408,24 +413,9 @@ class SafetySupervisor:
             out.append(why)
         return out + self._common_refusals(obs)
 
-    def check_plan(self, times: np.ndarray, own: np.ndarray, peer: Optional[np.ndarray] = None) -> list[str]:
-        """Reasons to refuse a plan: own trajectory leaves the fence, or the robots come too close.
-
-        `times` (N,) s, `own` / `peer` (N, 3) world positions of the two robots at those times
-        (the plan's own samples: between them the plan interpolates linearly).
-        """
-        out = []
-        times = np.asarray(times, dtype=float)
-        own = np.asarray(own, dtype=float)
-        outside = ~self.limits.geofence.contains_many(own)
-        if outside.any():
-            k = int(np.argmax(outside))
-            out.append(f"planned trajectory at t = {times[k]:.2f} s: {self.limits.geofence.violation(own[k])}")
-        if peer is not None:
-            dist = np.linalg.norm(own - np.asarray(peer, dtype=float), axis=1)
-            close = dist < self.limits.min_separation
-            if close.any():
-                k = int(np.argmax(close))
-                out.append(f"planned trajectory at t = {times[k]:.2f} s: "
-                           f"{separation_violation(own[k], peer[k], self.limits.min_separation)}")
-        return out
+    def check_plan(self, plan: "PlanArrays", robot: int,
+                   rope_constants: Optional[Mapping[str, float]] = None) -> list[Refusal]:
+        """The plan rules (mission/plan_rules.py) with this robot's limits: every reason to refuse
+        `plan` (empty = accept), each naming its rule and the first sample time it fails at."""
+        lim = self.limits
+        return check_plan(plan, robot, lim.geofence, lim.min_separation, lim.plan, rope_constants)

@@ -134,3 +134,48 @@ class CorrectionFilter:
         step = clamp_norm(target - self.applied, self.rate_max * max(dt, 0.0))
         self.applied = clamp_norm(self.applied + step, self.max_norm)
         return self.applied.copy()
+
+
+class SetpointGuard:
+    """The last line of defence before a setpoint leaves the core (world frame, metres, seconds).
+
+    A setpoint is refused (the core aborts with the reason) when
+
+    - it is the first one after taking control and lies further than `takeover_distance` from the
+      vehicle's position: ‖p_sp - p_vehicle‖ > takeover_distance;
+    - or it lies further from the previous setpoint than the vehicle may fly in the time between
+      them: ‖p_k - p_{k-1}‖ > max_speed · (t_k - t_{k-1}) + tolerance.
+
+    `max_speed` is the vehicle's `limits.max_speed` plus the correction's `rate_max` (the plan's
+    samples keep to the first, the correction adds at most the second); `tolerance` covers rounding
+    and a tick that comes early. `reset()` when control ends: the next setpoint is a take-over again.
+    """
+
+    def __init__(self, max_speed: float, tolerance: float, takeover_distance: float):
+        self.max_speed, self.tolerance, self.takeover_distance = max_speed, tolerance, takeover_distance
+        self._last: Optional[tuple[float, np.ndarray]] = None
+
+    def reset(self) -> None:
+        self._last = None
+
+    def check(self, now: float, position: np.ndarray, vehicle_position: np.ndarray) -> Optional[str]:
+        """Why the setpoint `position` at time `now` must not be sent (None: send it; remembered)."""
+        p = np.asarray(position, float)
+        if not np.all(np.isfinite(p)):
+            return f"setpoint {p.tolist()} is not finite"
+        if self._last is None:
+            dist = float(np.linalg.norm(p - np.asarray(vehicle_position, float)))
+            if dist > self.takeover_distance:
+                return (f"first setpoint {dist:.2f} m from the vehicle when taking control "
+                        f"(limits.takeover_distance {self.takeover_distance:g} m)")
+        else:
+            t_last, p_last = self._last
+            elapsed = max(now - t_last, 0.0)
+            step = float(np.linalg.norm(p - p_last))
+            allowed = self.max_speed * elapsed + self.tolerance
+            if step > allowed:
+                return (f"setpoint moved {step:.3f} m in {elapsed * 1e3:.0f} ms, more than "
+                        f"{self.max_speed:g} m/s (limits.max_speed + limits.correction.rate_max) x the period "
+                        f"+ {self.tolerance:g} m = {allowed:.3f} m")
+        self._last = (now, p)
+        return None

@@ -208,5 +208,7 @@ def check_array(value: Any, shape: Sequence[int | None], key: str, source: str |
         want = "x".join("N" if s is None else str(s) for s in shape)
         raise InputError(f"must have shape {want}, got {'x'.join(map(str, arr.shape)) or 'scalar'}", key, source)
     if not np.all(np.isfinite(arr)):
-        raise InputError("contains NaN or infinite values", key, source)
+        bad = np.argwhere(~np.isfinite(arr))[0]
+        where = f"{key}[{']['.join(str(int(i)) for i in bad)}]"
+        raise InputError(f"contains NaN or infinite values (first {where} = {arr[tuple(bad)]})", key, source)
     return arr

@@ -94,15 +94,18 @@ def real_plan(line: "LinePlan", rate_hz: float = 50.0):
         P = np.array([tr.sample(x)[0] for x in t])
         V = np.array([tr.sample(x)[1] for x in t])
         return {"position": P.tolist(), "velocity": V.tolist(), "yaw": [tr.yaw] * n}
+    from planner.rope import u_from_separation
+
     r1, r2 = traj(line.robot1), traj(line.robot2)
-    hook = (0.5 * (np.array(r1["position"]) + np.array(r2["position"])) - [0, 0, 1.3]).tolist()
     d = float(np.linalg.norm(line.robot1.start - line.robot2.start))
+    a = float(u_from_separation(d, 2.8)) / d            # the 2.8 m rope's parabola over d (the plan rules check it)
+    hook = (0.5 * (np.array(r1["position"]) + np.array(r2["position"])) - [0, 0, 0.12 + a * d * d / 4]).tolist()
     const = lambda v: [float(v)] * n
     return Plan.from_dict({
         "format": FORMAT, "rate_hz": rate_hz, "t": t.tolist(), "hook": hook,
-        "hook_velocity": [line.robot1.velocity.tolist()] * n, "a": const(1.0), "d": const(d),
+        "hook_velocity": [line.robot1.velocity.tolist()] * n, "a": const(a), "d": const(d),
         "psi": const(line.robot1.yaw), "tension": const(1.3), "roll_deg": const(3.0), "w_gr": const(0.0),
         "d_max": const(2.0), "robot1": r1, "robot2": r2,
-        "servo_reference": {"a": const(1.0), "b": const(d), "psi": const(line.robot1.yaw)},
+        "servo_reference": {"a": const(a), "b": const(a * d), "psi": const(line.robot1.yaw)},
         "scenario": {}, "rope_length": 2.8, "attach_offset": 0.12,
     })

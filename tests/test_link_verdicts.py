@@ -9,9 +9,12 @@ from mission.runner_core import RunnerCore, State
 from tests.runner_helpers import LinePlan, real_plan, settings, telemetry
 
 
-def _tick(core, verdicts, plan, t):
-    """One core tick with `plan` offered; the PlanAcks the runner shell would publish."""
-    d = core.tick(t, Observation(telemetry=telemetry((0.0, 0.0, 2.0)), peer_alive=True, plan=plan))
+def _tick(core, verdicts, plan, t, peer_votes=None):
+    """One core tick with `plan` offered (the peer passes it unless `peer_votes` says otherwise);
+    the PlanAcks the runner shell would publish."""
+    votes = peer_votes if peer_votes is not None else ({plan.digest(): True} if hasattr(plan, "digest") else {})
+    d = core.tick(t, Observation(telemetry=telemetry((0.0, 0.0, 2.0)), peer_alive=True, plan=plan,
+                                 peer_plan_votes=votes))
     acks = [verdicts.record(e.kind, e.data, e.reason, counter=5) for e in d.events]
     return d, [a for a in acks if a is not None]
 
@@ -35,12 +38,13 @@ def test_answers_follow_the_cores_verdicts():
         outside.digest()).reasons)
     assert not verdicts.answer(outside.digest()).accepted
 
+    # passed by this core (its vote), then held once the peer passed it too (here in the same tick)
     _, acks = _tick(core, verdicts, good, 1000.04)
-    assert acks == [PlanAck(2, good.digest(), 5)] and core.plan_digest == good.digest()
+    assert acks == [PlanAck(2, good.digest(), 5)] * 2 and core.plan_digest == good.digest()
     assert verdicts.answer(good.digest(), 9) == PlanAck(2, good.digest(), 9)
 
     _, acks = _tick(core, verdicts, other, 1000.06)
-    assert acks == [PlanAck(2, other.digest(), 5)] and core.plan_digest == other.digest()
+    assert acks == [PlanAck(2, other.digest(), 5)] * 2 and core.plan_digest == other.digest()
     # back to the first good plan: the core does not take it (it holds `other`), so neither may the ack
     _, acks = _tick(core, verdicts, real_plan(LinePlan()), 1000.08)
     assert acks == [] and core.plan_digest == other.digest()
@@ -74,3 +78,18 @@ def test_other_events_give_no_answer_and_memory_is_bounded():
         v.record("plan_rejected", {"digest": dg, "reasons": ["r"]})
     assert v.answer(digests[0]) is None and v.answer(digests[-1]).reasons == ("r",)
     assert np.sum([v.answer(dg) is not None for dg in digests]) == MAX_REMEMBERED
+
+
+def test_a_plan_passed_but_refused_by_the_peer_is_answered_as_passed_and_not_held():
+    core, verdicts = RunnerCore(settings(robot=1)), PlanVerdicts(1)
+    good, other = real_plan(LinePlan()), real_plan(LinePlan(start=(1.0, 0.0, 2.0)))
+    _tick(core, verdicts, good, 10.0)
+    assert core.plan_digest == good.digest()
+    # robot 1 passes `other`; its vote is an acceptance while robot 2 has not answered
+    _, acks = _tick(core, verdicts, other, 10.02, peer_votes={})
+    assert acks == [PlanAck(1, other.digest(), 5)] and core.staged_digest == other.digest()
+    assert verdicts.answer(other.digest()).accepted and core.plan_digest == good.digest()
+    # robot 2 refused it: robot 1 drops it and keeps the plan it had
+    d, acks = _tick(core, verdicts, other, 10.04, peer_votes={other.digest(): False})
+    assert acks == [] and core.staged_digest is None and core.plan_digest == good.digest()
+    assert [e.kind for e in d.events] == ["plan_dropped"] and "robot 2 refused it" in d.events[0].reason

@@ -34,7 +34,7 @@ def test_every_paper_scenario_plans(name, tmp_path, capsys):
     # near the litter the planner opens the rope, far from it the robots stay at the minimum separation
     litter = np.array(plan.scenario["litter"])
     near = int(np.argmin(np.linalg.norm(plan.hook - litter, axis=1)))
-    assert plan.d[near] > plan.d_min + 0.2 and plan.d[0] == pytest.approx(plan.d_min)
+    assert plan.d[near] > plan.d_min + 0.1 and plan.d[0] == pytest.approx(plan.d_min)
 
 
 def _bad(tmp_path, change) -> Path:

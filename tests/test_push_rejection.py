@@ -1,6 +1,7 @@
 """`mission push` against two real runners (real MAVSDK + mock PX4s with different EKF origins, real
 Zenoh on loopback): a plan that robot 2's runner refuses -- its path leaves robot 2's geofence --
-fails the push at once, naming robot2 and the geofence, and nothing starts; pushed again it is
+fails the push at once, naming robot2 and the geofence; robot 1, which passed it, does not hold it
+either (a plan is held only when both robots accept it), and nothing starts; pushed again it is
 refused again; the normal plan then pushes as before.
 
 The plans are the short test scenario's plan and the same plan moved 2.5 m north (every position
@@ -76,13 +77,16 @@ async def test_a_plan_outside_robot2s_geofence_fails_the_push_naming_robot2_and_
         assert "robot1 rejected" not in err and "robot1 accepted it" in err, err
         bad_digest = plan_digest(bad)
         assert bad_digest[:12] in err
-        assert rigs[2].runner.core.plan_digest is None and rigs[1].runner.core.plan_digest == bad_digest
         assert "geofence" in rigs[2].runner.reason
+        # robot 1 passed it, but a plan is held only when both robots accept it: neither holds it
+        assert rigs[2].runner.core.plan_digest is None
+        await wait_until(lambda: rigs[1].runner.core.staged_digest is None, 3.0, "robot 1 dropped the plan")
+        assert rigs[1].runner.core.plan_digest is None
 
         signer = ground.GroundSigner.from_settings(link_net.settings("ground"))
         async with Link(link_net.settings("ground"), "ground") as glink:
             # nothing can start: `mission start` refuses before any prepare goes out
-            with pytest.raises(ground.RobotFailed, match="robot2 holds no plan"):
+            with pytest.raises(ground.RobotFailed, match="robot1 holds no plan"):
                 await ground.start(glink, signer, lead_s=1.0, timeout=2.0)
             # pushed again (a new counter): robot 2's runner answers with the same refusal at once
             with pytest.raises(ground.PlanRejected) as again:

@@ -33,6 +33,7 @@ class Harness:
         self.hold_works = True          # PX4 switches to HOLD when asked
         self.offset = np.zeros(3)       # steady tracking error (e.g. wind)
         self.decisions = []
+        self.peer_votes = None          # the peer's plan verdicts; None: it passes every plan offered
 
     def peer_position(self):
         core = self.core
@@ -50,7 +51,9 @@ class Harness:
                         **self.tel_kw)
         obs = Observation(telemetry=tel, peer=peer(self.peer_position(), age=self.peer_age),
                           peer_alive=self.peer_alive, peer_clock_offset=self.clock_offset, correction=self.corr,
-                          commands=tuple(commands), plan=self.plan, failed_actions=tuple(failed))
+                          commands=tuple(commands), plan=self.plan, failed_actions=tuple(failed),
+                          peer_plan_votes=self.peer_votes if self.peer_votes is not None
+                          else ({self.plan.digest(): True} if self.plan is not None else {}))
         d = self.core.tick(self.t, obs)
         self.decisions.append((self.t, d))
         if Action.START_OFFBOARD in d.actions:

@@ -166,19 +166,17 @@ def test_refusals_of_prepare_and_start():
 
 
 def test_plan_check_finds_fence_exit_and_too_close_robots():
+    from mission.plan_rules import PlanArrays
+
     sup = SafetySupervisor(limits())
-    ts = np.arange(0, 1001) * 0.01
-
-    def sampled(plan):
-        return (ts, np.array([plan.robot1.sample(t)[0] for t in ts]), np.array([plan.robot2.sample(t)[0] for t in ts]))
-
-    assert sup.check_plan(*sampled(LinePlan(start=(0, 0, 2), velocity=(0.5, 0, 0), d=1.5, duration=10))) == []
+    check = lambda plan: [str(r) for r in sup.check_plan(PlanArrays.of(plan, sample_dt=0.01), 1)]  # noqa: E731
+    assert check(LinePlan(start=(0, 0, 2), velocity=(0.5, 0, 0), d=1.5, duration=10)) == []
     out = LinePlan(start=(15, 0, 2), velocity=(1.0, 0, 0), d=1.5, duration=10)     # leaves x = 20 at t = 5 s
-    (why,) = sup.check_plan(*sampled(out))
-    assert "t = 5.01 s" in why and "geofence" in why
-    close = LinePlan(d=0.6)
-    (why,) = sup.check_plan(*sampled(close))
-    assert "min_separation" in why and "t = 0.00" in why
+    (why,) = check(out)
+    assert why.startswith("geofence at t = 5.01 s")
+    close = LinePlan(d=0.9)                 # 0.9 m: above min_separation 0.8, below it + the 0.15 m margin
+    (why,) = check(close)
+    assert why.startswith("separation at t = 0.00 s") and "min_separation 0.8 m" in why and "0.950 m" in why
 
 
 def test_vectorised_fence_test_agrees_with_the_pointwise_one():

@@ -9,7 +9,8 @@ rope:
   attach_offset: 0.12
 robots:
   mass: 2.0
-  min_separation: 0.8
+  min_separation: 1.0         # m between the attachment points: the robots' abort limit
+                              # (config/robot*.yaml limits.min_separation 0.8) + 0.2 m margin
   min_height: 1.0
   max_roll_deg: 15
   max_separation_rate: null

@@ -9,7 +9,8 @@ rope:
   attach_offset: 0.12  # m, robot CoM above its attachment point
 robots:
   mass: 2.0                   # kg, each robot with battery and camera
-  min_separation: 0.8         # m between the attachment points (two ~0.5 m frames plus margin)
+  min_separation: 1.0         # m between the attachment points: the robots' abort limit
+                              # (config/robot*.yaml limits.min_separation 0.8) + 0.2 m margin
   min_height: 1.0             # m, lowest allowed CoM height
   max_roll_deg: 15            # roll the robots may spend on the rope's pull
   max_separation_rate: null   # m/s; null = the paper's per-step problem

@@ -249,7 +249,7 @@ class FastSimulation:
                           # The link delivers the plan once; Plan.digest() costs ~10 ms, so do not
                           # hand it over again on every tick once the core holds it.
                           plan=self.plan if r.core.plan is None else None,
-                          failed_actions=tuple(r.failures))
+                          failed_actions=tuple(r.failures), peer_plan_votes=peer.core.plan_votes())
         r.inbox, r.failures = [], []
         return obs
 

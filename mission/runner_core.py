@@ -582,15 +582,8 @@ class RunnerCore:
         if not self._offboard_confirmed and now - self._offboard_requested > t.offboard_timeout:
             self._abort(now, f"PX4 did not switch to OFFBOARD within {t.offboard_timeout:g} s")
             return None
-        if self._new_run_since is not None:
-            # a run started after another: the peer must take part (leave aborted / finished) in time
-            peer_state = obs.peer.state if obs.peer is not None else None
-            if peer_state not in (State.ABORTED.value, State.FINISHED.value, State.PASSIVE.value):
-                self._new_run_since = None
-            elif now - self._new_run_since > t.peer_join_timeout:
-                self._abort(now, f"robot {self.peer_robot} is still {peer_state} {t.peer_join_timeout:g} s after "
-                                 "prepare (transit.peer_join_timeout): it did not start the new run")
-                return None
+        if self._peer_left_out(now, obs):
+            return None
         tau = now - self._transit_started
         prof = self._transit
         if tau > prof.duration + t.timeout_margin:
@@ -605,11 +598,28 @@ class RunnerCore:
                 self._set_state(State.READY, "start pose reached")
         return prof.sample(tau)
 
+    def _peer_left_out(self, now: float, obs: Observation) -> bool:
+        """A run started after another one: the peer must take part (leave aborted / finished /
+        passive) within transit.peer_join_timeout of the prepare, else abort (True)."""
+        if self._new_run_since is None:
+            return False
+        t = self.settings.transit
+        peer_state = obs.peer.state if obs.peer is not None else None
+        if peer_state not in (State.ABORTED.value, State.FINISHED.value, State.PASSIVE.value):
+            self._new_run_since = None
+        elif now - self._new_run_since > t.peer_join_timeout:
+            self._abort(now, f"robot {self.peer_robot} is still {peer_state} {t.peer_join_timeout:g} s after "
+                             "prepare (transit.peer_join_timeout): it did not start the new run")
+            return True
+        return False
+
     def _start_pose(self) -> Setpoint:
         p, _, yaw = self._own.sample(0.0)
         return Setpoint(np.asarray(p, float), np.zeros(3), float(yaw))
 
     def _ready_step(self, now: float, dt: float, obs: Observation) -> Optional[Setpoint]:
+        if self._peer_left_out(now, obs):
+            return None
         for cmd in obs.commands:
             if not isinstance(cmd, Start):
                 continue

@@ -34,6 +34,7 @@ class Harness:
         self.offset = np.zeros(3)       # steady tracking error (e.g. wind)
         self.decisions = []
         self.peer_votes = None          # the peer's plan verdicts; None: it passes every plan offered
+        self.peer_state = None          # the runner state the peer's pose reports (None: not said)
 
     def peer_position(self):
         core = self.core
@@ -49,7 +50,7 @@ class Harness:
     def step(self, commands=(), failed=()):
         tel = telemetry(self.pos, yaw=self.yaw, flight_mode=self.mode, armed=self.armed, in_air=self.in_air,
                         **self.tel_kw)
-        obs = Observation(telemetry=tel, peer=peer(self.peer_position(), age=self.peer_age),
+        obs = Observation(telemetry=tel, peer=peer(self.peer_position(), age=self.peer_age, state=self.peer_state),
                           peer_alive=self.peer_alive, peer_clock_offset=self.clock_offset, correction=self.corr,
                           commands=tuple(commands), plan=self.plan, failed_actions=tuple(failed),
                           peer_plan_votes=self.peer_votes if self.peer_votes is not None

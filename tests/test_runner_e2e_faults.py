@@ -149,16 +149,18 @@ async def test_geofence_breach_aborts_both(duo):
 
 async def test_forged_and_replayed_plans_are_refused(mock_vehicle_factory, link_net, tmp_path):
     plan = short_plan()
-    rig = make_robot(1, plan, mock_vehicle_factory, link_net, tmp_path)
+    # robot 2 runs too: a robot holds a plan only once its peer has passed it as well
+    rig, peer = (make_robot(r, plan, mock_vehicle_factory, link_net, tmp_path) for r in (1, 2))
     signer = ground.GroundSigner.from_settings(link_net.settings("ground"))
     old = plan.to_dict()
     new = {**old, "scenario": {**old["scenario"], "description": "second push"}}
     async with Link(link_net.settings("ground"), "ground") as glink:
         rig.start(connect_timeout=20.0)
+        peer.start(connect_timeout=20.0)
         try:
-            first = await ground.push_plan(glink, old, signer, timeout=10.0, robots=(1,))
+            first = await ground.push_plan(glink, old, signer, timeout=10.0)
             _, replay = signer.plan(old)  # signed now, re-sent later: an older counter than `second`
-            second = await ground.push_plan(glink, new, signer, timeout=10.0, robots=(1,))
+            second = await ground.push_plan(glink, new, signer, timeout=10.0)
             assert first.digest != second.digest
             await wait_until(lambda: rig.runner.core.plan_digest == second.digest, 5.0, "the second plan held")
             plan_key = keys.plan(link_net.prefix)
@@ -178,6 +180,7 @@ async def test_forged_and_replayed_plans_are_refused(mock_vehicle_factory, link_
             assert st.plan_digest == second.digest
         finally:
             await rig.finish()
+            await peer.finish()
 
 
 async def test_late_joining_and_restarted_robots_get_the_plan(mock_vehicle_factory, link_net, tmp_path):

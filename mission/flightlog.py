@@ -18,6 +18,10 @@
   O_EXCL, so two runners cannot share one).
 - The writer does not consult the clock for record times (those are arguments); the flush schedule
   uses `time.monotonic` (an I/O shell concern, not the core's).
+- A write error (disk full, file-size limit, read-only or vanished medium: any OSError) never
+  propagates: the log stops writing for good, `error` says why (naming the file), `on_error(error)`
+  is called once (the runner then holds and publishes the abort), and later `log` calls are dropped.
+  What was flushed before stays readable with `read_records`.
 
 Requires mcap >= 1.6 (``Writer.flush``).
 """
@@ -120,6 +124,10 @@ class FlightLog:
         self._last_flush = self._last_fsync = monotonic()
         self._pending = 0
         self._closed = False
+        #: why writing stopped (an OSError's message naming the file), None while it works
+        self.error: Optional[str] = None
+        #: called once with `error` when a write fails (set by the runner)
+        self.on_error: Optional[Callable[[str], None]] = None
         if metadata:
             self.metadata("run", metadata)
 
@@ -137,15 +145,35 @@ class FlightLog:
         self._channels[topic] = cid
         return cid
 
+    def _failed(self, exc: OSError) -> None:
+        """A write failed: stop writing for good, keep what is on disk, tell `on_error` once."""
+        if self.error is not None:
+            return
+        self.error = f"cannot write the flight log {self.path}: {exc.strerror or exc}"
+        self._closed = True
+        try:
+            self._file.close()
+        except OSError:
+            pass                  # the buffered tail that could not be written is lost, nothing more
+        if self.on_error is not None:
+            self.on_error(self.error)
+
     def log(self, topic: str, t: float, record: dict) -> None:
-        """Write one record on `topic` at wall time `t` (s since the unix epoch)."""
+        """Write one record on `topic` at wall time `t` (s since the unix epoch); dropped after a
+        write error (`error`)."""
+        if self.error is not None:
+            return
         if self._closed:
             raise ValueError("flight log is closed")
         data = _jsonable(record)
-        cid = self.channel(topic, example=data)
-        ns = int(round(t * 1e9))
-        self._writer.add_message(channel_id=cid, log_time=ns, publish_time=ns,
-                                 data=json.dumps(data, separators=(",", ":")).encode())
+        try:
+            cid = self.channel(topic, example=data)
+            ns = int(round(t * 1e9))
+            self._writer.add_message(channel_id=cid, log_time=ns, publish_time=ns,
+                                     data=json.dumps(data, separators=(",", ":")).encode())
+        except OSError as exc:    # the writer wrote a full chunk
+            self._failed(exc)
+            return
         self._pending += 1
         if topic in URGENT_TOPICS:
             self.flush()
@@ -159,7 +187,13 @@ class FlightLog:
 
     def metadata(self, name: str, data: dict) -> None:
         """A key/value metadata record (values become strings), e.g. the config and the plan digest."""
-        self._writer.add_metadata(name, {str(k): str(v) for k, v in data.items()})
+        if self.error is not None:
+            return
+        try:
+            self._writer.add_metadata(name, {str(k): str(v) for k, v in data.items()})
+        except OSError as exc:
+            self._failed(exc)
+            return
         self.flush()
 
     def maybe_flush(self) -> None:
@@ -171,13 +205,16 @@ class FlightLog:
         """Close the open chunk and hand everything to the OS (survives a kill of this process)."""
         if self._closed:
             return
-        self._writer.flush()
-        self._pending = 0
-        now = self._monotonic()
-        self._last_flush = now
-        if self._fsync_interval is not None and now - self._last_fsync >= self._fsync_interval:
-            os.fsync(self._file.fileno())
-            self._last_fsync = now
+        try:
+            self._writer.flush()
+            self._pending = 0
+            now = self._monotonic()
+            self._last_flush = now
+            if self._fsync_interval is not None and now - self._last_fsync >= self._fsync_interval:
+                os.fsync(self._file.fileno())
+                self._last_fsync = now
+        except OSError as exc:
+            self._failed(exc)
 
     def close(self) -> None:
         """Write the summary (index, statistics) and close the file."""
@@ -188,8 +225,12 @@ class FlightLog:
             self._writer.finish()
             self._file.flush()
             os.fsync(self._file.fileno())
+        except OSError as exc:
+            self._closed = False
+            self._failed(exc)
         finally:
-            self._file.close()
+            if not self._file.closed:
+                self._file.close()
 
     def __enter__(self) -> "FlightLog":
         return self

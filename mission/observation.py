@@ -127,3 +127,6 @@ class Observation:
     #: the peer's verdicts on plans, by digest: True = its check passed (or it holds that plan),
     #: False = it refused it. A checked plan is held only once the peer's verdict on it is True.
     peer_plan_votes: Mapping[str, bool] = field(default_factory=dict)
+    #: a standing fault of this robot's own shell (e.g. the flight log cannot be written): the core
+    #: aborts once (HOLD when commanding) and refuses prepare while it lasts
+    fault: Optional[str] = None

@@ -156,6 +156,7 @@ class Runner:
         self._published_state: Optional[str] = None
         self.plan_verdicts = PlanVerdicts(cfg.robot)   # the core's verdicts, answered to the ground
         self._peer_votes: dict[str, bool] = {}         # the peer's verdicts, by digest
+        self._fault: Optional[str] = None              # a standing fault of this shell (the flight log)
         self._last_vote_pub = -math.inf
         self._corr_limiter = RateLimiter(CORRECTION_INTERVAL)
         self._corr_seq = 0
@@ -212,6 +213,7 @@ class Runner:
                        metadata={"robot": self.robot, "role": cfg.role, "config": str(cfg.source),
                                  "autopilot_url": cfg.autopilot_url, "rate_hz": cfg.setpoint_rate_hz}) as flog:
             self.log = flog
+            flog.on_error = self._on_log_error
             log.info("robot%d: flight log %s", self.robot, flog.path)
             try:
                 if own_vehicle:
@@ -224,6 +226,12 @@ class Runner:
                         except asyncio.CancelledError:
                             cancelled = True
                             self.stop_cause = self.stop_cause or "cancelled"
+                        except Exception as exc:
+                            # a bug or an unexpected failure: HOLD first (the clean stop below), then
+                            # out with the reason (`mission run` exits 1)
+                            self.stop_cause = f"internal error: {type(exc).__name__}: {exc}"
+                            log.exception("robot%d: %s: holding and stopping", self.robot, self.stop_cause)
+                            raise
                         finally:
                             if not self._killed:
                                 await self._clean_stop(vehicle, link)
@@ -244,6 +252,13 @@ class Runner:
         if cancelled:
             raise asyncio.CancelledError
         return summary
+
+    def _on_log_error(self, reason: str) -> None:
+        """The flight log cannot be written (disk full, read-only, removed): not fatal to safety, but
+        no flight without a record -- the core aborts (HOLD when commanding) and refuses prepare."""
+        self._fault = f"flight log: {reason}"
+        log.error("robot%d: %s: HOLD (abort published); what was written before stays readable",
+                  self.robot, reason)
 
     # -- the loop -------------------------------------------------------------------------------
     async def _run_linked(self, vehicle, link, plans: PlanReceiver, commands: CommandReceiver,
@@ -356,7 +371,7 @@ class Runner:
         return Observation(telemetry=tel, peer=peer, peer_alive=alive,
                            peer_clock_offset=self._peer_pose.clock_offset(), correction=correction,
                            commands=tuple(cmds), plan=self._plans.plan, failed_actions=failures,
-                           peer_plan_votes=self._peer_votes_now(st))
+                           peer_plan_votes=self._peer_votes_now(st), fault=self._fault)
 
     def _peer_votes_now(self, st) -> dict[str, bool]:
         """The peer's verdicts by digest: its PlanAcks (latest per digest) and the plan its State says
@@ -547,11 +562,14 @@ class Runner:
     # -- stopping -------------------------------------------------------------------------------
     async def _clean_stop(self, vehicle, link) -> None:
         """One last tick with a local abort (the peer is told), then HOLD whenever PX4 still reports
-        OFFBOARD: whoever put it there, nothing will stream setpoints once this process is gone."""
+        OFFBOARD: whoever put it there, nothing will stream setpoints once this process is gone. The
+        HOLD does not depend on the tick: when the core itself fails (a bug), the abort is published
+        as this robot's state directly and the vehicle is held all the same."""
         core = self.core
         why = f"runner stopped ({self.stop_cause or 'stop'})"
+        vs = tel = None
+        now, now_mono = self.wall_clock(), time.monotonic()
         try:
-            now, now_mono = self.wall_clock(), time.monotonic()
             vs = vehicle.state() if self._vehicle_ready else None
             tel = telemetry_from_state(vs, self.frames.update(vs.ekf_origin), now_mono) if vs is not None else None
             if core.state in COMMANDING:
@@ -562,15 +580,22 @@ class Runner:
                     self._publish(link, decision, tel, now, now_mono)
             elif link.session is not None:
                 self._publish_state(link, core.state.value, tel, now)
-            if vs is not None and vs.flight_mode == "OFFBOARD":
-                try:
-                    await bounded(vehicle.hold(), STOP_HOLD_TIMEOUT)
-                    log.info("robot%d: stopped: vehicle in HOLD", self.robot)
-                except Exception as exc:  # TimeoutError: the autopilot is gone or does not answer
-                    log.error("robot%d: HOLD on stop failed (%s); PX4's offboard-loss failsafe takes over",
-                              self.robot, str(exc) or type(exc).__name__)
         except Exception:
-            log.exception("robot%d: clean stop failed", self.robot)
+            log.exception("robot%d: the last tick of the clean stop failed; publishing the abort and holding",
+                          self.robot)
+            self._last_reason = why
+            try:
+                if link.session is not None:
+                    self._publish_state(link, CoreState.ABORTED.value, tel, now)
+            except Exception:
+                log.exception("robot%d: could not publish the abort", self.robot)
+        if vs is not None and vs.flight_mode == "OFFBOARD":
+            try:
+                await bounded(vehicle.hold(), STOP_HOLD_TIMEOUT)
+                log.info("robot%d: stopped: vehicle in HOLD", self.robot)
+            except Exception as exc:  # TimeoutError: the autopilot is gone or does not answer
+                log.error("robot%d: HOLD on stop failed (%s); PX4's offboard-loss failsafe takes over",
+                          self.robot, str(exc) or type(exc).__name__)
 
 
 class _OpenedLink:

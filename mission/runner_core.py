@@ -192,6 +192,7 @@ class RunnerCore:
         self._hold_confirmed = False
         self._takeoff_requested: Optional[float] = None
         self._run_count = 0                       # prepares accepted in this runner's life
+        self._fault_seen: Optional[str] = None    # the shell's standing fault already acted on
         self._last_setpoint: Optional[Setpoint] = None
         # per-tick outputs
         self._actions: list[Action] = []
@@ -304,6 +305,10 @@ class RunnerCore:
                 self._abort(now, cmd.reason, cmd.origin)
         for failure in obs.failed_actions:
             self._on_action_failure(now, failure.action, failure.message)
+        if obs.fault is not None and obs.fault != self._fault_seen:
+            self._fault_seen = obs.fault
+            if self.state is not State.ABORTED:
+                self._abort(now, obs.fault)
 
         if self.state is State.ABORTED or (self.state is State.FINISHED and self._run_over):
             self._keep_holding(now, tel)
@@ -539,6 +544,9 @@ class RunnerCore:
     def _prepare(self, now: float, obs: Observation, cmd: Prepare, new_run: bool) -> Optional[Setpoint]:
         """Take control and fly to the start pose, if every check passes (else refuse, None)."""
         tel = obs.telemetry
+        if obs.fault is not None:
+            self._refuse("prepare", [obs.fault])
+            return None
         if self.plan is None:
             self._refuse("prepare", ["no plan held"])
             return None

@@ -38,6 +38,9 @@ def run(args: argparse.Namespace) -> int:
         raise InputError(f"must be > 0 s, got {args.stop_after:g}", "--stop-after")
     cfg = RobotConfig.load(args.config)
     received: list[str] = []
+    # a file-size limit must end in an error the runner handles (HOLD, abort, reason), not in the
+    # default SIGXFSZ action, which kills the process without a word
+    signal.signal(signal.SIGXFSZ, signal.SIG_IGN)
 
     async def main():
         loop = asyncio.get_running_loop()

@@ -1,6 +1,6 @@
 """`mission autopilot`: run one PX4-free mock autopilot until interrupted.
 
-    mission autopilot --port 14540 --home 37.41,-5.99,30 [--sysid 1] [--host 127.0.0.1]
+    mission autopilot --port 14540 --home 37.41,-5.99,30 [--sysid 1] [--host 127.0.0.1] [--gps-fix rtk_fixed]
 
 It sends MAVLink 2 to udp HOST:PORT, where MAVSDK listens (``udpin://HOST:PORT``, e.g. the runner's
 ``autopilot_url``). SIGINT and SIGTERM stop it cleanly (exit 0 on SIGTERM, 130 on Ctrl-C).
@@ -14,6 +14,7 @@ import threading
 
 from mission.cli import EXIT_FAILED, EXIT_INTERRUPTED, EXIT_OK
 from mission.frames import GeoPoint
+from mission.observation import GPS_FIX_TYPES
 from planner.validate import InputError
 
 log = logging.getLogger(__name__)
@@ -25,6 +26,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--sysid", default="1", help="MAVLink system id, 1..254 (default 1)")
     parser.add_argument("--host", default="127.0.0.1", help="address to send to (default 127.0.0.1)")
     parser.add_argument("--gps-noise", default="0", help="std. dev. of the reported position noise, m (default 0)")
+    parser.add_argument("--gps-fix", default="fix_3d",
+                        help="GPS fix type it reports: " + ", ".join(GPS_FIX_TYPES) + " (default fix_3d; "
+                             "rtk_float or rtk_fixed to rehearse configs with gps_fix_min: rtk_float)")
 
 
 def _int(text: str, key: str, lo: int, hi: int) -> int:
@@ -54,6 +58,9 @@ def run(args: argparse.Namespace) -> int:
     sysid = _int(args.sysid, "--sysid", 1, 254)
     home = GeoPoint.parse(args.home, "--home")
     noise = _float(args.gps_noise, "--gps-noise", 0.0)
+    if args.gps_fix not in GPS_FIX_TYPES:
+        raise InputError(f"must be one of {', '.join(GPS_FIX_TYPES)}, got {args.gps_fix!r}", "--gps-fix")
+    fix = GPS_FIX_TYPES[args.gps_fix]
 
     stop = threading.Event()
     received: list[int] = []
@@ -62,15 +69,15 @@ def run(args: argparse.Namespace) -> int:
         received.append(signum)
         stop.set()
 
-    ap = MockAutopilot(port, home, sysid=sysid, host=args.host, gps_noise_m=noise)
+    ap = MockAutopilot(port, home, sysid=sysid, host=args.host, gps_noise_m=noise, gps_fix=fix)
     old = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
     try:
         try:
             ap.start()
         except OSError as exc:
             raise InputError(f"cannot use address {args.host!r}: {exc.strerror or exc}", "--host") from None
-        log.info("mock autopilot sysid %d, home %s: sending to udp %s:%d (MAVSDK: udpin://%s:%d)",
-                 sysid, home, args.host, port, args.host, port)
+        log.info("mock autopilot sysid %d, home %s, GPS %s: sending to udp %s:%d (MAVSDK: udpin://%s:%d)",
+                 sysid, home, args.gps_fix, args.host, port, args.host, port)
         while not stop.wait(0.5) and ap.running:
             pass
         try:

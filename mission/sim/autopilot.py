@@ -98,12 +98,15 @@ class MockAutopilot:
     sysid: MAVLink system id (component id 1, the autopilot). gps_noise_m: standard deviation of
     white noise on the reported position (m; the controller and the truth are not affected).
     rates_hz: overrides of DEFAULT_RATES_HZ by message id. physics_rate_hz: steps per second.
+    gps_fix: the GPS_FIX_TYPE it reports from the start (3 a 3-D fix, 5 RTK float, 6 RTK fixed; the
+    position it flies on is the same: the simulation's GPS errors are modelled by the world).
     """
 
     def __init__(self, port: int, home: GeoPoint, sysid: int = 1, host: str = "127.0.0.1", *,
                  px4_params: px4.Px4Params | None = None, vehicle_params: VehicleParams | None = None,
                  position_ned=(0.0, 0.0, 0.0), yaw_ned: float = 0.0, gps_noise_m: float = 0.0, seed: int | None = None,
-                 rates_hz: dict[int, float] | None = None, physics_rate_hz: float = 50.0, name: str | None = None):
+                 rates_hz: dict[int, float] | None = None, physics_rate_hz: float = 50.0, name: str | None = None,
+                 gps_fix: int = 3):
         if not (isinstance(port, int) and 1 <= port <= 65535):
             raise ValueError(f"port must be an integer in 1..65535, got {port!r}")
         if not (isinstance(sysid, int) and 1 <= sysid <= 254):
@@ -114,6 +117,8 @@ class MockAutopilot:
             raise ValueError(f"gps_noise_m must be >= 0, got {gps_noise_m}")
         if not 5.0 <= physics_rate_hz <= 1000.0:
             raise ValueError(f"physics_rate_hz must be in [5, 1000], got {physics_rate_hz}")
+        if not (isinstance(gps_fix, int) and 0 <= gps_fix <= 8):
+            raise ValueError(f"gps_fix must be a GPS_FIX_TYPE 0..8, got {gps_fix!r}")
         self.port, self.host, self.sysid, self.home = port, host, sysid, home
         self.name = name or f"mock-autopilot-{sysid}@{port}"
         self.gps_noise_m = float(gps_noise_m)
@@ -123,6 +128,7 @@ class MockAutopilot:
         model = VehicleModel(vehicle_params, position_ned=position_ned, yaw=yaw_ned,
                              ground_down=float(position_ned[2]) if position_ned[2] > 0 else 0.0)
         self._px4 = px4.Px4Vehicle(px4_params, model)
+        self._px4.set_gps_fix(gps_fix)
         self._lock = threading.RLock()
         self._rates = dict(DEFAULT_RATES_HZ)
         self._rates.update(rates_hz or {})

@@ -34,7 +34,7 @@ from typing import Any, Callable, Optional
 
 import numpy as np
 
-from mission.observation import (Abort, ActionFailure, Correction, Observation, PeerPose, Prepare, Start,
+from mission.observation import (GPS_FIX_TYPES, Abort, ActionFailure, Correction, Observation, PeerPose, Prepare, Start,
                                  Telemetry)
 from mission.runner_core import Action, CoreSettings, RunnerCore, State
 from mission.safety import Geofence, SafetyLimits
@@ -48,8 +48,6 @@ from planner.frames import psi_from_attachments, wrap_angle
 
 log = logging.getLogger(__name__)
 
-#: GPS fix type the simulated receiver reports, by kind (MAVSDK FixType values)
-FIX_TYPE = {"rtk": 6, "gps": 3}
 FINAL = (State.ABORTED, State.PASSIVE)
 
 
@@ -101,7 +99,7 @@ def default_core_settings(robot: int, plan: Any, min_separation: float) -> CoreS
     lo, hi = pts[:, :2].min(0) - 10.0, pts[:, :2].max(0) + 10.0
     fence = Geofence.box(lo, hi, 0.2, float(pts[:, 2].max()) + 10.0)
     limits = SafetyLimits(geofence=fence, min_separation=0.6 * min_separation,
-                          gps_fix_min=FIX_TYPE["gps"])
+                          gps_fix_min=GPS_FIX_TYPES["fix_3d"])
     return CoreSettings(robot=robot, limits=limits, auto_takeoff=True)
 
 
@@ -232,7 +230,7 @@ class FastSimulation:
         from mission.sim.px4 import IN_AIR
         return Telemetry(position=w.estimated_position(name), velocity=w.velocity(name), yaw=w.yaw(name),
                          flight_mode=veh.mode, armed=veh.armed, in_air=veh.landed_state == IN_AIR,
-                         gps_fix_type=FIX_TYPE[self.settings.gps[name].kind],
+                         gps_fix_type=self.settings.gps[name].fix,
                          battery_percent=100.0 * veh.health.battery_fraction, connected=True,
                          ekf_origin_known=True, age=0.0)
 

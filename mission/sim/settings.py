@@ -18,7 +18,10 @@ frame W (x north, y west, z up), angles nowhere. Example with every key::
         drag: 0.35               # N/(m/s), linear aerodynamic drag of one vehicle
       current: [0.0, 0.0, 0.0]   # water current at the surface, m/s (z ignored)
       gps:                       # per robot; kind sets defaults, explicit keys override them
-        robot1: {kind: rtk}      # rtk: 0.02 m noise, no bias; gps: 0.5 m noise, 1.0 m random bias
+        robot1: {kind: rtk}      # rtk: 0.02 m noise, no bias, fix rtk_fixed; gps: 0.5 m noise, 1.0 m
+                                 # random bias, fix fix_3d
+        # robot1: {kind: rtk, fix: rtk_float}   # fix: the GPS fix type the autopilot reports
+        #                        # (no_gps, no_fix, fix_2d, fix_3d, fix_dgps, rtk_float, rtk_fixed)
         robot2: {kind: gps, noise_std: 0.3, bias: [0.4, -0.2, 0.0], time_constant: 5.0}
       camera:
         enabled: true            # false: the exact-shape estimate with noise (Monte Carlo speed)
@@ -65,6 +68,7 @@ from typing import Any
 
 import numpy as np
 
+from mission.observation import GPS_FIX_TYPES
 from planner.validate import InputError, Section
 
 ROBOTS = ("robot1", "robot2")
@@ -74,6 +78,8 @@ GPS_KINDS = {
     "rtk": (0.02, 0.0, 1.0),
     "gps": (0.5, 1.0, 5.0),
 }
+#: the fix type (config name, `mission.observation.GPS_FIX_TYPES`) each kind reports by default
+GPS_KIND_FIX = {"rtk": "rtk_fixed", "gps": "fix_3d"}
 
 
 @dataclass(frozen=True)
@@ -92,6 +98,7 @@ class GpsSettings:
     bias: np.ndarray | None = None
     bias_std: float = 0.0
     time_constant: float = 1.0
+    fix: int = GPS_FIX_TYPES["rtk_fixed"]   # GPS fix type the autopilot reports (MAVSDK FixType value)
 
 
 @dataclass(frozen=True)
@@ -173,6 +180,7 @@ def _gps(sec: Section) -> GpsSettings:
         bias=bias,
         bias_std=sec.number("bias_std", bias_std, min=0.0, max=20.0),
         time_constant=sec.number("time_constant", tau, min=0.0, max=1e4, min_exclusive=True),
+        fix=GPS_FIX_TYPES[sec.string("fix", GPS_KIND_FIX[kind], choices=tuple(GPS_FIX_TYPES))],
     )
     sec.done()
     return out

@@ -273,7 +273,8 @@ class WorldProcess:
             host, port = _port_of(robot_cfgs[r].autopilot_url, "autopilot_url", cfg.robot_configs[r])
             self.aps[r] = MockAutopilot(port, home, sysid=i, host=host, vehicle_params=params,
                                         yaw_ned=float(-yaw0), physics_rate_hz=self.settings.physics_rate_hz,
-                                        seed=self.settings.seed + i, name=f"{r}-px4")
+                                        seed=self.settings.seed + i, name=f"{r}-px4",
+                                        gps_fix=self.settings.gps[r].fix)
         self._forces_ned = {r: np.zeros(3) for r in ROBOTS}
         self.t0: Optional[float] = None
         self._control: list[dict] = []

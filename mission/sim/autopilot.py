@@ -31,12 +31,14 @@ import select
 import socket
 import threading
 import time
+import zlib
 from typing import Callable, Iterable
 
 import numpy as np
 from pymavlink.dialects.v20 import common as mavlink2
 
 from mission.frames import GeoPoint, ned_to_geodetic
+from mission.sim import params as sim_params
 from mission.sim import px4
 from mission.sim.dynamics import ModelState, VehicleModel, VehicleParams
 
@@ -60,15 +62,8 @@ DEFAULT_RATES_HZ: dict[int, float] = {
 }
 _ON_REQUEST = {M.MAVLINK_MSG_ID_AUTOPILOT_VERSION}
 
-#: PX4 parameter name -> (Px4Params field, min, max)
-PARAMS: dict[str, tuple[str, float, float]] = {
-    "MIS_TAKEOFF_ALT": ("takeoff_altitude_m", 0.1, 1000.0),
-    "COM_OF_LOSS_T": ("offboard_loss_timeout_s", 0.05, 60.0),
-    "MPC_TKO_SPEED": ("takeoff_speed", 0.1, 5.0),
-    "MPC_LAND_SPEED": ("land_speed", 0.1, 5.0),
-    "COM_DISARM_LAND": ("disarm_after_land_s", 0.0, 20.0),
-    "COM_DISARM_PRFLT": ("disarm_preflight_s", 0.0, 60.0),
-}
+#: the PX4 parameters served (PARAM_REQUEST_LIST/READ/SET with PX4's types and encoding): `mission.sim.params`
+PARAMS = sim_params.PX4_PARAMS
 
 _SENSORS = (M.MAV_SYS_STATUS_SENSOR_3D_GYRO | M.MAV_SYS_STATUS_SENSOR_3D_ACCEL | M.MAV_SYS_STATUS_SENSOR_3D_MAG
             | M.MAV_SYS_STATUS_SENSOR_ABSOLUTE_PRESSURE)
@@ -100,13 +95,16 @@ class MockAutopilot:
     rates_hz: overrides of DEFAULT_RATES_HZ by message id. physics_rate_hz: steps per second.
     gps_fix: the GPS_FIX_TYPE it reports from the start (3 a 3-D fix, 5 RTK float, 6 RTK fixed; the
     position it flies on is the same: the simulation's GPS errors are modelled by the world).
+    params: PX4 parameter values by name (`mission.sim.params.PX4_PARAMS`) over what it serves by
+    default (PX4's defaults + a radio setup, MAV_SYS_ID = sysid, the modelled ones from px4_params);
+    the modelled ones (COM_OF_LOSS_T, COM_OBL_RC_ACT, ...) change how it flies, here or by PARAM_SET.
     """
 
     def __init__(self, port: int, home: GeoPoint, sysid: int = 1, host: str = "127.0.0.1", *,
                  px4_params: px4.Px4Params | None = None, vehicle_params: VehicleParams | None = None,
                  position_ned=(0.0, 0.0, 0.0), yaw_ned: float = 0.0, gps_noise_m: float = 0.0, seed: int | None = None,
                  rates_hz: dict[int, float] | None = None, physics_rate_hz: float = 50.0, name: str | None = None,
-                 gps_fix: int = 3):
+                 gps_fix: int = 3, params: dict[str, float] | None = None):
         if not (isinstance(port, int) and 1 <= port <= 65535):
             raise ValueError(f"port must be an integer in 1..65535, got {port!r}")
         if not (isinstance(sysid, int) and 1 <= sysid <= 254):
@@ -129,6 +127,9 @@ class MockAutopilot:
                              ground_down=float(position_ned[2]) if position_ned[2] > 0 else 0.0)
         self._px4 = px4.Px4Vehicle(px4_params, model)
         self._px4.set_gps_fix(gps_fix)
+        self._params = sim_params.ParamTable.for_mock(self._px4.params, sysid, params)
+        if params:
+            self._px4.params = self._params.px4_params(self._px4.params)
         self._lock = threading.RLock()
         self._rates = dict(DEFAULT_RATES_HZ)
         self._rates.update(rates_hz or {})
@@ -252,8 +253,13 @@ class MockAutopilot:
                 self._deny.pop(int(c), None)
 
     def rc_mode_switch(self, mode: str) -> px4.Outcome:
-        """The pilot flips the RC mode switch (e.g. "POSCTL"): obeyed at once, ends OFFBOARD."""
+        """The pilot flips the RC mode switch (e.g. "POSCTL"): obeyed at once, ends OFFBOARD. Refused
+        (TEMPORARILY_REJECTED) when the parameters leave the pilot no switch (RC_MAP_FLTMODE 0,
+        COM_RC_IN_MODE 1 or 4): what `mission check` fails on."""
         with self._lock:
+            why = sim_params.rc_switch_unavailable(self._params)
+            if why:
+                return px4.Outcome(px4.TEMPORARILY_REJECTED, why)
             out = self._px4.rc_mode_switch(mode)
             self._next_due[M.MAVLINK_MSG_ID_HEARTBEAT] = 0.0  # PX4 announces a mode change at once
             return out
@@ -306,9 +312,14 @@ class MockAutopilot:
             self._force_provider = provider
 
     def set_param(self, name: str, value: float) -> None:
-        """Set one of PARAMS (as PARAM_SET would)."""
+        """Set one of PARAMS (as PARAM_SET would; KeyError: unknown, ValueError: outside PX4's range)."""
         with self._lock:
             self._set_param(name, value)
+
+    def param(self, name: str) -> float | int:
+        """The current value of one of PARAMS."""
+        with self._lock:
+            return self._params[name]
 
     # -- the thread -----------------------------------------------------------------------------------
     def _run(self) -> None:
@@ -413,27 +424,9 @@ class MockAutopilot:
         elif mid in (M.MAVLINK_MSG_ID_COMMAND_LONG, M.MAVLINK_MSG_ID_COMMAND_INT):
             if self._for_me(msg):
                 self._command(msg)
-        elif mid == M.MAVLINK_MSG_ID_PARAM_SET:
+        elif mid in (M.MAVLINK_MSG_ID_PARAM_SET, M.MAVLINK_MSG_ID_PARAM_REQUEST_READ, M.MAVLINK_MSG_ID_PARAM_REQUEST_LIST):
             if self._for_me(msg):
-                name = _param_name(msg.param_id)
-                try:
-                    self._set_param(name, msg.param_value)
-                except KeyError:
-                    return  # PX4 stays silent for unknown parameters; the client times out
-                except ValueError as exc:
-                    log.info("%s: %s", self.name, exc)
-                self._send_param(name)
-        elif mid == M.MAVLINK_MSG_ID_PARAM_REQUEST_READ:
-            if self._for_me(msg):
-                names = list(PARAMS)
-                name = _param_name(msg.param_id) if msg.param_index < 0 else (
-                    names[msg.param_index] if msg.param_index < len(names) else "")
-                if name in PARAMS:
-                    self._send_param(name)
-        elif mid == M.MAVLINK_MSG_ID_PARAM_REQUEST_LIST:
-            if self._for_me(msg):
-                for name in PARAMS:
-                    self._send_param(name)
+                self._param_message(msg)
 
     def _command(self, msg) -> None:
         cmd = msg.command
@@ -503,17 +496,56 @@ class MockAutopilot:
     def _ack(self, msg, result: int) -> None:
         self._send(self._mav.command_ack_encode(msg.command, result, 0, 0, msg.get_srcSystem(), msg.get_srcComponent()))
 
-    def _set_param(self, name: str, value: float) -> None:
-        field_name, lo, hi = PARAMS[name]
-        if not (math.isfinite(value) and lo <= value <= hi):
-            raise ValueError(f"parameter {name}: must be in [{lo}, {hi}], got {value}")
-        self._px4.params = dataclasses.replace(self._px4.params, **{field_name: float(value)})
+    # -- parameters (PX4's protocol: mission.sim.params; PX4 src/modules/mavlink/mavlink_parameters.cpp) --------
+    def _param_message(self, msg) -> None:
+        mid = msg.get_msgId()
+        if mid == M.MAVLINK_MSG_ID_PARAM_REQUEST_LIST:
+            self._send_param_hash()  # PX4 sends its _HASH_CHECK first, then every parameter
+            for name in self._params.names:
+                self._send_param(name)
+            return
+        if mid == M.MAVLINK_MSG_ID_PARAM_REQUEST_READ and msg.param_index >= 0:
+            name = self._params.name_at(msg.param_index)
+        else:
+            name = _param_name(msg.param_id)
+        if mid == M.MAVLINK_MSG_ID_PARAM_REQUEST_READ and name == sim_params.HASH_CHECK:
+            self._send_param_hash()
+            return
+        if name is None or name not in self._params:
+            self._send(self._mav.param_error_encode(msg.get_srcSystem(), msg.get_srcComponent(),
+                                                    (name or "").encode(), -1 if name else msg.param_index,
+                                                    M.MAV_PARAM_ERROR_DOES_NOT_EXIST))
+            return
+        if mid == M.MAVLINK_MSG_ID_PARAM_SET:
+            try:
+                if not self._set_param(name, msg.param_value, msg.param_type):
+                    log.info("%s: PARAM_SET %s: param types mismatch (type %d)", self.name, name, msg.param_type)
+                    return  # PX4 answers a type mismatch with nothing
+            except ValueError as exc:
+                log.info("%s: PARAM_SET refused: %s", self.name, exc)  # answered with the value kept
+        self._send_param(name)
+
+    def _set_param(self, name: str, value: float, wire_type: int | None = None) -> bool:
+        """Store a parameter (from the wire when wire_type is given) and apply it to the vehicle."""
+        if wire_type is None:
+            self._params.set(name, value)
+        elif not self._params.set_from_wire(name, value, wire_type):
+            return False
+        spec = sim_params.PX4_PARAMS[name]
+        if spec.field is not None:
+            self._px4.params = dataclasses.replace(self._px4.params, **{spec.field: spec.to_field(self._params[name])})
+        return True
 
     def _send_param(self, name: str) -> None:
-        names = list(PARAMS)
-        value = getattr(self._px4.params, PARAMS[name][0])
-        self._send(self._mav.param_value_encode(name.encode(), value, M.MAV_PARAM_TYPE_REAL32, len(names),
-                                                names.index(name)))
+        value, mav_type = self._params.wire(name)
+        self._send(self._mav.param_value_encode(name.encode(), value, mav_type, len(self._params),
+                                                self._params.index(name)))
+
+    def _send_param_hash(self) -> None:
+        digest = zlib.crc32(repr(sorted(self._params.as_dict().items())).encode())
+        self._send(self._mav.param_value_encode(sim_params.HASH_CHECK.encode(),
+                                                sim_params.encode(digest, sim_params.UINT32), sim_params.UINT32,
+                                                len(self._params), 65535))
 
     # -- outgoing messages ----------------------------------------------------------------------------
     def _reported_position(self) -> np.ndarray:

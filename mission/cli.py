@@ -37,6 +37,7 @@ COMMANDS: dict[str, str] = {
     "run": "the onboard mission runner of one robot (Raspberry Pi)",
     "estimate": "rope parabola from recorded RGB-D frames (.npz), one JSON line per frame",
     "record": "record RGB-D frames with poses to a .npz file",
+    "check": "preflight of the rig: autopilot, PX4 parameters, GPS, battery, camera, disk, key, link, clock",
     "autopilot": "a PX4-free MAVLink mock autopilot on loopback (tests, simulation)",
     "simulate": "the whole mission in closed loop on this machine",
     "log": "summarise and plot flight logs (.mcap) of mission run",

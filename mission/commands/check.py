@@ -1,0 +1,328 @@
+"""`mission check`: the preflight of the real rig, run on each robot's Pi before `mission run`.
+
+    mission check config/robot1.yaml [config/robot2.yaml] [--plan plan.json] [--timeout 10]
+
+For each robot config it reads what the safety case depends on and prints a PASS/WARN/FAIL/SKIP
+table with the fix for each line (decisions: `mission.preflight`, pure):
+
+- the autopilot answers at `autopilot_url` (MAVSDK); its PX4 parameters (`preflight.SAFETY_PARAMS`,
+  read one by one with MAVSDK's param plugin, `mavsdk.asyncio.plugins.param.ParamAsync`, with the
+  type PX4 gives each: `get_param_int` for INT32, `get_param_float` for REAL32); MAV_SYS_ID against
+  the robot number and the other robot's; the TELEM link behind a serial URL; GPS fix against
+  `limits.gps_fix_min`; the EKF origin (GPS_GLOBAL_ORIGIN) against `world_origin`; the battery;
+- the camera opens and delivers its configured rate (robot 1); free space in `log_dir`; the link
+  key's mode; the Zenoh link to the other nodes (peer and ground, seen by their liveliness tokens);
+  the kernel clock's NTP state (adjtimex); with `--plan`, the plan against this robot's limits.
+
+Given two robot configs (both Pis' files, or the -sim ones with two `mission autopilot`s) it also
+checks that their MAV_SYS_IDs differ. Exit: 0 nothing failed (WARNs printed), 1 a check failed,
+2 bad input (config or plan file named), 3 an autopilot did not answer in time (named).
+Run it before `mission run`: the runner holds the serial port and the link's listen port.
+"""
+from __future__ import annotations
+
+import argparse
+import asyncio
+import contextlib
+import ctypes
+import ctypes.util
+import logging
+import math
+import os
+import shutil
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Optional
+
+import numpy as np
+
+from mission import preflight as pf
+from planner.validate import InputError
+
+log = logging.getLogger(__name__)
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("configs", nargs="+", metavar="ROBOT.yaml", help="robot config(s) to check (one or both)")
+    parser.add_argument("--plan", help="also check this plan (mission plan's JSON) against each robot's limits")
+    parser.add_argument("--timeout", default="10", help="seconds to wait for each autopilot (default 10)")
+    parser.add_argument("--link-wait", default="3", help="seconds to wait for the other nodes on the link (default 3)")
+    parser.add_argument("--camera-seconds", default="2", help="seconds of camera frames to count (default 2)")
+    parser.add_argument("--no-link", action="store_true", help="skip the Zenoh link check")
+    parser.add_argument("--strict", action="store_true", help="exit 1 on a WARN too")
+
+
+def _seconds(text: str, key: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise InputError(f"must be a number of seconds, got {text!r}", key) from None
+    if not (math.isfinite(value) and 0 < value <= 600):
+        raise InputError(f"must be in (0, 600] s, got {value:g}", key)
+    return value
+
+
+@dataclass
+class AutopilotReading:
+    """What `read_autopilot` got (None: not received)."""
+
+    answered: bool = False
+    heartbeat_sysid: Optional[int] = None
+    params: dict[str, Optional[float]] = field(default_factory=dict)
+    fix_type: Optional[int] = None
+    satellites: Optional[int] = None
+    battery_percent: Optional[float] = None
+    origin: Optional[object] = None   # mission.frames.GeoPoint
+
+
+async def _poll(get, ok, timeout: float):
+    """The first value of `await get()` for which ok(value), or None after `timeout` s."""
+    deadline = time.monotonic() + timeout
+    while True:
+        with contextlib.suppress(Exception):
+            value = await get()
+            if ok(value):
+                return value
+        if time.monotonic() > deadline:
+            return None
+        await asyncio.sleep(0.1)
+
+
+async def read_autopilot(url: str, timeout: float) -> AutopilotReading:
+    """Connect MAVSDK to `url` and read the parameters and telemetry the preflight checks."""
+    from mavsdk.asyncio import ComponentType, Configuration, Mavsdk
+    from mavsdk.asyncio.plugins.param import ParamAsync
+    from mavsdk.asyncio.plugins.telemetry import TelemetryAsync
+
+    from mission.frames import GeoPoint
+    from mission.sim.params import INT32, PX4_PARAMS
+    from mission.vehicle import route_mavsdk_log
+
+    route_mavsdk_log()
+    out = AutopilotReading()
+    async with Mavsdk(Configuration.create_with_component_type(ComponentType.GROUND_STATION)) as sdk:
+        await sdk.add_any_connection(url)
+        system = await sdk.first_autopilot(timeout_s=timeout)
+        if system is None:
+            return out
+        out.answered = True
+        param, tel = ParamAsync(system), TelemetryAsync(system)
+        try:
+            with contextlib.suppress(Exception):
+                out.heartbeat_sysid = int(await system.get_system_id())
+            for name in pf.SAFETY_PARAMS:
+                is_int = PX4_PARAMS[name].type == INT32
+                try:
+                    value = await (param.get_param_int(name) if is_int else param.get_param_float(name))
+                except Exception as exc:   # ParamError: DOES_NOT_EXIST, TIMEOUT, WRONG_TYPE
+                    log.debug("%s: %s: %s", url, name, exc)
+                    value = None
+                out.params[name] = value
+            gps = await _poll(tel.gps_info, lambda g: g.num_satellites > 0 or int(g.fix_type) > 1, 3.0)
+            if gps is not None:
+                out.fix_type, out.satellites = int(gps.fix_type), int(gps.num_satellites)
+            bat = await _poll(tel.battery, lambda b: math.isfinite(b.remaining_percent), 3.0)
+            out.battery_percent = None if bat is None else float(bat.remaining_percent)
+            origin = await _poll(tel.get_gps_global_origin, lambda o: math.isfinite(o.latitude_deg), 3.0)
+            if origin is not None:
+                out.origin = GeoPoint(origin.latitude_deg, origin.longitude_deg, origin.altitude_m)
+        finally:
+            param.destroy()
+            tel.destroy()
+    return out
+
+
+def autopilot_checks(cfg, reading: AutopilotReading, timeout: float) -> list[pf.Check]:
+    from mission.frames import geodetic_to_ned
+
+    who = f"robot{cfg.robot}"
+    if not reading.answered:
+        return [pf.Check(f"{who} autopilot", pf.FAIL, f"{cfg.autopilot_url}: no answer in {timeout:g} s",
+                         "power the Pixhawk; check the cable, autopilot_url and its baud (SER_TEL2_BAUD)")]
+    out = [pf.Check(f"{who} autopilot", pf.PASS, f"{cfg.autopilot_url}: sysid {reading.heartbeat_sysid}")]
+    out += pf.check_params(reading.params, who)
+    out += pf.check_telem(cfg.robot, cfg.autopilot_url, reading.params)
+    out.append(pf.check_gps(cfg.robot, reading.fix_type, cfg.limits.gps_fix_min, reading.satellites))
+    dist = None
+    if reading.origin is not None:
+        dist = float(np.linalg.norm(geodetic_to_ned(reading.origin, cfg.world_origin)[:2]))
+    out.append(pf.check_origin(cfg.robot, dist))
+    out.append(pf.check_battery(cfg.robot, reading.battery_percent, cfg.limits.battery_min_percent))
+    return out
+
+
+# -- the Pi -------------------------------------------------------------------------------------------
+def camera_check(cfg, seconds: float) -> pf.Check:
+    cam = cfg.camera
+    if cam.source in ("none", "synthetic"):
+        return pf.check_camera(cfg.robot, cam.source, None, seconds, None)
+    if cam.source == "recorded":
+        try:
+            from perception.sources.recorded import RecordedSource
+            source = RecordedSource(cam.recording)
+            try:
+                frames = sum(1 for _ in source)
+            finally:
+                source.close()
+        except Exception as exc:
+            return pf.check_camera(cfg.robot, "recorded", None, seconds, None, f"{cam.recording}: {exc}")
+        return pf.check_camera(cfg.robot, "recorded", frames, seconds, None)
+    try:   # realsense: open it as the runner does and count the frames it delivers
+        from perception.sources.realsense import RealSenseSource
+        eye = (np.eye(4), np.zeros(3), np.zeros(3))
+        source = RealSenseSource(cfg.perception, lambda _t: eye)
+        source.start()
+    except Exception as exc:   # RealSenseUnavailable, missing pyrealsense2
+        return pf.check_camera(cfg.robot, "realsense", None, seconds, None, str(exc))
+    frames, t0 = 0, time.monotonic()
+    try:
+        while time.monotonic() - t0 < seconds:
+            frames += source.read() is not None
+    finally:
+        source.stop()
+    return pf.check_camera(cfg.robot, "realsense", frames, time.monotonic() - t0, float(cfg.perception.realsense.fps))
+
+
+def log_dir_check(robot: int, path: Path) -> pf.Check:
+    existing = path
+    while not existing.exists() and existing != existing.parent:
+        existing = existing.parent
+    if existing.exists() and not existing.is_dir():
+        return pf.check_log_dir(robot, str(path), False, None, f"{existing} is not a folder")
+    writable = os.access(existing, os.W_OK | os.X_OK)
+    try:
+        free = shutil.disk_usage(existing).free
+    except OSError:
+        free = None
+    err = "" if writable else (f"not writable by this user" if existing == path else
+                               f"does not exist and {existing} is not writable by this user")
+    return pf.check_log_dir(robot, str(path), writable, free, err)
+
+
+def key_check(who: str, key_file: Optional[Path], generated: bool = False) -> pf.Check:
+    from mission.link.auth import KeyFileError, parse_key
+
+    if key_file is None:
+        return pf.check_key_file(who, None, None)
+    if generated and not key_file.exists():
+        return pf.Check(f"{who} link key", pf.SKIP, f"{key_file}: generated on first use (link.generate_key, simulation)")
+    try:
+        mode = key_file.stat().st_mode
+        parse_key(key_file.read_text(), str(key_file))
+    except FileNotFoundError:
+        return pf.check_key_file(who, str(key_file), None, f"{key_file}: not found")
+    except (OSError, UnicodeDecodeError, KeyFileError) as exc:
+        return pf.check_key_file(who, str(key_file), None, str(getattr(exc, "strerror", None) or exc))
+    return pf.check_key_file(who, str(key_file), mode)
+
+
+class _Timex(ctypes.Structure):
+    """struct timex of adjtimex(2) (Linux, 64-bit longs): the fields read here come first."""
+
+    _fields_ = [("modes", ctypes.c_uint), ("offset", ctypes.c_long), ("freq", ctypes.c_long),
+                ("maxerror", ctypes.c_long), ("esterror", ctypes.c_long), ("status", ctypes.c_int),
+                ("_rest", ctypes.c_byte * 160)]
+
+
+def read_clock() -> tuple[Optional[bool], Optional[float]]:
+    """(synchronised, estimated error s) from the kernel's NTP state (adjtimex with modes 0, read only);
+    (None, None) where it cannot be read. TIME_ERROR (5) or STA_UNSYNC (0x40): not synchronised."""
+    try:
+        libc = ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6", use_errno=True)
+        tx = _Timex()
+        state = libc.adjtimex(ctypes.byref(tx))
+    except (OSError, AttributeError):
+        return None, None
+    if state < 0:
+        return None, None
+    synced = state != 5 and not tx.status & 0x40
+    return synced, tx.esterror * 1e-6
+
+
+def plan_check(cfg, plan_path: str) -> pf.Check:
+    from mission.runner_core import _plan_samples, plan_trajectory   # the runner's own plan check
+    from mission.safety import SafetySupervisor
+    from planner.plan import Plan
+
+    try:
+        plan = Plan.load(plan_path)
+    except InputError as exc:
+        return pf.check_plan(cfg.robot, [], str(exc))
+    own, peer = plan_trajectory(plan, cfg.robot), plan_trajectory(plan, 3 - cfg.robot)
+    times, p_own, p_peer = _plan_samples(own, peer, plan.duration)
+    return pf.check_plan(cfg.robot, SafetySupervisor(cfg.limits).check_plan(times, p_own, p_peer))
+
+
+async def link_checks(cfgs, wait_s: float) -> list[pf.Check]:
+    """Open every given robot's link at once (so two robots checked together see each other)."""
+    from mission.link.session import Link, LinkError
+
+    out: list[pf.Check] = []
+    async with contextlib.AsyncExitStack() as stack:
+        links = {}
+        for cfg in cfgs:
+            who = f"robot{cfg.robot}"
+            try:
+                links[who] = await stack.enter_async_context(Link(cfg.link, who))
+            except (LinkError, OSError) as exc:
+                out.append(pf.check_link(who, [], str(exc)))
+        deadline = time.monotonic() + wait_s
+        for who, link in links.items():
+            others = {"robot1", "robot2", "ground"} - {who}
+            missing = await link.wait_alive(others, max(0.0, deadline - time.monotonic()))
+            out.append(pf.check_link(who, missing, waited_s=wait_s))
+    return out
+
+
+# -- the command ----------------------------------------------------------------------------------
+async def _check(args, cfgs) -> tuple[list[pf.Check], bool]:
+    timeout = _seconds(args.timeout, "--timeout")
+    link_wait = _seconds(args.link_wait, "--link-wait")
+    cam_s = _seconds(args.camera_seconds, "--camera-seconds")
+    checks: list[pf.Check] = []
+    readings = {}
+    timed_out = False
+    for cfg in cfgs:
+        print(f"robot{cfg.robot}: reading the autopilot at {cfg.autopilot_url} ...", flush=True)
+        reading = await read_autopilot(cfg.autopilot_url, timeout)
+        readings[cfg.robot] = reading
+        timed_out |= not reading.answered
+        checks += autopilot_checks(cfg, reading, timeout)
+    sysids = {r: int(x.params["MAV_SYS_ID"]) for r, x in readings.items() if x.params.get("MAV_SYS_ID") is not None}
+    for cfg in cfgs:
+        reading = readings[cfg.robot]
+        if reading.answered:
+            checks.append(pf.check_sysid(cfg.robot, sysids.get(cfg.robot), reading.heartbeat_sysid,
+                                         {r: s for r, s in sysids.items() if r != cfg.robot} or None))
+    for cfg in cfgs:
+        who = f"robot{cfg.robot}"
+        if cfg.camera.source != "none":
+            checks.append(await asyncio.to_thread(camera_check, cfg, cam_s))
+        checks.append(log_dir_check(cfg.robot, cfg.log_dir))
+        checks.append(key_check(who, cfg.link.key_file, cfg.link.generate_key))
+        if args.plan:
+            checks.append(plan_check(cfg, args.plan))
+    synced, err = read_clock()
+    checks.append(pf.check_clock("this computer", synced, err, min(c.limits.clock_skew_max for c in cfgs)))
+    if not args.no_link:
+        checks += await link_checks(cfgs, link_wait)
+    return checks, timed_out
+
+
+def run(args: argparse.Namespace) -> int:
+    from mission.config import RobotConfig
+
+    cfgs = [RobotConfig.load(p) for p in args.configs]
+    robots = [c.robot for c in cfgs]
+    if len(set(robots)) != len(robots):
+        raise InputError(f"two configs for robot{robots[0]}: give each robot's config once", "ROBOT.yaml")
+    if args.plan and not Path(args.plan).is_file():
+        raise InputError(f"file not found: {args.plan}", "--plan")
+    checks, timed_out = asyncio.run(_check(args, cfgs))
+    print(pf.table(checks))
+    print(pf.summary(checks))
+    code = pf.exit_code(checks, timed_out)
+    if code == pf.EXIT_OK and args.strict and any(c.status == pf.WARN for c in checks):
+        code = pf.EXIT_FAILED
+    return code

@@ -54,10 +54,13 @@ limits:
   gps_fix_min: fix_3d       # fix_2d, fix_3d, fix_dgps, rtk_float, rtk_fixed; below it: abort / refuse
   peer_timeout:             # robot 1 silent (liveliness lost or no pose)
     freeze_after: 0.3       # s: corrections freeze (held) at once
-    abort_after: 2.0        # s of stale poses from a peer that is still on the link: both abort (hold)
+    abort_after: 0.8        # s without an authenticated pose from the peer: both abort (hold). The bound on
+                            # detecting a dead peer whatever an attacker forges (liveliness proves nothing)
     lost_abort_after: 0.3   # s after the peer's liveliness is lost (its session ended: a crash or kill is
                             # seen at once, a frozen peer within the link lease, 1 s): both abort (hold)
-  clock_skew_max: 0.05      # s; start is refused when the two robots' clocks disagree by more
+  clock_skew_max: 0.05      # s; start is refused (and a flight aborted) when the robots' clocks disagree by
+                            # more (measured symmetrically from the poses: both robots see the same figure)
+  start_commit_s: 0.5       # s after t0: a robot executing whose peer is not seen executing by then aborts
   start_lead_max: 30        # s; a start time t0 further ahead than this is refused (so is one already past)
   telemetry_timeout: 1.0    # s without a position from the autopilot = autopilot lost (abort)
 

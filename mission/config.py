@@ -234,6 +234,7 @@ def _limits(lim: Section) -> tuple[CorrectionLimits, SafetyLimits]:
         peer_lost_abort_after=lost_abort,
         clock_skew_max=lim.number("clock_skew_max", d.clock_skew_max, min=0.0, max=5.0, min_exclusive=True),
         start_lead_max=lim.number("start_lead_max", d.start_lead_max, min=1.0, max=600.0),
+        start_commit_s=lim.number("start_commit_s", d.start_commit_s, min=0.05, max=5.0),
         telemetry_timeout=lim.number("telemetry_timeout", d.telemetry_timeout, min=0.05, max=10.0),
     )
     return corrections, limits

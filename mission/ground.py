@@ -13,6 +13,17 @@ Sequence of a mission (robot states are mission.runner_core.State values):
              t0 = now + lead (Unix s, the robots' clocks are GPS-disciplined) -> both "executing"
     abort  : Command "abort", repeated every 0.5 s until both report aborted/passive/finished
 
+Every command returns as soon as it knows: a robot that refuses a command answers with a State
+naming the command's counter (`State.refused`) and the reason, and the ground fails at once with it;
+a robot that aborts or goes passive ends the wait too. Once `start` has sent prepare or start, any
+failure (a refusal, a timeout, Ctrl-C) sends abort to every robot before the error is reported, so no
+robot is left flying the plan alone.
+
+The ground commands are clients: they connect to the robots' endpoints and listen on none
+(`client_settings`), so push, start, abort and status run side by side from one ground config.
+What the robots send is authenticated (mission.link.envelope); a forged ack or state is refused
+before the ground reads it.
+
 Failures are exceptions carrying what a field team needs: `RobotTimeout` (which robot did not
 answer, its last state and a hint), `RobotFailed` (a robot aborted or refused, with its reason),
 `PlanRejected` (a RobotFailed: which robots refused the pushed plan, and why).
@@ -20,9 +31,11 @@ answer, its last state and a hint), `RobotFailed` (a robot aborted or refused, w
 from __future__ import annotations
 
 import asyncio
+import datetime
 import logging
+import math
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Iterable, Sequence
 
@@ -44,7 +57,7 @@ HINTS = {
     None: "no state received: is its runner started, and is it on this network (link endpoints, prefix, key)?",
     "waiting_autopilot": "its runner waits for the autopilot: check the MAVLink connection, GPS fix and EKF origin",
     "waiting_plan": "it holds no plan: run mission push",
-    "waiting_takeoff": "the pilot must take off (and hover) first",
+    "waiting_takeoff": "the pilot must take off (and hover) first; if it is hovering, see the reason",
     "transit": "still flying to the start pose: wait, or raise ready_timeout_s",
     "aborted": "it aborted: see the reason; pilots take over",
     "passive": "the pilot took over on the RC: the runner no longer commands",
@@ -255,12 +268,16 @@ async def _latest_states(link: Link, subs: dict[int, "object"], timeout: float) 
     return {r: s.latest for r, s in subs.items()}
 
 
-async def _wait_states(subs: dict, want: str, timeout: float, phase: str) -> None:
-    """Until every robot's latest state is `want`; RobotFailed as soon as one is halted."""
+async def _wait_states(subs: dict, want: str, timeout: float, phase: str, counter: int | None = None) -> None:
+    """Until every robot's latest state is `want`; RobotFailed as soon as one is halted, or has
+    refused the command with `counter`."""
     deadline = time.monotonic() + timeout
     while True:
         latest = {r: s.latest for r, s in subs.items()}
         for r, st in latest.items():
+            if st is not None and counter is not None and st.refused == counter:
+                raise RobotFailed(f"robot{r} refused {phase}: {st.reason or 'no reason given'} "
+                                  f"(it is {st.state})", r, st.state, st.reason)
             if st is not None and st.state in ("aborted", "passive") and want not in ("aborted", "passive"):
                 raise RobotFailed(f"robot{r} is {st.state} during {phase}" + (f": {st.reason}" if st.reason else "")
                                   + f" ({HINTS[st.state]})", r, st.state, st.reason)
@@ -273,14 +290,22 @@ async def _wait_states(subs: dict, want: str, timeout: float, phase: str) -> Non
         await asyncio.sleep(0.01)
 
 
+def _matches(digest: str | None, named: str | None) -> bool:
+    return named is None or (digest is not None and digest.startswith(named.lower()))
+
+
 async def start(link: Link, signer: GroundSigner, lead_s: float, timeout: float,
                 robots: Sequence[int] = ROBOTS, confirm_timeout: float = 5.0,
-                state_timeout: float = 3.0) -> float:
+                state_timeout: float = 3.0, plan: str | None = None, announce=None) -> float:
     """Prepare both robots, wait until both are "ready", then start both at t0 = now + `lead_s`;
     returns t0 once both report "executing" (within t0 + `confirm_timeout`).
 
-    Refuses (RobotFailed) when the robots hold different plans or none."""
+    `plan`: the digest (or a prefix of at least 8 hex digits) of the plan the operator means; both
+    robots must hold it. Refuses (RobotFailed) when the robots hold different plans or none. Once
+    prepare is sent, any failure sends abort to every robot first (`abort_all`). `announce(text)`
+    is told which plan is being started."""
     subs = {r: link.states(r) for r in robots}
+    sent = False
     try:
         states = await _latest_states(link, subs, state_timeout)
         digests = {r: st.plan_digest for r, st in states.items()}
@@ -292,19 +317,50 @@ async def start(link: Link, signer: GroundSigner, lead_s: float, timeout: float,
             raise RobotFailed(f"the robots hold different plans ({held}): run mission push again", robots[0],
                               states[robots[0]].state, "different plans")
         digest = next(iter(digests.values()))
+        if not _matches(digest, plan):
+            raise RobotFailed(f"the robots hold plan {digest[:12]}, not the plan {plan} you named: push it first "
+                              "(or name the one they hold)", robots[0], states[robots[0]].state, "other plan")
+        if announce is not None:
+            announce(f"starting plan {digest}")
         cmd, signed = signer.command("prepare", plan_digest=digest, reason="mission start")
         link.send_command(signed)
+        sent = True
         log.info("prepare sent (plan %s); waiting until %s are ready", digest[:12], _names(robots))
-        await _wait_states(subs, "ready", timeout, "prepare")
+        await _wait_states(subs, "ready", timeout, "prepare", cmd.counter)
         t0 = signer.clock() + lead_s
         cmd, signed = signer.command("start", t0=t0, plan_digest=digest, reason="mission start")
         link.send_command(signed)
         log.info("start sent: t0 in %.1f s", lead_s)
-        await _wait_states(subs, "executing", lead_s + confirm_timeout, "start")
+        await _wait_states(subs, "executing", lead_s + confirm_timeout, "start", cmd.counter)
         return t0
+    except BaseException as exc:
+        if sent:
+            why = "mission start failed" if isinstance(exc, GroundError) else f"mission start interrupted ({type(exc).__name__})"
+            await abort_all(link, signer, why)
+            if isinstance(exc, GroundError):
+                exc.args = (f"{exc.args[0]} -- abort sent to {_names(robots)}",) + exc.args[1:]
+        raise
     finally:
         for s in subs.values():
             s.close()
+
+
+async def abort_all(link: Link, signer: GroundSigner, reason: str, repeats: int = 3, spacing_s: float = 0.1) -> None:
+    """Send abort `repeats` times, `spacing_s` apart, without waiting for confirmations (a failing
+    start uses it; `mission abort` waits for them). Safe to call while being cancelled."""
+    for i in range(repeats):
+        try:
+            _, signed = signer.command("abort", reason=reason)
+            link.send_command(signed)
+        except Exception as exc:  # the link is gone: the robots' own rules must hold them
+            log.error("could not send abort: %s", exc)
+            return
+        if i + 1 < repeats:
+            try:
+                await asyncio.sleep(spacing_s)
+            except asyncio.CancelledError:
+                continue
+    log.warning("abort sent to the robots: %s", reason)
 
 
 async def abort(link: Link, signer: GroundSigner, reason: str, timeout: float,
@@ -335,8 +391,9 @@ async def abort(link: Link, signer: GroundSigner, reason: str, timeout: float,
 
 
 # -- status table ---------------------------------------------------------------------------------
-STATUS_COLUMNS = ("robot", "link", "state", "mode", "position (x, y, z) m", "link age", "GPS", "battery",
-                  "plan", "last reason")
+#: The live table fits a terminal this wide (issue 16).
+STATUS_WIDTH = 100
+STATUS_COLUMNS = ("robot", "link", "state", "mode", "position x y z (m)", "age", "GPS", "batt")
 
 
 def _age(age: float | None) -> str:
@@ -345,11 +402,17 @@ def _age(age: float | None) -> str:
     return f"{age * 1000:.0f} ms" if age < 1.0 else f"{age:.1f} s"
 
 
+def clock_time(t: float) -> str:
+    """Unix time as UTC wall-clock text, ms resolution: ``12:00:10.250 UTC``."""
+    return datetime.datetime.fromtimestamp(t, datetime.timezone.utc).strftime("%H:%M:%S.%f")[:-3] + " UTC"
+
+
 def status_rows(states: dict[int, State | None], poses: dict[int, Pose | None],
                 ages: dict[int, float | None], alive: Iterable[str] = (), robots: Sequence[int] = ROBOTS,
                 stale_s: float = 2.0) -> list[tuple[str, ...]]:
-    """The rows of the live table (pure). `ages`: seconds since anything was last heard from each
-    robot (pose or state), None never. A robot silent for more than `stale_s` shows as STALE."""
+    """The rows of the live table (pure), one per robot, in STATUS_COLUMNS. `ages`: seconds since
+    anything authenticated was last heard from each robot (pose or state), None never. A robot
+    silent for more than `stale_s` shows as STALE."""
     alive = set(alive)
     rows = []
     for r in robots:
@@ -357,16 +420,51 @@ def status_rows(states: dict[int, State | None], poses: dict[int, Pose | None],
         if f"robot{r}" in alive:
             link = "up" if age is not None and age <= stale_s else "STALE" if age is not None else "up"
         else:
-            link = "DOWN" if age is not None else "never seen"
+            link = "DOWN" if age is not None else "never"
         state = st.state if st else (pose.state if pose and pose.state else "-")
-        mode = (pose.mode if pose and pose.mode else (st.flight_mode if st and st.flight_mode else "-"))
-        pos = "-" if pose is None else "{:8.2f} {:8.2f} {:7.2f}".format(*pose.position)
+        mode = (pose.mode if pose and pose.mode else (st.flight_mode if st and st.flight_mode else "-"))[:10]
+        pos = "-" if pose is None else "{:7.2f} {:7.2f} {:6.2f}".format(*pose.position)
         gps = st.gps_fix if st and st.gps_fix else "-"
         bat = "-" if st is None or st.battery_percent is None else f"{st.battery_percent:.0f} %"
-        plan = st.plan_digest[:12] if st and st.plan_digest else "-"
-        reason = st.reason if st and st.reason else ""
-        rows.append((f"robot{r}", link, state, mode, pos, _age(age), gps, bat, plan, reason))
+        rows.append((f"robot{r}", link, state, mode, pos, _age(age), gps, bat))
     return rows
+
+
+def status_header(states: dict[int, State | None], poses: dict[int, Pose | None], now: float,
+                  robots: Sequence[int] = ROBOTS) -> str:
+    """The line above the table (pure): the plan, t0 and the plan time in human form, the separation.
+
+    `now`: the ground's Unix time (s)."""
+    parts = []
+    digests = {st.plan_digest for st in (states.get(r) for r in robots) if st is not None and st.plan_digest}
+    if len(digests) == 1:
+        parts.append(f"plan {next(iter(digests))[:12]}")
+    elif digests:
+        parts.append("plans DIFFER " + "/".join(sorted(d[:8] for d in digests)))
+    else:
+        parts.append("no plan")
+    t0s = {st.t0 for st in (states.get(r) for r in robots) if st is not None and st.t0 is not None}
+    if t0s:
+        t0 = min(t0s)
+        tau = now - t0
+        parts.append(f"t0 {clock_time(t0)[:-4]}" + ("" if len(t0s) == 1 else " (t0s differ)"))
+        parts.append(f"plan time {tau:.1f} s" if tau >= 0 else f"starts in {-tau:.1f} s")
+    p = [poses.get(r) for r in robots]
+    if len(p) == 2 and all(x is not None for x in p):
+        parts.append(f"separation {math.dist(p[0].position, p[1].position):.2f} m")
+    return "   ".join(parts)
+
+
+def status_reasons(states: dict[int, State | None], robots: Sequence[int] = ROBOTS,
+                   width: int = STATUS_WIDTH) -> list[str]:
+    """One line per robot with a reason (its last abort / refusal / state change), cut to `width`."""
+    out = []
+    for r in robots:
+        st = states.get(r)
+        if st is not None and st.reason:
+            line = f"robot{r}: {st.reason}"
+            out.append(line if len(line) <= width else line[:width - 3] + "...")
+    return out
 
 
 def format_table(rows: Sequence[Sequence[str]], header: Sequence[str] = STATUS_COLUMNS) -> str:
@@ -379,6 +477,13 @@ def format_table(rows: Sequence[Sequence[str]], header: Sequence[str] = STATUS_C
 
 
 # -- the shell shared by the ground commands ------------------------------------------------------
+def client_settings(settings: LinkSettings) -> LinkSettings:
+    """The link settings of a ground command: connect to the robots, listen on nothing, so that any
+    number of ground commands (status open while start and abort run) share one ground config.
+    A config with no connect endpoints (multicast scouting only) keeps its listen endpoints."""
+    return replace(settings, listen=()) if settings.connect else settings
+
+
 def run_ground_command(config_path: str | Path, name: str, operation) -> int:
     """Load the ground config, open the link as node "ground", run ``await operation(link, signer,
     config)`` and map the outcome to the exit code (mission.cli EXIT_*), printing a one-line
@@ -397,7 +502,7 @@ def run_ground_command(config_path: str | Path, name: str, operation) -> int:
         raise InputError(str(exc), "link.key_file", config_path) from None
 
     async def main() -> int:
-        async with Link(config.link, "ground") as link:
+        async with Link(client_settings(config.link), "ground", key=signer.key) as link:
             return await operation(link, signer, config)
 
     try:

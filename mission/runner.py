@@ -35,8 +35,20 @@ no mode change); the shell only executes. Stopping:
 - hard kill (power, SIGKILL): nothing runs here; PX4's offboard-loss failsafe (COM_OF_LOSS_T) holds
   the vehicle and the peer sees the liveliness token vanish (abort after limits.peer_timeout).
 
-Time: `now` is the wall clock (s, Unix; both robots GPS/NTP synchronised, t0 is on it); ages and
-the schedule use the monotonic clock.
+Time: `now` is the wall clock (s, Unix; both robots GPS/NTP synchronised, t0 is on it) until a start
+is accepted; from then on the core's clock is the monotonic clock anchored to the wall clock at that
+moment (`MissionClock`), so a wall-clock step in flight cannot move the robot along its plan. Ages
+and the schedule use the monotonic clock. The clock offset to the peer is measured symmetrically
+from the poses' echoes (`mission.link.clock`): checked at start, watched in flight.
+
+Authentication (issue 11): everything observed from the link is authenticated before it is used
+(poses, states, corrections, plans, commands: `mission.link.session`); what the link refused is
+counted and written to the flight log once a second (topic ``refusals``). The replay guards of the
+plan and command receivers persist in ``log_dir`` (``robot{i}-plan.guard``, ``robot{i}-command.guard``).
+
+Stalls: if this runner's loop stalls so long that the vehicle's own setpoint watchdog commanded HOLD
+(`mission.vehicle.Vehicle.watchdog_tripped_at`), the next tick aborts with "control loop stalled
+0.9 s" (origin "stall"), which the core takes before its pilot rule: the HOLD was ours, not the pilot's.
 """
 from __future__ import annotations
 
@@ -52,8 +64,10 @@ import numpy as np
 from mission import compat
 from mission.config import RobotConfig
 from mission.flightlog import FlightLog
+from mission.link.clock import ClockOffset
 from mission.link.messages import Correction as CorrectionMessage
 from mission.link.messages import Pose, State
+from mission.link.refusals import Refusals
 from mission.link.verdicts import PlanVerdicts
 from mission.link.receivers import CommandReceiver, PlanReceiver
 from mission.observation import Abort, ActionFailure, Command, Correction, Observation, PeerPose
@@ -79,6 +93,26 @@ STOP_WORKERS_TIMEOUT = 1.0
 #: Bound on one setpoint call (s): MAVSDK runs it in the loop's default executor, which a burst of slow
 #: commands can keep busy; a tick never waits longer than this (the stop stays observable).
 SETPOINT_TIMEOUT = 0.5
+#: The link's refusal counts go to the flight log at most this often (s).
+REFUSALS_PERIOD = 1.0
+#: A pose echoes the peer's newest pose only while it is younger than this (s).
+ECHO_MAX_AGE = 1.0
+
+
+class MissionClock:
+    """The core's clock: the wall clock until `anchor()` (a start accepted), then the monotonic
+    clock plus the wall-minus-monotonic offset of that moment (a later wall-clock step is ignored)."""
+
+    def __init__(self, wall: Callable[[], float] = time.time):
+        self.wall = wall
+        self.offset: Optional[float] = None
+
+    def now(self, wall_now: float, mono_now: float) -> float:
+        return wall_now if self.offset is None else mono_now + self.offset
+
+    def anchor(self, wall_now: float, mono_now: float) -> None:
+        if self.offset is None:
+            self.offset = wall_now - mono_now
 
 
 async def bounded(aw, timeout: float):
@@ -167,6 +201,14 @@ class Runner:
         self.schedule: Optional[DeadlineSchedule] = None
         self.last_telemetry = None
         self.started: Optional[asyncio.Event] = None   # set once the loop ticks (created in run())
+        self.refusals = Refusals()                     # what the link refused (counted, logged 1/s)
+        self.clock_offset = ClockOffset()              # the peer's clock minus ours, from the poses' echoes
+        self.mission_clock = MissionClock(wall_clock)
+        self._last_refusals_log = -math.inf
+        self._refused_counter: Optional[int] = None    # counter of the command State.reason refuses
+        self._tick_counters: dict[str, int] = {}       # kind -> counter of the commands of this tick
+        self._watchdog_seen: Optional[float] = None
+        self._last_tick_mono: Optional[float] = None
 
     # -- public ---------------------------------------------------------------------------------
     @property
@@ -200,8 +242,13 @@ class Runner:
             key = cfg.link.load_key()
         except KeyFileError as exc:
             raise InputError(str(exc), "link.key_file", cfg.source) from None
-        plans = PlanReceiver(key, cfg.link.prefix)
-        commands = CommandReceiver(key, cfg.link.prefix, cfg.link.command_max_age_s)
+        from pathlib import Path
+
+        guard_dir = Path(cfg.log_dir)
+        plans = PlanReceiver(key, cfg.link.prefix, guard_file=guard_dir / f"robot{self.robot}-plan.guard",
+                             refusals=self.refusals)
+        commands = CommandReceiver(key, cfg.link.prefix, cfg.link.command_max_age_s, refusals=self.refusals,
+                                   guard_file=guard_dir / f"robot{self.robot}-command.guard")
         vehicle = self._vehicle if self._vehicle is not None else _default_vehicle(cfg)
         own_vehicle = self._vehicle is None
         cancelled = False
@@ -214,7 +261,7 @@ class Runner:
                 if own_vehicle:
                     await vehicle.__aenter__()
                 try:
-                    async with await _open_link(cfg, self.robot) as link:
+                    async with await _open_link(cfg, self.robot, key=key, refusals=self.refusals) as link:
                         self.link = link
                         try:
                             await self._run_linked(vehicle, link, plans, commands, stop)
@@ -253,6 +300,8 @@ class Runner:
                           checking=lambda: self.core.state in PLAN_STATES)
         self._cmd_sub = link.commands_raw()
         self._peer_pose = link.poses(self.peer)
+        self._peer_pose.arrival_hooks.append(
+            lambda p, wall: self.clock_offset.add(p.t, p.echo_t, p.echo_hold, wall, p.offset))
         self._peer_state = link.states(self.peer)
         self._corr_sub = link.corrections() if self.robot == 2 else None
         self._plans, self._commands = plans, commands
@@ -328,10 +377,21 @@ class Runner:
         alive = f"robot{self.peer}" in link.alive
 
         cmds: list[Command] = []
+        if (stalled := self._stall(vehicle, now_mono)) is not None:
+            cmds.append(stalled)
+        self._tick_counters = {}
+        wall = self.wall_clock()
         for data in self._cmd_sub.drain():
-            verdict = self._commands.offer(data, now)
+            verdict = self._commands.offer(data, wall)
             if verdict.accepted:
                 cmds.append(command_from_message(verdict.message))
+                self._tick_counters[verdict.message.kind] = verdict.message.counter
+            elif verdict.message is not None and verdict.message.kind != "abort" and not verdict.duplicate \
+                    and verdict.reason.startswith(("stale", "issued")):
+                # authentic, new, but out of its time window: tell the ground at once (replays get no answer)
+                self._refused_counter = verdict.message.counter
+                self._last_reason = f"{verdict.message.kind} refused: {verdict.reason}"
+                self._published_state = None
         st = self._peer_state.latest
         peer_state, peer_reason = (st.state, st.reason) if st is not None else (p.state if p is not None else None, "")
         if p is not None and p.state in ("aborted", "passive") and (st is None or st.state != p.state):
@@ -350,28 +410,57 @@ class Runner:
 
         failures, self._failures = tuple(self._failures), []
         return Observation(telemetry=tel, peer=peer, peer_alive=alive,
-                           peer_clock_offset=self._peer_pose.clock_offset(), correction=correction,
+                           peer_clock_offset=self.clock_offset.agreed(), correction=correction,
                            commands=tuple(cmds), plan=self._plans.plan, failed_actions=failures)
 
+    def _stall(self, vehicle, now_mono: float) -> Optional[Abort]:
+        """An Abort naming the stall when the vehicle's setpoint watchdog tripped since the last tick."""
+        tripped = getattr(vehicle, "watchdog_tripped_at", None)
+        gap = None if self._last_tick_mono is None else now_mono - self._last_tick_mono
+        self._last_tick_mono = now_mono
+        if tripped is None or tripped == self._watchdog_seen:
+            return None
+        self._watchdog_seen = tripped
+        return Abort(f"control loop stalled {gap if gap is not None else 0.0:.1f} s: the setpoint watchdog "
+                     "commanded HOLD", origin="stall")
+
+    def _pose(self, tel, wall: float) -> Pose:
+        """This robot's pose, with the echo of the peer's newest pose for the clock exchange."""
+        p = self._peer_pose.latest
+        echo_t = echo_hold = None
+        if p is not None and self._peer_pose.received_wall is not None:
+            hold = wall - self._peer_pose.received_wall
+            if 0.0 <= hold <= ECHO_MAX_AGE:
+                echo_t, echo_hold = p.t, hold
+        return Pose(self.robot, wall, tuple(tel.position), tuple(tel.velocity), float(tel.yaw),
+                    self.core.state.value, tel.flight_mode, echo_t=echo_t, echo_hold=echo_hold,
+                    offset=self.clock_offset.measured())
+
     async def _tick(self, vehicle, link) -> Decision:
-        now, now_mono = self.wall_clock(), time.monotonic()
+        wall, now_mono = self.wall_clock(), time.monotonic()
+        now = self.mission_clock.now(wall, now_mono)
         obs = self._observe(vehicle, link, now, now_mono)
         tel = obs.telemetry
         if tel is not None and np.all(np.isfinite(tel.position)):
             # first, before deciding: the peer's watchdog and the ground see the pose with the least
             # delay (its state field is the one before this tick; State messages carry changes at once)
-            link.publish_pose(Pose(self.robot, now, tuple(tel.position), tuple(tel.velocity), float(tel.yaw),
-                                   self.core.state.value, tel.flight_mode))
+            link.publish_pose(self._pose(tel, wall))
             self.counters.poses_sent += 1
         if self._perception is not None:
             self.scene = self._scene(now, obs) or self.scene   # one reference swap, read by the camera thread
         decision = self.core.tick(now, obs)
+        if any(ev.kind == "start_accepted" for ev in decision.events):
+            self.mission_clock.anchor(now, now_mono)   # plan time on the monotonic clock from here on
         await self._execute(vehicle, decision)
         self._hold_if_released_in_offboard(decision, tel, now_mono)
         self._publish(link, decision, obs.telemetry, now, now_mono)
         if self.cfg.role == "leader":
             self._servo_step(link, obs, now, now_mono)
         self.log.log_many(now, decision.log)
+        if now_mono - self._last_refusals_log >= REFUSALS_PERIOD:
+            self._last_refusals_log = now_mono
+            if counts := self.refusals.take():
+                self.log.log("refusals", now, {"counts": counts})
         return decision
 
     def _hold_if_released_in_offboard(self, decision: Decision, tel, now_mono: float) -> None:
@@ -465,6 +554,8 @@ class Runner:
         for ev in decision.events:
             if ev.kind in ("abort", "refused", "plan_rejected") or (ev.kind == "state" and ev.reason):
                 self._last_reason = ev.reason
+            if ev.kind == "refused":
+                self._refused_counter = self._tick_counters.get(ev.data.get("command"))
             if ev.publish:
                 publish_now = True
             if ev.kind in ("plan_accepted", "plan_rejected"):
@@ -486,7 +577,7 @@ class Runner:
             battery_percent=(None if tel is None or tel.battery_percent is None
                              else min(max(tel.battery_percent, 0.0), 100.0)),
             flight_mode=tel.flight_mode if tel else "", armed=bool(tel.armed) if tel else False,
-            t0=core.t0))
+            t0=core.t0, refused=self._refused_counter))
         self._published_state = state
 
     # -- servo (robot 1) ------------------------------------------------------------------------
@@ -562,13 +653,14 @@ class _OpenedLink:
         await self.link.__aexit__(*exc)
 
 
-async def _open_link(cfg: RobotConfig, robot: int, attempts: int = 8, wait: float = 0.5) -> _OpenedLink:
+async def _open_link(cfg: RobotConfig, robot: int, attempts: int = 8, wait: float = 0.5, *,
+                     key: Optional[bytes] = None, refusals: Optional[Refusals] = None) -> _OpenedLink:
     """Open this robot's Zenoh session; retried while the listen port is still held (a runner
     restarted at once after a stop or crash finds its port busy for a moment)."""
     from mission.link.session import Link, LinkError
 
     for i in range(attempts):
-        link = Link(cfg.link, node=f"robot{robot}")
+        link = Link(cfg.link, node=f"robot{robot}", key=key, refusals=refusals)
         try:
             await link.__aenter__()
             return _OpenedLink(link)

@@ -41,7 +41,7 @@ from typing import Any, Callable, Optional
 import numpy as np
 
 from mission.observation import (OFFBOARD, Abort, Observation, Prepare, Start, Telemetry, Trajectory)
-from mission.safety import Response, SafetyLimits, SafetySupervisor
+from mission.safety import Response, SafetyLimits, SafetySupervisor, clock_violation
 from mission.setpoints import CorrectionFilter, Setpoint, TransitProfile, transit_min_distance
 from planner.frames import wrap_angle
 
@@ -182,6 +182,7 @@ class RunnerCore:
         self._hold_confirmed = False
         self._takeoff_requested: Optional[float] = None
         self._last_setpoint: Optional[Setpoint] = None
+        self._peer_committed = False           # the peer was seen executing after our t0
         # per-tick outputs
         self._actions: list[Action] = []
         self._events: list[Event] = []
@@ -229,6 +230,15 @@ class RunnerCore:
                 self._actions.append(Action.RELEASE)
             self._hold_requested, self._hold_confirmed = None, True
 
+    def _abort_stalled(self, now: float, reason: str, tel: Optional[Telemetry]) -> None:
+        """Abort after the setpoint watchdog ended offboard. PX4 is in HOLD by our watchdog's doing; a
+        vehicle in any other mode than HOLD or OFFBOARD is the pilot's, and we do not touch it."""
+        mode = tel.flight_mode if tel is not None else None
+        if mode not in (None, OFFBOARD, "HOLD") or (tel is not None and not tel.armed):
+            self._go_passive(f"pilot switched to {mode} after the control loop stalled ({reason})")
+            return
+        self._abort(now, reason, "local")
+
     def _go_passive(self, reason: str) -> None:
         self._actions.append(Action.RELEASE)
         # The rope ties the robots together: the peer must stop following the plan too.
@@ -245,6 +255,13 @@ class RunnerCore:
         tel = obs.telemetry
         if self.state is State.PASSIVE:
             return None
+
+        # 0. Our own loop stalled and the vehicle's setpoint watchdog put PX4 in HOLD: that mode change
+        #    is ours, not the pilot's (issue 11) -- abort naming the stall before the pilot rule reads it.
+        for cmd in obs.commands:
+            if isinstance(cmd, Abort) and cmd.origin == "stall" and self.state in COMMANDING:
+                self._abort_stalled(now, cmd.reason, tel)
+                return None
 
         # 1. The pilot has the last word: a mode switch or disarm while we command → passive.
         if self.state in COMMANDING and tel is not None and (why := self._pilot_took_over(now, tel)):
@@ -471,7 +488,27 @@ class RunnerCore:
             return self._execute(now, dt, obs)
         return self._start_pose()
 
+    def _commit_violation(self, now: float, obs: Observation) -> Optional[str]:
+        """Why this robot must not go on executing alone: the peer, seen in its authenticated poses,
+        is not executing `limits.start_commit_s` after t0; or the clocks now disagree."""
+        lim = self.settings.limits
+        peer = obs.peer
+        if not self._peer_committed:
+            if (peer is not None and peer.age <= lim.peer_freeze_after
+                    and peer.state in (State.EXECUTING.value, State.FINISHED.value)):
+                self._peer_committed = True
+            elif now - self.t0 > lim.start_commit_s:
+                seen = "not heard from" if peer is None or peer.age > lim.peer_freeze_after else f"it is {peer.state}"
+                return (f"peer not executing {lim.start_commit_s:g} s after t0 ({seen}; "
+                        "limits.start_commit_s): a robot never flies the plan alone")
+        if obs.peer_clock_offset is not None and (why := clock_violation(obs.peer_clock_offset, lim.clock_skew_max)):
+            return "in flight: " + why
+        return None
+
     def _execute(self, now: float, dt: float, obs: Observation) -> Setpoint:
+        if why := self._commit_violation(now, obs):
+            self._abort(now, why)
+            return None
         t = now - self.t0
         duration = float(self.plan.duration)
         freeze = self.supervisor.freeze_corrections(now, obs)

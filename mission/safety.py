@@ -166,9 +166,11 @@ class SafetyLimits:
     battery_min_percent: float = 30.0    # %
     gps_fix_min: int = GPS_FIX_TYPES["fix_3d"]
     peer_freeze_after: float = 0.3       # s of peer silence before corrections freeze
-    peer_abort_after: float = 2.0        # s of peer silence before an abort
+    peer_abort_after: float = 0.8        # s without an authenticated pose before an abort: the bound on
+                                         # detecting a dead peer whatever is forged on the link (issue 11)
     peer_lost_abort_after: float = 0.3   # s after the peer's liveliness was lost before an abort
-    clock_skew_max: float = 0.05         # s, |peer clock - own clock| allowed at start
+    clock_skew_max: float = 0.05         # s, |peer clock - own clock| allowed at start and in flight
+    start_commit_s: float = 0.5          # s after t0 by which the peer must be seen executing
     start_lead_max: float = 30.0         # s, t0 may be at most this far ahead of now
     telemetry_timeout: float = 1.0       # s without a position update = autopilot lost
 

@@ -25,8 +25,8 @@ def telemetry(position=(0.0, 0.0, 2.0), **kw) -> Telemetry:
     return Telemetry(**base)
 
 
-def peer(position=(0.0, -1.5, 2.0), age=0.02, yaw=0.0) -> PeerPose:
-    return PeerPose(np.asarray(position, float), yaw, age)
+def peer(position=(0.0, -1.5, 2.0), age=0.02, yaw=0.0, state=None) -> PeerPose:
+    return PeerPose(np.asarray(position, float), yaw, age, state)
 
 
 def observation(tel=None, peer_pose=None, alive=True, **kw) -> Observation:

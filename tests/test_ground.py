@@ -9,7 +9,7 @@ import time
 import pytest
 
 from mission import cli
-from mission.ground import GroundConfig, format_table, status_rows
+from mission.ground import GroundConfig, format_table, status_header, status_reasons, status_rows
 from mission.link.messages import Pose, State
 from mission.link.receivers import CommandReceiver, PlanReceiver
 from mission.link.session import Link
@@ -112,7 +112,8 @@ async def test_push_start_status_abort(link_net, ground_yaml, plan_file, capsys)
         table = capsys.readouterr().out
         for robot in ("robot1", "robot2"):
             line = next(l for l in table.splitlines() if l.startswith(robot))
-            assert "executing" in line and "rtk_fixed" in line and "76 %" in line and r1.plans.digest[:12] in line
+            assert "executing" in line and "rtk_fixed" in line and "76 %" in line
+        assert f"plan {r1.plans.digest[:12]}" in table and "separation 1.00 m" in table
 
         assert await run_cli("abort", "--config", ground_yaml, "--reason", "litter caught") == cli.EXIT_OK
         assert "abort confirmed: robot1 aborted, robot2 aborted" in capsys.readouterr().out
@@ -244,22 +245,36 @@ def test_ground_config_errors_name_the_key(link_net, tmp_path):
 
 def test_status_rows():
     states = {1: State(robot=1, t=0, state="executing", plan_digest="ab" * 32, gps_fix="rtk_fixed",
-                       battery_percent=81.4),
-              2: State(robot=2, t=0, state="aborted", reason="peer silent 2.0 s", gps_fix="fix_3d")}
+                       battery_percent=81.4, t0=1_800_000_000.25),
+              2: State(robot=2, t=0, state="aborted", reason="peer silent 2.0 s " + "x" * 200, gps_fix="fix_3d",
+                       plan_digest="ab" * 32)}
     poses = {1: Pose(robot=1, t=0, position=[1.234, -5.0, 12.0], velocity=[0, 0, 0], yaw=0, mode="OFFBOARD"),
              2: None}
     rows = status_rows(states, poses, {1: 0.0123, 2: 7.5}, alive={"robot1"})
-    assert rows[0] == ("robot1", "up", "executing", "OFFBOARD", "    1.23    -5.00   12.00", "12 ms", "rtk_fixed",
-                       "81 %", "abababababab", "")
-    assert rows[1] == ("robot2", "DOWN", "aborted", "-", "-", "7.5 s", "fix_3d", "-", "-", "peer silent 2.0 s")
+    assert rows[0] == ("robot1", "up", "executing", "OFFBOARD", "   1.23   -5.00  12.00", "12 ms", "rtk_fixed",
+                       "81 %")
+    assert rows[1] == ("robot2", "DOWN", "aborted", "-", "-", "7.5 s", "fix_3d", "-")
     never = status_rows({}, {}, {}, alive=())
-    assert [r[1] for r in never] == ["never seen", "never seen"]
+    assert [r[1] for r in never] == ["never", "never"]
     stale = status_rows({1: states[1]}, {}, {1: 3.0}, alive={"robot1"})
     assert stale[0][1] == "STALE"
     text = format_table(rows)
     lines = text.splitlines()
     assert lines[0].split()[:2] == ["robot", "link"] and set(lines[1]) <= {"-", " "} and len(lines) == 4
     assert lines[2].index("executing") == lines[3].index("aborted")      # columns line up
+    # the widest row the table can have fits 100 columns
+    widest = status_rows({1: State(robot=1, t=0, state="waiting_autopilot", gps_fix="rtk_float",
+                                   battery_percent=100.0)},
+                         {1: Pose(robot=1, t=0, position=[-1999.99, -1999.99, 999.99], velocity=[0, 0, 0], yaw=0,
+                                  mode="RETURN_TO_LAUNCH")}, {1: 59.9}, alive={"robot1"}, robots=(1,))
+    assert max(len(line) for line in format_table(widest + rows).splitlines()) <= 100
+    # header: t0 and the plan time in human form, the separation
+    poses[2] = Pose(robot=2, t=0, position=[1.234, -3.5, 12.0], velocity=[0, 0, 0], yaw=0)
+    head = status_header(states, poses, now=1_800_000_003.75)
+    assert head == "plan abababababab   t0 08:00:00.250   plan time 3.5 s   separation 1.50 m"
+    assert "starts in 2.0 s" in status_header(states, poses, now=1_800_000_000.25 - 2.0)
+    reasons = status_reasons(states)
+    assert reasons[0].startswith("robot2: peer silent 2.0 s") and len(reasons[0]) == 100
 
 
 @pytest.mark.parametrize("suffix", ["", "-sim"])
@@ -299,7 +314,7 @@ def test_cli_process_exits_with_timeout_and_does_not_hang(link_net, tmp_path):
                           cwd=root, capture_output=True, text=True, timeout=60)
     assert proc.returncode == cli.EXIT_TIMEOUT, proc.stderr
     assert "nothing heard from robot1 and robot2" in proc.stderr
-    assert "never seen" in proc.stdout
+    assert "never" in proc.stdout
 
 
 def test_live_status_stops_on_ctrl_c(link_net, tmp_path):

@@ -44,12 +44,14 @@ async def test_poses_both_ways_corrections_and_liveliness(link_net):
         assert [p.position[0] for p in from1.drain()] == [0, 1, 2, 3, 4]
         assert from2.latest.position[0] == 14 and from2.latest.robot == 2
         assert [c.seq for c in corr.drain()] == list(range(5))
-        assert from1.age() < 1.0 and abs(from1.clock_offset()) < 1.0
-        # a pose claiming to be robot 2 on robot 1's key, and garbage, are dropped, not delivered
-        r1._publisher(keys.pose(link_net.prefix, 1), realtime=True).put(_pose(2).to_bytes())
+        assert from1.age() < 1.0
+        # a pose claiming to be robot 2 on robot 1's key (sealed with the key), and garbage, are
+        # dropped, not delivered, and counted by kind
+        r1._put_sealed(keys.pose(link_net.prefix, 1), _pose(2).to_bytes(), realtime=True)
         r1._publisher(keys.pose(link_net.prefix, 1), realtime=True).put(b"garbage")
         await _until(lambda: bad.rejected == 2)
         assert bad.count == 5
+        assert r2.refusals.totals == {"invalid poses": 2, "unsigned poses": 2}   # `from1` and `bad` both saw them
         left = []
         r1.on_alive_change(lambda node, alive: left.append((node, alive, time.monotonic())))
         t_close = time.monotonic()
@@ -123,8 +125,10 @@ async def test_bad_plans_over_the_link_are_refused_and_the_plan_kept(link_net, c
                 ground.put_signed(plan_key, replay)                                        # same again: duplicate
                 old = PlanMessage.create(good.counter - 1, make_tiny_plan(d=1.7)).to_bytes()
                 ground.put_signed(plan_key, sign(link_net.key, plan_key, old))             # older
-                await _until(lambda: caplog.text.count("refused a plan") >= 4)
-            assert "unsigned" in caplog.text and "bad signature" in caplog.text and "older" in caplog.text
+                # forgeries stop in Zenoh's thread (counted, one log line per interval); the older plan
+                # is refused by the receiver
+                await _until(lambda: r1.refusals.totals == {"unsigned plans": 1, "forged plans": 2}
+                             and "older" in caplog.text)
             assert rec1.plan == make_tiny_plan(d=1.6)
             assert rec1.counter > good.counter
     finally:

@@ -26,6 +26,7 @@ class Harness:
         self.mode, self.armed, self.in_air = "POSCTL", True, True
         self.peer_start = np.asarray(peer_position, float)
         self.peer_age, self.peer_alive = 0.02, True
+        self.peer_state = "mirror"      # the peer's runner state in its poses ("mirror": the same as ours)
         self.corr = None
         self.tel_kw = {}
         self.clock_offset = 0.0
@@ -48,7 +49,8 @@ class Harness:
     def step(self, commands=(), failed=()):
         tel = telemetry(self.pos, yaw=self.yaw, flight_mode=self.mode, armed=self.armed, in_air=self.in_air,
                         **self.tel_kw)
-        obs = Observation(telemetry=tel, peer=peer(self.peer_position(), age=self.peer_age),
+        peer_state = self.core.state.value if self.peer_state == "mirror" else self.peer_state
+        obs = Observation(telemetry=tel, peer=peer(self.peer_position(), age=self.peer_age, state=peer_state),
                           peer_alive=self.peer_alive, peer_clock_offset=self.clock_offset, correction=self.corr,
                           commands=tuple(commands), plan=self.plan, failed_actions=tuple(failed))
         d = self.core.tick(self.t, obs)

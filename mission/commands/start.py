@@ -1,13 +1,19 @@
-"""``mission start --config ground.yaml [--lead S]``: prepare both robots (offboard, fly to the
-plan's start pose), wait until both are ready, then start both at t0 = now + lead.
+"""``mission start --config ground.yaml [--plan DIGEST] [--lead S]``: prepare both robots (offboard,
+fly to the plan's start pose), wait until both are ready, then start both at t0 = now + lead.
 
-Exit codes: 0 both executing; 1 a robot aborted, went passive, or the robots hold different plans
-(no start is sent); 3 a robot did not become ready / did not start in time (named, with its state
-and what to do); 2 bad config."""
+`--plan` names the plan the operator means (its digest as `mission push` printed it, or its first
+8+ hex digits): nothing is sent unless both robots hold that plan. Without it, the plan both robots
+hold is started, and its digest is printed first.
+
+Returns as soon as a robot refuses (prepare or start, with its reason) or aborts; once prepare was
+sent, any failure (or Ctrl-C) sends abort to both robots first.
+
+Exit codes: 0 both executing; 1 a robot refused, aborted, went passive, or the robots hold different
+plans (or not the one named); 3 a robot did not become ready / did not start in time (named, with
+its state and what to do); 2 bad config or --plan."""
 from __future__ import annotations
 
 import argparse
-import datetime
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -16,6 +22,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         "(default: start_lead_s of the config)")
     parser.add_argument("--timeout", type=float, default=None, help="seconds to wait until both are ready "
                         "(default: ready_timeout_s of the config)")
+    parser.add_argument("--plan", default=None, metavar="DIGEST", help="the digest of the plan to start (as "
+                        "mission push printed it; 8 or more leading hex digits suffice)")
 
 
 def run(args: argparse.Namespace) -> int:
@@ -24,13 +32,16 @@ def run(args: argparse.Namespace) -> int:
 
     if args.lead is not None and not 0.5 <= args.lead <= 600:
         raise InputError(f"must be between 0.5 and 600 s, got {args.lead:g}", "--lead")
+    plan = args.plan.lower() if args.plan is not None else None
+    if plan is not None and not (8 <= len(plan) <= 64 and all(c in "0123456789abcdef" for c in plan)):
+        raise InputError(f"must be a plan digest (8 to 64 hex digits), got {args.plan!r}", "--plan")
 
     async def operation(link, signer, config) -> int:
         lead = args.lead if args.lead is not None else config.start_lead_s
         timeout = args.timeout if args.timeout is not None else config.ready_timeout_s
-        t0 = await ground.start(link, signer, lead, timeout, confirm_timeout=config.start_confirm_timeout_s)
-        when = datetime.datetime.fromtimestamp(t0, datetime.timezone.utc).strftime("%H:%M:%S.%f")[:-3]
-        print(f"both robots executing since t0 = {t0:.3f} ({when} UTC)")
+        t0 = await ground.start(link, signer, lead, timeout, confirm_timeout=config.start_confirm_timeout_s,
+                                plan=plan, announce=lambda text: print(text, flush=True))
+        print(f"both robots executing since t0 = {t0:.3f} ({ground.clock_time(t0)})")
         return 0
 
     return ground.run_ground_command(args.config, "start", operation)

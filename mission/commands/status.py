@@ -1,6 +1,9 @@
-"""``mission status --config ground.yaml [--once]``: a live table of both robots (state, flight
-mode, world position, link age, GPS fix, battery, plan digest, last abort reason), refreshed every
-status_period_s until Ctrl-C.
+"""``mission status --config ground.yaml [--once]``: a live table of both robots, at most 100 columns
+wide: a header line with the plan digest, t0 (UTC) and the plan time (or the time to t0), and the
+separation of the robots; a row per robot (link, state, flight mode, world position, age of the
+last authenticated message, GPS fix, battery); each robot's last reason below. Refreshed every
+status_period_s until Ctrl-C. Runs alongside push, start and abort (a ground command listens on
+no port).
 
 With --once: listen for --wait seconds, print one table and exit 0 if both robots were heard,
 3 (timeout) naming the silent ones otherwise."""
@@ -33,9 +36,17 @@ def run(args: argparse.Namespace) -> int:
             for r in robots:
                 a = [x for x in (states[r].age(now), poses[r].age(now)) if x is not None]
                 ages[r] = min(a) if a else None
-            rows = ground.status_rows({r: states[r].latest for r in robots}, {r: poses[r].latest for r in robots},
-                                      ages, link.alive, robots)
-            return ground.format_table(rows)
+            st = {r: states[r].latest for r in robots}
+            ps = {r: poses[r].latest for r in robots}
+            rows = ground.status_rows(st, ps, ages, link.alive, robots)
+            lines = [ground.status_header(st, ps, time.time(), robots), ground.format_table(rows),
+                     *ground.status_reasons(st, robots)]
+            refused = link.refusals.totals
+            if refused:
+                from mission.link.refusals import describe
+
+                lines.append(f"refused: {describe(refused)}"[:ground.STATUS_WIDTH])
+            return "\n".join(lines)
 
         if args.once:
             deadline = time.monotonic() + args.wait

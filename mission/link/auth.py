@@ -17,7 +17,10 @@ restarts: the persisted value when the clock was set back, the clock when the fi
 
 Replay guard (receiver): a message is accepted only if its counter is greater than the last one
 accepted on that stream (plans and commands are separate streams); an identical re-delivery of the
-accepted message (same counter) is reported as a duplicate, not an attack.
+accepted message (same counter) is reported as a duplicate, not an attack. A runner persists its
+guards (``ReplayGuard.persisted``), so a restart does not reopen the door to captured messages.
+
+Telemetry (poses, states, corrections, acks) is sealed with the same key by `mission.link.envelope`.
 
 Key file: one line of hex, at least 32 bytes (64 hex digits), e.g. ``openssl rand -hex 32 > link.key
 && chmod 600 link.key``. Shorter keys are refused; a key file readable by group/others is a
@@ -28,6 +31,7 @@ from __future__ import annotations
 import binascii
 import hashlib
 import hmac
+import json
 import logging
 import os
 import secrets
@@ -200,9 +204,34 @@ class MonotonicCounter:
 
 @dataclass
 class ReplayGuard:
-    """Per-stream replay guard of a receiver. `last` is the counter of the last accepted message."""
+    """Per-stream replay guard of a receiver. `last` is the counter of the last accepted message,
+    `digest` what it carried (plans: a re-delivery of that very plan after a restart is not a replay).
+
+    With `path`, the guard is persisted (JSON, written atomically on every acceptance) and read back
+    when a runner starts: a runner that restarts still refuses every plan and command older than the
+    newest it accepted before (issue 11: a captured plan or abort replayed to fresh runners)."""
 
     last: int | None = None
+    digest: str | None = None
+    path: Path | None = None
+
+    @classmethod
+    def persisted(cls, path: str | Path) -> "ReplayGuard":
+        """The guard stored in `path` (a fresh one when the file is missing; unreadable: warned)."""
+        path = Path(path)
+        guard = cls(path=path)
+        try:
+            data = json.loads(path.read_text())
+            last = data.get("last")
+            if last is not None and (isinstance(last, bool) or not isinstance(last, int) or last < 0):
+                raise ValueError(f"bad counter {last!r}")
+            digest = data.get("digest")
+            guard.last, guard.digest = last, digest if isinstance(digest, str) else None
+        except FileNotFoundError:
+            pass
+        except (OSError, ValueError, AttributeError) as exc:
+            log.warning("replay guard %s unreadable (%s): starting without one", path, exc)
+        return guard
 
     def check(self, counter: int) -> str | None:
         """None when `counter` is new, else the reason it is refused."""
@@ -212,7 +241,21 @@ class ReplayGuard:
             return f"replayed (counter {counter} already accepted)"
         return f"older than the accepted one (counter {counter} < {self.last})"
 
-    def accept(self, counter: int) -> None:
-        if self.last is not None and counter <= self.last:
+    def accept(self, counter: int, digest: str | None = None) -> None:
+        if self.last is not None and (counter < self.last or counter == self.last and
+                                      (digest is None or digest != self.digest)):
             raise ValueError(f"counter {counter} is not newer than {self.last}")
-        self.last = counter
+        self.last, self.digest = counter, digest
+        if self.path is not None:
+            self._save()
+
+    def _save(self) -> None:
+        tmp = self.path.with_name(f".{self.path.name}.{os.getpid()}.tmp")
+        try:
+            self.path.parent.mkdir(parents=True, exist_ok=True)
+            tmp.write_text(json.dumps({"last": self.last, "digest": self.digest}) + "\n")
+            os.replace(tmp, self.path)
+        except OSError as exc:
+            log.warning("cannot persist the replay guard in %s (%s): a restart forgets it", self.path,
+                        exc.strerror or exc)
+            tmp.unlink(missing_ok=True)

@@ -16,8 +16,10 @@ Units and frames: SI; positions/velocities in the WORLD frame W (x north, y west
 m/s, origin at the RTK base); yaw ψ in radians in W (from north, counter-clockwise about up);
 times ``t`` / ``issued_at`` / ``t0`` in Unix seconds (the robots' clocks are GPS-disciplined).
 
-Plans and commands travel signed (see `mission.link.auth`); the other messages are unsigned
-telemetry: a forged pose can at worst freeze the servo, which the runner's safety rules handle.
+Plans and commands travel signed with the ground's counter (see `mission.link.auth`); every other
+message (poses, states, corrections, plan acknowledgements) travels sealed with the link key, a
+per-sender sequence number and the sender's clock (`mission.link.envelope`), checked before it is
+decoded: nothing a robot or the ground acts on is taken from a sender without the key.
 
 The plan digest is ``sha256(canonical JSON of the plan dict)`` with sorted keys and no
 whitespace (`plan_digest`), the same formula as `planner.plan.Plan.digest()`; robots acknowledge a
@@ -203,6 +205,12 @@ class Pose(_Message):
     yaw: float                     #: world yaw ψ, rad
     state: str = ""                #: runner state (RunnerState value)
     mode: str = ""                 #: autopilot flight mode as MAVSDK names it
+    #: clock exchange (mission.link.clock): `t` of the newest pose received from the peer (the
+    #: peer's clock, s), and how long this robot held it before sending this pose (s)
+    echo_t: float | None = None
+    echo_hold: float | None = None
+    #: this robot's measurement of the peer's clock minus its own (s), None before one
+    offset: float | None = None
 
     def _check(self) -> None:
         self._set("robot", _robot(self.robot))
@@ -212,6 +220,9 @@ class Pose(_Message):
         self._set("yaw", _num(self.yaw, "yaw"))
         self._set("state", _str(self.state, "state", max_len=64))
         self._set("mode", _str(self.mode, "mode", max_len=64))
+        self._set("echo_t", _opt(_num, self.echo_t, "echo_t"))
+        self._set("echo_hold", _opt(_num, self.echo_hold, "echo_hold", lo=0.0, hi=60.0))
+        self._set("offset", _opt(_num, self.offset, "offset", lo=-60.0, hi=60.0))
 
 
 @dataclass(frozen=True)
@@ -242,7 +253,8 @@ class State(_Message):
     the runner holds (None before one). `gps_fix`: fix type by its config name
     (mission.observation.GPS_FIX_TYPES: "no_gps", "no_fix", "fix_2d", "fix_3d", "fix_dgps",
     "rtk_float", "rtk_fixed"; "" unknown). `battery_percent`: 0..100 (None unknown). `t0`: the
-    start time of the plan being executed (Unix s) or None."""
+    start time of the plan being executed (Unix s) or None. `refused`: the counter of the ground
+    command that `reason` refuses (so the ground that sent it returns at once), None otherwise."""
 
     TYPE: ClassVar[str] = "state"
     robot: int
@@ -255,10 +267,12 @@ class State(_Message):
     flight_mode: str = ""
     armed: bool = False
     t0: float | None = None
+    refused: int | None = None
 
     def _check(self) -> None:
         self._set("robot", _robot(self.robot))
         self._set("t", _num(self.t, "t"))
+        self._set("refused", _opt(_int, self.refused, "refused", lo=0))
         self._set("state", _str(self.state, "state", max_len=64))
         self._set("reason", _str(self.reason, "reason"))
         self._set("plan_digest", _opt(_digest, self.plan_digest, "plan_digest"))

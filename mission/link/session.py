@@ -15,6 +15,15 @@ Delivery classes:
 - state, acks: reliable, dropped only under congestion;
 - plans, commands: signed bytes (mission.link.auth), put with CongestionControl.BLOCK.
 
+Authentication and the receive path (issue 11): every message is published sealed or signed with
+the link key (`mission.link.envelope`, `mission.link.auth`). In Zenoh's thread, before anything is
+copied or decoded, a sample larger than its key's limit is refused (`TELEMETRY_MAX_BYTES`,
+`ACK_MAX_BYTES`, `COMMAND_MAX_BYTES`, ``link.plan_max_bytes``; Zenoh's own rx limit drops anything
+larger than a plan); then the signature, the freshness and the sequence are checked, and only then
+is the JSON decoded (a few µs for a pose). Commands and plans reach the loop only once their
+signature holds; plans wait in a bounded queue. Every refusal is counted (`Refusals`: one log line
+per key and interval; the runner writes the counts to its flight log).
+
 Plan delivery survives late joiners and restarts: every node holding a signed plan serves it with
 a queryable on ``{prefix}/ground/plan`` (the ground after a push, each robot after accepting one:
 the bytes are the ground's signed message, so a robot re-serving it cannot alter it). A robot asks
@@ -35,7 +44,10 @@ import zenoh
 from mission import compat
 
 from . import keys
+from .auth import AuthError, verify
+from .envelope import Opener, Refused, Sealer, auth_kind
 from .messages import Correction, MessageError, Pose, PlanAck, State
+from .refusals import Refusals
 from .settings import LinkSettings
 
 log = logging.getLogger(__name__)
@@ -46,6 +58,14 @@ NODES = ("ground", "robot1", "robot2")
 #: unstable by zenoh-python): they only decode and hand over, and skipping the extra Python thread
 #: hop cuts the pose latency p99 from ~5 ms to < 1 ms on a loaded 2-core machine (bench/link.py).
 INDIRECT = False
+#: Largest pose, state or correction read (bytes): a pose is ~300 bytes.
+TELEMETRY_MAX_BYTES = 4096
+#: Largest plan acknowledgement read: up to 32 reasons of 512 characters.
+ACK_MAX_BYTES = 40_000
+#: Largest command read.
+COMMAND_MAX_BYTES = 4096
+#: Authentic plans waiting to be checked (the oldest is dropped beyond this).
+PLAN_QUEUE = 4
 
 
 class LinkError(RuntimeError):
@@ -84,6 +104,8 @@ class Subscription(Generic[T]):
 
     def __init__(self, key_expr: str, maxsize: int = 256):
         self.key_expr = key_expr
+        #: called in Zenoh's thread with (message, wall-clock arrival) of each accepted message
+        self.arrival_hooks: list[Callable[[T, float], None]] = []
         #: (message, monotonic arrival, wall-clock arrival) of the newest message, replaced as one
         #: reference straight from Zenoh's thread, so readers never wait for the loop to wake up
         self._last: tuple[T, float, float] | None = None
@@ -118,7 +140,13 @@ class Subscription(Generic[T]):
     def _arrived(self, msg: T) -> None:
         """Called in Zenoh's thread: publish the newest value at once (one atomic reference swap)."""
         if not self._closed:
-            self._last = (msg, time.monotonic(), time.time())
+            wall = time.time()
+            self._last = (msg, time.monotonic(), wall)
+            for hook in self.arrival_hooks:
+                try:
+                    hook(msg, wall)
+                except Exception:  # a faulty hook must not break the link
+                    log.exception("arrival hook of %s failed", self.key_expr)
 
     # called in the loop thread
     def _deliver(self, msg: T) -> None:
@@ -147,14 +175,6 @@ class Subscription(Generic[T]):
         if self.received_at is None:
             return None
         return (time.monotonic() if now is None else now) - self.received_at
-
-    def clock_offset(self) -> float | None:
-        """Sender's clock minus ours (s) from the latest message's `t` (Unix s), latency included
-        (~1 ms on a LAN): what the runner's clock-skew rule compares with its bound."""
-        t = getattr(self.latest, "t", None)
-        if t is None or self.received_wall is None:
-            return None
-        return t - self.received_wall
 
     def drain(self) -> list[T]:
         """All queued messages, oldest first, removed from the queue."""
@@ -213,7 +233,8 @@ class Link:
     Opening declares the node's liveliness token ``{prefix}/alive/{node}`` and starts watching the
     others' (`alive`, `on_alive_change`)."""
 
-    def __init__(self, settings: LinkSettings, node: str):
+    def __init__(self, settings: LinkSettings, node: str, *, key: bytes | None = None,
+                 refusals: Refusals | None = None):
         if node not in NODES:
             raise ValueError(f"node must be one of {', '.join(NODES)}, got {node!r}")
         self.settings, self.node, self.prefix = settings, node, settings.prefix
@@ -228,10 +249,18 @@ class Link:
         self._plan_queryable = None
         self._tasks: list[asyncio.Task] = []
         self._bad = _RateLimitedLog()
+        self.key = key                           #: the link key (loaded from settings.key_file on open)
+        self.sealer: Sealer | None = None
+        #: what this node refused, counted (the runner logs the counts in its flight log)
+        self.refusals = refusals if refusals is not None else Refusals()
 
     # -- lifetime ----------------------------------------------------------------------------------
     async def __aenter__(self) -> "Link":
         self.loop = asyncio.get_running_loop()
+        if self.key is None:
+            self.key = self.settings.load_key()
+        self.sealer = Sealer(self.key)
+        self.refusals.emit = lambda line: self._to_loop(log.warning, "%s", line)
         config = self.settings.to_zenoh_config()
         try:
             # blocks up to scouting/delay while the configured peers connect: keep it off the loop
@@ -331,17 +360,21 @@ class Link:
             self._publishers[key_expr] = pub
         return pub
 
+    def _put_sealed(self, key_expr: str, body: bytes, *, realtime: bool) -> None:
+        pub = self._publisher(key_expr, realtime=realtime)
+        pub.put(self.sealer.seal(key_expr, body))
+
     def publish_pose(self, pose: Pose) -> None:
-        self._publisher(keys.pose(self.prefix, pose.robot), realtime=True).put(pose.to_bytes())
+        self._put_sealed(keys.pose(self.prefix, pose.robot), pose.to_bytes(), realtime=True)
 
     def publish_correction(self, correction: Correction) -> None:
-        self._publisher(keys.correction(self.prefix), realtime=True).put(correction.to_bytes())
+        self._put_sealed(keys.correction(self.prefix), correction.to_bytes(), realtime=True)
 
     def publish_state(self, state: State) -> None:
-        self._publisher(keys.state(self.prefix, state.robot), realtime=False).put(state.to_bytes())
+        self._put_sealed(keys.state(self.prefix, state.robot), state.to_bytes(), realtime=False)
 
     def publish_ack(self, ack: PlanAck) -> None:
-        self._publisher(keys.ack(self.prefix, ack.robot), realtime=False).put(ack.to_bytes())
+        self._put_sealed(keys.ack(self.prefix, ack.robot), ack.to_bytes(), realtime=False)
 
     def put_signed(self, key_expr: str, data: bytes) -> None:
         """Publish signed bytes reliably (blocks rather than drops under congestion)."""
@@ -354,22 +387,32 @@ class Link:
 
     # -- subscribing -------------------------------------------------------------------------------
     def subscribe(self, key_expr: str, decode: Callable[[bytes], T], *, check: Callable[[T], str | None] | None = None,
-                  maxsize: int = 256) -> Subscription[T]:
-        """Subscribe to `key_expr`; each payload is decoded in Zenoh's thread, then delivered in the
-        loop. Undecodable payloads (and those for which `check` returns a reason) are dropped with a
-        rate-limited warning naming the key and the cause."""
+                  maxsize: int = 256, max_bytes: int = TELEMETRY_MAX_BYTES) -> Subscription[T]:
+        """Subscribe to `key_expr`; each payload no larger than `max_bytes` is decoded in Zenoh's
+        thread, then delivered in the loop. Oversized and undecodable payloads (`decode` raises
+        `Refused`, `MessageError` or ValueError), and those for which `check` returns a reason, are
+        refused and counted in `refusals` (one log line per key and interval)."""
         session = self._require()
         sub: Subscription[T] = Subscription(key_expr, maxsize)
+        refusals = self.refusals
 
         def on_sample(sample: zenoh.Sample) -> None:
             key = str(sample.key_expr)
+            size = len(sample.payload)
+            if size > max_bytes:      # before the payload is copied or read
+                refusals.add(key, "oversize", f"{size} bytes, limit {max_bytes}")
+                return
             try:
                 msg = decode(sample.payload.to_bytes())
                 reason = check(msg) if check is not None else None
+                kind = "invalid"
+            except Refused as exc:
+                reason, kind = exc.detail, exc.kind
             except (MessageError, ValueError) as exc:
-                reason = str(exc)
+                reason, kind = str(exc), "malformed"
             if reason is not None:
-                self._to_loop(self._reject, sub, key, reason)
+                refusals.add(key, kind, reason)
+                self._to_loop(self._count_rejected, sub)
                 return
             sub._arrived(msg)
             self._to_loop(sub._deliver, msg)
@@ -379,25 +422,56 @@ class Link:
         self._subscriptions.append(sub)
         return sub
 
-    def _reject(self, sub: Subscription, key: str, reason: str) -> None:
+    @staticmethod
+    def _count_rejected(sub: Subscription) -> None:
         sub.rejected += 1
-        self._bad.warning(key, "dropped a message on %s: %s", key, reason)
+
+    def opener(self, key_expr: str, max_bytes: int = TELEMETRY_MAX_BYTES) -> Opener:
+        """The receiver-side check of sealed messages on `key_expr` (see mission.link.envelope)."""
+        if self.key is None:
+            raise LinkError("the link is not open (use `async with Link(...)`)")
+        f = self.settings.freshness_s
+        return Opener(self.key, key_expr, max_bytes=max_bytes, max_age_s=f, max_future_s=f)
+
+    def subscribe_sealed(self, key_expr: str, decode: Callable[[bytes], T], *,
+                         check: Callable[[T], str | None] | None = None, maxsize: int = 256,
+                         max_bytes: int = TELEMETRY_MAX_BYTES) -> Subscription[T]:
+        """`subscribe` to sealed messages: size, signature, freshness and sequence are checked
+        (`Opener`) before `decode` sees the message JSON."""
+        opener = self.opener(key_expr, max_bytes)
+        return self.subscribe(key_expr, lambda data: decode(opener.open(data)[0]), check=check,
+                              maxsize=maxsize, max_bytes=max_bytes)
 
     def poses(self, robot: int) -> Subscription[Pose]:
-        return self.subscribe(keys.pose(self.prefix, robot), Pose.from_bytes, check=_robot_is(robot))
+        return self.subscribe_sealed(keys.pose(self.prefix, robot), Pose.from_bytes, check=_robot_is(robot))
 
     def states(self, robot: int) -> Subscription[State]:
-        return self.subscribe(keys.state(self.prefix, robot), State.from_bytes, check=_robot_is(robot))
+        return self.subscribe_sealed(keys.state(self.prefix, robot), State.from_bytes, check=_robot_is(robot))
 
     def acks(self, robot: int) -> Subscription[PlanAck]:
-        return self.subscribe(keys.ack(self.prefix, robot), PlanAck.from_bytes, check=_robot_is(robot))
+        return self.subscribe_sealed(keys.ack(self.prefix, robot), PlanAck.from_bytes, check=_robot_is(robot),
+                                     max_bytes=ACK_MAX_BYTES)
 
     def corrections(self) -> Subscription[Correction]:
-        return self.subscribe(keys.correction(self.prefix), Correction.from_bytes)
+        return self.subscribe_sealed(keys.correction(self.prefix), Correction.from_bytes)
+
+    def _signed_only(self, key_expr: str) -> Callable[[bytes], bytes]:
+        """A `decode` that passes bytes on only when their signature holds (checked again, with the
+        replay guard, by the receiver in the loop: here it keeps forgeries out of the loop)."""
+        key = self.key
+
+        def check(data: bytes) -> bytes:
+            try:
+                verify(key, key_expr, data)
+            except AuthError as exc:
+                raise Refused(auth_kind(exc), exc.reason) from None
+            return data
+        return check
 
     def commands_raw(self) -> Subscription[bytes]:
-        """Signed command bytes, to be checked by a `CommandReceiver`."""
-        return self.subscribe(keys.command(self.prefix), bytes)
+        """Signed command bytes (signature already checked), for a `CommandReceiver`."""
+        key_expr = keys.command(self.prefix)
+        return self.subscribe(key_expr, self._signed_only(key_expr), max_bytes=COMMAND_MAX_BYTES, maxsize=64)
 
     # -- plans ------------------------------------------------------------------------------------
     def serve_plan(self, signed: bytes) -> None:
@@ -421,9 +495,23 @@ class Link:
 
     def query_plan(self, on_reply: Callable[[bytes, str], None], timeout: float = 2.0) -> None:
         """Ask every node serving a plan; `on_reply(bytes, "query")` runs in the loop per reply."""
+        key_expr = keys.plan(self.prefix)
+        limit = self.settings.plan_max_bytes
+        signed_only = self._signed_only(key_expr)
+
         def on_zreply(reply: zenoh.Reply) -> None:
-            if reply.ok is not None:
-                self._to_loop(on_reply, reply.ok.payload.to_bytes(), "query")
+            if reply.ok is None:
+                return
+            size = len(reply.ok.payload)
+            if size > limit:
+                self.refusals.add(key_expr, "oversize", f"plan reply of {size} bytes, limit {limit}")
+                return
+            try:
+                data = signed_only(reply.ok.payload.to_bytes())
+            except Refused as exc:
+                self.refusals.add(key_expr, exc.kind, exc.detail)
+                return
+            self._to_loop(on_reply, data, "query")
 
         self._require().get(keys.plan(self.prefix), zenoh.handlers.Callback(on_zreply), timeout=timeout,
                             consolidation=zenoh.ConsolidationMode.NONE)
@@ -453,7 +541,8 @@ class Link:
         (for its autopilot, a plan or take-off); while it commands the vehicle, a new plan is dropped
         unread (logged, not answered), since decoding a long one holds the GIL for tens of ms even in
         its thread and would stall the 50 Hz loop; the ground's push then times out naming the state."""
-        pending: asyncio.Queue[tuple[bytes, str]] = asyncio.Queue()
+        pending: collections.deque[tuple[bytes, str]] = collections.deque(maxlen=PLAN_QUEUE)
+        wake = asyncio.Event()
 
         def reply(digest: str, counter: int | None) -> None:
             if robot is None:
@@ -472,11 +561,15 @@ class Link:
                 self._bad.warning("plan-not-read", "%s: a new plan (%d bytes, %s) not read: a runner takes a new "
                                   "plan only while waiting for a plan or for take-off", self.node, len(data), source)
                 return
-            pending.put_nowait((data, source))
+            pending.append((data, source))   # bounded: beyond PLAN_QUEUE the oldest is dropped
+            wake.set()
 
         async def worker() -> None:
             while True:
-                data, source = await pending.get()
+                while not pending:
+                    wake.clear()
+                    await wake.wait()
+                data, source = pending.popleft()
                 verdict = await _in_thread(receiver.offer, data, source)
                 if self.session is None:
                     continue
@@ -494,8 +587,10 @@ class Link:
                     on_plan(receiver.plan)
 
         self._tasks.append(asyncio.get_running_loop().create_task(worker(), name=f"plans-{self.node}"))
-        sub = self.subscribe(keys.plan(self.prefix), bytes)
-        sub.on_message(lambda data: offer(data, "put"))
+        key_expr = keys.plan(self.prefix)
+        sub = self.subscribe(key_expr, self._signed_only(key_expr), max_bytes=self.settings.plan_max_bytes,
+                             maxsize=1)
+        sub.on_message(lambda data: (sub.drain(), offer(data, "put")))
         self.on_alive_change(lambda node, alive: alive and self.session is not None and self.query_plan(offer))
         self.query_plan(offer)
         return sub

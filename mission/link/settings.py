@@ -10,6 +10,9 @@
       lease_ms: 1000                  # a frozen peer is detected after ~this long
       multicast_scouting: false       # true only on a trusted LAN; endpoints stay explicit
       open_delay_ms: 500              # opening waits up to this for the configured peers to connect
+      freshness_s: 1.0                # telemetry (poses, states, corrections, acks) sent longer ago (or
+                                      # further ahead, by the sender's clock) than this is refused
+      plan_max_bytes: 8000000         # a plan message larger than this is refused before it is read
       tls:                            # optional; then use tls/HOST:PORT endpoints
         root_ca: ca.pem               # CA that signed the other nodes' certificates
         cert: node.pem                # this node's certificate (mutual TLS when cert+key given)
@@ -18,7 +21,9 @@
 Zenoh configuration built (DESIGN §7): mode peer, explicit listen/connect endpoints, multicast
 scouting off unless asked, gossip on (so peers learn of each other through any connection),
 ``transport/link/tx/lease`` = lease_ms, timestamping on, and a connect retry period capped at 1 s
-so a restarted peer is reconnected within about a second.
+so a restarted peer is reconnected within about a second, and Zenoh's own receive limit
+``transport/link/rx/max_message_size`` = plan_max_bytes + 64 KiB (a larger message is dropped by
+Zenoh before Python sees it; the per-key limits of `mission.link.session` act on the rest).
 """
 from __future__ import annotations
 
@@ -29,6 +34,9 @@ from pathlib import Path
 from planner.validate import Section
 
 from . import keys
+
+#: Zenoh's receive limit is the plan limit plus this (the signature header, Zenoh's own framing)
+RX_MARGIN_BYTES = 65536
 
 PROTOCOLS = ("tcp", "udp", "tls", "quic", "ws", "unixsock-stream")
 
@@ -53,6 +61,10 @@ class LinkSettings:
     tls: TlsSettings | None = None
     #: Zenoh's wait for the configured peers when opening (scouting/delay), ms.
     open_delay_ms: int = 500
+    #: authenticated telemetry older (or further in the future) than this, by the sender's clock, is refused (s)
+    freshness_s: float = 1.0
+    #: largest plan message read (bytes); larger ones are refused before any decoding
+    plan_max_bytes: int = 8_000_000
 
     # -- parsing -------------------------------------------------------------------------------
     @classmethod
@@ -95,6 +107,8 @@ class LinkSettings:
             multicast_scouting=section.boolean("multicast_scouting", False),
             tls=tls,
             open_delay_ms=section.number("open_delay_ms", 500, min=0, max=10000, integer=True),
+            freshness_s=section.number("freshness_s", 1.0, min=0.05, max=30.0),
+            plan_max_bytes=section.number("plan_max_bytes", 8_000_000, min=10_000, max=500_000_000, integer=True),
         )
         section.done()
         return settings
@@ -118,6 +132,7 @@ class LinkSettings:
         put("scouting/delay", self.open_delay_ms)
         put("transport/link/tx/lease", self.lease_ms)
         put("timestamping/enabled", True)
+        put("transport/link/rx/max_message_size", int(self.plan_max_bytes) + RX_MARGIN_BYTES)
         if self.tls is not None:
             put("transport/link/tls/root_ca_certificate", str(self.tls.root_ca))
             if self.tls.cert is not None:

@@ -239,3 +239,53 @@ def test_abort_is_accepted_out_of_order_but_not_twice():
     assert not r.offer(_signed_cmd("prepare", 103, now - 60), now).accepted
     assert r.offer(_signed_cmd("abort", 104, now - 60, reason="clock off"), now).accepted
     assert r.offer(_signed_cmd("abort", 105, now + 60), now).accepted
+
+
+# -- replay after a restart (issue 11) ---------------------------------------------------------------
+def _restart_plan(key, counter, **kw):
+    pk = keys.plan("litter")
+    return sign(key, pk, PlanMessage.create(counter, make_tiny_plan(**kw)).to_bytes())
+
+
+def test_a_restarted_runner_refuses_plans_older_than_it_accepted_before(tmp_path):
+    key, guard = os.urandom(32), tmp_path / "robot1-plan.guard"
+    old, held = _restart_plan(key, 100, d=1.5), _restart_plan(key, 200)
+    first = PlanReceiver(key, "litter", parse=None, guard_file=guard)
+    assert first.offer(held).accepted
+    restarted = PlanReceiver(key, "litter", parse=None, guard_file=guard)     # a new runner process
+    v = restarted.offer(old, "put")
+    assert not v.accepted and "older than the accepted one" in v.reason
+    # the very plan it held, re-served by its peer after the restart, is taken again
+    assert restarted.offer(held, "query").accepted and restarted.counter == 200
+    # ... but not the same counter with another plan
+    other = PlanReceiver(key, "litter", parse=None, guard_file=guard)
+    assert not other.offer(_restart_plan(key, 200, d=1.6)).accepted
+
+
+def test_a_restarted_runner_refuses_old_commands_and_a_stale_abort(tmp_path):
+    key, guard = os.urandom(32), tmp_path / "robot1-command.guard"
+    ck = keys.command("litter")
+
+    def cmd(kind, counter, issued_at):
+        return sign(key, ck, Command(kind=kind, counter=counter, issued_at=issued_at).to_bytes())
+
+    captured_abort = cmd("abort", 50, 1000.0)
+    first = CommandReceiver(key, "litter", guard_file=guard)
+    assert first.offer(cmd("prepare", 60, 1000.0), now=1000.5).accepted
+    restarted = CommandReceiver(key, "litter", guard_file=guard)
+    v = restarted.offer(captured_abort, now=1016.0)                     # a 16 s old abort
+    assert not v.accepted and "stale" in v.reason and "not newer" in v.reason
+    fresh = CommandReceiver(key, "litter", guard_file=tmp_path / "never-used.guard")
+    v = fresh.offer(captured_abort, now=1016.0)                         # a runner that accepted nothing yet
+    assert not v.accepted and "accepted no command yet" in v.reason
+    assert fresh.offer(cmd("abort", 70, 1016.0), now=1016.1).accepted  # a fresh abort always holds
+
+
+def test_an_unreadable_guard_file_is_warned_about_and_replaced(tmp_path, caplog):
+    guard = tmp_path / "g.guard"
+    guard.write_text("{not json")
+    with caplog.at_level(logging.WARNING):
+        g = ReplayGuard.persisted(guard)
+    assert g.last is None and "unreadable" in caplog.text
+    g.accept(7)
+    assert ReplayGuard.persisted(guard).last == 7

@@ -1,8 +1,11 @@
 """Benchmark of the Zenoh link on loopback (prints measured figures; no pass/fail).
 
-1. Pose latency, one way, between two real Zenoh sessions in this process at 50 Hz: from
-   `Link.publish_pose` to the `Subscription` delivering the decoded Pose in the receiver's asyncio
-   loop (the path the runner sees). Target p99 <= 3 ms.
+0. Cost per message of the authentication (issue 11), in this process: sealing a pose
+   (`Sealer.seal`: sequence, clock, HMAC-SHA256) and opening it (`Opener.open`: size, HMAC,
+   freshness, sequence), and the JSON decode that follows, µs per message.
+1. Pose latency, one way, between two real Zenoh sessions in this process at 50 Hz, authentication
+   on (every pose sealed and checked): from `Link.publish_pose` to the `Subscription` delivering the
+   decoded Pose in the receiver's asyncio loop (the path the runner sees). Target p99 <= 3 ms.
 2. Pose round trip to a second *process* that echoes robot 1's poses as robot 2's (two sessions,
    two interpreters, as on two computers): RTT p50/p99 and RTT/2.
 3. Plan delivery to a late joiner: the ground serves a signed plan of 60 s at 50 Hz; a robot opens
@@ -27,12 +30,34 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 from mission.ground import GroundSigner  # noqa: E402
 from mission.link.auth import generate_key_file, load_key  # noqa: E402
+from mission.link.envelope import Opener, Sealer  # noqa: E402
 from mission.link.messages import Pose  # noqa: E402
 from mission.link.receivers import PlanReceiver  # noqa: E402
 from mission.link.session import Link  # noqa: E402
 from mission.ports import free_ports  # noqa: E402
 from tests.fixtures.zenoh import LinkNet, make_tiny_plan  # noqa: E402
 from bench.timing import ms_summary  # noqa: E402
+
+
+def auth_cost(n: int = 20000) -> tuple[float, float, float, int]:
+    """(seal µs, open µs, Pose.from_bytes µs, sealed bytes) per message, mean of `n`."""
+    key, ke = os.urandom(32), "litter/robot1/pose"
+    body = Pose(robot=1, t=time.time(), position=[1.234567, -2.345678, 3.456789], velocity=[0.1, 0.2, 0.3],
+                yaw=0.5, state="executing", mode="OFFBOARD", echo_t=time.time(), echo_hold=0.004,
+                offset=0.0012).to_bytes()
+    sealer = Sealer(key)
+    t = time.perf_counter()
+    sealed = [sealer.seal(ke, body) for _ in range(n)]
+    seal_us = (time.perf_counter() - t) / n * 1e6
+    opener = Opener(key, ke)
+    t = time.perf_counter()
+    bodies = [opener.open(m)[0] for m in sealed]
+    open_us = (time.perf_counter() - t) / n * 1e6
+    t = time.perf_counter()
+    for b in bodies:
+        Pose.from_bytes(b)
+    decode_us = (time.perf_counter() - t) / n * 1e6
+    return seal_us, open_us, decode_us, len(sealed[0])
 
 
 async def one_way(net: LinkNet, n: int, rate_hz: float = 50.0) -> tuple[list[float], list[float]]:
@@ -160,9 +185,12 @@ def main() -> None:
         def net() -> LinkNet:  # fresh ports for each part
             return LinkNet(key_file=key_file, ports=dict(zip(nodes, free_ports(3))))
 
+        seal_us, open_us, decode_us, size = auth_cost()
+        print(f"authentication per pose ({size} bytes sealed): seal {seal_us:.1f} µs + open (size, HMAC, freshness, "
+              f"sequence) {open_us:.1f} µs = {seal_us + open_us:.1f} µs; then JSON decode {decode_us:.1f} µs")
         lat_latest, lat_loop = asyncio.run(one_way(net(), args.samples))
-        print(f"pose latency, one way, 2 sessions in-process, 50 Hz, publish -> Subscription.latest: {ms_summary(lat_latest)}"
-              "   target p99 <= 3 ms")
+        print(f"pose latency, one way, authenticated, 2 sessions in-process, 50 Hz, publish -> Subscription.latest: "
+              f"{ms_summary(lat_latest)}   target p99 <= 3 ms")
         print(f"   publish -> delivered in the receiver's asyncio loop (queue, listeners):        {ms_summary(lat_loop)}")
         rtt = asyncio.run(round_trip(net(), args.samples))
         print(f"pose round trip to another process, 50 Hz:           {ms_summary(rtt)}")

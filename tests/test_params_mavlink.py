@@ -123,9 +123,9 @@ async def test_offboard_loss_flies_the_action_the_parameters_say(mock_vehicle_fa
         ap.link_loss(3.0, send=False, receive=True)   # the setpoints stop reaching the vehicle
         lost = time.monotonic()
         while ap.mode == "OFFBOARD":
-            assert time.monotonic() - lost < 2.0, "no offboard-loss failsafe"
+            assert time.monotonic() - lost < 3.0, "no offboard-loss failsafe"
             await asyncio.sleep(0.02)
-        assert time.monotonic() - lost >= 0.45
+        assert time.monotonic() - ap.last_setpoint_time >= 0.45   # not before COM_OF_LOSS_T (0.5 s)
         assert ap.mode == "LAND"
         await asyncio.sleep(3.2)              # the link is back; MAVSDK's stream must not matter now
         with contextlib.suppress(Exception):

@@ -4,18 +4,22 @@
 
 link:                       # Zenoh link to both robots (their link: sections must match this one)
   prefix: litter            # key prefix; each robot pair sharing a network needs its own
-  listen: [tcp/0.0.0.0:7447]                               # where the ground listens
-  connect: [tcp/192.168.1.11:7447, tcp/192.168.1.12:7447]  # robot 1 and robot 2 (their listen endpoints)
+  listen: [tls/0.0.0.0:7447]                               # where the ground listens (the ground
+                            # commands themselves only connect: they run side by side)
+  connect: [tls/192.168.1.11:7447, tls/192.168.1.12:7447]  # robot 1 and robot 2 (their listen endpoints)
   key_file: /etc/litter/link.key   # shared HMAC key, the same file on all three computers:
                             #   openssl rand -hex 32 > link.key && chmod 600 link.key
                             # the ground keeps its message counter next to it (link.key.counter)
   command_max_age_s: 10     # robots refuse commands signed longer ago than this (clocks must agree)
   lease_ms: 1000            # a frozen peer is declared gone after about this long
   multicast_scouting: false # keep false: only the endpoints above are used
-  # tls:                    # optional encryption + mutual authentication; then use tls/HOST:PORT endpoints
-  #   root_ca: tls/ca.pem   # the CA that signed all three certificates
-  #   cert: tls/ground.pem  # this computer's certificate
-  #   key: tls/ground-key.pem
+  tls:                      # encryption + mutual authentication, the field default (tls/ endpoints above);
+    root_ca: /etc/litter/tls/ca.pem      # make the files with scripts/make-link-certs.sh (README, Link)
+    cert: /etc/litter/tls/ground.pem     # this computer's certificate (CN ground)
+    key: /etc/litter/tls/ground-key.pem  # its private key (mode 600)
+    access_control: true    # Zenoh's ACL: each certificate may publish only its own node's keys
+  # freshness_s: 1.0        # robots' and ground's messages older/newer than this (sender's clock) are refused
+  # plan_max_bytes: 8000000 # plans larger than this are refused before they are read
 
 ack_timeout_s: 10           # mission push: wait this long for both robots to acknowledge the plan
 ready_timeout_s: 120        # mission start: wait this long for both robots to reach the start pose

@@ -17,9 +17,14 @@ world_origin:               # geodetic position of the RTK base = origin of the 
 
 link:                       # Zenoh link to the ground computer and to robot 2
   prefix: litter            # key prefix; each robot pair sharing a network needs its own
-  listen: [tcp/0.0.0.0:7447]                          # where this robot listens
-  connect: [tcp/192.168.1.10:7447, tcp/192.168.1.12:7447]   # the ground computer and robot 2
+  listen: [tls/0.0.0.0:7447]                          # where this robot listens (TLS)
+  connect: [tls/192.168.1.10:7447, tls/192.168.1.12:7447]   # the ground computer and robot 2
   key_file: /etc/litter/link.key   # shared HMAC key of ground and robots (same file on all three)
+  tls:                      # mutual TLS, the field default: make the files with
+    root_ca: /etc/litter/tls/ca.pem         #   scripts/make-link-certs.sh (README, Link)
+    cert: /etc/litter/tls/robot1.pem       # this robot's certificate (CN robot1)
+    key: /etc/litter/tls/robot1-key.pem    # its private key (mode 600)
+    access_control: true    # Zenoh's ACL: each certificate may publish only its node's keys
 
 setpoint_rate_hz: 50        # rate of position + velocity + yaw setpoints to PX4 (5..250 Hz)
 auto_takeoff: false         # true only in simulation: the runner arms and takes off by itself.

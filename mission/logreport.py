@@ -153,6 +153,16 @@ def _events(records: list[Record], start: float) -> dict[str, list[dict]]:
     return out
 
 
+def link_refusals(records: list[Record]) -> dict[str, int]:
+    """The counts of the "refusals" topic summed: {"unsigned poses": 312, "replayed commands": 4}."""
+    total: dict[str, int] = {}
+    for _, rec in _topic(records, "refusals"):
+        for what, n in (rec.get("counts") or {}).items():
+            if isinstance(n, int) and not isinstance(n, bool):
+                total[what] = total.get(what, 0) + n
+    return total
+
+
 def _estimate_stats(recs: list[tuple[float, dict]], window: float) -> Optional[dict]:
     """count, mean rate over the executing time `window` [Hz], shares of ok / endpoints-only
     estimates, median processing time [ms] (None when not logged)."""
@@ -194,7 +204,8 @@ def summarize(records: Iterable[Record], name: Optional[str] = None, complete: b
     executing {start, end, duration}, tracking {rms, max, count} [m], correction {max, count} [m]
     (|applied|), estimate {count, rate_hz, ok_share, endpoints_only_share, median_ms},
     servo {count, error_rms {a, b, psi}, frozen_share, saturated_share}; run {stop, jitter,
-    tick_time, skipped, state} as the runner logged it at its end. Times t are since `start`.
+    tick_time, skipped, state} as the runner logged it at its end; link_refused {"unsigned poses": 312,
+    ...}: what the link refused (mission.link.refusals), summed over the log. Times t are since `start`.
     """
     recs = _sorted(records)
     out: dict[str, Any] = {"file": name, **parse_log_name(name or ""), "complete": complete,
@@ -205,7 +216,7 @@ def summarize(records: Iterable[Record], name: Optional[str] = None, complete: b
                           "tracking", "correction", "estimate", "servo", "run"))
     if not recs:
         return _clean({**out, **none, "states": [], "aborts": [], "refused": [], "action_failures": [],
-                       "plans": []})
+                       "plans": [], "link_refused": {}})
     start, end = recs[0][1], recs[-1][1]
     timeline = state_timeline(recs)
     out.update(none, start=start, end=end, start_utc=_utc(start), end_utc=_utc(end), duration=end - start,
@@ -227,6 +238,7 @@ def summarize(records: Iterable[Record], name: Optional[str] = None, complete: b
             out["correction"] = {"max": _max(np.linalg.norm(applied, axis=1)), "count": len(corr)}
         out["estimate"] = _estimate_stats(_during(recs, "estimate", intervals), window)
         out["servo"] = _servo_stats(_during(recs, "servo", intervals))
+    out["link_refused"] = link_refusals(recs)
     runs = _topic(recs, "run")
     if runs:
         r = runs[-1][1]

@@ -209,6 +209,7 @@ class Runner:
         self._tick_counters: dict[str, int] = {}       # kind -> counter of the commands of this tick
         self._watchdog_seen: Optional[float] = None
         self._last_tick_mono: Optional[float] = None
+        self._echo: Optional[tuple[float, float]] = None   # (peer pose t, our wall clock at its arrival)
 
     # -- public ---------------------------------------------------------------------------------
     @property
@@ -261,7 +262,8 @@ class Runner:
                 if own_vehicle:
                     await vehicle.__aenter__()
                 try:
-                    async with await _open_link(cfg, self.robot, key=key, refusals=self.refusals) as link:
+                    async with await _open_link(cfg, self.robot, key=key, refusals=self.refusals,
+                                                clock=self.wall_clock) as link:
                         self.link = link
                         try:
                             await self._run_linked(vehicle, link, plans, commands, stop)
@@ -300,8 +302,7 @@ class Runner:
                           checking=lambda: self.core.state in PLAN_STATES)
         self._cmd_sub = link.commands_raw()
         self._peer_pose = link.poses(self.peer)
-        self._peer_pose.arrival_hooks.append(
-            lambda p, wall: self.clock_offset.add(p.t, p.echo_t, p.echo_hold, wall, p.offset))
+        self._peer_pose.arrival_hooks.append(self._peer_pose_arrived)
         self._peer_state = link.states(self.peer)
         self._corr_sub = link.corrections() if self.robot == 2 else None
         self._plans, self._commands = plans, commands
@@ -424,14 +425,20 @@ class Runner:
         return Abort(f"control loop stalled {gap if gap is not None else 0.0:.1f} s: the setpoint watchdog "
                      "commanded HOLD", origin="stall")
 
+    def _peer_pose_arrived(self, p: Pose, _wall: float) -> None:
+        """Zenoh's thread, at the arrival of an authenticated peer pose: one clock exchange, timed on
+        this runner's own clock (`wall_clock`), and the echo our next pose carries."""
+        t4 = self.wall_clock()
+        self._echo = (p.t, t4)
+        self.clock_offset.add(p.t, p.echo_t, p.echo_hold, t4, p.offset)
+
     def _pose(self, tel, wall: float) -> Pose:
         """This robot's pose, with the echo of the peer's newest pose for the clock exchange."""
-        p = self._peer_pose.latest
         echo_t = echo_hold = None
-        if p is not None and self._peer_pose.received_wall is not None:
-            hold = wall - self._peer_pose.received_wall
+        if self._echo is not None:
+            hold = wall - self._echo[1]
             if 0.0 <= hold <= ECHO_MAX_AGE:
-                echo_t, echo_hold = p.t, hold
+                echo_t, echo_hold = self._echo[0], hold
         return Pose(self.robot, wall, tuple(tel.position), tuple(tel.velocity), float(tel.yaw),
                     self.core.state.value, tel.flight_mode, echo_t=echo_t, echo_hold=echo_hold,
                     offset=self.clock_offset.measured())
@@ -654,13 +661,14 @@ class _OpenedLink:
 
 
 async def _open_link(cfg: RobotConfig, robot: int, attempts: int = 8, wait: float = 0.5, *,
-                     key: Optional[bytes] = None, refusals: Optional[Refusals] = None) -> _OpenedLink:
+                     key: Optional[bytes] = None, refusals: Optional[Refusals] = None,
+                     clock: Callable[[], float] = time.time) -> _OpenedLink:
     """Open this robot's Zenoh session; retried while the listen port is still held (a runner
     restarted at once after a stop or crash finds its port busy for a moment)."""
     from mission.link.session import Link, LinkError
 
     for i in range(attempts):
-        link = Link(cfg.link, node=f"robot{robot}", key=key, refusals=refusals)
+        link = Link(cfg.link, node=f"robot{robot}", key=key, refusals=refusals, clock=clock)
         try:
             await link.__aenter__()
             return _OpenedLink(link)

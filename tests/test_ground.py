@@ -227,8 +227,8 @@ def test_ground_config_errors_name_the_key(link_net, tmp_path):
         load(prefix="litter/*")
     with pytest.raises(InputError, match="link.tls: tls/ or quic/ endpoints need a tls: section"):
         load(listen=["tls/127.0.0.1:7447"])
-    with pytest.raises(InputError, match="link.tls.root_ca: file not found"):
-        load(tls={"root_ca": "ca.pem"})
+    with pytest.raises(InputError, match="link.tls.root_ca: missing"):
+        load(tls={"cert": "g.pem", "key": "g-key.pem"})   # (the files themselves are checked at open)
     with pytest.raises(InputError, match="link.lease_ms: must be >= 100"):
         load(lease_ms=10)
     p = tmp_path / "rel.yaml"

@@ -126,7 +126,7 @@ async def test_forged_acks_and_states_cannot_make_push_succeed_nor_start_begin(l
         assert refused.get(what, 0) > 0, (what, refused)
 
 
-async def test_forged_corrections_states_and_poses_move_nothing_and_abort_nothing(duo, link_net):
+async def test_forged_corrections_states_and_poses_move_nothing_and_abort_nothing(duo, link_net, capsys):
     """Robot 2 follows robot 1's corrections (servo off here, as in the issue): forged Δp2 at 200 Hz,
     forged "aborted" states of both robots and a forged pose 0.1 m from each robot change nothing."""
     await duo.executing(lead=0.6)
@@ -168,6 +168,14 @@ async def test_forged_corrections_states_and_poses_move_nothing_and_abort_nothin
     assert r2.runner.refusals.totals.get("unsigned corrections", 0) > 50
     assert r2.runner.refusals.totals.get("forged corrections", 0) > 50
     assert r1.runner.refusals.totals.get("forged states", 0) > 0
+    # the flight log says what was refused: `mission log` shows it
+    summary = await r2.finish()
+    from mission import cli
+
+    assert cli.main(["log", summary.log_path]) == cli.EXIT_OK
+    out = capsys.readouterr().out
+    line = next(l for l in out.splitlines() if l.strip().startswith("link"))
+    assert "refused: " in line and "unsigned corrections" in line and "forged corrections" in line, line
 
 
 async def test_big_messages_and_garbage_floods_stall_nothing_and_grow_nothing(duo, link_net, caplog):

@@ -5,7 +5,7 @@ import time
 
 import pytest
 
-from mission.link.messages import Pose
+from mission.link.messages import Pose, State
 from mission.link.session import Link
 from mission.link.settings import LinkSettings, TlsSettings
 from planner.validate import Section
@@ -16,7 +16,7 @@ pytestmark = pytest.mark.usefixtures("no_thread_leak")
 
 
 async def test_mutual_tls_links_peers_of_one_ca_only(tmp_path, link_net):
-    good = make_tls_certs(tmp_path / "pki", names=("r1", "r2"), ca="ca")
+    good = make_tls_certs(tmp_path / "pki", names=("robot1", "robot2"), ca="ca")   # CN = node: the ACL knows them
     rogue = make_tls_certs(tmp_path / "rogue", names=("intruder",), ca="other-ca")
     p1, p2, p3 = free_ports(3)
 
@@ -24,8 +24,8 @@ async def test_mutual_tls_links_peers_of_one_ca_only(tmp_path, link_net):
         return LinkSettings(prefix="tls", listen=(listen,), connect=connect, key_file=link_net.key_file,
                             tls=TlsSettings(ca, cert, key), open_delay_ms=100)
 
-    s1 = settings(good["r1"], good["r1-key"], good["ca"], f"tls/127.0.0.1:{p1}", ())
-    s2 = settings(good["r2"], good["r2-key"], good["ca"], f"tls/127.0.0.1:{p2}", (f"tls/127.0.0.1:{p1}",))
+    s1 = settings(good["robot1"], good["robot1-key"], good["ca"], f"tls/127.0.0.1:{p1}", ())
+    s2 = settings(good["robot2"], good["robot2-key"], good["ca"], f"tls/127.0.0.1:{p2}", (f"tls/127.0.0.1:{p1}",))
     # the intruder trusts our CA but its own certificate is signed by another one
     s3 = settings(rogue["intruder"], rogue["intruder-key"], good["ca"], f"tls/127.0.0.1:{p3}",
                   (f"tls/127.0.0.1:{p1}",))
@@ -62,3 +62,81 @@ def test_tls_section_parsing(tmp_path):
 
     with pytest.raises(InputError, match="link.tls.key: cert and key go together"):
         LinkSettings.from_section(Section.from_yaml(cfg).section("link"))
+
+
+def _script_certs(directory):
+    """The certificates of a pair as the documented script makes them (hosts on loopback)."""
+    import subprocess
+    from pathlib import Path
+
+    script = Path(__file__).resolve().parent.parent / "scripts" / "make-link-certs.sh"
+    subprocess.run([str(script), str(directory), "ground=127.0.0.1", "robot1=127.0.0.1", "robot2=127.0.0.1"],
+                   check=True, capture_output=True, timeout=60)
+    return directory
+
+
+async def test_access_control_lets_each_certificate_publish_only_its_own_keys(tmp_path, link_net):
+    """Mutual TLS with Zenoh's access control (the field default): a node holding robot 1's
+    certificate -- a stolen one, say -- reaches the others, but what it puts on robot 2's keys is
+    dropped by Zenoh before the link code sees it; on robot 1's own keys it still meets the HMAC."""
+    import zenoh
+
+    pki = _script_certs(tmp_path / "pki")
+    pg, p2, pi = free_ports(3)
+
+    def settings(node, listen, connect):
+        return LinkSettings(prefix="acl", listen=(listen,), connect=connect, key_file=link_net.key_file,
+                            tls=TlsSettings(pki / "ca.pem", pki / f"{node}.pem", pki / f"{node}-key.pem"),
+                            open_delay_ms=100)
+
+    async with Link(settings("ground", f"tls/127.0.0.1:{pg}", ()), "ground") as g, \
+            Link(settings("robot2", f"tls/127.0.0.1:{p2}", (f"tls/127.0.0.1:{pg}",)), "robot2") as r2:
+        deadline = time.monotonic() + 3
+        while "robot2" not in g.alive and time.monotonic() < deadline:
+            await asyncio.sleep(0.02)
+        assert "robot2" in g.alive                                  # allowed traffic flows
+        own, other = g.states(1), g.states(2)
+        await asyncio.sleep(0.3)                                    # the subscriptions reach robot 2
+        r2.publish_state(State(robot=2, t=time.time(), state="waiting_plan"))
+        intruder_cfg = settings("robot1", f"tls/127.0.0.1:{pi}", (f"tls/127.0.0.1:{pg}",)).to_zenoh_config()
+        intruder = zenoh.open(intruder_cfg)                          # raw Zenoh, robot 1's certificate
+        try:
+            await asyncio.sleep(0.5)
+            for _ in range(5):
+                intruder.put("acl/robot2/state", b'{"type":"state","v":1,"robot":2,"t":0,"state":"aborted"}')
+                intruder.put("acl/robot1/state", b"garbage")
+            deadline = time.monotonic() + 3
+            while own.rejected < 5 and time.monotonic() < deadline:
+                await asyncio.sleep(0.02)
+        finally:
+            intruder.close()
+        assert own.rejected == 5                                    # its own keys: refused by the HMAC
+        assert other.rejected == 0 and other.latest.state == "waiting_plan"   # robot 2's: never delivered
+
+
+def test_the_cert_script_names_each_node_and_keeps_keys_private(tmp_path):
+    import stat
+    import subprocess
+
+    pki = _script_certs(tmp_path / "pki")
+    for node in ("ground", "robot1", "robot2"):
+        out = subprocess.run(["openssl", "x509", "-in", str(pki / f"{node}.pem"), "-noout", "-subject", "-ext",
+                              "subjectAltName"], capture_output=True, text=True, check=True).stdout
+        assert f"CN = {node}" in out and "127.0.0.1" in out
+        assert stat.S_IMODE((pki / f"{node}-key.pem").stat().st_mode) == 0o600
+        subprocess.run(["openssl", "verify", "-CAfile", str(pki / "ca.pem"), str(pki / f"{node}.pem")],
+                       check=True, capture_output=True)
+
+
+def test_missing_tls_files_are_named_when_the_link_opens(tmp_path, link_net):
+    from mission.link.session import LinkError
+
+    s = LinkSettings(prefix="tls", listen=("tls/127.0.0.1:1",), key_file=link_net.key_file,
+                     tls=TlsSettings(tmp_path / "ca.pem", tmp_path / "r1.pem", tmp_path / "r1-key.pem"))
+
+    async def open_it():
+        async with Link(s, "robot1"):
+            pass
+
+    with pytest.raises(LinkError, match=r"link.tls.root_ca: file not found: .*ca.pem.*make-link-certs.sh"):
+        asyncio.run(open_it())

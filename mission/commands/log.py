@@ -154,6 +154,9 @@ def format_summary(s: dict[str, Any]) -> str:
             continue
         lines.append(f"  {label}:")
         lines += [f"  {_plus(e['t'])}  {text(e)}" for e in s[key]]
+    from mission.link.refusals import describe
+
+    row("link", "refused: " + describe(s["link_refused"]) if s.get("link_refused") else "nothing refused")
     ex = s["executing"]
     if ex is None:
         row("executing", "never")

@@ -234,7 +234,7 @@ class Link:
     others' (`alive`, `on_alive_change`)."""
 
     def __init__(self, settings: LinkSettings, node: str, *, key: bytes | None = None,
-                 refusals: Refusals | None = None):
+                 refusals: Refusals | None = None, clock: Callable[[], float] = time.time):
         if node not in NODES:
             raise ValueError(f"node must be one of {', '.join(NODES)}, got {node!r}")
         self.settings, self.node, self.prefix = settings, node, settings.prefix
@@ -250,6 +250,7 @@ class Link:
         self._tasks: list[asyncio.Task] = []
         self._bad = _RateLimitedLog()
         self.key = key                           #: the link key (loaded from settings.key_file on open)
+        self.clock = clock                       #: the node's wall clock: seals and freshness checks
         self.sealer: Sealer | None = None
         #: what this node refused, counted (the runner logs the counts in its flight log)
         self.refusals = refusals if refusals is not None else Refusals()
@@ -259,9 +260,12 @@ class Link:
         self.loop = asyncio.get_running_loop()
         if self.key is None:
             self.key = self.settings.load_key()
-        self.sealer = Sealer(self.key)
+        self.sealer = Sealer(self.key, clock=self.clock)
         self.refusals.emit = lambda line: self._to_loop(log.warning, "%s", line)
-        config = self.settings.to_zenoh_config()
+        try:
+            config = self.settings.to_zenoh_config()
+        except FileNotFoundError as exc:
+            raise LinkError(f"cannot open the Zenoh session of {self.node}: {exc}") from None
         try:
             # blocks up to scouting/delay while the configured peers connect: keep it off the loop
             self.session = await _in_thread(zenoh.open, config, cleanup=lambda session: session.close())
@@ -431,7 +435,7 @@ class Link:
         if self.key is None:
             raise LinkError("the link is not open (use `async with Link(...)`)")
         f = self.settings.freshness_s
-        return Opener(self.key, key_expr, max_bytes=max_bytes, max_age_s=f, max_future_s=f)
+        return Opener(self.key, key_expr, max_bytes=max_bytes, max_age_s=f, max_future_s=f, clock=self.clock)
 
     def subscribe_sealed(self, key_expr: str, decode: Callable[[bytes], T], *,
                          check: Callable[[T], str | None] | None = None, maxsize: int = 256,

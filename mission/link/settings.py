@@ -13,10 +13,12 @@
       freshness_s: 1.0                # telemetry (poses, states, corrections, acks) sent longer ago (or
                                       # further ahead, by the sender's clock) than this is refused
       plan_max_bytes: 8000000         # a plan message larger than this is refused before it is read
-      tls:                            # optional; then use tls/HOST:PORT endpoints
+      tls:                            # the field default (scripts/make-link-certs.sh makes the files);
         root_ca: ca.pem               # CA that signed the other nodes' certificates
         cert: node.pem                # this node's certificate (mutual TLS when cert+key given)
         key: node-key.pem
+        access_control: true          # with mutual TLS: Zenoh's ACL limits what each certificate's
+                                      # node may publish on the prefix (see `access_control`)
 
 Zenoh configuration built (DESIGN §7): mode peer, explicit listen/connect endpoints, multicast
 scouting off unless asked, gossip on (so peers learn of each other through any connection),
@@ -43,9 +45,51 @@ PROTOCOLS = ("tcp", "udp", "tls", "quic", "ws", "unixsock-stream")
 
 @dataclass(frozen=True)
 class TlsSettings:
+    """TLS files (checked when the link opens, so a config can be read on a computer without them)
+    and whether Zenoh's access control is applied (mutual TLS only: it matches certificate names)."""
+
     root_ca: Path
     cert: Path | None = None
     key: Path | None = None
+    access_control: bool = True
+
+    def missing(self) -> list[tuple[str, Path]]:
+        """The (key, path) of the files that do not exist."""
+        files = (("root_ca", self.root_ca), ("cert", self.cert), ("key", self.key))
+        return [(k, p) for k, p in files if p is not None and not p.is_file()]
+
+
+#: The certificates' common names (scripts/make-link-certs.sh): one per node.
+NODE_NAMES = ("ground", "robot1", "robot2")
+#: Zenoh 1.x ACL message kinds (zenoh.io/docs/manual/access-control)
+_RECEIVE = ["declare_subscriber", "query", "declare_liveliness_subscriber", "liveliness_query"]
+_SEND = ["put", "delete", "declare_queryable", "reply", "liveliness_token"]
+
+
+def access_control(prefix: str) -> dict:
+    """Zenoh's `access_control` section for a pair on `prefix` (mutual TLS): by default nothing is
+    allowed; a node whose certificate's common name is "ground", "robot1" or "robot2" may subscribe
+    and query anything under the prefix, and publish only its own keys: the ground
+    ``{p}/ground/**``, robot i ``{p}/robot{i}/**`` and the plan it re-serves (reply, queryable on
+    ``{p}/ground/plan``), each its own liveliness token ``{p}/alive/<node>``. Applied on ingress by
+    every node, so a stolen robot certificate cannot speak for the other robot or the ground."""
+    everything = [f"{prefix}/**"]
+    rules = [{"id": "egress", "permission": "allow", "flows": ["egress"], "messages": _RECEIVE + _SEND,
+              "key_exprs": everything},
+             {"id": "receive", "permission": "allow", "flows": ["ingress"], "messages": _RECEIVE,
+              "key_exprs": everything}]
+    policies = []
+    for node in NODE_NAMES:
+        own = [f"{prefix}/{node}/**", f"{prefix}/alive/{node}"]
+        if node != "ground":
+            own.append(f"{prefix}/ground/plan")      # robots re-serve the ground's signed plan
+        rules.append({"id": f"send-{node}", "permission": "allow", "flows": ["ingress"],
+                      "messages": _SEND, "key_exprs": own})
+        policies.append({"id": f"policy-{node}", "rules": ["egress", "receive", f"send-{node}"],
+                         "subjects": [node]})
+    subjects = [{"id": node, "cert_common_names": [node]} for node in NODE_NAMES]
+    return {"enabled": True, "default_permission": "deny", "rules": rules, "subjects": subjects,
+            "policies": policies}
 
 
 @dataclass(frozen=True)
@@ -92,7 +136,8 @@ class LinkSettings:
                 key = _file(t, "key", base)
                 if (cert is None) != (key is None):
                     raise t.error("cert" if cert is None else "key", "cert and key go together")
-            tls = TlsSettings(root_ca, cert, key)
+                acl = t.boolean("access_control", True)
+            tls = TlsSettings(root_ca, cert, key, acl and cert is not None)
         uses_tls = any(e.startswith("tls/") or e.startswith("quic/") for e in listen + connect)
         if uses_tls and tls is None:
             raise section.error("tls", "tls/ or quic/ endpoints need a tls: section (root_ca, cert, key)")
@@ -134,6 +179,9 @@ class LinkSettings:
         put("timestamping/enabled", True)
         put("transport/link/rx/max_message_size", int(self.plan_max_bytes) + RX_MARGIN_BYTES)
         if self.tls is not None:
+            if missing := self.tls.missing():
+                raise FileNotFoundError("; ".join(f"link.tls.{k}: file not found: {p}" for k, p in missing)
+                                        + " (make the certificates with scripts/make-link-certs.sh)")
             put("transport/link/tls/root_ca_certificate", str(self.tls.root_ca))
             if self.tls.cert is not None:
                 put("transport/link/tls/listen_certificate", str(self.tls.cert))
@@ -141,6 +189,8 @@ class LinkSettings:
                 put("transport/link/tls/connect_certificate", str(self.tls.cert))
                 put("transport/link/tls/connect_private_key", str(self.tls.key))
                 put("transport/link/tls/enable_mtls", True)
+                if self.tls.access_control:
+                    put("access_control", access_control(self.prefix))
         return c
 
     def load_key(self) -> bytes:
@@ -158,13 +208,11 @@ def _resolve(base: Path, value: str) -> Path:
 
 
 def _file(section: Section, key: str, base: Path, required: bool = False) -> Path | None:
+    """The path of a TLS file; its existence is checked when the link opens (`to_zenoh_config`)."""
     value = section.string(key) if required else section.string(key, None)
     if value is None:
         return None
-    path = _resolve(base, value)
-    if not path.is_file():
-        raise section.error(key, f"file not found: {path}")
-    return path
+    return _resolve(base, value)
 
 
 def _endpoints(section: Section, key: str) -> tuple[str, ...]:

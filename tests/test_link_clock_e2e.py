@@ -1,0 +1,127 @@
+"""Clocks that disagree, with the real runners (real MAVSDK, mock PX4s, real Zenoh) and the real
+ground start (issue 11): no robot is ever left executing alone for more than 1 s.
+
+- robot 2's clock 80 ms ahead: both robots measure the same offset (symmetric exchange) and both
+  refuse the start; the ground returns at once with the reason and sends abort;
+- 50 ms ahead (at the limit): whatever each robot decides, the commit window ends a lone start;
+- a +2 s step of robot 2's clock in flight: both hold within a second, and robot 2's plan time
+  (monotonic from t0) did not jump."""
+import asyncio
+import contextlib
+import time
+
+import numpy as np
+import pytest
+
+from mission import ground
+from mission.link.session import Link
+from tests.runner_e2e_rig import fly_to_ready, make_robot, short_plan, wait_mode, wait_until
+from tests.test_runner_e2e_faults import Duo
+
+pytestmark = [pytest.mark.timeout(90), pytest.mark.usefixtures("no_python_thread_leak")]
+
+
+@contextlib.asynccontextmanager
+async def skewed_duo(mock_vehicle_factory, link_net, tmp_path, offset: list):
+    """Two runners; robot 2's wall clock is time.time() + offset[0] (change offset[0] to step it)."""
+    plan = short_plan()
+    rigs = {r: make_robot(r, plan, mock_vehicle_factory, link_net, tmp_path) for r in (1, 2)}
+    signer = ground.GroundSigner.from_settings(link_net.settings("ground"))
+    async with Link(link_net.settings("ground"), "ground") as glink:
+        rigs[1].start(connect_timeout=20.0)
+        rigs[2].start(connect_timeout=20.0, wall_clock=lambda: time.time() + offset[0])
+        try:
+            yield Duo(rigs, glink, signer, plan)
+        finally:
+            for rig in rigs.values():
+                try:
+                    await rig.finish()
+                except asyncio.CancelledError:
+                    pass
+
+
+async def _track_states(duo, out: list, stop: asyncio.Event) -> None:
+    while not stop.is_set():
+        out.append((time.monotonic(), duo[1].runner.state.value, duo[2].runner.state.value))
+        await asyncio.sleep(0.01)
+
+
+def _longest_alone(track) -> float:
+    """Longest time exactly one robot was executing (s)."""
+    longest, since = 0.0, None
+    for t, a, b in track:
+        alone = (a == "executing") != (b == "executing")
+        if alone and since is None:
+            since = t
+        if not alone and since is not None:
+            longest, since = max(longest, t - since), None
+    if since is not None:
+        longest = max(longest, track[-1][0] - since)
+    return longest
+
+
+async def _both_measured(duo) -> dict:
+    await wait_until(lambda: all(duo[r].runner.clock_offset.agreed() is not None for r in (1, 2)), 5.0,
+                     "both robots measuring the clock offset")
+    return {r: duo[r].runner.clock_offset.agreed() for r in (1, 2)}
+
+
+async def test_80_ms_apart_both_refuse_the_start_and_the_ground_says_why(mock_vehicle_factory, link_net, tmp_path):
+    async with skewed_duo(mock_vehicle_factory, link_net, tmp_path, [0.080]) as duo:
+        await fly_to_ready(duo.rigs, duo.glink, duo.signer, duo.plan)
+        seen = await _both_measured(duo)
+        assert seen[1] == pytest.approx(0.080, abs=0.01) and seen[2] == pytest.approx(-0.080, abs=0.01)
+        assert seen[1] == pytest.approx(-seen[2], abs=1e-3)            # one figure, agreed
+        track, stop = [], asyncio.Event()
+        tracker = asyncio.create_task(_track_states(duo, track, stop))
+        t = time.monotonic()
+        with pytest.raises(ground.RobotFailed) as err:
+            await ground.start(duo.glink, duo.signer, lead_s=1.0, timeout=20.0, confirm_timeout=3.0)
+        returned_s = time.monotonic() - t
+        await asyncio.sleep(1.5)
+        stop.set()
+        await tracker
+    assert "refused start" in str(err.value) and "disagree by 80 ms" in str(err.value), str(err.value)
+    assert "abort sent to robot1 and robot2" in str(err.value)
+    assert returned_s < 10.0
+    assert not any("executing" in (a, b) for _, a, b in track)
+
+
+async def test_50_ms_apart_never_leaves_one_robot_executing_alone(mock_vehicle_factory, link_net, tmp_path):
+    async with skewed_duo(mock_vehicle_factory, link_net, tmp_path, [0.050]) as duo:
+        await fly_to_ready(duo.rigs, duo.glink, duo.signer, duo.plan)
+        await _both_measured(duo)
+        track, stop = [], asyncio.Event()
+        tracker = asyncio.create_task(_track_states(duo, track, stop))
+        try:
+            await ground.start(duo.glink, duo.signer, lead_s=1.0, timeout=20.0, confirm_timeout=3.0)
+            outcome = "started"
+        except ground.GroundError as exc:
+            outcome = f"refused: {exc}"
+        await asyncio.sleep(2.0)
+        stop.set()
+        await tracker
+    print(f"\n  50 ms apart: {outcome}; longest alone {_longest_alone(track):.2f} s")
+    assert _longest_alone(track) < 1.0
+
+
+async def test_a_2_s_clock_step_in_flight_holds_both_within_1_s(mock_vehicle_factory, link_net, tmp_path):
+    offset = [0.0]
+    async with skewed_duo(mock_vehicle_factory, link_net, tmp_path, offset) as duo:
+        t0 = await duo.executing(lead=0.6)
+        await asyncio.sleep(1.0)
+        r2 = duo[2]
+        plan_t = lambda: time.time() - t0                             # the true plan time
+        before = r2.true_world()
+        t_step = time.monotonic()
+        offset[0] = 2.0                                                # robot 2's clock jumps 2 s ahead
+        await asyncio.gather(wait_mode(duo[1].ap, "HOLD", 2.0), wait_mode(r2.ap, "HOLD", 2.0))
+        held_s = time.monotonic() - t_step
+        # robot 2 kept flying its plan at the true plan time until it held: no 2 s jump along the plan
+        expected = np.asarray(r2.runner.core._own.sample(min(plan_t(), duo.plan.duration))[0])
+        moved = float(np.linalg.norm(r2.true_world() - before))
+    print(f"\n  2 s step: both in HOLD {held_s:.2f} s later; robot 1: {duo[1].runner.reason}; "
+          f"robot 2: {r2.runner.reason}; robot 2 moved {moved:.2f} m")
+    assert held_s < 1.0
+    assert duo[1].runner.state.value == r2.runner.state.value == "aborted"
+    assert float(np.linalg.norm(r2.true_world() - expected)) < 1.0

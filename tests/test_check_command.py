@@ -29,6 +29,16 @@ DOCUMENTED_WARNS = {"COM_RC_OVERRIDE", "NAV_RCL_ACT", "link", "clock"}
 
 
 
+def write_ground(tmp_path: Path, zenoh: dict[str, int]) -> Path:
+    data = yaml.safe_load((ROOT / "config/ground-sim.yaml").read_text())
+    data["link"].update(listen=[f"tcp/127.0.0.1:{zenoh['ground']}"], key_file=str(tmp_path / "link.key"),
+                        generate_key=False,
+                        connect=[f"tcp/127.0.0.1:{zenoh['robot1']}", f"tcp/127.0.0.1:{zenoh['robot2']}"])
+    path = tmp_path / "ground.yaml"
+    path.write_text(yaml.safe_dump(data))
+    return path
+
+
 def write_configs(tmp_path: Path, ports: dict[int, int], zenoh: dict[str, int]) -> dict[int, Path]:
     key = tmp_path / "link.key"
     key.write_text("ab" * 32 + "\n")
@@ -55,7 +65,9 @@ def rig(tmp_path, mock_vehicle_factory):
     aps = {r: mock_vehicle_factory(home=homes[r], sysid=r, px4_params=P.px4_default_params(), gps_fix=6)
            for r in (1, 2)}
     zenoh = {n: free_port(socket.SOCK_STREAM) for n in ("ground", "robot1", "robot2")}
-    return aps, write_configs(tmp_path, {r: ap.port for r, ap in aps.items()}, zenoh)
+    cfgs = write_configs(tmp_path, {r: ap.port for r, ap in aps.items()}, zenoh)
+    cfgs["ground"] = write_ground(tmp_path, zenoh)
+    return aps, cfgs
 
 
 def check(*args) -> tuple[int, str]:
@@ -93,6 +105,16 @@ def test_px4_defaults_pass_with_the_documented_warns(rig):
     assert "(distinct from the other robot)" in text
     assert code == 0, text
     assert all(len(line) <= 100 for line in text.splitlines() if line[:4] in ("PASS", "WARN", "FAIL", "SKIP", "    "))
+
+
+def test_the_link_sees_peer_and_ground(rig):
+    aps, cfgs = rig
+    code, text = check(cfgs[1], cfgs[2], "--ground", cfgs["ground"], "--link-wait", "5")
+    for node in ("robot1", "robot2", "ground"):
+        assert f"PASS {node} link peer and ground on the link" in flat(text), text
+    assert "PASS ground link key" in flat(text)
+    code, text = check("--ground", cfgs["ground"], "--link-wait", "1")       # alone on the ground
+    assert "WARN ground link robot1, robot2 not seen in 1 s" in flat(text) and code == 0, text
 
 
 @pytest.mark.parametrize("name, value, words", [

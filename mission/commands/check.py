@@ -1,6 +1,7 @@
 """`mission check`: the preflight of the real rig, run on each robot's Pi before `mission run`.
 
-    mission check config/robot1.yaml [config/robot2.yaml] [--plan plan.json] [--timeout 10]
+    mission check config/robot1.yaml [config/robot2.yaml] [--ground config/ground.yaml] [--plan plan.json]
+    mission check --ground config/ground.yaml          # on the ground computer
 
 For each robot config it reads what the safety case depends on and prints a PASS/WARN/FAIL/SKIP
 table with the fix for each line (decisions: `mission.preflight`, pure):
@@ -44,7 +45,9 @@ log = logging.getLogger(__name__)
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("configs", nargs="+", metavar="ROBOT.yaml", help="robot config(s) to check (one or both)")
+    parser.add_argument("configs", nargs="*", metavar="ROBOT.yaml", help="robot config(s) to check (one or both)")
+    parser.add_argument("--ground", metavar="GROUND.yaml",
+                        help="also (or only) check the ground computer: its key, TLS key, link and clock")
     parser.add_argument("--plan", help="also check this plan (mission plan's JSON) against each robot's limits")
     parser.add_argument("--timeout", default="10", help="seconds to wait for each autopilot (default 10)")
     parser.add_argument("--link-wait", default="3", help="seconds to wait for the other nodes on the link (default 3)")
@@ -217,6 +220,19 @@ def key_check(who: str, key_file: Optional[Path], generated: bool = False) -> pf
     return pf.check_key_file(who, str(key_file), mode)
 
 
+def tls_key_check(who: str, path: Path) -> pf.Check:
+    """The link's TLS private key: present and readable by this user only."""
+    try:
+        mode = path.stat().st_mode
+    except OSError as exc:
+        return pf.Check(f"{who} TLS key", pf.FAIL, f"{path}: {exc.strerror or exc}",
+                        "make the certificates with scripts/make-link-certs.sh and copy this node's")
+    if mode & 0o077:
+        return pf.Check(f"{who} TLS key", pf.FAIL, f"{path}: mode {mode & 0o777:o}, readable by others",
+                        f"chmod 600 {path}")
+    return pf.Check(f"{who} TLS key", pf.PASS, f"{path}: mode {mode & 0o777:o}")
+
+
 class _Timex(ctypes.Structure):
     """struct timex of adjtimex(2) (Linux, 64-bit longs): the fields read here come first."""
 
@@ -254,18 +270,18 @@ def plan_check(cfg, plan_path: str) -> pf.Check:
     return pf.check_plan(cfg.robot, SafetySupervisor(cfg.limits).check_plan(times, p_own, p_peer))
 
 
-async def link_checks(cfgs, wait_s: float) -> list[pf.Check]:
-    """Open every given robot's link at once (so two robots checked together see each other)."""
-    from mission.link.session import Link, LinkError
+async def link_checks(nodes, wait_s: float) -> list[pf.Check]:
+    """Open every given node's link at once (`nodes`: (name, LinkSettings)), so that nodes checked
+    together on one machine see each other, and wait for the others' liveliness tokens."""
+    from mission.link.session import Link
 
     out: list[pf.Check] = []
     async with contextlib.AsyncExitStack() as stack:
         links = {}
-        for cfg in cfgs:
-            who = f"robot{cfg.robot}"
+        for who, settings in nodes:
             try:
-                links[who] = await stack.enter_async_context(Link(cfg.link, who))
-            except (LinkError, OSError) as exc:
+                links[who] = await stack.enter_async_context(Link(settings, who))
+            except Exception as exc:   # LinkError (endpoints, TLS files), KeyFileError
                 out.append(pf.check_link(who, [], str(exc)))
         deadline = time.monotonic() + wait_s
         for who, link in links.items():
@@ -276,7 +292,9 @@ async def link_checks(cfgs, wait_s: float) -> list[pf.Check]:
 
 
 # -- the command ----------------------------------------------------------------------------------
-async def _check(args, cfgs) -> tuple[list[pf.Check], bool]:
+async def _check(args, cfgs, ground) -> tuple[list[pf.Check], bool]:
+    from mission.safety import SafetyLimits
+
     timeout = _seconds(args.timeout, "--timeout")
     link_wait = _seconds(args.link_wait, "--link-wait")
     cam_s = _seconds(args.camera_seconds, "--camera-seconds")
@@ -301,25 +319,39 @@ async def _check(args, cfgs) -> tuple[list[pf.Check], bool]:
             checks.append(await asyncio.to_thread(camera_check, cfg, cam_s))
         checks.append(log_dir_check(cfg.robot, cfg.log_dir))
         checks.append(key_check(who, cfg.link.key_file, cfg.link.generate_key))
+        if cfg.link.tls is not None and cfg.link.tls.key is not None:
+            checks.append(tls_key_check(who, cfg.link.tls.key))
         if args.plan:
             checks.append(plan_check(cfg, args.plan))
+    nodes = [(f"robot{c.robot}", c.link) for c in cfgs]
+    if ground is not None:
+        nodes.append(("ground", ground.link))
+        checks.append(key_check("ground", ground.link.key_file, ground.link.generate_key))
+        if ground.link.tls is not None and ground.link.tls.key is not None:
+            checks.append(tls_key_check("ground", ground.link.tls.key))
     synced, err = read_clock()
-    checks.append(pf.check_clock("this computer", synced, err, min(c.limits.clock_skew_max for c in cfgs)))
+    skew = min((c.limits.clock_skew_max for c in cfgs), default=SafetyLimits.__dataclass_fields__["clock_skew_max"].default)
+    checks.append(pf.check_clock("this computer", synced, err, skew))
     if not args.no_link:
-        checks += await link_checks(cfgs, link_wait)
+        checks += await link_checks(nodes, link_wait)
     return checks, timed_out
 
 
 def run(args: argparse.Namespace) -> int:
     from mission.config import RobotConfig
 
+    from mission.ground import GroundConfig
+
+    if not args.configs and not args.ground:
+        raise InputError("give a robot config (ROBOT.yaml) and/or --ground GROUND.yaml", "ROBOT.yaml")
     cfgs = [RobotConfig.load(p) for p in args.configs]
+    ground = GroundConfig.load(args.ground) if args.ground else None
     robots = [c.robot for c in cfgs]
     if len(set(robots)) != len(robots):
         raise InputError(f"two configs for robot{robots[0]}: give each robot's config once", "ROBOT.yaml")
     if args.plan and not Path(args.plan).is_file():
         raise InputError(f"file not found: {args.plan}", "--plan")
-    checks, timed_out = asyncio.run(_check(args, cfgs))
+    checks, timed_out = asyncio.run(_check(args, cfgs, ground))
     print(pf.table(checks))
     print(pf.summary(checks))
     code = pf.exit_code(checks, timed_out)

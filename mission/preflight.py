@@ -390,6 +390,21 @@ def check_clock(who: str, synced: Optional[bool], error_s: Optional[float], skew
     return Check(name, PASS, "synchronised" + (f", estimated error {error_s * 1000:.1f} ms" if error_s is not None else ""))
 
 
+def check_clock_offset(robot: int, offset_s: Optional[float], skew_max: float) -> Check:
+    """This computer's clock minus the autopilot's GPS time (SYSTEM_TIME), s (None: none received).
+    Each robot within skew_max/2 of GPS time keeps the two within limits.clock_skew_max."""
+    name = f"robot{robot} clock vs GPS"
+    if offset_s is None:
+        return Check(name, WARN, "no GPS time from the autopilot (SYSTEM_TIME) yet", "wait for a GPS fix, check again")
+    txt = f"this computer is {offset_s * 1000:+.0f} ms from the autopilot's GPS time"
+    if abs(offset_s) > skew_max:
+        return Check(name, FAIL, f"{txt}: start is refused beyond clock_skew_max {skew_max:g} s",
+                     "synchronise the Pi (chrony with the GPS / NTP) and check again")
+    if abs(offset_s) > skew_max / 2:
+        return Check(name, WARN, f"{txt}, more than half of clock_skew_max {skew_max:g} s", "synchronise the Pi (chrony)")
+    return Check(name, PASS, txt)
+
+
 def check_plan(robot: int, reasons: Sequence[str], error: str = "") -> Check:
     """The plan against this robot's limits (the runner's own check: geofence, separation)."""
     name = f"robot{robot} plan"
@@ -439,4 +454,4 @@ def _wrap(head: str, text: str, indent: int, width: int) -> list[str]:
 
 __all__ = ["Check", "PASS", "WARN", "FAIL", "SKIP", "SAFETY_PARAMS", "check_params", "check_sysid", "check_telem",
            "check_gps", "check_origin", "check_battery", "check_camera", "check_log_dir", "check_key_file",
-           "check_link", "check_clock", "check_plan", "exit_code", "summary", "table"]
+           "check_link", "check_clock", "check_clock_offset", "check_plan", "exit_code", "summary", "table"]

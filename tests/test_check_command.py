@@ -100,7 +100,7 @@ def test_px4_defaults_pass_with_the_documented_warns(rig):
     assert set(found.get("WARN", [])) <= DOCUMENTED_WARNS, text
     assert {"COM_RC_OVERRIDE", "NAV_RCL_ACT"} <= set(found["WARN"]), text   # PX4's own defaults
     for name in ("COM_OF_LOSS_T", "COM_OBL_RC_ACT", "RC_MAP_FLTMODE", "MAV_SYS_ID", "fix", "origin", "battery",
-                 "log_dir", "key"):
+                 "log_dir", "key", "GPS"):   # "GPS": robotN clock vs GPS
         assert name in found["PASS"], (name, text)
     assert "(distinct from the other robot)" in text
     assert code == 0, text
@@ -138,6 +138,14 @@ def test_each_dangerous_parameter_fails_naming_it(rig, name, value, words):
     assert len(fails) == 1 and f"robot1 {name}" in fails[0], text
     assert f"FAIL robot1 {name} " in flat(text) and words in flat(text).split(f"FAIL robot1 {name} ")[1], text
     assert code == 1
+
+
+def test_a_clock_off_gps_time_fails(rig):
+    aps, cfgs = rig
+    aps[1].unix_time_offset_s = -0.2     # the autopilot's GPS time 0.2 s behind this computer's clock
+    code, text = check(cfgs[1], "--no-link")
+    assert code == 1
+    assert re.search(r"FAIL robot1 clock vs GPS this computer is \+2\d\d ms from the autopilot's GPS time", flat(text))
 
 
 def test_same_sysid_on_both_robots_fails(rig):

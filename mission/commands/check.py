@@ -77,6 +77,7 @@ class AutopilotReading:
     satellites: Optional[int] = None
     battery_percent: Optional[float] = None
     origin: Optional[object] = None   # mission.frames.GeoPoint
+    clock_offset_s: Optional[float] = None   # this computer's clock - the autopilot's SYSTEM_TIME
 
 
 async def _poll(get, ok, timeout: float):
@@ -130,10 +131,32 @@ async def read_autopilot(url: str, timeout: float) -> AutopilotReading:
             origin = await _poll(tel.get_gps_global_origin, lambda o: math.isfinite(o.latitude_deg), 3.0)
             if origin is not None:
                 out.origin = GeoPoint(origin.latitude_deg, origin.longitude_deg, origin.altitude_m)
+            out.clock_offset_s = await _clock_offset(tel)
         finally:
             param.destroy()
             tel.destroy()
     return out
+
+
+async def _clock_offset(tel, samples: int = 2, timeout: float = 3.0) -> Optional[float]:
+    """Median of (this computer's time at arrival - SYSTEM_TIME.time_unix_usec) over a few samples
+    (PX4 sends it at 1 Hz from its GPS-set clock; 0 before it knows the time). The subscription task
+    is cancelled before the plugin is destroyed (an `async for` hangs after destroy: DESIGN §6)."""
+    offsets: list[float] = []
+
+    async def collect():
+        async for us in tel.subscribe_unix_epoch_time():
+            if us > 0:
+                offsets.append(time.time() - us * 1e-6)
+            if len(offsets) >= samples:
+                return
+
+    task = asyncio.create_task(collect())
+    await asyncio.wait({task}, timeout=timeout)
+    task.cancel()
+    with contextlib.suppress(asyncio.CancelledError, Exception):
+        await task
+    return float(np.median(offsets)) if offsets else None
 
 
 def autopilot_checks(cfg, reading: AutopilotReading, timeout: float) -> list[pf.Check]:
@@ -152,6 +175,7 @@ def autopilot_checks(cfg, reading: AutopilotReading, timeout: float) -> list[pf.
         dist = float(np.linalg.norm(geodetic_to_ned(reading.origin, cfg.world_origin)[:2]))
     out.append(pf.check_origin(cfg.robot, dist))
     out.append(pf.check_battery(cfg.robot, reading.battery_percent, cfg.limits.battery_min_percent))
+    out.append(pf.check_clock_offset(cfg.robot, reading.clock_offset_s, cfg.limits.clock_skew_max))
     return out
 
 

@@ -134,6 +134,10 @@ class MockAutopilot:
         self._rates = dict(DEFAULT_RATES_HZ)
         self._rates.update(rates_hz or {})
         self._default_rates = dict(self._rates)
+        for rates in (self._rates, self._default_rates):   # PX4 streams SYSTEM_TIME at 1 Hz (mavlink_main.cpp)
+            rates.setdefault(M.MAVLINK_MSG_ID_SYSTEM_TIME, 1.0)
+        #: s added to this computer's clock in SYSTEM_TIME.time_unix_usec (PX4: GPS time; 0 = in sync)
+        self.unix_time_offset_s = 0.0
         self._next_due: dict[int, float] = {}
         self._force_provider: ForceProvider | None = None
         self._deny: dict[int, list] = {}  # command id -> [result, remaining count or None]
@@ -611,6 +615,8 @@ class MockAutopilot:
             h = self.home
             msg = mav.gps_global_origin_encode(_e7(h.lat_deg), _e7(h.lon_deg), int(round(h.alt_m * 1000)),
                                                int(time.time() * 1e6))
+        elif msg_id == M.MAVLINK_MSG_ID_SYSTEM_TIME:
+            msg = mav.system_time_encode(int((time.time() + self.unix_time_offset_s) * 1e6), boot_ms)
         elif msg_id == M.MAVLINK_MSG_ID_AUTOPILOT_VERSION:
             msg = mav.autopilot_version_encode(_CAPABILITIES, _PX4_VERSION, 0, 0, 0, [0] * 8, [0] * 8, [0] * 8,
                                                0, 0, self.sysid)

@@ -39,7 +39,7 @@ def bench_pure(steps: int = 3000) -> None:
     v.takeoff(3.0)
     sp = Setpoint(position=np.array([2.0, 1.0, -3.0]), velocity=np.zeros(3), yaw=0.3)
     t0 = time.perf_counter()
-    for i in range(steps):
+    for _ in range(steps):
         v.offboard_setpoint(sp)
         v.step(0.02)
     dt = time.perf_counter() - t0

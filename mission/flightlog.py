@@ -55,7 +55,7 @@ def _jsonable(value: Any) -> Any:
         return f if math.isfinite(f) else None
     if isinstance(value, str) or value is None:
         return value
-    if hasattr(value, "value") and isinstance(getattr(value, "value"), (str, int)):  # enums
+    if hasattr(value, "value") and isinstance(value.value, (str, int)):  # enums
         return value.value
     if isinstance(value, Path):
         return str(value)

@@ -111,7 +111,7 @@ async def test_push_start_status_abort(link_net, ground_yaml, plan_file, capsys)
         assert await run_cli("status", "--config", ground_yaml, "--once", "--wait", "2") == cli.EXIT_OK
         table = capsys.readouterr().out
         for robot in ("robot1", "robot2"):
-            line = next(l for l in table.splitlines() if l.startswith(robot))
+            line = next(row for row in table.splitlines() if row.startswith(robot))
             assert "executing" in line and "rtk_fixed" in line and "76 %" in line and r1.plans.digest[:12] in line
 
         assert await run_cli("abort", "--config", ground_yaml, "--reason", "litter caught") == cli.EXIT_OK

@@ -37,7 +37,7 @@ def _biased(seq, seed, along=0.2, across=0.2, up=0.1):
 
 def _score(pipeline, cases, label):
     ea, ep, pinned_ea, captured, failures = [], [], [], 0, 0
-    for frame, truth, litter, pinned in cases:
+    for frame, truth, _litter, pinned in cases:
         est = pipeline.process(frame)
         failures += not est.ok or est.endpoints_only
         ea.append(abs(100 * (est.a / truth["a"] - 1)))
@@ -74,7 +74,7 @@ def test_rope_points_outweigh_a_biased_gps_only_when_they_are_trusted():
     s = PerceptionSettings(rope_length=L)
     trusting = RopePipeline(s.replace(weights=dataclasses.replace(s.weights, a2_sigma=0.001)))
     cases = _biased(_sequence("grass", seed=24, n=3), 24)
-    for frame, truth, _, pinned in cases:
+    for frame, _truth, _, _pinned in cases:
         est = trusting.process(frame)
         located = trusting.debug.a2_located
         assert est.ok and located is not None

@@ -118,7 +118,7 @@ def test_accuracy_on_rendered_sequences(pipeline, kind):
 def test_frames_without_the_rope_give_flagged_endpoint_estimates(pipeline):
     seq = _sequence("no_rope", seed=11, n=5)
     rows = _errors(pipeline, seq, "no_rope")
-    for (ea, eb, ep, est, _), (frame, truth, _) in zip(rows, seq):
+    for (ea, _eb, ep, est, _), (frame, _truth, _) in zip(rows, seq):
         assert est.ok and est.endpoints_only and est.n_points == 0
         assert est.reason in ("no rope pixels",) or est.reason.startswith("only")
         # from the endpoints and the length alone: the vertical plane through A1-A2 (the swing is not

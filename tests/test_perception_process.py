@@ -267,7 +267,7 @@ async def test_runner_with_the_process_worker_estimates_the_rope_it_flies_with(m
             try:
                 await wait_until(good, 15.0, "a rope estimate from the child")
             except AssertionError:
-                raise AssertionError(f"{r1._perception.latest()} scene {r1.scene} frames {worker.frames} errors {worker.errors}")
+                raise AssertionError(f"{r1._perception.latest()} scene {r1.scene} frames {worker.frames} errors {worker.errors}") from None
             est, scene = worker.latest(), r1.scene
             dz = np.array([0.0, 0.0, scene.z_att])
             a, b, psi = shape_from_attachments(scene.p1 - dz, scene.p2 - dz, L)

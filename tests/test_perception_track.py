@@ -166,7 +166,7 @@ def test_plane_warm_start_gives_the_cold_plane_and_is_refused_when_it_no_longer_
 
 def test_closed_form_smallest_eigenvector_against_numpy():
     rng = np.random.default_rng(8)
-    for k in range(300):
+    for _ in range(300):
         X = rng.normal(size=(int(rng.integers(3, 200)), 3)) * rng.uniform(1e-3, 3.0, 3)
         Q = np.linalg.qr(rng.normal(size=(3, 3)))[0]
         S = (X @ Q).T @ (X @ Q)

@@ -56,6 +56,20 @@ async def until(fn, timeout=8.0, period=0.05, what="condition"):
         await asyncio.sleep(period)
 
 
+async def first_finite(get, field, what, timeout=8.0):
+    """The value of MAVSDK getter `get` once `field(value)` is finite. MAVSDK 4's telemetry getters
+    return the cached last message (telemetry.py: `self._plugin.home()`), NaN until one has arrived,
+    and one message type arriving says nothing about another."""
+    async def finite():
+        value = await get()
+        return value if math.isfinite(field(value)) else None
+    return await until(finite, timeout, what=what)
+
+
+async def position_velocity_ned(link):
+    return await first_finite(link.tel.position_velocity_ned, lambda pv: pv.position.north_m, "LOCAL_POSITION_NED")
+
+
 async def wait_mode(link, mode, timeout=8.0):
     async def check():
         return await link.tel.flight_mode() == mode
@@ -74,12 +88,9 @@ async def test_two_vehicles_discovery_and_telemetry_agree_with_their_own_origins
             assert (origin.latitude_deg, origin.longitude_deg) == pytest.approx((ap.home.lat_deg, ap.home.lon_deg), abs=1e-7)
             assert origin.altitude_m == pytest.approx(ap.home.alt_m, abs=1e-3)
 
-            async def have_position():
-                pos = await link.tel.position()
-                return pos if math.isfinite(pos.latitude_deg) else None
-            pos = await until(have_position, what="position")
-            pv = await link.tel.position_velocity_ned()
-            home = await link.tel.home()
+            pos = await first_finite(link.tel.position, lambda p: p.latitude_deg, "GLOBAL_POSITION_INT")
+            pv = await position_velocity_ned(link)
+            home = await first_finite(link.tel.home, lambda h: h.latitude_deg, "HOME_POSITION")
             # NED and global telemetry agree through this vehicle's origin (pymap3d reference)
             from mission.frames import GeoPoint
             geo = GeoPoint(pos.latitude_deg, pos.longitude_deg, pos.absolute_altitude_m)
@@ -211,7 +222,7 @@ async def test_faults_seen_as_with_px4(mock_vehicle_factory):
         # (total link loss -> is_connected false: tests/test_vehicle.py)
 
         # GPS glitch: reported position jumps, the true vehicle moves the other way
-        before = await link.tel.position_velocity_ned()
+        before = await position_velocity_ned(link)
         ap.gps_glitch([3.0, 0.0, 0.0])
         async def jumped():
             pv = await link.tel.position_velocity_ned()

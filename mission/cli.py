@@ -8,9 +8,8 @@ Each sub-command lives in ``mission/commands/<name>.py`` and provides
 Only the module of the chosen sub-command is imported, so ``mission status`` on a Raspberry Pi does
 not pay for importing open3d or CasADi, and ``mission --help`` answers at once.
 
-Exit codes shared by all sub-commands (a field team scripts against them):
-    0 success, 1 the operation failed (reason printed), 2 bad input (file, key or argument named),
-    3 timeout waiting for a robot or an autopilot, 130 interrupted by Ctrl-C.
+Exit codes shared by all sub-commands: `mission.exitcodes` (0 success, 1 failed, 2 bad input,
+3 timeout, 130 Ctrl-C).
 """
 from __future__ import annotations
 
@@ -19,13 +18,9 @@ import importlib
 import logging
 import sys
 
-from planner.validate import InputError
+from mission.exitcodes import EXIT_BAD_INPUT, EXIT_FAILED, EXIT_INTERRUPTED, EXIT_OK, EXIT_TIMEOUT
 
-EXIT_OK = 0
-EXIT_FAILED = 1
-EXIT_BAD_INPUT = 2
-EXIT_TIMEOUT = 3
-EXIT_INTERRUPTED = 130
+__all__ = ["COMMANDS", "main", "EXIT_OK", "EXIT_FAILED", "EXIT_BAD_INPUT", "EXIT_TIMEOUT", "EXIT_INTERRUPTED"]
 
 #: name -> one-line help. The module is ``mission.commands.<name>``.
 COMMANDS: dict[str, str] = {
@@ -69,6 +64,8 @@ def main(argv: list[str] | None = None) -> int:
         format="%(asctime)s %(levelname)-7s %(name)s: %(message)s",
         stream=sys.stderr,
     )
+    from planner.validate import InputError
+
     try:
         return int(module.run(args) or 0)
     except InputError as exc:

@@ -381,11 +381,11 @@ def format_table(rows: Sequence[Sequence[str]], header: Sequence[str] = STATUS_C
 # -- the shell shared by the ground commands ------------------------------------------------------
 def run_ground_command(config_path: str | Path, name: str, operation) -> int:
     """Load the ground config, open the link as node "ground", run ``await operation(link, signer,
-    config)`` and map the outcome to the exit code (mission.cli EXIT_*), printing a one-line
+    config)`` and map the outcome to the exit code (mission.exitcodes), printing a one-line
     verdict a field team can act on. InputError propagates (the CLI prints it, exit 2)."""
     import sys
 
-    from mission.cli import EXIT_FAILED, EXIT_OK, EXIT_TIMEOUT
+    from mission.exitcodes import EXIT_FAILED, EXIT_OK, EXIT_TIMEOUT
     from mission.link.auth import KeyFileError
     from mission.link.session import LinkError
     from planner.validate import InputError

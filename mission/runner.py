@@ -51,6 +51,7 @@ import numpy as np
 
 from mission import compat
 from mission.config import RobotConfig
+from mission.exitcodes import StopCause
 from mission.flightlog import FlightLog
 from mission.link.messages import Correction as CorrectionMessage
 from mission.link.messages import Pose, State
@@ -105,7 +106,12 @@ class RunSummary:
     skipped: int                              # deadlines skipped (ticks later than one period)
     log_path: Optional[str]
     plan_digest: Optional[str]
-    stop_cause: str = ""
+    stop_cause: StopCause = StopCause.NONE
+    stop_detail: str = ""                     # e.g. the autopilot's error for StopCause.AUTOPILOT
+
+    @property
+    def stop_text(self) -> str:
+        return self.stop_cause.text(self.stop_detail)
 
 
 @dataclass
@@ -162,7 +168,13 @@ class Runner:
         self.scene: Optional[Scene] = None
         self.log: Optional[FlightLog] = None
         self.link = None
-        self.stop_cause = ""
+        # the link's receivers and subscriptions: made by run() and _run_linked, read by _observe and
+        # _clean_stop (None before)
+        self._plans: Optional[PlanReceiver] = None
+        self._commands: Optional[CommandReceiver] = None
+        self._cmd_sub = self._peer_pose = self._peer_state = self._corr_sub = None
+        self.stop_cause = StopCause.NONE
+        self.stop_detail = ""
         self.ticks = 0
         self.schedule: Optional[DeadlineSchedule] = None
         self.last_telemetry = None
@@ -184,7 +196,7 @@ class Runner:
         close, as a dying process's sockets do, so the autopilot stops receiving setpoints (PX4's
         offboard-loss failsafe acts) and the peer sees the liveliness token vanish."""
         self._killed = True
-        self.stop_cause = "killed"
+        self.stop_cause = StopCause.KILLED
         task.cancel()
 
     async def run(self, stop: Optional[asyncio.Event] = None) -> RunSummary:
@@ -200,8 +212,8 @@ class Runner:
             key = cfg.link.load_key()
         except KeyFileError as exc:
             raise InputError(str(exc), "link.key_file", cfg.source) from None
-        plans = PlanReceiver(key, cfg.link.prefix)
-        commands = CommandReceiver(key, cfg.link.prefix, cfg.link.command_max_age_s)
+        self._plans = plans = PlanReceiver(key, cfg.link.prefix)
+        self._commands = commands = CommandReceiver(key, cfg.link.prefix, cfg.link.command_max_age_s)
         vehicle = self._vehicle if self._vehicle is not None else _default_vehicle(cfg)
         own_vehicle = self._vehicle is None
         cancelled = False
@@ -220,7 +232,7 @@ class Runner:
                             await self._run_linked(vehicle, link, plans, commands, stop)
                         except asyncio.CancelledError:
                             cancelled = True
-                            self.stop_cause = self.stop_cause or "cancelled"
+                            self.stop_cause = self.stop_cause or StopCause.CANCELLED
                         finally:
                             if not self._killed:
                                 await self._clean_stop(vehicle, link)
@@ -231,13 +243,13 @@ class Runner:
             finally:
                 if self._perception is not None:
                     self._perception.close()
-                flog.log("run", self.wall_clock(), {"stop": self.stop_cause, "jitter": self.jitter.summary(),
+                flog.log("run", self.wall_clock(), {"stop": self.stop_cause.text(self.stop_detail), "jitter": self.jitter.summary(),
                                                     "tick_time": self.tick_time.summary(),
                                                     "skipped": self.schedule.skipped if self.schedule else 0,
                                                     "state": self.core.state.value})
         summary = RunSummary(self.core.state.value, self._last_reason, self.ticks, self.jitter.summary(),
                              self.schedule.skipped if self.schedule else 0, str(flog.path), self.core.plan_digest,
-                             self.stop_cause)
+                             self.stop_cause, self.stop_detail)
         if cancelled:
             raise asyncio.CancelledError
         return summary
@@ -255,7 +267,6 @@ class Runner:
         self._peer_pose = link.poses(self.peer)
         self._peer_state = link.states(self.peer)
         self._corr_sub = link.corrections() if self.robot == 2 else None
-        self._plans, self._commands = plans, commands
         self._actions = asyncio.Queue()
         workers = [asyncio.create_task(self._action_worker(vehicle), name=f"robot{self.robot}:actions"),
                    asyncio.create_task(self._connect(vehicle, stop), name=f"robot{self.robot}:connect")]
@@ -282,7 +293,7 @@ class Runner:
                 self.tick_time.add(loop.time() - woke)
                 self.ticks += 1
                 sched.advance(loop.time())
-            self.stop_cause = self.stop_cause or "stop requested"
+            self.stop_cause = self.stop_cause or StopCause.STOP_REQUESTED
         finally:
             await self._end_workers(workers)
 
@@ -306,7 +317,7 @@ class Runner:
             await vehicle.connect(timeout_s=self.connect_timeout)
         except VehicleError as exc:
             log.error("robot%d: %s", self.robot, exc)
-            self.stop_cause = f"autopilot: {exc}"
+            self.stop_cause, self.stop_detail = StopCause.AUTOPILOT, str(exc)
             stop.set()
             return
         self._vehicle_ready = True
@@ -525,14 +536,14 @@ class Runner:
         """One last tick with a local abort (the peer is told), then HOLD whenever PX4 still reports
         OFFBOARD: whoever put it there, nothing will stream setpoints once this process is gone."""
         core = self.core
-        why = f"runner stopped ({self.stop_cause or 'stop'})"
+        why = f"runner stopped ({self.stop_cause.text(self.stop_detail) or 'stop'})"
         try:
             now, now_mono = self.wall_clock(), time.monotonic()
             vs = vehicle.state() if self._vehicle_ready else None
             tel = telemetry_from_state(vs, self.frames.update(vs.ekf_origin), now_mono) if vs is not None else None
             if core.state in COMMANDING:
                 decision = core.tick(now, Observation(telemetry=tel, commands=(Abort(why, "local"),),
-                                                      plan=self._plans.plan if hasattr(self, "_plans") else None))
+                                                      plan=self._plans.plan if self._plans is not None else None))
                 self.log.log_many(now, decision.log)
                 if link.session is not None:
                     self._publish(link, decision, tel, now, now_mono)

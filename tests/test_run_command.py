@@ -72,3 +72,22 @@ async def test_sigint_stops_a_flying_runner_into_hold(mock_vehicle_factory, link
     log_path = out.rsplit("flight log ", 1)[1].strip()
     states = [d["state"] for topic, _, d in read_records(log_path) if topic == "state"]
     assert states[-2:] == ["executing", "aborted"]
+
+
+def test_silent_autopilot_exits_3_naming_it(link_net, tmp_path):
+    """No autopilot behind `autopilot_url`: the runner gives up after --connect-timeout, closes the
+    link and exits 3 (mission.exitcodes.TIMEOUT), the cause printed on its summary line."""
+    import json
+    import socket
+
+    from mission.ports import free_port
+    from tests.runner_e2e_rig import robot_config_dict
+
+    cfg = tmp_path / "robot2.yaml"
+    cfg.write_text(json.dumps(robot_config_dict(2, link_net.link_section("robot2"), free_port(socket.SOCK_DGRAM),
+                                                tmp_path / "logs")))
+    env = {**os.environ, "PYTHONPATH": str(ROOT)}
+    proc = subprocess.run([sys.executable, "-m", "mission", "run", str(cfg), "--connect-timeout", "1"],
+                          cwd=ROOT, env=env, capture_output=True, text=True, timeout=45)
+    assert proc.returncode == cli.EXIT_TIMEOUT, proc.stderr[-2000:]
+    assert "(autopilot: " in proc.stdout and "stopped in state" in proc.stdout

@@ -12,7 +12,7 @@ import logging
 import signal
 import threading
 
-from mission.cli import EXIT_FAILED, EXIT_INTERRUPTED, EXIT_OK
+from mission.exitcodes import EXIT_FAILED, EXIT_INTERRUPTED, EXIT_OK
 from mission.frames import GeoPoint
 from planner.validate import InputError
 

@@ -26,7 +26,7 @@ import sys
 from pathlib import Path
 from typing import Any, Optional
 
-from mission.cli import EXIT_BAD_INPUT, EXIT_OK
+from mission.exitcodes import EXIT_BAD_INPUT, EXIT_OK
 from planner.validate import InputError
 
 log = logging.getLogger(__name__)

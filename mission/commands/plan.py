@@ -11,7 +11,7 @@ import logging
 import time
 from pathlib import Path
 
-from mission.cli import EXIT_FAILED, EXIT_OK
+from mission.exitcodes import EXIT_FAILED, EXIT_OK
 from planner.validate import InputError
 
 log = logging.getLogger(__name__)

@@ -17,7 +17,7 @@ import math
 
 import numpy as np
 
-from mission.cli import EXIT_FAILED, EXIT_OK
+from mission.exitcodes import EXIT_FAILED, EXIT_OK
 from planner.validate import InputError, check_number
 
 log = logging.getLogger(__name__)

@@ -14,6 +14,10 @@ import argparse
 import asyncio
 import logging
 import signal
+import sys
+from typing import Optional
+
+from mission.exitcodes import ExitCode, runner_exit_code
 
 log = logging.getLogger(__name__)
 
@@ -27,9 +31,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from mission.cli import EXIT_FAILED, EXIT_INTERRUPTED, EXIT_OK, EXIT_TIMEOUT
     from mission.config import RobotConfig
-    from mission.runner import Runner
     from planner.validate import InputError
 
     if not args.connect_timeout > 0:
@@ -37,6 +39,18 @@ def run(args: argparse.Namespace) -> int:
     if args.stop_after is not None and not args.stop_after > 0:
         raise InputError(f"must be > 0 s, got {args.stop_after:g}", "--stop-after")
     cfg = RobotConfig.load(args.config)
+    return run_runner(cfg, "mission run", connect_timeout=args.connect_timeout, stop_after=args.stop_after)
+
+
+def run_runner(cfg, prog: str, *, perception=None, connect_timeout: float = 60.0,
+               stop_after: Optional[float] = None) -> int:
+    """The runner's process shell, for the field (``mission run``) and the real-time simulation
+    (``mission.sim.sim_runner``, which injects `perception`): run `mission.runner.Runner` until SIGINT,
+    SIGTERM or `stop_after` s, print one summary line, return the exit code
+    (`mission.exitcodes.runner_exit_code`; 1 when the runner raised, 2 bad input such as a key file)."""
+    from mission.runner import Runner
+    from planner.validate import InputError
+
     received: list[str] = []
 
     async def main():
@@ -51,30 +65,26 @@ def run(args: argparse.Namespace) -> int:
 
         for sig in (signal.SIGINT, signal.SIGTERM):
             loop.add_signal_handler(sig, on_signal, sig.name)
-        if args.stop_after is not None:
-            loop.call_later(args.stop_after, stop.set)
-        runner = Runner(cfg, connect_timeout=args.connect_timeout)
+        if stop_after is not None:
+            loop.call_later(stop_after, stop.set)
         try:
-            return runner, await runner.run(stop)
+            return await Runner(cfg, perception=perception, connect_timeout=connect_timeout).run(stop)
         finally:
             for sig in (signal.SIGINT, signal.SIGTERM):
                 loop.remove_signal_handler(sig)
 
     try:
-        runner, summary = asyncio.run(main())
-    except InputError:
-        raise
+        summary = asyncio.run(main())
+    except InputError as exc:
+        print(f"{prog}: {exc}", file=sys.stderr)
+        return ExitCode.BAD_INPUT
     except Exception as exc:
         log.exception("the runner failed")
-        print(f"mission run: FAILED: {exc}")
-        return EXIT_FAILED
+        print(f"{prog}: FAILED: {exc}", file=sys.stderr)
+        return ExitCode.FAILED
     j = summary.jitter
     jit = (f"jitter p50 {j['p50_ms']:.2f} ms, p99 {j['p99_ms']:.2f} ms, max {j['max_ms']:.2f} ms"
            if j["n"] else "no ticks")
-    print(f"mission run: robot{cfg.robot} stopped in state {summary.state} ({summary.stop_cause}); "
-          f"{summary.ticks} ticks, {jit}; flight log {summary.log_path}")
-    if summary.stop_cause.startswith("autopilot:"):
-        return EXIT_TIMEOUT
-    if received and received[0] == "SIGINT":
-        return EXIT_INTERRUPTED
-    return EXIT_OK
+    print(f"{prog}: robot{cfg.robot} stopped in state {summary.state} ({summary.stop_text}); "
+          f"{summary.ticks} ticks, {jit}; flight log {summary.log_path}", flush=True)
+    return runner_exit_code(summary.stop_cause, received[0] if received else None)

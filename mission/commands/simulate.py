@@ -29,7 +29,7 @@ import logging
 import sys
 from pathlib import Path
 
-from mission.cli import EXIT_FAILED, EXIT_OK
+from mission.exitcodes import EXIT_FAILED, EXIT_OK
 
 log = logging.getLogger(__name__)
 
@@ -132,7 +132,7 @@ def _run_realtime(args, scenario, settings, events) -> int:
     """The default mode: the field stack as separate processes in real time (mission.sim.realtime)."""
     import tempfile
 
-    from mission.cli import EXIT_INTERRUPTED
+    from mission.exitcodes import EXIT_INTERRUPTED
     from mission.sim.realtime import RealtimeOptions, run_realtime
     from planner.validate import InputError
 

@@ -20,7 +20,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     from mission import ground
-    from mission.cli import EXIT_OK, EXIT_TIMEOUT
+    from mission.exitcodes import EXIT_OK, EXIT_TIMEOUT
 
     async def operation(link, signer, config) -> int:
         robots = ground.ROBOTS

@@ -10,16 +10,15 @@ injection point. A follower is run unchanged. The truth subscription opens its o
 only connects (to `--truth-connect`, the world process's endpoint): it never listens, so it cannot
 collide with the runner's own link endpoints.
 
-Stopping and exit codes are those of ``mission run``: SIGINT/SIGTERM -> HOLD if commanding, tell the
-peer, close everything; 0 after SIGTERM, 130 after SIGINT, 2 bad config, 3 autopilot silent, 1 failure.
+Stopping and exit codes are those of ``mission run`` (the same shell, `mission.commands.run.run_runner`):
+SIGINT/SIGTERM -> HOLD if commanding, tell the peer, close everything; 0 after SIGTERM, 130 after
+SIGINT, 2 bad config, 3 autopilot silent, 1 failure.
 """
 from __future__ import annotations
 
 import argparse
-import asyncio
 import dataclasses
 import logging
-import signal
 import sys
 
 log = logging.getLogger(__name__)
@@ -40,9 +39,9 @@ def build_perception(cfg, scenario_path: str, truth_connect: list[str]):
 
 
 def main(argv=None) -> int:
-    from mission.cli import EXIT_BAD_INPUT, EXIT_FAILED, EXIT_INTERRUPTED, EXIT_OK, EXIT_TIMEOUT
+    from mission.commands.run import run_runner
     from mission.config import RobotConfig
-    from mission.runner import Runner
+    from mission.exitcodes import ExitCode
     from planner.validate import InputError
 
     parser = argparse.ArgumentParser(prog="python -m mission.sim.sim_runner", description=__doc__.split("\n")[0])
@@ -60,35 +59,8 @@ def main(argv=None) -> int:
         perception = build_perception(cfg, args.scenario, args.truth_connect) if cfg.role == "leader" else None
     except InputError as exc:
         print(f"sim runner: {exc}", file=sys.stderr)
-        return EXIT_BAD_INPUT
-    received: list[str] = []
-
-    async def run():
-        loop = asyncio.get_running_loop()
-        stop = asyncio.Event()
-
-        def on_signal(name: str) -> None:
-            received.append(name)
-            stop.set()
-
-        for sig in (signal.SIGINT, signal.SIGTERM):
-            loop.add_signal_handler(sig, on_signal, sig.name)
-        return await Runner(cfg, perception=perception, connect_timeout=args.connect_timeout).run(stop)
-
-    try:
-        summary = asyncio.run(run())
-    except InputError as exc:
-        print(f"sim runner: {exc}", file=sys.stderr)
-        return EXIT_BAD_INPUT
-    except Exception as exc:
-        log.exception("the runner failed")
-        print(f"sim runner: FAILED: {exc}", file=sys.stderr)
-        return EXIT_FAILED
-    print(f"robot{cfg.robot} stopped in state {summary.state} ({summary.stop_cause}); {summary.ticks} ticks; "
-          f"flight log {summary.log_path}", flush=True)
-    if summary.stop_cause.startswith("autopilot:"):
-        return EXIT_TIMEOUT
-    return EXIT_INTERRUPTED if received and received[0] == "SIGINT" else EXIT_OK
+        return ExitCode.BAD_INPUT
+    return run_runner(cfg, "sim runner", perception=perception, connect_timeout=args.connect_timeout)
 
 
 if __name__ == "__main__":

@@ -7,7 +7,7 @@ STAMP  := $(VENV)/.installed
 SCENARIO ?= config/scenarios/water_channel.yaml
 OUT    ?= out/simulate
 
-.PHONY: setup test simulate bench plan clean
+.PHONY: setup test test-fast lint simulate bench plan clean
 
 setup: $(STAMP)
 
@@ -19,8 +19,15 @@ $(STAMP): pyproject.toml scripts/install-system-deps.sh
 	$(BIN)/python -m pip install --quiet -e '.[dev]'
 	touch $(STAMP)
 
-test: $(STAMP)
+# `make test`: lint, then both tiers; `make test-fast`: the unit tier alone (no processes, no flights).
+test: lint
 	$(BIN)/python -m pytest
+
+test-fast: $(STAMP)
+	$(BIN)/python -m pytest -q -m "not slow"
+
+lint: $(STAMP)
+	$(BIN)/python -m ruff check .
 
 simulate: $(STAMP)
 	$(BIN)/mission simulate $(SCENARIO) --out $(OUT)

@@ -10,7 +10,7 @@ import pytest
 from mission.vehicle import Vehicle
 
 ROOT = Path(__file__).resolve().parents[1]
-pytestmark = pytest.mark.timeout(60)
+pytestmark = [pytest.mark.slow, pytest.mark.timeout(60)]
 
 
 def start(*args):

@@ -10,7 +10,7 @@ from mission.sim.autopilot import MockAutopilot
 from mission.sim.dynamics import GRAVITY, VehicleParams
 from tests.fixtures.autopilot import distinct_home
 
-pytestmark = pytest.mark.timeout(30)
+pytestmark = [pytest.mark.slow, pytest.mark.timeout(30)]
 
 
 def test_two_vehicles_reading_each_other_in_their_force_providers():

@@ -14,7 +14,7 @@ from mavsdk.asyncio.plugins.telemetry import FixType, FlightMode, LandedState, T
 from mission.frames import geodetic_to_ned
 from mission.sim.px4 import MODES, Px4Params
 
-pytestmark = pytest.mark.timeout(60)
+pytestmark = [pytest.mark.slow, pytest.mark.timeout(60)]
 
 
 class Link:

@@ -243,6 +243,7 @@ def test_bad_parameters_rejected():
         Px4Vehicle().rc_mode_switch("FOO")
 
 
+@pytest.mark.slow
 def test_trapezoid_profile_integrates_its_own_speed_and_acceleration():
     from scipy.integrate import cumulative_trapezoid
 

@@ -37,6 +37,7 @@ def test_reaches_position_setpoint_and_hovers():
     assert s.thrust_accel == pytest.approx([0.0, 0.0, -GRAVITY], abs=1e-3)
 
 
+@pytest.mark.slow
 def test_steady_force_offset_without_integral_matches_closed_form_and_integral_removes_it():
     # P on position, P on velocity: at rest  kv·(kp·e) = F/m  ->  e = F / (m kv kp)
     F = np.array([1.3, 0.0, 0.0])
@@ -51,6 +52,7 @@ def test_steady_force_offset_without_integral_matches_closed_form_and_integral_r
     assert abs(m.state().position[0]) < 2e-3
 
 
+@pytest.mark.slow
 def test_ramp_tracking_with_and_without_velocity_feed_forward():
     v = np.array([0.0, 0.8, 0.0])
     dt = 0.02
@@ -119,6 +121,7 @@ def test_motors_off_free_fall_matches_kinematics_and_stops_on_ground():
     assert s.position[2] == 0.0 and s.on_ground and np.all(s.velocity == 0.0)
 
 
+@pytest.mark.slow
 def test_wind_drag_is_held_against_with_the_tilt_of_the_drag_force():
     p = VehicleParams(drag_coeff=0.4)
     m = flying(p)
@@ -131,6 +134,7 @@ def test_wind_drag_is_held_against_with_the_tilt_of_the_drag_force():
     assert s.thrust_accel == pytest.approx(-p.drag_coeff * w / p.mass_kg - [0, 0, GRAVITY], abs=1e-3)
 
 
+@pytest.mark.slow
 def test_estimator_bias_moves_the_true_vehicle_the_other_way():
     m = flying()
     m.position_bias = np.array([1.5, 0.0, 0.0])
@@ -148,6 +152,7 @@ def test_attitude_from_thrust_inverts_scipy_rotation():
         assert (r, p, y) == pytest.approx((roll, pitch, yaw), abs=1e-9)
 
 
+@pytest.mark.slow
 def test_step_is_independent_of_how_dt_is_split():
     a, b = flying(), flying()
     sp = Setpoint(position=np.array([2.0, 1.0, -4.0]), velocity=np.zeros(3), yaw=1.0)

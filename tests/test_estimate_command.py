@@ -10,6 +10,8 @@ from mission.cli import main
 from perception.sources.recorded import RecordedSource, write_npz
 from perception.sources.synthetic import SyntheticCamera, attachments_for, robot1_position, true_shape
 
+pytestmark = pytest.mark.slow  # real processes / MAVSDK / Zenoh sessions / flights
+
 L = 2.8
 KEYS = {"t", "a", "b", "c", "psi", "roll", "n_points", "ok", "ms"}
 

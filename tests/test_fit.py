@@ -59,6 +59,7 @@ def _data(a_true, d, noise, rng, y_lo=-1.3, y_hi=-0.3, n=40):
     return y, z, w
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("rope_length,expected", [(2.8, "none"), (2.0, "band_high"), (4.2, "band_low")])
 def test_fit_agrees_with_ipopt(rope_length, expected):
     rng = np.random.default_rng(7)
@@ -72,6 +73,7 @@ def test_fit_agrees_with_ipopt(rope_length, expected):
         assert quad_length(fit.a, fit.b, -1.4) == pytest.approx(bound * rope_length, rel=1e-9)
 
 
+@pytest.mark.slow
 def test_fit_with_a_hump_keeps_a_nonnegative_and_is_the_feasible_optimum():
     """Data bulging upwards (a < 0 unconstrained): the answer is the best feasible parabola, found here
     by brute force over a fine grid of (a, b) with c eliminated in closed form."""

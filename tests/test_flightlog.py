@@ -9,6 +9,7 @@ from pathlib import Path
 
 import jsonschema
 import numpy as np
+import pytest
 from mcap.reader import make_reader
 
 from mission.flightlog import FlightLog, read_records
@@ -16,6 +17,7 @@ from mission.flightlog import FlightLog, read_records
 ROOT = Path(__file__).resolve().parents[1]
 
 
+@pytest.mark.slow
 def test_records_round_trip_through_mcap_reader_with_valid_json_schemas(tmp_path):
     written = []
     with FlightLog(tmp_path, prefix="robot1", metadata={"robot": 1, "plan": "abc"}) as log:
@@ -110,6 +112,7 @@ def _kill_child(tmp_path, n, mode):
     return list(read_records(path))
 
 
+@pytest.mark.slow
 def test_sigkill_loses_at_most_the_last_flush_interval(tmp_path):
     n = 200
     records = _kill_child(tmp_path, n, "wait")
@@ -123,6 +126,7 @@ def test_sigkill_loses_at_most_the_last_flush_interval(tmp_path):
     assert aborts == [{"kind": "abort", "reason": "test", "seq": n // 2}]   # urgent: written at once
 
 
+@pytest.mark.slow
 def test_sigkill_while_writing_leaves_a_readable_prefix(tmp_path):
     records = _kill_child(tmp_path, 400, "spin")
     seqs = [r["seq"] for topic, _, r in records if topic == "telemetry"]

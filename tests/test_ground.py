@@ -16,7 +16,7 @@ from mission.link.session import Link
 from planner.validate import InputError
 from tests.fixtures.zenoh import make_tiny_plan
 
-pytestmark = pytest.mark.usefixtures("no_thread_leak")
+pytestmark = [pytest.mark.slow, pytest.mark.usefixtures("no_thread_leak")]
 
 
 class Responder:

@@ -13,7 +13,7 @@ from mission.link.session import Link
 from mission.ground import GroundSigner, PlanRejected, RobotTimeout, push_plan
 from tests.fixtures.zenoh import make_tiny_plan
 
-pytestmark = pytest.mark.usefixtures("no_thread_leak")
+pytestmark = [pytest.mark.slow, pytest.mark.usefixtures("no_thread_leak")]
 
 
 def _pose(robot, x=0.0):

@@ -12,7 +12,7 @@ from planner.validate import Section
 from mission.ports import free_ports
 from tests.fixtures.zenoh import make_tls_certs
 
-pytestmark = pytest.mark.usefixtures("no_thread_leak")
+pytestmark = [pytest.mark.slow, pytest.mark.usefixtures("no_thread_leak")]
 
 
 async def test_mutual_tls_links_peers_of_one_ca_only(tmp_path, link_net):

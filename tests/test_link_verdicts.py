@@ -1,6 +1,7 @@
 """PlanVerdicts (what a robot answers the ground about a plan) driven by a real RunnerCore checking
 real plans: the answers must agree with what the core actually holds afterwards."""
 import numpy as np
+import pytest
 
 from mission.link.messages import PlanAck
 from mission.link.verdicts import MAX_REMEMBERED, PlanVerdicts
@@ -16,6 +17,7 @@ def _tick(core, verdicts, plan, t):
     return d, [a for a in acks if a is not None]
 
 
+@pytest.mark.slow
 def test_answers_follow_the_cores_verdicts():
     core, verdicts = RunnerCore(settings(robot=2)), PlanVerdicts(2)
     outside = real_plan(LinePlan(start=(15.0, 0.0, 2.0), velocity=(1.0, 0.0, 0.0), tag="x"))  # leaves x <= 20

@@ -111,6 +111,7 @@ def _expected_executing(h):
     return np.array(err), np.array(corr), ts[0], t_end
 
 
+@pytest.mark.slow
 def test_leader_summary_matches_the_records_written(flights):
     path, h, est, servo = flights["leader"]
     records = list(read_records(path))
@@ -180,6 +181,7 @@ def test_follower_without_estimates_is_summarised(flights, capsys):
     assert re.search(r"^  estimates +none logged$", out, re.M) and "servo error     none logged" in out and re.search(r"finished +\(plan completed\)$", out, re.M)
 
 
+@pytest.mark.slow
 def test_plots_are_written_per_log(flights, tmp_path):
     leader, follower = flights["leader"][0], flights["follower"][0]
     assert main(["log", str(leader), str(follower), "--plots", str(tmp_path / "png")]) == EXIT_OK

@@ -49,6 +49,7 @@ def _score(pipeline, cases, label):
     return np.array(ea), np.array(ep), np.array(pinned_ea), captured, failures
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("kind,seed,sigma,bias", [
     ("grass", 21, 0.2, True),
     ("water_litter", 22, 0.2, True),
@@ -68,6 +69,7 @@ def test_estimate_follows_the_true_rope_not_the_gps(kind, seed, sigma, bias):
         assert np.percentile(pinned_ea, 95) > 5.0
 
 
+@pytest.mark.slow
 def test_rope_points_outweigh_a_biased_gps_only_when_they_are_trusted():
     """The same biased frames with a2_sigma claimed at 1 mm (an RTK fix that is wrong): the GPS then
     decides A2 and the estimate follows the biased A2 — the weighting is by the configured precision."""

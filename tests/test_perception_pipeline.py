@@ -99,6 +99,7 @@ def _summary(rows, label):
 SEEDS = {"grass": 1, "water_litter": 2, "litter_under": 3, "misaligned": 4, "oblique": 5}
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("kind", list(SEEDS))
 def test_accuracy_on_rendered_sequences(pipeline, kind):
     seq = _sequence(kind, seed=SEEDS[kind])
@@ -115,6 +116,7 @@ def test_accuracy_on_rendered_sequences(pipeline, kind):
         assert sum(r[4] > 20 for r in rows) >= len(rows) // 2  # litter was seen, segmented and deprojected
 
 
+@pytest.mark.slow
 def test_frames_without_the_rope_give_flagged_endpoint_estimates(pipeline):
     seq = _sequence("no_rope", seed=11, n=5)
     rows = _errors(pipeline, seq, "no_rope")
@@ -131,6 +133,7 @@ def _good_frame():
     return _sequence("grass", seed=3, n=1)[0][0]
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("mutate,expect", [
     (lambda f: setattr(f, "rgb", f.rgb[..., :2]), "rgb: must be an (H, W, 3)"),
     (lambda f: setattr(f, "rgb", f.rgb.astype(np.float32)), "rgb: must be uint8"),
@@ -151,6 +154,7 @@ def test_bad_frames_are_flagged_not_raised(pipeline, mutate, expect):
     assert not est.ok and expect in est.reason
 
 
+@pytest.mark.slow
 def test_saturated_and_non_frame_inputs(pipeline):
     frame = _good_frame()
     frame.rgb = np.full_like(frame.rgb, 255)

@@ -20,6 +20,8 @@ from perception.settings import PerceptionSettings
 from perception.sources.recorded import write_npz
 from perception.sources.synthetic import SyntheticCamera, attachments_for, robot1_position
 
+pytestmark = pytest.mark.slow  # real processes / MAVSDK / Zenoh sessions / flights
+
 L = 2.8
 W, H = 320, 240
 ROOT = Path(__file__).resolve().parent.parent

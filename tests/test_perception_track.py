@@ -84,6 +84,7 @@ def _pair(**seg):
     return with_roi, whole
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("kind", ["water", "litter_under"])
 def test_region_frames_give_the_whole_images_estimate(kind):
     seq = _moving(seed=31, n=12, kind=kind)
@@ -100,6 +101,7 @@ def test_region_frames_give_the_whole_images_estimate(kind):
     assert rois >= len(seq) - 2  # after the first frame (and a possible cold second one), regions
 
 
+@pytest.mark.slow
 def test_a_rope_that_leaves_the_region_is_found_in_the_same_frame():
     seq = _moving(seed=32, n=3, kind="water")
     pipe, _ = _pair()
@@ -120,6 +122,7 @@ def test_a_rope_that_leaves_the_region_is_found_in_the_same_frame():
     assert abs(est.a / reference.a - 1) < 0.01 and abs(wrap_angle(est.psi - reference.psi)) < math.radians(0.05)
 
 
+@pytest.mark.slow
 def test_the_whole_image_is_segmented_again_after_the_refresh_time():
     seq = _moving(seed=33, n=3, kind="water")
     pipe, _ = _pair()
@@ -181,6 +184,7 @@ def test_closed_form_smallest_eigenvector_against_numpy():
         assert np.linalg.norm(S @ v - np.linalg.eigh(S)[0][0] * v) < 1e-9
 
 
+@pytest.mark.slow
 def test_the_overlay_places_a_regions_mask_where_it_was_taken(tmp_path):
     from perception.overlay import full_mask, save_overlay
 

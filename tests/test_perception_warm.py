@@ -5,6 +5,7 @@ import dataclasses
 import math
 
 import numpy as np
+import pytest
 
 from perception.anchor import curve, end_point, fit_anchor, initial_theta
 from perception.pipeline import WARM_MAX_GAP, RopePipeline
@@ -69,6 +70,7 @@ def test_fit_anchor_warm_start_is_taken_only_when_the_points_still_fit_it():
     assert fit_anchor(y, z, *args, warm=np.array([math.nan, 0.0])).start == "ransac"
 
 
+@pytest.mark.slow
 def test_a_sequence_is_warm_started_and_as_accurate_as_cold_frames():
     seq = _moving(seed=11, bias=(0.15, -0.15, 0.08))  # robot 2's GPS off by 0.23 m, litter under the hook
     warm_pipe = RopePipeline(PerceptionSettings(rope_length=L))
@@ -94,6 +96,7 @@ def test_a_sequence_is_warm_started_and_as_accurate_as_cold_frames():
     assert np.percentile(ep, 95) <= 0.5 and max(ep) <= 1.0
 
 
+@pytest.mark.slow
 def test_a_jump_a_bad_frame_a_gap_or_time_going_back_starts_cold():
     seq = _moving(seed=14, n=3)
     pipe = RopePipeline(PerceptionSettings(rope_length=L))

@@ -3,6 +3,7 @@ import asyncio
 import threading
 
 import numpy as np
+import pytest
 
 from perception.pipeline import RopePipeline
 from perception.sources.synthetic import SyntheticCamera, attachments_for, robot1_position
@@ -18,6 +19,7 @@ def _frames(n):
     return [cam.render(T, a1, a2, L, t=k / 30, rng=k) for k in range(n)]
 
 
+@pytest.mark.slow
 async def test_worker_delivers_estimates_to_the_loop_from_its_own_thread():
     frames = _frames(3)
     bad = "garbage"  # a source yielding junk must not stop the worker
@@ -72,6 +74,7 @@ def test_worker_records_a_failing_source_and_stops():
     assert np.isfinite(worker.latest.get()[0].a)
 
 
+@pytest.mark.slow
 def test_worker_records_every_nth_frame_for_mission_estimate(tmp_path):
     from perception.sources.recorded import FrameRecorder, RecordedSource
 

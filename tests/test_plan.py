@@ -22,6 +22,7 @@ def plan() -> Plan:
     return plan_scenario(load_scenario(SCENARIOS / "water_channel.yaml"))
 
 
+@pytest.mark.slow
 def test_file_round_trip_and_digest(plan, tmp_path):
     path = tmp_path / "plan.json"
     plan.save(path)
@@ -83,6 +84,7 @@ def _mutated(plan, change) -> dict:
     return d
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("change,key", [
     (lambda d: d.update(format="litter-plan/0"), "format"),
     (lambda d: d.pop("tension"), "tension"),

@@ -11,6 +11,7 @@ from planner.plan import Plan
 SCENARIOS = Path(__file__).resolve().parents[1] / "config" / "scenarios"
 
 
+@pytest.mark.slow
 def test_plan_with_figures(tmp_path, capsys):
     out = tmp_path / "new" / "dir" / "plan.json"
     figs = tmp_path / "figs"

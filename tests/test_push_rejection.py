@@ -20,7 +20,7 @@ from mission.link.messages import plan_digest
 from mission.link.session import Link
 from tests.runner_e2e_rig import make_robot, short_plan, wait_until
 
-pytestmark = [pytest.mark.timeout(60), pytest.mark.usefixtures("no_python_thread_leak")]
+pytestmark = [pytest.mark.slow, pytest.mark.timeout(60), pytest.mark.usefixtures("no_python_thread_leak")]
 
 FENCE_X_MAX_2 = -1.0                       #: m, north edge of robot 2's geofence
 ROBOT2_LIMITS = {"geofence": {"box": {"min": [-15.0, -10.0], "max": [FENCE_X_MAX_2, 15.0]}, "z_min": 0.3,

@@ -105,6 +105,7 @@ def _brute_sag(d_grid):
     return np.array([curvature_closed_form(d) * d * d / 4 for d in d_grid])
 
 
+@pytest.mark.slow
 def test_d_max_height_brute_force():
     d_grid = np.linspace(0.05, L - 1e-4, 1500)
     sag = _brute_sag(d_grid)
@@ -121,6 +122,7 @@ def test_d_max_height_brute_force():
     assert rope.d_max_height(np.array([2.0, -5.0]), h_min, z_att, L).tolist() == [L, 0.0]
 
 
+@pytest.mark.slow
 def test_d_max_roll_brute_force():
     robot_mass, phi_max = 2.0, math.radians(15)
     d_grid = np.linspace(2.0, L - 1e-4, 2000)

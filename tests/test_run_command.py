@@ -18,7 +18,7 @@ from mission.link.session import Link
 from tests.runner_e2e_rig import make_robot, short_plan, wait_mode, wait_until
 
 ROOT = Path(__file__).resolve().parents[1]
-pytestmark = pytest.mark.timeout(60)
+pytestmark = [pytest.mark.slow, pytest.mark.timeout(60)]
 
 
 def test_bad_config_exits_2_naming_the_key(tmp_path, capsys):

@@ -147,6 +147,7 @@ def test_state_changes_are_published_and_logged():
 
 # -- transit ------------------------------------------------------------------------------------
 
+@pytest.mark.slow
 def test_transit_profile_is_speed_limited_and_consistent():
     p0, p1 = np.array([0.0, 0, 2]), np.array([3.0, -4.0, 3.0])
     prof = TransitProfile(p0, p1, 0.0, 0.0, speed=0.5, accel=0.5, yaw_rate=1.0)
@@ -232,6 +233,7 @@ def test_stale_correction_decays_to_zero_at_the_rate_limit_and_peer_silence_free
     assert np.allclose(clamp_norm(np.array([3.0, 4.0, 0.0]), 1.0), [0.6, 0.8, 0])
 
 
+@pytest.mark.slow
 def test_peer_silence_freezes_corrections_in_the_core_then_aborts():
     h = Harness()
     t0 = h.to_executing()
@@ -333,6 +335,7 @@ def _abort_case(name, h):
         h.tel_kw = {"connected": False}
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("rule", ["separation", "geofence", "battery", "gps", "tracking_error", "autopilot"])
 def test_each_safety_rule_aborts_the_run_holds_and_tells_the_peer(rule):
     h = Harness()

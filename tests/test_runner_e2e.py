@@ -14,7 +14,7 @@ from mission.flightlog import read_records
 from mission.link.session import Link
 from tests.runner_e2e_rig import Track, fly_to_ready, make_robot, sample_truth, short_plan, wait_until
 
-pytestmark = [pytest.mark.timeout(90), pytest.mark.usefixtures("no_python_thread_leak")]
+pytestmark = [pytest.mark.slow, pytest.mark.timeout(90), pytest.mark.usefixtures("no_python_thread_leak")]
 
 
 

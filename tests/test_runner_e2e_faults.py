@@ -16,7 +16,7 @@ from mission.link.session import Link
 from mission.sim import px4
 from tests.runner_e2e_rig import fly_to_ready, make_robot, short_plan, wait_mode, wait_until
 
-pytestmark = [pytest.mark.timeout(60), pytest.mark.usefixtures("no_python_thread_leak")]
+pytestmark = [pytest.mark.slow, pytest.mark.timeout(60), pytest.mark.usefixtures("no_python_thread_leak")]
 
 
 

@@ -28,7 +28,7 @@ from perception.settings import PerceptionSettings
 from perception.sources.synthetic import SyntheticCamera, true_shape
 from tests.runner_e2e_rig import fly_to_ready, make_robot, short_plan
 
-pytestmark = [pytest.mark.timeout(90), pytest.mark.usefixtures("no_python_thread_leak")]
+pytestmark = [pytest.mark.slow, pytest.mark.timeout(90), pytest.mark.usefixtures("no_python_thread_leak")]
 
 
 

@@ -18,7 +18,7 @@ from mission.runner import Runner, bounded
 from mission.runner_core import Action
 from tests.runner_e2e_rig import robot_config_dict
 
-pytestmark = pytest.mark.timeout(60)
+pytestmark = [pytest.mark.slow, pytest.mark.timeout(60)]
 
 
 async def _until_waiting(task: asyncio.Task, fut: asyncio.Future) -> None:

@@ -13,6 +13,7 @@ from tests.runner_helpers import LinePlan, limits, observation, peer, telemetry
 CONCAVE = np.array([[0, 0], [10, 0], [10, 10], [5, 4], [0, 10]], float)   # a "V" notch from the top
 
 
+@pytest.mark.slow
 def test_geofence_polygon_agrees_with_matplotlib_on_random_points():
     fence = Geofence(CONCAVE, 0.5, 8.0)
     rng = np.random.default_rng(1)

@@ -136,6 +136,7 @@ def wrong_start(d_ref=1.3, psi_ref=0.4):
     return s_ref, planned_pair(d_ref + 0.3, psi_ref + math.radians(10.0))
 
 
+@pytest.mark.slow
 def test_error_decays_at_the_designed_rate_from_a_wrong_shape():
     s_ref, (a1, a2) = wrong_start()
     settings = ServoSettings(k_c=0.5, k_i=0.0)
@@ -154,6 +155,7 @@ def test_pi_settles_from_a_wrong_shape_with_default_gains():
     assert nrm.max() <= nrm[0] * 1.0001  # no overshoot beyond the start
 
 
+@pytest.mark.slow
 def test_servo_removes_the_shape_error_of_a_gps_bias():
     """Robot 2's GPS reads 0.2 m off, so it truly flies 0.2 m away from its plan. Open loop keeps
     the shape error; the servo removes it (the proportional term already integrates Δp)."""
@@ -172,6 +174,7 @@ def test_servo_removes_the_shape_error_of_a_gps_bias():
     assert outputs[-1].dp2 - outputs[-1].dp1 == pytest.approx(bias, abs=1e-3)  # Δr undoes the bias
 
 
+@pytest.mark.slow
 def test_integral_reduces_the_lag_behind_a_drifting_position():
     """Robot 2's GPS drifts at 1 cm/s. With ė = -k_c e - k_i ∫_window e + δ the steady lag is
     δ/(k_c + k_i T_w), T_w = n_w·dt the window's span: the P loop lags by δ/k_c, the PI loop less."""
@@ -196,6 +199,7 @@ def test_integral_reduces_the_lag_behind_a_drifting_position():
     assert final_error(pi) / p_only == pytest.approx(pi.k_c / (pi.k_c + pi.k_i * pi.window * DT), rel=0.05)
 
 
+@pytest.mark.slow
 def test_call_rate_does_not_change_the_law():
     """Called three times per camera frame (the setpoint loop at 45 Hz) with the same estimate, the
     corrections are those of one call per frame: the window takes each estimate once."""
@@ -220,6 +224,7 @@ def test_call_rate_does_not_change_the_law():
 
 # -- near-singular shapes ---------------------------------------------------------------------------
 
+@pytest.mark.slow
 @pytest.mark.parametrize("slack", [1e-3, 1e-7, 0.0])
 def test_nearly_taut_reference_gives_a_bounded_answer_that_never_stretches_the_rope(slack):
     """J grows without bound as the planned rope goes taut. Here robot 2 truly flies 0.3 m closer
@@ -242,6 +247,7 @@ def test_nearly_taut_reference_gives_a_bounded_answer_that_never_stretches_the_r
     assert np.all(np.abs(errors[-1]) <= 1.001 * np.abs(errors[0]) + 1e-12)
 
 
+@pytest.mark.slow
 def test_a_wrong_estimate_cannot_make_the_servo_stretch_the_rope():
     """The camera keeps reporting far too much sag whatever the robots do (a bad calibration): the
     servo pushes them apart, but never commands them farther apart than max_span·L."""
@@ -278,6 +284,7 @@ def test_taut_rope_is_brought_back_to_the_planned_sag():
 
 # -- limits and anti-windup -------------------------------------------------------------------------
 
+@pytest.mark.slow
 def test_limits_hold_and_the_integral_does_not_wind_up():
     psi = 0.5
     s_ref = shape_from_attachments(*planned_pair(1.5, psi), L)

@@ -47,6 +47,7 @@ def brute_force_d(w_gr: np.ndarray, d_max: np.ndarray, d_min: float, L=2.8, Lh=0
     return d_grid[np.argmin(J, axis=1)], d_grid[1] - d_grid[0]
 
 
+@pytest.mark.slow
 def test_per_step_optimum_equals_brute_force():
     # strong weight and a height limit that binds near the litter and relaxes during the ascent, so the
     # optimum visits d_min, the interior and d_max
@@ -62,6 +63,7 @@ def test_per_step_optimum_equals_brute_force():
     assert at_max.any() and at_min.any() and (~at_max & ~at_min).any()
 
 
+@pytest.mark.slow
 def test_per_step_optimum_equals_the_papers_formulation_in_ipopt(straight_plan):
     plan = straight_plan
     steps = np.linspace(0, plan.n - 1, 25).round().astype(int)
@@ -70,6 +72,7 @@ def test_per_step_optimum_equals_the_papers_formulation_in_ipopt(straight_plan):
     assert np.allclose(d, plan.d[steps], atol=1e-6) and np.allclose(a, plan.a[steps], rtol=1e-5)
 
 
+@pytest.mark.slow
 def test_design_sanity_numbers_of_the_per_step_optimum():
     # DESIGN.md §4: with w_gr = w constant and d_min = 0.5, w = 0 / 1 / 1.5 / 10 give d* = 0.5 / ≈1.22 / ≈1.32 / ≈1.74
     d = scenario_dict("grass_straight")
@@ -96,6 +99,7 @@ def test_sigmoid_weight_as_printed(straight_plan):
     assert float(sigmoid_weight(1e4, 1.0, 1.0, 1.0)) == 0.0
 
 
+@pytest.mark.slow
 def test_rate_limited_horizon_matches_an_independent_optimiser():
     d = scenario_dict("grass_straight")
     d["hook_reference"].update(rate_hz=10, start=[-3.6, 4.5, 0.0])
@@ -134,6 +138,7 @@ def test_rate_limited_horizon_matches_an_independent_optimiser():
     assert total(free.d) <= total(plan.d)
 
 
+@pytest.mark.slow
 def test_rate_limited_windows_equal_the_whole_horizon_solve(monkeypatch):
     # on a long horizon only windows around the binding places are solved together; the result must be
     # the solve of the whole horizon at once (itself checked against SLSQP above)
@@ -198,6 +203,7 @@ def _regimes(plan, reference_starts):
     return ok
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("name,bound_height", [("grass_straight", None), ("grass_semicircle", None),
                                                ("grass_straight", 1.22)])
 def test_velocities_are_the_derivatives_of_the_positions(name, bound_height):

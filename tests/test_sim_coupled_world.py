@@ -55,6 +55,7 @@ def test_hovering_robots_roll_to_hold_the_rope_as_statics_predicts():
     assert w.rope.tension[0] == pytest.approx(np.linalg.norm(f1), rel=1e-6)
 
 
+@pytest.mark.slow
 def test_vehicles_fly_their_gps_estimate_so_a_bias_moves_the_true_vehicle():
     bias = [0.4, -0.3, 0.0]
     w = _world({"gps": {"robot1": {"noise_std": 0.0}, "robot2": {"noise_std": 0.0, "bias": bias}}})
@@ -65,6 +66,7 @@ def test_vehicles_fly_their_gps_estimate_so_a_bias_moves_the_true_vehicle():
     np.testing.assert_allclose(w.position("robot2") - w.estimated_position("robot2"), -np.array(bias), atol=1e-9)
 
 
+@pytest.mark.slow
 def test_a_taut_rope_does_not_blow_up_the_simulation():
     # Hovering 3.4 m apart with a 2.8 m rope: the rope is stretched, forces are bounded (below what
     # the vehicles can hold: 2 kg x 5 m/s²), nothing diverges.

@@ -22,6 +22,8 @@ from mission.sim.settings import Event
 from planner.scenario import load_scenario
 from planner.shape import plan_scenario
 
+pytestmark = pytest.mark.slow  # real processes / MAVSDK / Zenoh sessions / flights
+
 SCENARIO = Path(__file__).parent / "data" / "water_channel-realtime.yaml"
 REPO = Path(__file__).resolve().parents[1]
 CHILD_MODULES = ("mission.sim.world_process", "mission.sim.sim_runner", "mission run", "mission.sim.procs")

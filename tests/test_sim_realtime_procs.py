@@ -13,6 +13,8 @@ import pytest
 
 from mission.sim.procs import Supervisor, describe_exit, tail
 
+pytestmark = pytest.mark.slow  # real processes / MAVSDK / Zenoh sessions / flights
+
 PY = sys.executable
 
 

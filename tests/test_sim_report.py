@@ -50,6 +50,7 @@ def test_summary_figures_match_hand_computation():
     assert s["aborts"] == [{"t": 4.0, "robot": "robot2", "reason": "peer_silent: made up"}]
 
 
+@pytest.mark.slow
 def test_figures_are_written_for_a_recording(tmp_path):
     paths = write_figures(_recording(), tmp_path)
     assert sorted(p.name for p in paths) == ["hook.png", "shape.png", "trajectories_3d.png", "trajectories_top.png"]

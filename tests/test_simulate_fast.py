@@ -14,6 +14,8 @@ from mission.sim.settings import Event, parse_simulation
 from planner.scenario import load_scenario
 from planner.shape import plan_scenario
 
+pytestmark = pytest.mark.slow  # real processes / MAVSDK / Zenoh sessions / flights
+
 DATA = Path(__file__).parent / "data"
 CHANNEL = DATA / "sim_channel_short.yaml"
 GRASS = DATA / "sim_grass_short.yaml"

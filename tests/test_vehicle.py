@@ -12,7 +12,7 @@ from mission.sim.px4 import Px4Params
 from mission.vehicle import Vehicle, VehicleError
 from planner.validate import InputError
 
-pytestmark = pytest.mark.timeout(60)
+pytestmark = [pytest.mark.slow, pytest.mark.timeout(60)]
 
 
 async def test_state_snapshot_matches_the_mock(vehicle, mock_vehicle):

@@ -22,7 +22,7 @@ from mission.ports import free_port
 from mission.sim import params as P
 
 ROOT = Path(__file__).resolve().parents[1]
-pytestmark = pytest.mark.timeout(120)
+pytestmark = [pytest.mark.slow, pytest.mark.timeout(120)]
 
 #: the WARNs a mock with PX4's defaults (+ QGroundControl's radio setup) is expected to give
 DOCUMENTED_WARNS = {"COM_RC_OVERRIDE", "NAV_RCL_ACT", "link", "clock"}
@@ -154,7 +154,7 @@ def test_an_autopilot_that_does_not_answer_exits_3_naming_it(tmp_path):
     cfgs = write_configs(tmp_path, {2: port}, zenoh)
     code, text = check(cfgs[2], "--no-link", "--timeout", "1")
     assert code == 3
-    assert f"robot2 autopilot" in text and f"udpin://127.0.0.1:{port}: no answer in 1 s" in text
+    assert "robot2 autopilot" in text and f"udpin://127.0.0.1:{port}: no answer in 1 s" in text
 
 
 def test_plan_outside_the_geofence_fails(rig, tmp_path, tiny_plan):

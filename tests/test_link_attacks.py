@@ -174,7 +174,7 @@ async def test_forged_corrections_states_and_poses_move_nothing_and_abort_nothin
 
     assert cli.main(["log", summary.log_path]) == cli.EXIT_OK
     out = capsys.readouterr().out
-    line = next(l for l in out.splitlines() if l.strip().startswith("link"))
+    line = next(row for row in out.splitlines() if row.strip().startswith("link"))
     assert "refused: " in line and "unsigned corrections" in line and "forged corrections" in line, line
 
 

@@ -18,7 +18,7 @@ from mission.link.session import Link
 from tests.runner_e2e_rig import fly_to_ready, make_robot, short_plan, wait_mode, wait_until
 from tests.test_runner_e2e_faults import Duo
 
-pytestmark = [pytest.mark.timeout(90), pytest.mark.usefixtures("no_python_thread_leak")]
+pytestmark = [pytest.mark.slow, pytest.mark.timeout(90), pytest.mark.usefixtures("no_python_thread_leak")]
 
 
 @contextlib.asynccontextmanager

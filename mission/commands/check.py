@@ -195,7 +195,7 @@ def log_dir_check(robot: int, path: Path) -> pf.Check:
         free = shutil.disk_usage(existing).free
     except OSError:
         free = None
-    err = "" if writable else (f"not writable by this user" if existing == path else
+    err = "" if writable else ("not writable by this user" if existing == path else
                                f"does not exist and {existing} is not writable by this user")
     return pf.check_log_dir(robot, str(path), writable, free, err)
 

@@ -25,7 +25,7 @@ from mavsdk.asyncio.plugins.param import ParamAsync, ParamError, ParamResult
 from mission.sim import params as P
 from mission.sim.px4 import Px4Params
 
-pytestmark = pytest.mark.timeout(90)
+pytestmark = [pytest.mark.slow, pytest.mark.timeout(90)]
 
 
 @contextlib.asynccontextmanager

@@ -26,13 +26,13 @@ import re
 from dataclasses import dataclass
 from typing import Iterable, Mapping, Optional, Sequence
 
+from mission.exitcodes import EXIT_FAILED, EXIT_OK, EXIT_TIMEOUT
 from mission.observation import GPS_FIX_TYPES
 
 PASS, WARN, FAIL, SKIP = "PASS", "WARN", "FAIL", "SKIP"
 _ORDER = {PASS: 0, SKIP: 0, WARN: 1, FAIL: 2}
 
-#: exit codes (README "The commands"): 0 nothing failed, 1 a check failed, 3 an autopilot did not answer
-EXIT_OK, EXIT_FAILED, EXIT_TIMEOUT = 0, 1, 3
+#: exit codes (mission.exitcodes): 0 nothing failed, 1 a check failed, 3 an autopilot did not answer
 
 #: the parameters `check_params` reads (the shell asks the autopilot for exactly these)
 SAFETY_PARAMS = ("COM_OF_LOSS_T", "COM_OBL_RC_ACT", "COM_RC_OVERRIDE", "COM_RC_IN_MODE", "COM_RCL_EXCEPT",

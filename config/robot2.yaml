@@ -17,9 +17,14 @@ world_origin:               # geodetic position of the RTK base = origin of the 
 
 link:                       # Zenoh link to the ground computer and to robot 2
   prefix: litter            # key prefix; each robot pair sharing a network needs its own
-  listen: [tcp/0.0.0.0:7447]                          # where this robot listens
-  connect: [tcp/192.168.1.10:7447, tcp/192.168.1.11:7447]   # the ground computer and robot 1
+  listen: [tls/0.0.0.0:7447]                          # where this robot listens (TLS)
+  connect: [tls/192.168.1.10:7447, tls/192.168.1.11:7447]   # the ground computer and robot 1
   key_file: /etc/litter/link.key   # shared HMAC key of ground and robots (same file on all three)
+  tls:                      # mutual TLS, the field default: make the files with
+    root_ca: /etc/litter/tls/ca.pem         #   scripts/make-link-certs.sh (README, Link)
+    cert: /etc/litter/tls/robot2.pem       # this robot's certificate (CN robot2)
+    key: /etc/litter/tls/robot2-key.pem    # its private key (mode 600)
+    access_control: true    # Zenoh's ACL: each certificate may publish only its node's keys
 
 setpoint_rate_hz: 50        # rate of position + velocity + yaw setpoints to PX4 (5..250 Hz)
 auto_takeoff: false         # true only in simulation: the runner arms and takes off by itself.
@@ -71,10 +76,13 @@ limits:
   gps_fix_min: rtk_float    # fix_2d, fix_3d, fix_dgps, rtk_float, rtk_fixed; below it: abort / refuse
   peer_timeout:             # robot 1 silent (liveliness lost or no pose)
     freeze_after: 0.3       # s: corrections freeze (held) at once
-    abort_after: 2.0        # s of stale poses from a peer that is still on the link: both abort (hold)
+    abort_after: 0.8        # s without an authenticated pose from the peer: both abort (hold). The bound on
+                            # detecting a dead peer whatever an attacker forges (liveliness proves nothing)
     lost_abort_after: 0.3   # s after the peer's liveliness is lost (its session ended: a crash or kill is
                             # seen at once, a frozen peer within the link lease, 1 s): both abort (hold)
-  clock_skew_max: 0.05      # s; start is refused when the two robots' clocks disagree by more
+  clock_skew_max: 0.05      # s; start is refused (and a flight aborted) when the robots' clocks disagree by
+                            # more (measured symmetrically from the poses: both robots see the same figure)
+  start_commit_s: 0.5       # s after t0: a robot executing whose peer is not seen executing by then aborts
   start_lead_max: 30        # s; a start time t0 further ahead than this is refused (so is one already past)
   telemetry_timeout: 1.0    # s without a position from the autopilot = autopilot lost (abort)
 

@@ -36,7 +36,6 @@ Each `Refusal` names the rule, the first sample time where it fails and the valu
 """
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any, Mapping, Optional
 

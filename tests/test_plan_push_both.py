@@ -19,7 +19,7 @@ from mission.link.session import Link
 from tests.bad_plans import BAD, moved, names_rule
 from tests.runner_e2e_rig import make_robot, short_plan, wait_until
 
-pytestmark = [pytest.mark.timeout(120), pytest.mark.usefixtures("no_python_thread_leak")]
+pytestmark = [pytest.mark.slow, pytest.mark.timeout(120), pytest.mark.usefixtures("no_python_thread_leak")]
 
 #: robot 1's config states the rope (as config/robot1.yaml does): a plan must agree with it
 ROPE = {"perception": {"rope_length": 2.8}}
@@ -39,9 +39,16 @@ async def push_raw(glink: Link, signed: bytes, digest: str, timeout: float = 10.
     acks = {r: glink.acks(r) for r in (1, 2)}
     glink.offer_plan(signed)
     got = {}
+
+    def both() -> bool:
+        for r in (1, 2):
+            for a in acks[r].drain():
+                if a.digest == digest:
+                    got.setdefault(r, a)
+        return len(got) == 2
+
     try:
-        await wait_until(lambda: [got.setdefault(r, a) for r in (1, 2) for a in acks[r].drain()
-                                  if a.digest == digest] is not None and len(got) == 2, timeout, "both verdicts")
+        await wait_until(both, timeout, "both verdicts")
     finally:
         for s in acks.values():
             s.close()

@@ -23,6 +23,7 @@ ROOT = Path(__file__).resolve().parents[1]
 pytestmark = pytest.mark.timeout(90)
 
 
+@pytest.mark.slow
 def test_a_write_error_stops_the_log_once_and_keeps_what_was_written(tmp_path):
     """In a child process limited to 64 KB per file (RLIMIT_FSIZE, SIGXFSZ ignored as `mission run`
     does): the log reports the kernel's error once and drops later records; the file reads back."""
@@ -62,6 +63,7 @@ def test_log_calls_after_close_still_refuse(tmp_path):
         log.log("t", 1.0, {})
 
 
+@pytest.mark.slow
 async def test_disk_full_while_flying_holds_both_publishes_the_reason_and_the_log_stays_readable(
         mock_vehicle_factory, link_net, tmp_path):
     plan = short_plan()
@@ -114,6 +116,7 @@ async def test_disk_full_while_flying_holds_both_publishes_the_reason_and_the_lo
     assert "cannot write the flight log" in err and "HOLD" in err
 
 
+@pytest.mark.slow
 async def test_an_unexpected_exception_holds_first_then_ends_the_run_with_the_reason(
         mock_vehicle_factory, link_net, tmp_path, caplog):
     from tests.runner_e2e_rig import fly_to_ready
@@ -145,7 +148,7 @@ async def test_an_unexpected_exception_holds_first_then_ends_the_run_with_the_re
             assert "robot1: stopped: vehicle in HOLD" in caplog.text
             assert "internal error: ZeroDivisionError: a bug: holding and stopping" in caplog.text
             rigs[1].task = None
-            assert rigs[1].runner.stop_cause == "internal error: ZeroDivisionError: a bug"
+            assert rigs[1].runner.stop_cause.text(rigs[1].runner.stop_detail) == "internal error: ZeroDivisionError: a bug"
             await wait_until(lambda: rigs[2].runner.state.value == "aborted", 3.0, "robot 2 told")
             await wait_mode(rigs[2].ap, "HOLD", 3.0)
         finally:

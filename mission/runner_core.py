@@ -12,7 +12,7 @@ Frames: world W (x north, y west, z up; yaw ψ from north, CCW about up), metres
 States (string values are what is published and logged)::
 
     waiting_autopilot ──(connected, telemetry flowing, EKF origin known, GPS fix >= gps_fix_min)──▶
-    waiting_plan ──(plan accepted: inside the geofence, robots never closer than min_separation)──▶
+    waiting_plan ──(plan accepted: the plan rules passed here and by the peer)──▶
     waiting_takeoff ──(prepare, pilot has taken off, checks pass; action start_offboard)──▶
     transit ──(start pose reached: trapezoidal speed-limited straight line, yaw slewed)──▶
     ready ──(start(t0) accepted; at now >= t0)──▶ executing ──(t - t0 >= plan duration)──▶ finished
@@ -21,7 +21,16 @@ States (string values are what is published and logged)::
     take over to land. From any state: abort → aborted (action hold if we were commanding);
     pilot mode switch or disarm while commanding → passive: no setpoint ever again in this run, no
     mode change by us (never fight the pilot), an abort is published so the peer holds.
-    aborted, passive and finished are final for the run: restart `mission run` for another run.
+    A finished run stays finished when something ends its hover afterwards (a stop, an abort, a limit:
+    PX4 HOLD, an event "hold" says why). After finished or aborted, a new plan (held once both robots
+    passed it; a hovering finished robot is put in HOLD first) and a new prepare start another run
+    without restarting; the peer must leave its finished/aborted state within peer_join_timeout.
+    passive is final: restart `mission run`.
+
+Plans: a new plan is checked whole (mission/plan_rules.py) and *staged*; it is held only once the
+peer's verdict on it (`Observation.peer_plan_votes`) is an acceptance, and dropped when the peer
+refused it, so both robots switch or neither does. Last, every setpoint passes the setpoint guard
+(mission/setpoints.py `SetpointGuard`) or the run aborts.
 
 Auto take-off (`auto_takeoff`, simulation only): in waiting_takeoff the core asks for arm + takeoff
 (repeated every `takeoff_retry` s while not in the air); otherwise it never arms or takes off.

@@ -34,8 +34,8 @@ make the servo stretch the rope between the robots (a step that would cross this
 to end on it). The span bound acts on commanded positions: a robot whose GPS is biased is not
 protected from its own bias, and near a taut plan the servo cannot move the robots apart at all.
 Anti-windup: while a limit acts the new error sample is not added to the window. Freeze (Δp held,
-v_rel = 0, window untouched) when the estimate is missing, flagged (ok false), made of the endpoints
-only (the camera saw no rope: the shape then only restates the GPS positions, and servoing on it
+v_rel = 0, window untouched) when the estimate is missing, flagged (ok false or low quality: the
+estimator does not trust its fit, e.g. litter in view), made of the endpoints only (the camera saw no rope: the shape then only restates the GPS positions, and servoing on it
 would undo the corrections), stale or from the future, not finite, or when the peer robot is silent.
 
 The law may be called at any rate ≥ the camera's: each estimate enters the window once (by its t),
@@ -66,6 +66,7 @@ class ShapeEstimate(Protocol):
     psi: float  # rad, world yaw of the rope frame
     ok: bool  # False: the estimator flags this estimate as unusable
     endpoints_only: bool  # True: no rope points were seen, only the two attachment points
+    low_quality: bool  # True: the estimator does not trust its fit (perception.pipeline.Quality)
 
 
 @dataclass(frozen=True)
@@ -79,6 +80,7 @@ class ShapeSample:
     psi: float
     ok: bool = True
     endpoints_only: bool = False
+    low_quality: bool = False
 
 
 @dataclass(frozen=True)
@@ -274,6 +276,8 @@ class ShapeServo:
             return "estimate flagged"
         if estimate.endpoints_only:
             return "rope not seen (endpoints only)"
+        if getattr(estimate, "low_quality", False):
+            return "estimate low quality"
         if not math.isfinite(estimate.t):
             return "estimate time not finite"
         age = now - estimate.t

@@ -335,18 +335,17 @@ def _solve3(M: np.ndarray, r: np.ndarray) -> np.ndarray:
     return np.array([A0 * r0 + A1 * r1 + A2 * r2, A1 * r0 + B1 * r1 + B2 * r2, A2 * r0 + B2 * r1 + C2 * r2]) / det
 
 
-def shape_parabola(anchor: Anchor, vertical_scale: float = 1.0, n: int = 65) -> tuple[float, float]:
-    """(a, b) of the shape's definition applied to the located catenary: its least-squares parabola
-    z = a y² + b y through both ends (A1 at the origin, A2 at (y_B, z_B)), fitted to points spaced
-    uniformly in y — the form the planner and the servo use (docs/decisions.md). `vertical_scale`
-    maps the plane's z to frame P's (v·e_z: 1 for a vertical plane, cos roll for a swung one).
+def model_shape(y_b: float, z_b: float, rope_length: float, vertical_scale: float = 1.0) -> tuple[float, float]:
+    """(a, b) of the shape the servo and the planner use (mission.servo_model: the parabola of length L
+    from A1 through A2) for A2 at (y_b < 0, z_b) in the rope plane's 2-D frame [m]; `vertical_scale`
+    maps the plane's z to frame P's (v·e_z: 1 for a vertical plane, cos roll for a swung one; the
+    parabola z = a y² + b y in the plane is z_P = v_z·(a y² + b y) in P).
 
-    With z = a·y(y - y_B) + (z_B/y_B)·y the fit is linear in a: a = Σ φ r / Σ φ², φ = y(y - y_B),
-    r = z - (z_B/y_B)·y."""
-    y_b = anchor.y_b
-    ys = np.linspace(y_b, 0.0, n)
-    zs = curve(np.array([math.log(anchor.c), anchor.y0]), ys)[0] * vertical_scale
-    z_b = anchor.z_b * vertical_scale
-    phi = ys * (ys - y_b)
-    a = float(phi @ (zs - z_b / y_b * ys) / (phi @ phi))
-    return a, float(z_b / y_b - a * y_b)
+    Why not the catenary's own best parabola: the plan's reference shape is this model's, so the
+    servo compares like with like; the catenary's least-squares parabola through both ends sags
+    differently from the parabola of the same length (4-5 % in a at d ~ 0.9 m, L = 2.8 m), which the
+    servo turned into a 6 % error of the true rope (issue 14)."""
+    from mission.servo_model import shape_in_plane
+
+    a, b = shape_in_plane(-float(y_b), float(z_b), float(rope_length))
+    return a * vertical_scale, b * vertical_scale

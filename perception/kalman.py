@@ -9,7 +9,8 @@ Measurement z = (a, b, ψ) with variances r. The ψ innovation is wrapped to [-�
 is wrapped after each update, so a rope yaw crossing ±π is filtered without a 2π jump. A
 constant-state model lags a turning rope (DESIGN.md §5); the velocity states remove that lag.
 Estimates flagged `endpoints_only` (no rope pixels) get their variances scaled by `endpoints_only_scale`;
-estimates that are not `ok` only advance the prediction.
+estimates that are not `ok` or are flagged `low_quality` only advance the prediction (the filtered
+estimate keeps the flag: the servo freezes on it).
 """
 from __future__ import annotations
 
@@ -57,7 +58,8 @@ class ShapeKalman:
             r = r * self.s.endpoints_only_scale
         z = np.array([est.a, est.b, est.psi], float)
         if self.x is None:
-            if not est.ok or not np.all(np.isfinite(z)) or not np.isfinite(float(est.t)):
+            if (not est.ok or getattr(est, "low_quality", False) or not np.all(np.isfinite(z))
+                    or not np.isfinite(float(est.t))):
                 return est
             self.x = np.concatenate([z, np.zeros(3)])
             self.P = np.diag(np.concatenate([r, [1.0, 1.0, 1.0]]))
@@ -67,7 +69,7 @@ class ShapeKalman:
         if not np.isfinite(t):  # a frame without a usable time cannot advance the model
             return dataclasses.replace(est, ok=False, a=float(self.x[0]), b=float(self.x[1]), psi=float(self.x[2]))
         self._predict(t)
-        if est.ok and np.all(np.isfinite(z)):
+        if est.ok and not getattr(est, "low_quality", False) and np.all(np.isfinite(z)):
             innovation = z - self.x[:3]
             innovation[2] = wrap_angle(innovation[2])
             S = self.P[:3, :3] + np.diag(r)

@@ -36,20 +36,22 @@ import math
 import time
 from dataclasses import dataclass, field
 
+import cv2
 import numpy as np
 
+from perception.classify import rope_support, split_blobs, surface_height
 from perception.cloud import deproject_mask, ellipsoid_gate, to_world, voxel_centroids
 from perception.fit import ParabolaFit, ParabolaFitter, _g_scalar
 from perception.kalman import ShapeKalman
-from perception.anchor import fit_anchor, initial_theta, shape_parabola, theta_through_vertex
+from perception.anchor import curve, fit_anchor, initial_theta, model_shape, theta_through_vertex
 from perception.plane import PlaneError, fit_plane_at_a1, plane_axes, refit_plane
-from perception.segment import Roi, red_mask
+from perception.segment import Roi, is_red, red_mask
 from perception.settings import PerceptionSettings
 from perception.sources import Frame, FrameError, check_frame
 from perception.track import Track, next_roi, segment_region
-from planner.frames import world_to_parabola
+from planner.frames import parabola_to_world, psi_from_attachments, wrap_angle, world_to_parabola
 
-STAGES = ("segment", "deproject", "voxel", "gate", "plane", "anchor", "fit")
+STAGES = ("segment", "deproject", "voxel", "gate", "plane", "anchor", "fit", "quality")
 WARM_MAX_GAP = 0.5  # [s] the anchor fit starts from the previous frame's catenary only within this gap
 # ... and only when its curve still fits this share of the points it fitted on its own frame: the share
 # depends on the cloud (stride, mixed pixels: 75-95 %); a jump or a new scene loses most of it
@@ -57,6 +59,34 @@ WARM_SHARE = 0.9
 # a region-of-interest frame is followed by a whole-image one at least this often [s]: whatever the ROI
 # missed (the rope reappearing elsewhere after an occlusion) is found again within this time
 ROI_REFRESH = 1.0
+JUMP_MAX_GAP = 0.2  # [s] an estimate is compared with the previous frame's only within this gap
+N_SUPPORT = 48  # points of the fitted rope projected into the image to check that the camera sees it there
+
+
+@dataclass(frozen=True)
+class Quality:
+    """How far an estimate can be trusted (perception.classify; thresholds: settings.QualitySettings).
+
+    support: share of the fitted rope's visible length where the camera sees red (NaN: too little of
+    it in view to tell); inlier_share: share of the gated points the final fit kept; rms [m]: their RMS
+    distance to the fitted curve; a2_offset [m]: the located A2's distance from robot 2's GPS A2
+    (NaN: not located); jump_deg [°], jump_a [-]: change from the previous frame (NaN: none within
+    JUMP_MAX_GAP) of the estimate's offset from the shape the attachment points imply (ψ, and a
+    relative to a); surface_z [m]: the water's measured
+    height (NaN: not measured); not_rope: 3-D points removed as not rope (blobs, on the water)."""
+
+    support: float = math.nan
+    inlier_share: float = math.nan
+    rms: float = math.nan
+    a2_offset: float = math.nan
+    jump_deg: float = math.nan
+    jump_a: float = math.nan
+    surface_z: float = math.nan
+    not_rope: int = 0
+
+    def to_json(self) -> dict:
+        return {k: (None if isinstance(v, float) and not math.isfinite(v) else round(float(v), 4) if isinstance(v, float)
+                    else v) for k, v in dataclasses.asdict(self).items()}
 
 
 @dataclass
@@ -75,6 +105,8 @@ class RopeEstimate:
     ms: float = 0.0  # processing time
     reason: str | None = None  # why not ok, or what was degraded
     length: float = math.nan  # arc length of the fitted parabola [m]
+    low_quality: bool = False  # a fit the estimator does not trust (Quality): the servo freezes on it
+    quality: Quality | None = None
 
     def to_json(self) -> dict:
         """The DESIGN.md §8 record (NaN -> null)."""
@@ -83,14 +115,28 @@ class RopeEstimate:
 
         return {"t": num(self.t), "a": num(self.a), "b": num(self.b), "c": num(self.c), "psi": num(self.psi),
                 "roll": num(self.roll), "n_points": int(self.n_points), "ok": bool(self.ok),
-                "ms": round(float(self.ms), 3), "endpoints_only": bool(self.endpoints_only), "reason": self.reason}
+                "ms": round(float(self.ms), 3), "endpoints_only": bool(self.endpoints_only), "reason": self.reason,
+                "low_quality": bool(self.low_quality), "quality": None if self.quality is None else self.quality.to_json()}
+
+    @property
+    def good(self) -> bool:
+        """An estimate to act on: ok, fitted to rope points, not flagged low quality."""
+        return bool(self.ok) and not self.endpoints_only and not self.low_quality
 
 
 @dataclass
 class Debug:
     """Intermediate results of the last frame (for overlays and tests)."""
 
-    mask: np.ndarray | None = None
+    mask: np.ndarray | None = None  # the red mask (perception.segment.red_mask), rope and litter alike
+    # what is red but not rope (perception.classify; for a litter detector, issue 15): the mask's pixels
+    # in regions thicker than the rope (same layout as `mask`; None: none), and the 3-D points [m, world]
+    # removed as not rope: those of these blobs, those lying on the water (within
+    # quality.surface_clearance of its measured height) and those a fit was rejected for (its rope
+    # not seen in the image)
+    not_rope_mask: np.ndarray | None = None
+    not_rope_points: np.ndarray = field(default_factory=lambda: np.empty((0, 3)))
+    surface_z: float = math.nan  # the water's height the camera measured [m, world], NaN: not measured
     points_world: np.ndarray = field(default_factory=lambda: np.empty((0, 3)))  # all voxel centroids
     gated: np.ndarray = field(default_factory=lambda: np.zeros(0, bool))  # passed the ellipsoid gate
     rope_points: np.ndarray = field(default_factory=lambda: np.empty((0, 3)))  # used in the final fit
@@ -112,10 +158,14 @@ class RopePipeline:
         self.fitter = ParabolaFitter(s.rope_length, s.length_band)
         self.debug = Debug()
         self._track: Track | None = None  # what the last good frame leaves the next (perception.track)
+        # (t, ψ offset, a offset) of the previous frame's fit from the endpoint model (the jump check)
+        self._last: tuple[float, float, float] | None = None
+        self._offset: tuple[float, float, float] | None = None
 
     def reset(self) -> None:
         """Forget the previous frame (the next one starts cold); e.g. after a camera restart."""
         self._track = None
+        self._last = None
 
     def with_rope_length(self, rope_length: float) -> "RopePipeline":
         return RopePipeline(self.settings.replace(rope_length=float(rope_length)))
@@ -124,6 +174,7 @@ class RopePipeline:
         t_start = time.perf_counter()
         t = float(getattr(frame, "t", math.nan)) if _is_number(getattr(frame, "t", None)) else math.nan
         track, self._track = self._track, None  # set again by _process when this frame locates the rope
+        self._offset = None
         if track is not None and not (math.isfinite(t) and 0.0 <= t - track.t <= WARM_MAX_GAP):
             track = None  # a gap (or time going backwards): the rope may have moved anywhere
         stage: dict[str, float] = {}
@@ -137,8 +188,13 @@ class RopePipeline:
             est = RopeEstimate(t=t, ok=False, reason=f"bad frame: {exc}")
         except PlaneError as exc:
             est = RopeEstimate(t=t, ok=False, reason=f"rope plane: {exc}")
-        if not est.ok or est.endpoints_only:
-            self._track = None  # a bad frame: the next one starts cold
+        if not est.ok or est.endpoints_only or est.low_quality:
+            # a bad frame: the next one starts cold, on the whole image (a fit to litter cannot lock the
+            # warm start or the region of interest onto it)
+            self._track = None
+        # the jump check compares the next frame with this one's offset (also when this one is flagged:
+        # a real change of the rope is flagged on one frame only)
+        self._last = self._offset if est.ok and not est.endpoints_only else None
         est.ms = (time.perf_counter() - t_start) * 1e3
         return est
 
@@ -169,10 +225,20 @@ class RopePipeline:
             mask, roi = segment_region(frame.rgb, seg, roi, seg.roi_margin_px, max(seg.roi_margin_px // 4, 2 * seg.stride))
             dbg.roi = roi
         dbg.mask, dbg.mask_stride = mask, s.segmentation.stride
-        c1 = clock()
         K = np.asarray(frame.K, float)
-        pts_c = deproject_mask(mask, frame.depth, float(frame.depth_scale), K, s.depth_min, s.depth_max,
-                               s.segmentation.stride, (0, 0) if roi is None else roi[:2])
+        q = s.quality
+        scale = float(frame.depth_scale)
+        origin = (0, 0) if roi is None else roi[:2]
+        rope_mask = mask
+        if q.blob_half_width > 0:  # red regions thicker than the rope are litter (perception.classify)
+            blob = split_blobs(mask, frame.depth, scale, float(K[0, 0]), s.segmentation.stride, origin,
+                               q.blob_half_width)
+            if blob.any():
+                dbg.not_rope_mask = blob
+                rope_mask = cv2.subtract(mask, blob)
+        c1 = clock()
+        pts_c = deproject_mask(rope_mask, frame.depth, scale, K, s.depth_min, s.depth_max,
+                               s.segmentation.stride, origin)
         c2 = clock()
         vox = voxel_centroids(pts_c, s.voxel_size)
         pts_w = to_world(vox, T)
@@ -180,6 +246,20 @@ class RopePipeline:
         w = s.weights
         # A2 is robot 2's GPS position: widen the gate by its uncertainty, so a biased A2 keeps the rope in
         gate = ellipsoid_gate(pts_w, a1, a2, L, g.ellipsoid_margin + g.a2_sigmas * w.a2_sigma)
+        not_rope = []
+        if dbg.not_rope_mask is not None:
+            not_rope.append(to_world(voxel_centroids(deproject_mask(
+                dbg.not_rope_mask, frame.depth, scale, K, s.depth_min, s.depth_max, s.segmentation.stride, origin),
+                s.voxel_size), T))
+        if q.surface_clearance > 0 and gate.any():
+            # the water's height, measured where the camera sees no red; rope hangs above it, litter floats
+            dbg.surface_z = surface_height(frame.depth, scale, K, T, lambda vv, uu: is_red(frame.rgb[vv, uu].reshape(-1, 3),
+                                                                                          s.segmentation).reshape(vv.shape))
+            if math.isfinite(dbg.surface_z):
+                low = gate & (pts_w[:, 2] < dbg.surface_z + q.surface_clearance)
+                if low.any():
+                    not_rope.append(pts_w[low])
+                    gate &= ~low
         pts = pts_w[gate]
         dbg.points_world, dbg.gated = pts_w, gate
         c4 = clock()
@@ -241,10 +321,10 @@ class RopePipeline:
             if len(pts_c) == 0 and _saturated(frame.rgb):
                 reason = "saturated image"
         elif located is not None:
-            # the shape's definition applied to the located catenary (perception.anchor.shape_parabola):
+            # the shape's definition (the servo's model) applied to the located A2 (perception.anchor.model_shape):
             # no parabola-vs-catenary bias from which part of the rope happens to be in view
             endpoints_only = False
-            a_s, b_s = shape_parabola(located, float(plane_axes(plane)[1][2]))
+            a_s, b_s = model_shape(located.y_b, located.z_b, L, float(plane_axes(plane)[1][2]))
             fit = ParabolaFit(a_s, b_s, 0.0, _g_scalar(b_s + a_s * y_b, -a_s * y_b, -y_b), "catenary", 0.0)
             used = rope[located.keep]
         else:
@@ -293,19 +373,85 @@ class RopePipeline:
         if plane.vertical_fallback and not endpoints_only:
             reason = (reason + "; " if reason else "") + "plane unobservable: vertical plane through A1-A2"
         dbg.rope_points = used
-        if ok and located is not None and math.isfinite(located.fit_fraction):
+        c6 = clock()
+        quality = None
+        low_quality = False
+        if ok and not endpoints_only:
+            quality, problems = self._quality(frame, t, T, K, a1, a2, a2_used, psi, plane, located, fit, y_b, used,
+                                              len(pts), dbg)
+            if quality.support < q.min_support:
+                # the camera does not see the fitted rope where it would be: these points are not the rope
+                not_rope.append(used)
+                fit = self.fitter.endpoints_only(y_b, z_b)
+                endpoints_only, used, located = True, rope[:0], None
+                dbg.rope_points = used
+                reason = f"no rope: the fitted rope is seen on {100 * quality.support:.0f} % of its visible length"
+            elif problems:
+                low_quality = True
+                reason = (reason + "; " if reason else "") + "low quality: " + ", ".join(problems)
+        if not_rope:
+            dbg.not_rope_points = np.vstack(not_rope)
+            if quality is not None:
+                quality = dataclasses.replace(quality, not_rope=len(dbg.not_rope_points))
+        if ok and located is not None and not low_quality and math.isfinite(located.fit_fraction):
             # the next frame starts from this one: its catenary, its plane and the image region of its rope
             whole_t = t if roi is None else track.whole_t
             margin = s.segmentation.roi_margin_px
             self._track = Track(t, located.theta, located.fit_fraction, plane.normal,
                                 float(np.count_nonzero(np.abs((pts - a1) @ plane.normal) < g.plane_tol)) / len(pts),
                                 next_roi(used, T, K, frame.rgb.shape[:2], s.segmentation.stride, margin), whole_t)
-        c6 = clock()
+        c7 = clock()
         for name, (ta, tb) in zip(STAGES, ((c0, c1), (c1, c2), (c2, c3), (c3, c4), (c4, c5), (c5, c_anchor),
-                                           (c_anchor, c6))):
+                                           (c_anchor, c6), (c6, c7))):
             stage[name] = stage.get(name, 0.0) + (tb - ta) * 1e3
         return RopeEstimate(t=t, a=fit.a, b=fit.b, c=fit.c, psi=psi, roll=plane.roll, n_points=len(used),
-                            ok=ok, endpoints_only=endpoints_only, reason=reason, length=fit.length)
+                            ok=ok, endpoints_only=endpoints_only, reason=reason, length=fit.length,
+                            low_quality=low_quality, quality=quality)
+
+    def _quality(self, frame: Frame, t: float, T, K, a1, a2, a2_used, psi: float, plane, located, fit, y_b: float,
+                 used: np.ndarray, n_gated: int, dbg: Debug) -> tuple[Quality, list[str]]:
+        """The fit's Quality and the thresholds it fails (settings.QualitySettings), as words."""
+        s = self.settings
+        q = s.quality
+        h, v = plane_axes(plane)
+        # the fitted rope, A1 to A2, in the world: the located catenary, or the fitted parabola in frame P
+        ys = np.linspace(0.0, y_b, N_SUPPORT)
+        if located is not None:
+            zs = curve(located.theta, ys)[0]
+            pred = a1 + ys[:, None] * h + zs[:, None] * v
+            rms = located.rms
+        else:
+            pred = parabola_to_world(np.column_stack([np.zeros_like(ys), ys, fit.a * ys * ys + fit.b * ys + fit.c]), a1, psi)
+            P = world_to_parabola(used, a1, psi) if len(used) else np.empty((0, 3))
+            rms = float(np.sqrt(np.mean((P[:, 2] - (fit.a * P[:, 1] ** 2 + fit.b * P[:, 1] + fit.c)) ** 2))) if len(P) else math.nan
+        seg = s.segmentation
+        radius = max(2, int(round(3.0 * float(K[0, 0]) / 615.0)))
+        seen, contra = rope_support(pred, frame.rgb, frame.depth, float(frame.depth_scale), K, T,
+                                    lambda px: is_red(px, seg), s.depth_min, radius)
+        support = seen / (seen + contra) if seen + contra >= 6 else math.nan
+        # time: the estimate's offset from the shape the robots' positions imply (the endpoint model)
+        # changes slowly (a GPS bias, the wind's swing); a jump of it between frames is a fit that
+        # changed what it explains (litter), not a rope that moved (the robots' motion is taken out)
+        ref = self.fitter.endpoints_only(*world_to_parabola(a2[None], a1, psi)[0, 1:])
+        offset = (float(wrap_angle(psi - psi_from_attachments(a1, a2))), fit.a - ref.a)
+        jump_deg = jump_a = math.nan
+        last = self._last
+        if last is not None and math.isfinite(t) and 0.0 <= t - last[0] <= JUMP_MAX_GAP:
+            jump_deg = math.degrees(abs(float(wrap_angle(offset[0] - last[1]))))
+            jump_a = abs(offset[1] - last[2]) / max(abs(fit.a), 0.1)
+        self._offset = (t, *offset)
+        quality = Quality(support=support, inlier_share=len(used) / max(n_gated, 1), rms=rms,
+                          a2_offset=float(np.linalg.norm(a2_used - a2)) if located is not None else math.nan,
+                          jump_deg=jump_deg, jump_a=jump_a, surface_z=dbg.surface_z,
+                          not_rope=0)
+        problems = []
+        if quality.inlier_share < q.min_inlier_share:
+            problems.append(f"{100 * quality.inlier_share:.0f} % of the gated points on the rope")
+        if not quality.rms <= q.max_rms:
+            problems.append(f"residual {100 * quality.rms:.1f} cm")
+        if jump_deg > q.max_jump_deg or jump_a > q.max_jump_a:
+            problems.append(f"jump from the previous frame (ψ {jump_deg:.1f}°, a {100 * jump_a:.0f} %)")
+        return quality, problems
 
 
 def _clip_roi(roi: Roi, shape) -> Roi | None:

@@ -58,3 +58,18 @@ def red_mask(rgb: np.ndarray, seg: SegmentationSettings, roi: Roi | None = None)
         kernel = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (seg.open_px, seg.open_px))
         mask = cv2.morphologyEx(mask, cv2.MORPH_OPEN, kernel)
     return mask
+
+
+def is_red(pixels: np.ndarray, seg: SegmentationSettings) -> np.ndarray:
+    """`red_mask`'s colour test on a few RGB pixels (N, 3) uint8: bool (N,) (no stride, no opening)."""
+    if len(pixels) == 0:
+        return np.zeros(0, bool)
+    img = np.ascontiguousarray(pixels, np.uint8).reshape(1, -1, 3)
+    lo, hi = 120 - seg.hue_low_max, 300 - seg.hue_high_min
+    if 0 <= lo <= hi <= 179:
+        hsv = cv2.cvtColor(img, cv2.COLOR_BGR2HSV)
+        return cv2.inRange(hsv, (lo, seg.sat_min, seg.val_min), (hi, 255, 255)).ravel() > 0
+    hsv = cv2.cvtColor(img, cv2.COLOR_RGB2HSV)
+    low = cv2.inRange(hsv, (0, seg.sat_min, seg.val_min), (seg.hue_low_max, 255, 255))
+    high = cv2.inRange(hsv, (seg.hue_high_min, seg.sat_min, seg.val_min), (180, 255, 255))
+    return cv2.bitwise_or(low, high).ravel() > 0

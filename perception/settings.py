@@ -15,6 +15,8 @@ the file and the dotted key, e.g. ``robot1.yaml: perception.weights.w_d: must be
       weights: {w_m: 100.0, w_d: 1.0, w_p: 100.0,      # parabola fit: A1, depth points, located A2
                 depth_sigma: 0.01, a2_sigma: 0.2}      # [m] 1-σ: rope point (camera), A2 (robot 2's GPS)
       length_band: [0.9, 1.1]           # 0.9 L <= g <= 1.1 L
+      quality: {blob_half_width: 0.02, surface_clearance: 0.03, min_support: 0.7, min_inlier_share: 0.25,
+                max_rms: 0.025, max_jump_deg: 10.0, max_jump_a: 0.3}   # rope or not rope (perception.classify)
       camera:                           # robot-1 body (x forward, y left, z up) -> camera (OpenCV axes)
         translation: [0.05, -0.05, -0.05]
         pan_deg: -90.0                  # -90: looking to the robot's right, towards robot 2
@@ -86,6 +88,28 @@ class Weights:
     w_p: float = 100.0
     depth_sigma: float = 0.01
     a2_sigma: float = 0.2
+
+
+@dataclass(frozen=True)
+class QualitySettings:
+    """Rope or not rope (perception.classify) and when an estimate is not to be trusted (perception.pipeline).
+
+    blob_half_width [m]: a red region wider than twice this somewhere is litter, not rope (the rope's
+    radius is ~1 cm); 0 turns the image cue off. surface_clearance [m]: points this close to the water
+    (its height measured from the depth image) are not rope; 0: off. min_support: a fit whose rope,
+    projected into the image, is seen on less than this share of its visible length (the camera sees
+    the water behind it instead) is not the rope: the estimate is endpoints-only. min_inlier_share:
+    fewer of the gated points on the fitted rope, max_rms [m]: a larger RMS distance of its points,
+    max_jump_deg / max_jump_a: a yaw change [°] or a relative change of a from the previous frame
+    (≤ 0.2 s before) beyond these: the estimate is flagged low quality (the servo freezes)."""
+
+    blob_half_width: float = 0.02
+    surface_clearance: float = 0.03
+    min_support: float = 0.7
+    min_inlier_share: float = 0.25
+    max_rms: float = 0.025
+    max_jump_deg: float = 10.0
+    max_jump_a: float = 0.3
 
 
 @dataclass(frozen=True)
@@ -166,6 +190,7 @@ class PerceptionSettings:
     kalman: KalmanSettings = field(default_factory=KalmanSettings)
     realsense: RealSenseSettings = field(default_factory=RealSenseSettings)
     synthetic: SyntheticSettings = field(default_factory=SyntheticSettings)
+    quality: QualitySettings = field(default_factory=QualitySettings)
 
     def replace(self, **changes) -> "PerceptionSettings":
         import dataclasses
@@ -224,6 +249,19 @@ class PerceptionSettings:
         )
         w.done()
 
+        q = s.section("quality", {})
+        dq = d.quality
+        quality = QualitySettings(
+            blob_half_width=q.number("blob_half_width", dq.blob_half_width, min=0.0, max=1.0),
+            surface_clearance=q.number("surface_clearance", dq.surface_clearance, min=0.0, max=1.0),
+            min_support=q.number("min_support", dq.min_support, min=0.0, max=1.0),
+            min_inlier_share=q.number("min_inlier_share", dq.min_inlier_share, min=0.0, max=1.0),
+            max_rms=q.number("max_rms", dq.max_rms, min=0.0, min_exclusive=True, max=1.0),
+            max_jump_deg=q.number("max_jump_deg", dq.max_jump_deg, min=0.0, min_exclusive=True, max=180.0),
+            max_jump_a=q.number("max_jump_a", dq.max_jump_a, min=0.0, min_exclusive=True, max=100.0),
+        )
+        q.done()
+
         band = s.vector("length_band", 2, list(d.length_band))
         if not (0.0 < band[0] <= 1.0 <= band[1]):
             raise s.error("length_band", f"must be [low, high] with 0 < low <= 1 <= high, got {band.tolist()}")
@@ -281,7 +319,7 @@ class PerceptionSettings:
         sy.done()
         s.done()
         return cls(rope_length, segmentation, depth_min, depth_max, voxel_size, gate, weights,
-                   (float(band[0]), float(band[1])), T, kalman, realsense, synthetic)
+                   (float(band[0]), float(band[1])), T, kalman, realsense, synthetic, quality)
 
     @classmethod
     def from_yaml(cls, path) -> "PerceptionSettings":

@@ -75,7 +75,8 @@ def _errors(pipeline, seq, label):
     for i, (frame, truth, litter) in enumerate(seq):
         est = pipeline.process(frame)
         # litter points in the cloud (within 7 cm of a litter item's centre): the scene is not trivial
-        cloud = pipeline.debug.points_world
+        # (the cloud of red points: those deprojected as possible rope and those classified as not rope)
+        cloud = np.vstack([pipeline.debug.points_world, pipeline.debug.not_rope_points])
         n_litter = sum(int(np.sum(np.linalg.norm(cloud - (np.asarray(p) + [0, 0, 0.02]), axis=1) < 0.07))
                        for p in litter) if len(cloud) else 0
         ea = 100 * (est.a / truth["a"] - 1)
@@ -105,7 +106,7 @@ def test_accuracy_on_rendered_sequences(pipeline, kind):
     rows = _errors(pipeline, seq, kind)
     a, p, failures = _summary(rows, kind)
     assert failures == 0
-    assert all(not r[3].endpoints_only for r in rows)
+    assert all(r[3].good for r in rows)  # ok, fitted to the rope, not flagged low quality
     assert np.percentile(a, 95) <= 5.0
     assert np.percentile(p, 95) <= 0.5
     if "litter" in kind:

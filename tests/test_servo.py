@@ -305,6 +305,7 @@ def test_limits_hold_and_the_integral_does_not_wind_up():
 @pytest.mark.parametrize("change, peer_ok, reason", [
     ({"ok": False}, True, "flagged"),
     ({"endpoints_only": True}, True, "endpoints only"),
+    ({"low_quality": True}, True, "low quality"),
     ({"t": -1.0}, True, "stale"),
     ({"t": 5.0}, True, "future"),
     ({"a": float("nan")}, True, "not finite"),

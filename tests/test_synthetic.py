@@ -92,19 +92,31 @@ def test_attachments_put_the_catenary_middle_at_the_hook():
     np.testing.assert_allclose((a1 - a2)[:2] / 1.3, tool_y_axis(-2.0)[:2], atol=1e-12)
 
 
-def test_true_shape_is_the_least_squares_parabola_through_both_ends():
+def test_true_shape_is_the_parabola_of_length_L_through_both_ends():
+    """The servo's and the planner's shape (issue 14): through A1 and A2, arc length L (the model's own
+    arc length, mission.servo_model.arc_length, and an independent quadrature)."""
+    from mission.servo_model import arc_length, shape_from_attachments
+
     a1, a2 = attachments_for([0, 0, 0.1], 1.4, 0.3, L)
     a2 = a2 + [0, 0, 0.15]
     ts = true_shape(a1, a2, L)
     y_b, z_b = world_to_parabola(a2[None], a1, ts["psi"])[0, 1:]
     assert ts["a"] * y_b**2 + ts["b"] * y_b == pytest.approx(z_b, abs=1e-12)
-    P = world_to_parabola(rope_points(a1, a2, L, n=4000), a1, ts["psi"])
-    ys = np.linspace(y_b, 0, 801)
-    zs = np.interp(ys, *P[np.argsort(P[:, 1])][:, 1:].T)
+    assert arc_length(ts["a"], ts["b"], y_b) == pytest.approx(L, rel=1e-9)
+    y = np.linspace(y_b, 0.0, 200001)
+    slope = 2 * ts["a"] * y + ts["b"]
+    assert np.trapezoid(np.sqrt(1 + slope**2), y) == pytest.approx(L, rel=1e-6)
+    assert (ts["a"], ts["b"], ts["psi"]) == pytest.approx(shape_from_attachments(a1, a2, L), abs=1e-12)
 
-    def sse(a):
-        b = z_b / y_b - a * y_b
-        return np.sum((a * ys**2 + b * ys - zs) ** 2)
 
-    best = sse(ts["a"])
-    assert best < sse(ts["a"] + 1e-3) and best < sse(ts["a"] - 1e-3)
+def test_true_shape_of_a_swung_rope_is_its_plane_parabola_seen_in_frame_P():
+    """A rope swung about A1-A2: the parabola of length L in its own plane, z_P = cos(swing)·z_plane
+    (equal heights: the plane's trace is the A1-A2 line, its in-plane up vector is tilted by the swing)."""
+    from mission.servo_model import shape_from_attachments
+
+    a1, a2 = attachments_for([0, 0, 0.1], 1.4, 0.3, L)
+    swing = math.radians(8.0)
+    ts = true_shape(a1, a2, L, swing=swing, psi=0.3)
+    a, b, _ = shape_from_attachments(a1, a2, L)
+    assert ts["a"] == pytest.approx(a * math.cos(swing), rel=1e-9)
+    assert ts["b"] == pytest.approx(b * math.cos(swing), rel=1e-9)

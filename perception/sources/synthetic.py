@@ -5,9 +5,16 @@ The rope is the **catenary** of the given length and mass between the two attach
 
 - ground plane z = 0: water (grey-blue ripples, specular glints that saturate colour and drop depth)
   or grass (green texture);
-- litter: red spheres floating on the water (the same hue as the rope: the estimator must reject them);
+- litter: red spheres floating on the water (the same hue as the rope: the estimator must reject them),
+  or any `Blob` (an ellipsoid: a flat bag, a bottle, a cup) of any colour;
 - the rope: a tube of diameter `rope_diameter` around the catenary, red, shaded, anti-aliased edges;
-- the hook tool: a dark-grey rod of `hook_length` hanging from the rope's middle.
+- the hook tool: a dark-grey rod of `hook_length` hanging from the rope's middle;
+- occluders: `Blob`s traced after the rope (in front of it: a branch, a float, another robot's leg);
+- glare: bright discs (u, v, radius px) that wash out everything under them, the rope included, and
+  drop most of their depth (sun glitter on the water, lens flare).
+
+`SyntheticCamera.last_labels` holds what each pixel of the last frame shows (`LABEL_*`), the truth the
+hard test set (perception.sources.hard_set) scores the estimator's rope / not-rope split against.
 
 Every pixel is ray-traced: ray through pixel (u, v) in camera coordinates r_c = ((u-cx)/fx, (v-cy)/fy, 1),
 so the ray parameter at a hit *is* the depth (camera z). Rope segments are traced only inside their
@@ -18,6 +25,7 @@ depth lies between the rope and the background.
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 from typing import Iterable
 
 import cv2
@@ -35,6 +43,28 @@ LITTER_RADIUS = 0.05  # m
 MIN_RANGE = 0.15  # m: the sensor returns no depth closer than this
 _N_ROPE_SEGMENTS = 120
 _BANK_PAD = 64
+WATER_RGB = (52.0, 78.0, 92.0)
+# `SyntheticCamera.last_labels`: what a pixel shows
+LABEL_BACKGROUND, LABEL_ROPE, LABEL_LITTER, LABEL_HOOK, LABEL_OCCLUDER = 0, 1, 2, 3, 4
+
+
+@dataclass(frozen=True)
+class Blob:
+    """An ellipsoid in the world: centre (3,) [m], semi-axes (rx, ry, rz) [m] along its own axes, which
+    are the world's turned by `yaw` [rad] about z; colour RGB 0..255. Litter lying on the water has
+    its centre at z = rz·(1 - 2·draft): a flat bag (rz ~ 1 cm), a bottle, a cup."""
+
+    center: tuple
+    radii: tuple
+    yaw: float = 0.0
+    rgb: tuple = tuple(LITTER_RGB)
+
+    @staticmethod
+    def floating(ground_xy, radii, yaw: float = 0.0, rgb=tuple(LITTER_RGB), draft: float = 0.3) -> "Blob":
+        """A blob floating on the water z = 0 with `draft` of its height under water."""
+        rz = float(radii[2])
+        return Blob((float(ground_xy[0]), float(ground_xy[1]), rz * (1.0 - 2.0 * draft)), tuple(float(r) for r in radii),
+                    float(yaw), tuple(float(c) for c in rgb))
 
 
 class SyntheticCamera:
@@ -83,10 +113,19 @@ class SyntheticCamera:
         depth_shift_px: tuple[int, int] = (0, 0),
         show_rope: bool = True,
         swing: float = 0.0,
+        occluders: Iterable["Blob"] = (),
+        glare: Iterable[tuple[float, float, float]] = (),
+        rope_rgb=None,
+        water_rgb=None,
+        ripple: float = 0.08,
     ) -> Frame:
-        """One frame. `litter`: world positions (3,) of litter on the water; `depth_shift_px` (du, dv)
-        shifts the depth image against the colour image (a misaligned sensor); `rng` seeds the noise;
-        `swing` [rad] rotates the rope about the A1->A2 axis (right-hand rule), as wind or drag would."""
+        """One frame. `litter`: world positions (3,) of red spheres on the water, or `Blob`s;
+        `depth_shift_px` (du, dv) shifts the depth image against the colour image (a misaligned sensor);
+        `rng` seeds the noise; `swing` [rad] rotates the rope about the A1->A2 axis (right-hand rule), as
+        wind or drag would; `occluders`: `Blob`s drawn after the rope (they hide what is behind them);
+        `glare`: discs (u, v, radius) [px] washed out to white (rope included), depth mostly dropped;
+        `rope_rgb`, `water_rgb` (0..255) and `ripple` (relative amplitude of the water's brightness
+        waves) vary the look. Sets `self.last_labels` (module docstring)."""
         if background not in ("water", "grass"):
             raise ValueError(f"background must be 'water' or 'grass', got {background!r}")
         rng = np.random.default_rng(rng)
@@ -110,8 +149,9 @@ class SyntheticCamera:
             tex = tex[..., None]
             color = np.array([62.0, 118.0, 42.0], np.float32) * (1.0 + 0.18 * tex) + np.array([10.0, -5.0, 8.0], np.float32) * tex
         else:
-            ripple = np.sin(3.1 * gx + 1.7 * gy + 2.0 * t) + 0.6 * np.sin(-2.3 * gx + 4.1 * gy - 1.3 * t)
-            color = np.array([52.0, 78.0, 92.0], np.float32) * (1.0 + 0.08 * ripple[..., None]).astype(np.float32)
+            wave = np.sin(3.1 * gx + 1.7 * gy + 2.0 * t) + 0.6 * np.sin(-2.3 * gx + 4.1 * gy - 1.3 * t)
+            base = np.array(WATER_RGB if water_rgb is None else water_rgb, np.float32)
+            color = base * (1.0 + ripple * wave[..., None]).astype(np.float32)
         if not hit.all():
             color[~hit] = (200.0, 212.0, 230.0)  # sky
         if background == "water":
@@ -124,10 +164,14 @@ class SyntheticCamera:
                 glint = (mask > 0) & hit
                 color[glint] = (245.0, 245.0, 240.0)
 
-        # litter: red spheres floating on the water
+        labels = np.zeros((s.height, s.width), np.uint8)
+        # litter: red spheres floating on the water, or blobs
         for p in litter:
+            if isinstance(p, Blob):
+                self._trace_blob(p, T, rays, depth, color, labels, LABEL_LITTER)
+                continue
             c = np.asarray(p, float).reshape(3) + np.array([0.0, 0.0, 0.4 * LITTER_RADIUS])
-            self._trace_sphere(c, LITTER_RADIUS, LITTER_RGB, T, rays, depth, color)
+            self._trace_blob(Blob(tuple(c), (LITTER_RADIUS,) * 3), T, rays, depth, color, labels, LABEL_LITTER)
 
         # rope and hook: capsules, anti-aliased
         rope_alpha = np.zeros((s.height, s.width))
@@ -137,10 +181,21 @@ class SyntheticCamera:
             pts = rope_points(a1, a2, rope_length, rope_mass, _N_ROPE_SEGMENTS + 1, swing)
             mid = rope_points(a1, a2, rope_length, rope_mass, 3, swing)[1]
             r_rope = 0.5 * s.rope_diameter
-            caps = [(pts[i], pts[i + 1], r_rope, ROPE_RGB) for i in range(_N_ROPE_SEGMENTS)]
+            rgb_rope = ROPE_RGB if rope_rgb is None else np.asarray(rope_rgb, float)
+            caps = [(pts[i], pts[i + 1], r_rope, rgb_rope, LABEL_ROPE) for i in range(_N_ROPE_SEGMENTS)]
             if s.hook_length > 0:
-                caps.append((mid, mid - np.array([0.0, 0.0, s.hook_length]), 0.008, HOOK_RGB))
-            self._trace_capsules(caps, T, rays, depth, color, rope_alpha, rope_depth)
+                caps.append((mid, mid - np.array([0.0, 0.0, s.hook_length]), 0.008, HOOK_RGB, LABEL_HOOK))
+            self._trace_capsules(caps, T, rays, depth, color, rope_alpha, rope_depth, labels)
+        for blob in occluders:
+            self._trace_blob(blob, T, rays, depth, color, labels, LABEL_OCCLUDER)
+            rope_alpha[labels == LABEL_OCCLUDER] = 0.0
+        for gu, gv, gr in glare:  # washed out: white over everything, the rope too; most depth lost
+            disc = np.zeros((s.height, s.width), np.uint8)
+            cv2.circle(disc, (int(round(gu)), int(round(gv))), int(round(gr)), 1, -1)
+            on = disc > 0
+            color[on] = 0.2 * color[on] + 0.8 * np.array([250.0, 250.0, 245.0], np.float32)
+            glint |= on
+            labels[on & (labels == LABEL_ROPE)] = LABEL_BACKGROUND
 
         # depth defects (noise from the banks, at a random window offset)
         H, W = depth.shape
@@ -168,7 +223,26 @@ class SyntheticCamera:
         oy, ox = (int(v) for v in rng.integers(0, _BANK_PAD + 1, 2))
         color += 3.0 * self._gauss3[oy:oy + H, ox:ox + W]
         rgb = np.clip(np.round(color), 0, 255).astype(np.uint8)
+        self.last_labels = labels
         return Frame(rgb, depth_u, s.depth_scale, s.K, T.copy(), a1.copy(), a2.copy(), float(t))
+
+    def rope_in_view(self, T_world_camera, a1, a2, rope_length: float, rope_mass: float = 0.25,
+                     swing: float = 0.0, n: int = 121, labels: np.ndarray | None = None) -> float:
+        """Share of the rope (points equally spaced in arc length) that a frame taken at `T_world_camera`
+        shows: in the image, in front of the camera and, with `labels` (`last_labels` of that frame),
+        not hidden (its pixel, or one next to it, labelled rope). Without `labels`: the geometric
+        share (what the camera would see with nothing in the way)."""
+        pts = rope_points(a1, a2, rope_length, rope_mass, n, swing)
+        uvz = self._project(pts, np.asarray(T_world_camera, float))
+        h, w = self.s.height, self.s.width
+        seen = 0
+        for u, v, z in uvz:
+            if not (z > MIN_RANGE and 0 <= u < w and 0 <= v < h):
+                continue
+            iu, iv = int(u), int(v)
+            if labels is None or np.any(labels[max(iv - 1, 0):iv + 2, max(iu - 1, 0):iu + 2] == LABEL_ROPE):
+                seen += 1
+        return seen / n
 
     # -- tracing helpers ----------------------------------------------------------------------------
     def _project(self, p_world: np.ndarray, T: np.ndarray) -> np.ndarray:
@@ -193,15 +267,21 @@ class SyntheticCamera:
             return None
         return slice(v0, v1), slice(u0, u1)
 
-    def _trace_sphere(self, c, radius, rgb, T, rays, depth, color) -> None:
-        box = self._box(self._project(c[None], T), radius)
+    def _trace_blob(self, blob: "Blob", T, rays, depth, color, labels, label: int) -> None:
+        """Trace an ellipsoid (depth-tested against what is drawn), shaded by its normal."""
+        c = np.asarray(blob.center, float)
+        radii = np.asarray(blob.radii, float)
+        box = self._box(self._project(c[None], T), float(radii.max()))
         if box is None:
             return
-        d = rays[box]
-        w0 = T[:3, 3] - c
+        cy, sy = math.cos(blob.yaw), math.sin(blob.yaw)
+        # world -> the unit sphere: rotate by -yaw, then divide by the semi-axes
+        M = (np.array([[cy, sy, 0.0], [-sy, cy, 0.0], [0.0, 0.0, 1.0]]) / radii[:, None])
+        d = rays[box] @ M.T.astype(np.float32)
+        w0 = M @ (T[:3, 3] - c)
         A = np.einsum("...i,...i", d, d)
         B = 2 * d @ w0
-        C = w0 @ w0 - radius * radius
+        C = w0 @ w0 - 1.0
         disc = B * B - 4 * A * C
         ok = disc > 0
         tau = np.where(ok, (-B - np.sqrt(np.where(ok, disc, 0))) / (2 * A), np.inf)
@@ -209,16 +289,19 @@ class SyntheticCamera:
         win = ok & (tau > 0) & ((cur <= 0) | (tau < cur))
         if not np.any(win):
             return
-        p = T[:3, 3] + d * tau[..., None]
-        n = (p - c) / radius
-        view = -d / np.sqrt(A)[..., None]
+        q = w0 + d[win] * tau[win][:, None]  # hit points on the unit sphere
+        n = q @ (M / radii[:, None])  # world normal ∝ Mᵀ q / r (gradient of |M(p - c)|²)
+        n /= np.maximum(np.linalg.norm(n, axis=-1, keepdims=True), 1e-12)
+        wd = rays[box][win]
+        view = -wd / np.linalg.norm(wd, axis=-1, keepdims=True)
         shade = 0.55 + 0.45 * np.clip(np.einsum("...i,...i", n, view), 0, 1)
         cur[win] = tau[win]
         col = color[box]
-        col[win] = rgb * shade[win, None]
+        col[win] = np.asarray(blob.rgb, np.float32) * shade[:, None]
+        labels[box][win] = label
 
-    def _trace_capsules(self, caps, T, rays, depth, color, alpha_out, depth_out) -> None:
-        """Trace capsules (p0, p1, radius, rgb); composite with anti-aliased coverage α. Work arrays
+    def _trace_capsules(self, caps, T, rays, depth, color, alpha_out, depth_out, labels) -> None:
+        """Trace capsules (p0, p1, radius, rgb, label); composite with anti-aliased coverage α. Work arrays
         cover only the union of the capsules' pixel windows."""
         boxes = [(cap, self._box(self._project(np.stack([cap[0], cap[1]]), T), cap[2])) for cap in caps]
         boxes = [(cap, b) for cap, b in boxes if b is not None]
@@ -232,9 +315,10 @@ class SyntheticCamera:
         best = np.full(shape, np.inf)  # (dist - r) / footprint of the closest capsule, in pixels
         best_tau = np.zeros(shape)
         best_rgb = np.zeros(shape + (3,))
+        best_label = np.zeros(shape, np.uint8)
         o = T[:3, 3]
         f = self.s.fx
-        for (p0, p1, r, rgb), box in boxes:
+        for (p0, p1, r, rgb, label), box in boxes:
             d = rays[box].astype(np.float64)
             dn = np.linalg.norm(d, axis=-1)
             dh = d / dn[..., None]
@@ -263,6 +347,7 @@ class SyntheticCamera:
             cur_best[better] = score[better]
             best_tau[local][better] = tau_hit[better]
             best_rgb[local][better] = rgb * shade[better, None]
+            best_label[local][better] = label
         region = (slice(v0, v1), slice(u0, u1))
         dep = depth[region]
         alpha = np.clip(0.5 - best, 0.0, 1.0)  # coverage of the pixel by the tube
@@ -273,6 +358,8 @@ class SyntheticCamera:
         dep[:] = np.where(alpha >= 0.5, best_tau, dep)
         alpha_out[region] = alpha
         depth_out[region] = np.where(cover, best_tau, 0.0)
+        lab = labels[region]
+        lab[alpha >= 0.5] = best_label[alpha >= 0.5]
 
 
 # -- scene helpers ------------------------------------------------------------------------------
@@ -304,26 +391,34 @@ def attachments_for(hook, d: float, psi: float, rope_length: float, rope_mass: f
 
 def true_shape(a1, a2, rope_length: float, rope_mass: float = 0.25, n: int = 801, swing: float = 0.0,
                psi: float | None = None) -> dict:
-    """The reference shape of the catenary in frame P: its least-squares parabola z = a y² + b y + c
-    **through both attachment points** (c = 0 and z(y_B) = z_B, the form of the planner's shape and of
-    the servo's reference), fitted to points spaced uniformly in y from A2 to A1; ψ from the attachments
-    (A1 -> A2 order) unless `psi` is given (a swung rope's plane yaw). Returns {"a", "b", "c", "psi"};
-    tests score the estimator against it.
+    """The reference shape of the rope between A1 and A2 in frame P, as the planner and the servo define
+    it (mission.servo_model): the parabola of length `rope_length` from A1 through A2, in the rope's
+    plane, seen in frame P (a swung plane's parabola z = a y² + b y shows as cos(swing)·(a y² + b y)).
+    ψ from the attachments (A1 -> A2 order) unless `psi` is given (a swung rope's plane yaw).
+    Returns {"a", "b", "c", "psi"}; tests score the estimator against it. (`rope_mass` and `n` are
+    unused: the rendered rope is the catenary, the shape is the model's.)
 
-    With z = a·y(y - y_B) + (z_B / y_B)·y the fit is linear in a alone: a = Σ φ r / Σ φ²,
-    φ = y(y - y_B), r = z - (z_B / y_B)·y."""
+    The plane's axes: h = y_T(ψ) (horizontal, A2 -> A1; ψ must be the plane's yaw), v = the in-plane
+    upward unit vector ⟂ h; A2 is at (y_B, z_B) = ((A2 - A1)·h, (A2 - A1)·v)."""
+    from mission.servo_model import shape_in_plane
+
     a1, a2 = np.asarray(a1, float), np.asarray(a2, float)
     psi = float(psi_from_attachments(a1, a2)) if psi is None else float(psi)
-    dense = rope_points(a1, a2, rope_length, rope_mass, 20 * n, swing)
-    P = world_to_parabola(dense, a1, psi)
-    y_b, z_b = world_to_parabola(a2[None], a1, psi)[0, 1:]
-    ys = np.linspace(y_b, 0.0, n)
-    order = np.argsort(P[:, 1])
-    zs = np.interp(ys, P[order, 1], P[order, 2])
-    phi = ys * (ys - y_b)
-    a = float(phi @ (zs - z_b / y_b * ys) / (phi @ phi))
-    b = float(z_b / y_b - a * y_b)
-    return {"a": a, "b": b, "c": 0.0, "psi": psi}
+    h = tool_y_axis(psi)
+    r = a2 - a1
+    # the plane's normal: the vertical plane's through A1-A2, turned by `swing` about A1->A2 (as the
+    # renderer turns the rope); v = n × h, upwards
+    u = r / np.linalg.norm(r)
+    n0 = np.cross(u, [0.0, 0.0, 1.0])
+    n0 /= np.linalg.norm(n0)
+    nrm = n0 * math.cos(swing) + np.cross(u, n0) * math.sin(swing)
+    v = np.cross(nrm, h)
+    v /= np.linalg.norm(v)
+    if v[2] < 0:
+        v = -v
+    y_b, z_b = float(r @ h), float(r @ v)
+    a, b = shape_in_plane(-y_b, z_b, rope_length)
+    return {"a": a * float(v[2]), "b": b * float(v[2]), "c": 0.0, "psi": psi}
 
 
 def robot1_position(a1, z_att: float = 0.12) -> np.ndarray:
@@ -331,4 +426,5 @@ def robot1_position(a1, z_att: float = 0.12) -> np.ndarray:
     return np.asarray(a1, float) + np.array([0.0, 0.0, z_att])
 
 
-__all__ = ["SyntheticCamera", "attachments_for", "rope_points", "true_shape", "robot1_position"]
+__all__ = ["SyntheticCamera", "Blob", "attachments_for", "rope_points", "true_shape", "robot1_position",
+           "LABEL_BACKGROUND", "LABEL_ROPE", "LABEL_LITTER", "LABEL_HOOK", "LABEL_OCCLUDER"]

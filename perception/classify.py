@@ -1,0 +1,134 @@
+"""Rope or not rope: the cues that tell the rope from red litter, in the image and in 3-D.
+
+The rope is a thin curve (its diameter, 12-20 mm, is ~10-20 px at 1 m with fx 615) hanging from A1;
+litter is a compact blob lying on the water. Three cues, each cheap (perception.pipeline combines them):
+
+1. **Thickness in the image** (`split_blobs`): the distance transform of the red mask gives, for each red
+   pixel, the distance δ [px] to the nearest non-red pixel; with the pixel's depth z [m] that is the
+   half-width δ·z/f [m] of the red region around it. The rope's half-width is its radius (~1 cm);
+   a red region thicker than 2·`blob_half_width` somewhere is a blob. Its core (half-width above
+   the bound) grown by the bound's radius in pixels covers the blob (a disc of radius R: the core is
+   the disc of radius R - δ_max, grown by δ_max it is the disc again); the rope's pixels, thinner
+   everywhere, stay, except where the rope crosses the blob. Scale-free: the bound is in metres.
+2. **Height above the water** (`surface_height`): the water (or ground) is what the camera sees where
+   it sees no red; its height is the median world z of a sparse grid of those pixels. Litter floats
+   on it (a few cm high); the rope hangs above it (DESIGN.md §5: the hook skims the water, the rope's
+   lowest point ~8 cm above it). Points within `surface_clearance` of the surface are not rope.
+3. **Seeing through the fitted rope** (`rope_support`): a fit is a claim that the rope is there. The
+   catenary of length L from A1 is projected into the image; where the camera should see it, it
+   must see red (within a few pixels) — or something nearer than the rope (an occluder), or no
+   depth (glare, dropouts). Where it sees the water behind the predicted rope instead, the rope is
+   not there. A catenary fitted to litter under the lowest point (the rope hidden, or the fit
+   captured) predicts rope flanks across open water: its support is low, whatever the inliers.
+
+What is not rope is kept for later use (a litter detector, issue 15): the pipeline's debug output
+holds the blob mask (`Debug.not_rope_mask`) and the 3-D points it removed (`Debug.not_rope_points`).
+"""
+from __future__ import annotations
+
+import math
+
+import cv2
+import numpy as np
+
+from perception.segment import Roi
+
+
+def split_blobs(mask: np.ndarray, depth: np.ndarray, depth_scale: float, fx: float, stride: int,
+                origin: tuple[int, int], blob_half_width: float, max_grow_px: int = 61) -> np.ndarray:
+    """The blob part of a red mask (uint8 0/255, mask pixel (i, j) = image pixel (u0 + s·j, v0 + s·i),
+    s = `stride`, (u0, v0) = `origin`): a uint8 mask, 255 where the red region is thicker than the rope
+    (module docstring, cue 1). `blob_half_width` [m]; `fx` [px] the focal length."""
+    if not mask.any():
+        return np.zeros_like(mask)
+    dt = cv2.distanceTransform(mask, cv2.DIST_L2, 3)  # [mask px]
+    # a pixel deeper than the bound at the farthest valid depth (6 m: ~2 px at stride 1) may be a core
+    cand = dt * stride > 2.0
+    if not cand.any():
+        return np.zeros_like(mask)
+    ii, jj = np.nonzero(cand)
+    u0, v0 = origin
+    z = depth[v0 + stride * ii, u0 + stride * jj].astype(np.float64) * depth_scale
+    half = dt[ii, jj] * stride * z / fx  # [m]
+    core_px = (z > 0) & (half > blob_half_width)
+    if not core_px.any():
+        return np.zeros_like(mask)
+    core = np.zeros_like(mask)
+    core[ii[core_px], jj[core_px]] = 255
+    # grow by the bound in mask pixels at the core's nearest depth (the largest radius)
+    grow = int(math.ceil(blob_half_width * fx / (float(z[core_px].min()) * stride))) + 1
+    grow = min(grow, max_grow_px)
+    k = 2 * grow + 1
+    blob = cv2.dilate(core, cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (k, k)))
+    return cv2.bitwise_and(blob, mask)
+
+
+def surface_height(depth: np.ndarray, depth_scale: float, K: np.ndarray, T_world_camera: np.ndarray,
+                   red: np.ndarray | None = None, step: int = 16, min_samples: int = 40,
+                   max_spread: float = 0.05) -> float:
+    """Height [m, world z] of the water (or ground) the camera sees: the median z of the points of a
+    sparse grid of pixels (every `step`-th) with a depth, not red (`red`: a predicate on those pixels'
+    (v, u) indices, or None). NaN when fewer than `min_samples` pixels have a depth or the points do
+    not lie on one level (median absolute deviation > `max_spread` [m]: not a flat surface)."""
+    h, w = depth.shape
+    vs = np.arange(step // 2, h, step)
+    us = np.arange(step // 2, w, step)
+    vv, uu = np.meshgrid(vs, us, indexing="ij")
+    z = depth[vv, uu].astype(np.float64) * depth_scale
+    ok = z > 0
+    if red is not None:
+        ok &= ~red(vv, uu)
+    if np.count_nonzero(ok) < min_samples:
+        return math.nan
+    z, u, v = z[ok], uu[ok], vv[ok]
+    pc = np.column_stack([(u - K[0, 2]) * z / K[0, 0], (v - K[1, 2]) * z / K[1, 1], z])
+    zw = pc @ np.asarray(T_world_camera, float)[2, :3] + float(T_world_camera[2, 3])
+    med = float(np.median(zw))
+    if float(np.median(np.abs(zw - med))) > max_spread:
+        return math.nan
+    return med
+
+
+def rope_support(points_world: np.ndarray, rgb: np.ndarray, depth: np.ndarray, depth_scale: float, K: np.ndarray,
+                 T_world_camera: np.ndarray, is_red, depth_min: float, radius_px: int = 2,
+                 occluder_margin: float = 0.05) -> tuple[int, int]:
+    """(seen, contradicted): of the predicted rope points (N, 3) [m, world] that project into the image
+    in front of the camera, how many show red within `radius_px` pixels (seen), and how many show,
+    within that neighbourhood, no red, and over most of it a depth beyond the rope's (less
+    `occluder_margin` [m]): the background behind where the rope should be (contradicted). The others
+    are hidden by something nearer or have no depth (glare): they say nothing.
+    `is_red(rgb_pixels (N, 3) uint8) -> bool (N,)` is the segmentation's colour test."""
+    if len(points_world) == 0:
+        return 0, 0
+    R, t = T_world_camera[:3, :3], T_world_camera[:3, 3]
+    pc = (points_world - t) @ R
+    zc = pc[:, 2]
+    front = zc > max(depth_min, 1e-3)
+    pc, zc = pc[front], zc[front]
+    u = np.rint(K[0, 0] * pc[:, 0] / zc + K[0, 2]).astype(np.int64)
+    v = np.rint(K[1, 1] * pc[:, 1] / zc + K[1, 2]).astype(np.int64)
+    h, w = depth.shape
+    r = radius_px
+    inside = (u >= r) & (u < w - r) & (v >= r) & (v < h - r)
+    u, v, zc = u[inside], v[inside], zc[inside]
+    if len(u) == 0:
+        return 0, 0
+    offs = np.arange(-r, r + 1)
+    du, dv = np.meshgrid(offs, offs)
+    uu = u[:, None] + du.ravel()[None]  # (N, P)
+    vv = v[:, None] + dv.ravel()[None]
+    red = is_red(rgb[vv, uu].reshape(-1, 3)).reshape(uu.shape).any(1)
+    d = depth[vv, uu].astype(np.float64) * depth_scale
+    # hidden (something nearer: an occluder) or unknown (no depth: glare, dropouts) over most of the
+    # neighbourhood; a few dropped pixels (2 % of all) do not excuse a missing rope
+    nearer_or_none = ((d <= 0) | (d < zc[:, None] - occluder_margin)).mean(1) > 0.5
+    seen = int(np.count_nonzero(red))
+    contradicted = int(np.count_nonzero(~red & ~nearer_or_none))
+    return seen, contradicted
+
+
+def roi_origin(roi: Roi | None) -> tuple[int, int]:
+    return (0, 0) if roi is None else (roi[0], roi[1])
+
+
+__all__ = ["split_blobs", "surface_height", "rope_support", "roi_origin"]

@@ -17,8 +17,8 @@ litter is a compact blob lying on the water. Three cues, each cheap (perception.
 3. **Seeing through the fitted rope** (`rope_support`): a fit is a claim that the rope is there. The
    catenary of length L from A1 is projected into the image; where the camera should see it, it
    must see red (within a few pixels) — or something nearer than the rope (an occluder), or no
-   depth (glare, dropouts). Where it sees the water behind the predicted rope instead, the rope is
-   not there. A catenary fitted to litter under the lowest point (the rope hidden, or the fit
+   depth (glare, dropouts). Where it sees the water behind the predicted rope instead, or red at
+   another depth, the rope is not there. A catenary fitted to litter under the lowest point (the rope hidden, or the fit
    captured) predicts rope flanks across open water: its support is low, whatever the inliers.
 
 What is not rope is kept for later use (a litter detector, issue 15): the pipeline's debug output
@@ -35,15 +35,17 @@ from perception.segment import Roi
 
 
 def split_blobs(mask: np.ndarray, depth: np.ndarray, depth_scale: float, fx: float, stride: int,
-                origin: tuple[int, int], blob_half_width: float, max_grow_px: int = 61) -> np.ndarray:
+                origin: tuple[int, int], blob_half_width: float, far: float = 4.0, max_grow_px: int = 61) -> np.ndarray:
     """The blob part of a red mask (uint8 0/255, mask pixel (i, j) = image pixel (u0 + s·j, v0 + s·i),
     s = `stride`, (u0, v0) = `origin`): a uint8 mask, 255 where the red region is thicker than the rope
-    (module docstring, cue 1). `blob_half_width` [m]; `fx` [px] the focal length."""
+    (module docstring, cue 1). `blob_half_width` [m]; `fx` [px] the focal length; `far` [m]: blobs farther
+    than this are not looked for (they are outside the rope's gate anyway)."""
     if not mask.any():
         return np.zeros_like(mask)
     dt = cv2.distanceTransform(mask, cv2.DIST_L2, 3)  # [mask px]
-    # a pixel deeper than the bound at the farthest valid depth (6 m: ~2 px at stride 1) may be a core
-    cand = dt * stride > 2.0
+    # a core pixel is deeper inside the red than the bound at the farthest depth that matters
+    # (`far`: litter near the rope is within ~L of the camera)
+    cand = dt > blob_half_width * fx / (far * stride)
     if not cand.any():
         return np.zeros_like(mask)
     ii, jj = np.nonzero(cand)
@@ -91,9 +93,10 @@ def surface_height(depth: np.ndarray, depth_scale: float, K: np.ndarray, T_world
 
 def rope_support(points_world: np.ndarray, rgb: np.ndarray, depth: np.ndarray, depth_scale: float, K: np.ndarray,
                  T_world_camera: np.ndarray, is_red, depth_min: float, radius_px: int = 2,
-                 occluder_margin: float = 0.05) -> tuple[int, int]:
+                 occluder_margin: float = 0.05, depth_tol: float = 0.05) -> tuple[int, int]:
     """(seen, contradicted): of the predicted rope points (N, 3) [m, world] that project into the image
-    in front of the camera, how many show red within `radius_px` pixels (seen), and how many show,
+    in front of the camera, how many show red within `radius_px` pixels at the point's depth (within
+    `depth_tol` [m], or with no depth) (seen), and how many show,
     within that neighbourhood, no red, and over most of it a depth beyond the rope's (less
     `occluder_margin` [m]): the background behind where the rope should be (contradicted). The others
     are hidden by something nearer or have no depth (glare): they say nothing.
@@ -113,12 +116,16 @@ def rope_support(points_world: np.ndarray, rgb: np.ndarray, depth: np.ndarray, d
     u, v, zc = u[inside], v[inside], zc[inside]
     if len(u) == 0:
         return 0, 0
-    offs = np.arange(-r, r + 1)
+    # a sparse neighbourhood: every second pixel out to ±r (the rope is ≥ 3 px wide where it matters)
+    offs = np.arange(-r, r + 1, 2) if r >= 2 else np.arange(-r, r + 1)
     du, dv = np.meshgrid(offs, offs)
     uu = u[:, None] + du.ravel()[None]  # (N, P)
     vv = v[:, None] + dv.ravel()[None]
-    red = is_red(rgb[vv, uu].reshape(-1, 3)).reshape(uu.shape).any(1)
+    red_px = is_red(rgb[vv, uu].reshape(-1, 3)).reshape(uu.shape)
     d = depth[vv, uu].astype(np.float64) * depth_scale
+    # seen: red at the rope's depth (or red without a depth). Looking along the rope, a rope shifted
+    # along its own image (e.g. lower, nearer) still lands on red pixels: the depth tells them apart
+    red = (red_px & ((d <= 0) | (np.abs(d - zc[:, None]) < depth_tol))).any(1)
     # hidden (something nearer: an occluder) or unknown (no depth: glare, dropouts) over most of the
     # neighbourhood; a few dropped pixels (2 % of all) do not excuse a missing rope
     nearer_or_none = ((d <= 0) | (d < zc[:, None] - occluder_margin)).mean(1) > 0.5

@@ -60,6 +60,7 @@ WARM_SHARE = 0.9
 # missed (the rope reappearing elsewhere after an occlusion) is found again within this time
 ROI_REFRESH = 1.0
 JUMP_MAX_GAP = 0.2  # [s] an estimate is compared with the previous frame's only within this gap
+SURFACE_REFRESH = 0.5  # [s] the water's height is measured again at least this often
 N_SUPPORT = 48  # points of the fitted rope projected into the image to check that the camera sees it there
 
 
@@ -73,7 +74,7 @@ class Quality:
     (NaN: not located); jump_deg [°], jump_a [-]: change from the previous frame (NaN: none within
     JUMP_MAX_GAP) of the estimate's offset from the shape the attachment points imply (ψ, and a
     relative to a); surface_z [m]: the water's measured
-    height (NaN: not measured); not_rope: 3-D points removed as not rope (blobs, on the water)."""
+    height (NaN: not measured); span [m]: the rope's length between the outermost kept points, along the fitted curve."""
 
     support: float = math.nan
     inlier_share: float = math.nan
@@ -82,7 +83,7 @@ class Quality:
     jump_deg: float = math.nan
     jump_a: float = math.nan
     surface_z: float = math.nan
-    not_rope: int = 0
+    span: float = math.nan
 
     def to_json(self) -> dict:
         return {k: (None if isinstance(v, float) and not math.isfinite(v) else round(float(v), 4) if isinstance(v, float)
@@ -135,8 +136,16 @@ class Debug:
     # quality.surface_clearance of its measured height) and those a fit was rejected for (its rope
     # not seen in the image)
     not_rope_mask: np.ndarray | None = None
-    not_rope_points: np.ndarray = field(default_factory=lambda: np.empty((0, 3)))
     surface_z: float = math.nan  # the water's height the camera measured [m, world], NaN: not measured
+    # parts of `not_rope_points`: arrays (N, 3), or functions giving them (computed when asked for)
+    not_rope_parts: list = field(default_factory=list)
+
+    @property
+    def not_rope_points(self) -> np.ndarray:
+        """The 3-D points [m, world] classified as not rope (see `not_rope_mask`), voxel centroids."""
+        parts = [p() if callable(p) else p for p in self.not_rope_parts]
+        self.not_rope_parts = [p for p in parts if len(p)]
+        return np.vstack(self.not_rope_parts) if self.not_rope_parts else np.empty((0, 3))
     points_world: np.ndarray = field(default_factory=lambda: np.empty((0, 3)))  # all voxel centroids
     gated: np.ndarray = field(default_factory=lambda: np.zeros(0, bool))  # passed the ellipsoid gate
     rope_points: np.ndarray = field(default_factory=lambda: np.empty((0, 3)))  # used in the final fit
@@ -161,11 +170,13 @@ class RopePipeline:
         # (t, ψ offset, a offset) of the previous frame's fit from the endpoint model (the jump check)
         self._last: tuple[float, float, float] | None = None
         self._offset: tuple[float, float, float] | None = None
+        self._surface: tuple[float, float] | None = None  # (t, height [m]) of the water, last measured
 
     def reset(self) -> None:
         """Forget the previous frame (the next one starts cold); e.g. after a camera restart."""
         self._track = None
         self._last = None
+        self._surface = None
 
     def with_rope_length(self, rope_length: float) -> "RopePipeline":
         return RopePipeline(self.settings.replace(rope_length=float(rope_length)))
@@ -246,15 +257,17 @@ class RopePipeline:
         w = s.weights
         # A2 is robot 2's GPS position: widen the gate by its uncertainty, so a biased A2 keeps the rope in
         gate = ellipsoid_gate(pts_w, a1, a2, L, g.ellipsoid_margin + g.a2_sigmas * w.a2_sigma)
-        not_rope = []
+        not_rope = dbg.not_rope_parts
         if dbg.not_rope_mask is not None:
-            not_rope.append(to_world(voxel_centroids(deproject_mask(
-                dbg.not_rope_mask, frame.depth, scale, K, s.depth_min, s.depth_max, s.segmentation.stride, origin),
-                s.voxel_size), T))
+            blob_mask, stride = dbg.not_rope_mask, s.segmentation.stride
+            not_rope.append(lambda: to_world(voxel_centroids(deproject_mask(
+                blob_mask, frame.depth, scale, K, s.depth_min, s.depth_max, stride, origin), s.voxel_size), T))
         if q.surface_clearance > 0 and gate.any():
-            # the water's height, measured where the camera sees no red; rope hangs above it, litter floats
-            dbg.surface_z = surface_height(frame.depth, scale, K, T, lambda vv, uu: is_red(frame.rgb[vv, uu].reshape(-1, 3),
-                                                                                          s.segmentation).reshape(vv.shape))
+            # the water's height (the median of a sparse grid of depth pixels: red ones are too few to
+            # move it); rope hangs above it, litter floats. Measured again every SURFACE_REFRESH s
+            if self._surface is None or not 0.0 <= t - self._surface[0] <= SURFACE_REFRESH:
+                self._surface = (t, surface_height(frame.depth, scale, K, T, step=24))
+            dbg.surface_z = self._surface[1]
             if math.isfinite(dbg.surface_z):
                 low = gate & (pts_w[:, 2] < dbg.surface_z + q.surface_clearance)
                 if low.any():
@@ -389,10 +402,6 @@ class RopePipeline:
             elif problems:
                 low_quality = True
                 reason = (reason + "; " if reason else "") + "low quality: " + ", ".join(problems)
-        if not_rope:
-            dbg.not_rope_points = np.vstack(not_rope)
-            if quality is not None:
-                quality = dataclasses.replace(quality, not_rope=len(dbg.not_rope_points))
         if ok and located is not None and not low_quality and math.isfinite(located.fit_fraction):
             # the next frame starts from this one: its catenary, its plane and the image region of its rope
             whole_t = t if roi is None else track.whole_t
@@ -440,13 +449,22 @@ class RopePipeline:
             jump_deg = math.degrees(abs(float(wrap_angle(offset[0] - last[1]))))
             jump_a = abs(offset[1] - last[2]) / max(abs(fit.a), 0.1)
         self._offset = (t, *offset)
-        quality = Quality(support=support, inlier_share=len(used) / max(n_gated, 1), rms=rms,
+        # the rope's length the kept points span (arc length along the fitted curve between the
+        # outermost ones): a short piece, e.g. the rope mostly out of view, does not fix its shape
+        arc = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(pred, axis=0), axis=1))])
+        if len(used):
+            yu = (used - a1) @ h
+            span = float(np.interp(-yu.min(), -ys, arc) - np.interp(-yu.max(), -ys, arc))
+        else:
+            span = 0.0
+        quality = Quality(support=support, inlier_share=len(used) / max(n_gated, 1), rms=rms, span=span,
                           a2_offset=float(np.linalg.norm(a2_used - a2)) if located is not None else math.nan,
-                          jump_deg=jump_deg, jump_a=jump_a, surface_z=dbg.surface_z,
-                          not_rope=0)
+                          jump_deg=jump_deg, jump_a=jump_a, surface_z=dbg.surface_z)
         problems = []
         if quality.inlier_share < q.min_inlier_share:
             problems.append(f"{100 * quality.inlier_share:.0f} % of the gated points on the rope")
+        if span < q.min_span:
+            problems.append(f"the rope seen over {100 * span:.0f} cm only")
         if not quality.rms <= q.max_rms:
             problems.append(f"residual {100 * quality.rms:.1f} cm")
         if jump_deg > q.max_jump_deg or jump_a > q.max_jump_a:

@@ -14,9 +14,10 @@ above the water (the hook skims it; litter's top is ~3 cm above it). Litter is t
 - ``occluded_full_litter``      no rope in view at all (hidden), litter 5 % under where it would be
 - ``litter_only``               the camera turned away from the rope, litter 5 % in front of it
 - ``no_rope``                   the camera turned away: water only
-- ``out_of_view_part``          the camera yawed so that part of the rope leaves the image; litter 3 %
-- ``glare``                     sun glare on the water, discs of 25-70 px washing out part of the rope;
-                                litter 3 %
+- ``out_of_view_part``          the camera yawed so that only 20-45 % of the rope it sees nominally is
+                                left in the image; litter 3 %
+- ``glare``                     sun glare: discs of 25-70 px on the water, two of 20-35 px on the rope
+                                (washed out there, no depth); litter 3 %
 - ``camera_yawed``              the robots' yaw lags the rope's by 15-30°: the rope seen from the side;
                                 litter 3 %
 - ``rope_3m``                   an independent rope: a 3.0 m catenary (the estimator told 3.0 m), 12 mm
@@ -38,7 +39,7 @@ from typing import Callable
 import numpy as np
 
 from perception.sources import Frame
-from perception.sources.synthetic import Blob, SyntheticCamera, attachments_for, robot1_position, true_shape
+from perception.sources.synthetic import Blob, SyntheticCamera, attachments_for, robot1_position, rope_points, true_shape
 from planner.frames import tool_y_axis, wrap_angle
 
 L_DEFAULT = 2.8
@@ -122,6 +123,22 @@ _LOOKS = {
 }
 
 
+def _yaw_for_share(cam: SyntheticCamera, d: float, psi: float, hook, L: float, share: float, sign: float) -> float:
+    """The camera's yaw offset [rad] (towards `sign`) at which `share` of the rope the nominal view shows
+    is still in the image (bisection on the geometric share)."""
+    a1, a2 = attachments_for(hook, d, psi, L)
+    nominal = cam.rope_in_view(cam.camera_pose(robot1_position(a1), psi), a1, a2, L)
+    lo, hi = 0.0, math.radians(90.0)
+    for _ in range(20):
+        mid = 0.5 * (lo + hi)
+        seen = cam.rope_in_view(cam.camera_pose(robot1_position(a1), psi + sign * mid), a1, a2, L)
+        if seen / max(nominal, 1e-9) > share:
+            lo = mid
+        else:
+            hi = mid
+    return sign * 0.5 * (lo + hi)
+
+
 def render_sequence(name: str, n_frames: int = 12, seed: int = 0, cameras: dict | None = None) -> Sequence:
     """The named sequence (module docstring): `n_frames` at 30 Hz. `cameras` caches SyntheticCameras
     by rope diameter (building one costs ~50 ms)."""
@@ -156,13 +173,15 @@ def render_sequence(name: str, n_frames: int = 12, seed: int = 0, cameras: dict 
     if name in ("litter_only", "no_rope"):
         yaw_off = math.radians(110.0) * rng.choice([-1.0, 1.0])
     elif name == "out_of_view_part":
-        yaw_off = math.radians(rng.uniform(38.0, 45.0)) * rng.choice([-1.0, 1.0])
+        yaw_off = _yaw_for_share(cam, d0, psi0, hook0, L, rng.uniform(0.2, 0.45), rng.choice([-1.0, 1.0]))
     elif name == "camera_yawed":
         yaw_off = math.radians(rng.uniform(15.0, 30.0)) * rng.choice([-1.0, 1.0])
     share = {"litter_lowest_1": 0.01, "litter_lowest_3": 0.03, "litter_lowest_5": 0.05, "litter_lowest_10": 0.10,
              "litter_beyond": 0.05, "occluded_full_litter": 0.05, "litter_only": 0.05, "rope_3m": 0.05,
              "thick_rope": 0.05, "no_rope": 0.0}.get(name, 0.03)
-    glare_spots = [(rng.uniform(0.15, 0.85), rng.uniform(0.3, 0.9), rng.uniform(25, 70)) for _ in range(5)]
+    glare_spots = [(rng.uniform(0.15, 0.85), rng.uniform(0.3, 0.9), rng.uniform(25, 70)) for _ in range(3)]
+    # on the rope in view (the camera sees its arc from ~0.5, the lowest point, to ~0.8 of the way to A2)
+    glare_on_rope = [(rng.uniform(0.55, 0.75), rng.uniform(20, 35)) for _ in range(2)]  # (arc share, radius px)
     samples = []
     radius = None
     for k in range(n_frames):
@@ -200,6 +219,10 @@ def render_sequence(name: str, n_frames: int = 12, seed: int = 0, cameras: dict 
         glare = []
         if name == "glare":
             glare = [(fu * cam.s.width, fv * cam.s.height, r) for fu, fv, r in glare_spots]
+            on_rope = rope_points(a1, a2, L, n=101, swing=swing)
+            for frac, r in glare_on_rope:  # on the rope's image: it is washed out there
+                u, v, _ = cam._project(on_rope[int(frac * 100)][None], T)[0]
+                glare.append((u, v, r))
         show_rope = name != "occluded_full_litter"
         frame = cam.render(T, a1, a2, L, litter=litter, background="water", rng=rng,
                            swing=swing, t=t0 + tk, show_rope=show_rope, occluders=occluders, glare=glare,

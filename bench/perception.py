@@ -1,7 +1,9 @@
 """Benchmark of the rope estimator, one core: the project's pipeline vs the straightforward baseline.
 
 Both run on the same rendered 640x480 frames (grass; water with red litter; litter right under the
-hook), in one run, single-threaded (OMP_NUM_THREADS=1, cv2.setNumThreads(1)). The frames are short
+hook; and the hard set of perception.sources.hard_set: litter of the rope's colour of 1-10 % of the
+image at the rope's lowest point, two pieces, the rope partly or fully hidden, partly out of view,
+glare, the camera yawed, an independent 3.0 m rope, a thick rope), in one run, single-threaded (OMP_NUM_THREADS=1, cv2.setNumThreads(1)). The frames are short
 sequences at 30 Hz (the rope moves and turns), processed in order as a camera delivers them: the
 project's pipeline warm-starts each frame's anchor fit from the previous frame's (the count is printed).
 
@@ -12,9 +14,11 @@ project's pipeline warm-starts each frame's anchor fit from the previous frame's
            open3d voxel grid, open3d generic RANSAC plane (no gate, no line constraint), and a CasADi
            IPOPT solver of the same weighted, length-banded fit built for every frame.
 
-Prints per-stage and total p50/p95 [ms], the speed-up, and the accuracy of each against the catenary
-truth (a error %, ψ error °, frames captured by litter). Targets: project ≤ 4 ms p95 on this machine,
-≥ 10x faster than the baseline. Run: ``OMP_NUM_THREADS=1 .venv/bin/python bench/perception.py``
+Prints per-stage and total p50/p95 [ms], the speed-up, the accuracy of each against the truth (the
+servo's shape of the true attachments: a error %, ψ error °, frames captured by litter), and per
+hard-set sequence: frames with the rope, frames flagged, frames reported good but wrong (|ψ error| >
+5° or a error > 20 %). Targets (issue 14): project ≤ 2 ms p95 on this machine, ≥ 10x faster than the
+baseline, no hard-set frame good but wrong. Run: ``OMP_NUM_THREADS=1 .venv/bin/python bench/perception.py``
 (``make bench`` runs it with the others). Takes about a minute: every variant and the baseline run
 on each frame in turn, the whole set of sequences REPEAT times.
 """
@@ -38,6 +42,7 @@ import numpy as np  # noqa: E402
 import open3d as o3d  # noqa: E402
 
 from perception.pipeline import RopePipeline  # noqa: E402
+from perception.sources import hard_set  # noqa: E402
 from perception.plane import yaw_roll  # noqa: E402
 from perception.settings import PerceptionSettings, SegmentationSettings  # noqa: E402
 from perception.sources.synthetic import SyntheticCamera, attachments_for, robot1_position, true_shape  # noqa: E402
@@ -47,7 +52,8 @@ cv2.setNumThreads(1)
 L = 2.8
 N_SEQUENCES = 4  # per scene kind
 N_PER_SEQUENCE = 15  # frames per sequence (0.5 s at 30 Hz)
-REPEAT = 4  # the project's pipeline runs the whole set of sequences this often (the statistics need samples)
+REPEAT = 3  # the project's pipeline runs the whole set of sequences this often (the statistics need samples)
+N_HARD = 10  # frames per hard-set sequence
 
 
 def plane_yaw(a1, a2, swing):
@@ -102,7 +108,10 @@ def render_frames():
                 f = cam.render(cam.camera_pose(robot1_position(a1), psi), a1, a2, L, litter=litter,
                                background="grass" if kind == "grass" else "water", rng=rng, swing=swing,
                                t=t0 + tk)
-                frames.append((kind, f, true_shape(a1, a2, L, swing=swing, psi=plane_yaw(a1, a2, swing))))
+                frames.append((kind, f, true_shape(a1, a2, L, swing=swing, psi=plane_yaw(a1, a2, swing)), L, None))
+    for seq in hard_set.render_all(N_HARD, seed=11):
+        for sample in seq.samples:
+            frames.append((seq.name, sample.frame, sample.truth, seq.rope_length, sample))
     return frames
 
 
@@ -122,7 +131,7 @@ class Baseline:
         self.s = settings
         self.stage_ms: dict[str, float] = {}
 
-    def process(self, frame):
+    def process(self, frame, L=L):
         s, clock, st = self.s, time.perf_counter, {}
         c0 = clock()
         mask = textbook_red_mask(frame.rgb, s.segmentation)  # full resolution
@@ -214,7 +223,8 @@ def main() -> None:
     print(f"rope estimator benchmark: 640x480, one core (OMP_NUM_THREADS={os.environ.get('OMP_NUM_THREADS')}, "
           f"cv2 threads {cv2.getNumThreads()})")
     frames = render_frames()
-    print(f"  rendered {len(frames)} frames (grass, water + litter, litter under the hook)")
+    print(f"  rendered {len(frames)} frames (grass, water + litter, litter under the hook; hard set: "
+          f"{len(hard_set.SEQUENCES)} sequences of {N_HARD})")
     variants = {
         "project (stride 2)": RopePipeline(PerceptionSettings(rope_length=L)),
         "project (stride 1)": RopePipeline(PerceptionSettings(rope_length=L, segmentation=SegmentationSettings(stride=1))),
@@ -225,35 +235,46 @@ def main() -> None:
     runs = {name: _Tally() for name in (*variants, "baseline")}
     # each variant reads its own copy of the images: none finds a frame in the cache because another
     # variant has just read it (a camera's frame arrives fresh in memory)
-    copies = {name: [dataclasses.replace(f, rgb=f.rgb.copy(), depth=f.depth.copy()) for _, f, _ in frames]
+    copies = {name: [dataclasses.replace(f, rgb=f.rgb.copy(), depth=f.depth.copy()) for _, f, *_ in frames]
               for name in runs}
     for pipe in variants.values():
-        for _, f, _ in frames[:5]:
+        for _, f, *_ in frames[:5]:
             pipe.process(f)  # warm-up
+    # a pipeline per variant and rope length (the hard set's independent rope is 3.0 m)
+    pipes = {(name, length): (pipe if length == L else pipe.with_rope_length(length))
+             for name, pipe in variants.items() for length in sorted({f[3] for f in frames})}
+    hard_scores = {name: {} for name in variants}
     order = list(runs)
     shuffle = np.random.default_rng(5)
     for rep in range(REPEAT):
-        for pipe in variants.values():
+        for pipe in pipes.values():
             pipe.reset()  # each pass starts cold, as at camera start
         # in order, a sequence as the camera delivers it; every variant and the baseline on each frame in
         # turn, in a random order, so that a change of the machine's speed during the run (a shared
         # machine) and what the one before leaves in the caches affect all alike
-        for i, (_, _, truth) in enumerate(frames):
+        for i, (kind, _, truth, length, sample) in enumerate(frames):
+            if i and kind != frames[i - 1][0]:
+                for pipe in pipes.values():
+                    pipe.reset()  # a new sequence: a new scene
             for name in shuffle.permutation(order):
                 f = copies[name][i]
                 c0 = time.thread_time()
                 if name == "baseline":
-                    a, psi, ms = base.process(f)
+                    a, psi, ms = base.process(f, length)
                     runs[name].add(ms, (time.thread_time() - c0) * 1e3, base.stage_ms,
                                    (100 * (a / truth["a"] - 1) if math.isfinite(a) else float("nan"),
                                     math.degrees(abs(wrap_angle(psi - truth["psi"]))) if math.isfinite(psi) else float("nan"))
-                                   if rep == 0 else None)
+                                   if rep == 0 and (sample is None or sample.rope_in_view > 0) else None)
                     continue
-                pipe = variants[name]
+                pipe = pipes[(name, length)]
                 est = pipe.process(f)
+                # accuracy over the frames with a rope and a good estimate (a flagged one is not used)
+                acc = (rep == 0 and est.good and (sample is None or sample.rope_in_view > 0))
                 runs[name].add(est.ms, (time.thread_time() - c0) * 1e3, pipe.debug.stage_ms,
                                (100 * (est.a / truth["a"] - 1), math.degrees(abs(wrap_angle(est.psi - truth["psi"]))))
-                               if rep == 0 else None)
+                               if acc else None)
+                if rep == 0 and sample is not None:
+                    hard_set.score_one(hard_scores[name].setdefault(kind, hard_set.SequenceScore(kind)), est, sample)
                 anchor, plane, tally = pipe.debug.anchor, pipe.debug.plane, runs[name]
                 tally.warm += anchor is not None and anchor.start == "warm"
                 tally.plane_warm += plane is not None and plane.warm
@@ -281,6 +302,15 @@ def main() -> None:
     print("\naccuracy against the catenary truth (its least-squares parabola through both attachments)")
     for name, (_, _, r, _) in results.items():
         accuracy(name, r)
+    for name in variants:
+        print(f"\nhard set, {name} (frames with the rope, with at least half of it in view, flagged, good but wrong)")
+        for sc in hard_scores[name].values():
+            print("  " + sc.line())
+        wrong = sum(sc.good_but_wrong for sc in hard_scores[name].values())
+        half = sum(sc.half_in_view for sc in hard_scores[name].values())
+        good = sum(sc.good_half for sc in hard_scores[name].values())
+        print(f"  total: good but wrong {wrong}; good on {good}/{half} frames with at least half of the rope in view "
+              f"({100 * good / max(half, 1):.1f} %)")
     print(f"\nbenchmark took {time.perf_counter() - t_start:.0f} s")
 
 

@@ -42,6 +42,11 @@ def test_summary_figures_match_hand_computation():
     assert s["shape_error"]["d_rms"] == pytest.approx(0.05)
     assert s["shape_error"]["psi_rms_deg"] == pytest.approx(2.0, abs=2e-6)  # summary.json rounds to 1e-6
     assert s["estimate_error"]["frames_with_estimate"] == 51
+    # the estimate (a_ref from k = 50) against the true rope (a_ref + 0.5): 0.5 1/m, 0.5 / 5.5 of the mean a
+    assert s["estimate_error"]["a_rms"] == pytest.approx(0.5)
+    assert s["estimate_error"]["a_mean"] == pytest.approx(5.5)
+    assert s["estimate_error"]["a_rel_rms"] == pytest.approx(0.5 / 5.5, abs=2e-6)
+    assert s["estimate_error"]["psi_rms_deg"] == pytest.approx(0.0, abs=2e-6)
     assert s["correction"]["max"] == pytest.approx(0.04)
     assert s["min_separation"] == pytest.approx(1.0)
     assert s["max_roll_deg"] == pytest.approx(4.0)

@@ -166,6 +166,11 @@ def _print_headline(summary: dict, rec, out: Path | None) -> None:
     print(f"  hook tracking  rms {f(summary['hook_tracking']['rms'], '.3f')} m, max {f(summary['hook_tracking']['max'], '.3f')} m")
     se = summary["shape_error"]
     print(f"  shape error    a {f(se['a_rms'], '.3f')} 1/m, d {f(se['d_rms'], '.3f')} m, psi {f(se['psi_rms_deg'], '.2f')} deg (rms)")
+    ee = summary.get("estimate_error") or {}
+    if ee.get("a_rms") is not None:
+        rel = ee.get("a_rel_rms")
+        print(f"  estimate error a {f(ee['a_rms'], '.3f')} 1/m" + (f" ({100 * rel:.1f} % of the mean a)" if rel is not None else "")
+              + f", psi {f(ee.get('psi_rms_deg'), '.2f')} deg (rms, against the true rope)")
     print(f"  correction     max {f(summary['correction']['max'], '.3f')} m;  min separation {f(summary['min_separation'], '.2f')} m;"
           f"  max roll {f(summary['max_roll_deg'], '.1f')} deg;  max tension {f(summary['tension']['max'], '.2f')} N")
     for a in summary["aborts"]:

@@ -4,13 +4,14 @@ summary.json (SI units; angles in degrees for people, marked ``_deg``):
     hook_tracking   {rms, max}: |hook - p_hook| over the plan [m]
     shape_error     {a_rms, b_rms, d_rms, psi_rms_deg}: true rope (parabola fitted to the catenary
                     in frame P; attachment separation and yaw) against the plan
-    estimate_error  {a_rms, b_rms, psi_rms_deg}: what the servo saw against the true rope
+    estimate_error  {a_rms, b_rms, psi_rms_deg, a_mean, a_rel_rms, frames_with_estimate}: what the servo
+                    saw against the true rope (a_rel_rms = a_rms / a_mean, a_mean the true rope's mean a)
     correction      {max, rms}: |Δp_1| of the shape servo [m] (Δp_2 = -Δp_1)
     min_separation  [m] between the robots' centres;  max_roll_deg;  tension {max, mean} [N]
     captured, captured_at [s], litter_min_distance [m]; aborts [{t, robot, reason}]; events; outcome
 Figures (PNG, matplotlib Agg): trajectories_3d.png, trajectories_top.png (robots, hook and their
 references, with the rope and the estimated parabola at three instants), shape.png (a, d, ψ: reference,
-true, estimated), hook.png (hook reference vs actual per axis, and the tracking error).
+true, estimated; and the estimate's error against the true rope), hook.png (hook reference vs actual per axis, and the tracking error).
 """
 from __future__ import annotations
 
@@ -81,12 +82,7 @@ def summarize(rec: Recording) -> dict[str, Any]:
             "d_rms": _rms((rec["d_true"] - rec["d_ref"])[active]),
             "psi_rms_deg": math.degrees(_rms(dpsi_true)),
         },
-        "estimate_error": {
-            "a_rms": _rms((rec["a_est"] - rec["a_true"])[active]),
-            "b_rms": _rms((rec["b_est"] - rec["b_true"])[active]),
-            "psi_rms_deg": math.degrees(_rms(dpsi_est)),
-            "frames_with_estimate": int(np.sum(np.isfinite(rec["a_est"]))),
-        },
+        "estimate_error": _estimate_error(rec, active, dpsi_est),
         "correction": {"max": _max(corr), "rms": _rms(corr)},
         "min_separation": float(np.min(rec["separation"])),
         "max_roll_deg": math.degrees(_max(np.abs(np.concatenate([rec["roll1"], rec["roll2"]])))),
@@ -99,6 +95,22 @@ def summarize(rec: Recording) -> dict[str, Any]:
         "outcome": rec.meta.get("outcome", "captured" if captured else "missed"),
     }
     return _clean(out)
+
+
+def _estimate_error(rec: Recording, active: np.ndarray, dpsi_est: np.ndarray) -> dict[str, Any]:
+    """The estimate (what the servo saw) against the true rope over the active part of the flight."""
+    a_rms = _rms((rec["a_est"] - rec["a_true"])[active])
+    a_true = rec["a_true"][active]
+    a_true = a_true[np.isfinite(a_true) & np.isfinite(rec["a_est"][active])]
+    a_mean = float(np.mean(a_true)) if a_true.size else float("nan")
+    return {
+        "a_rms": a_rms,
+        "b_rms": _rms((rec["b_est"] - rec["b_true"])[active]),
+        "psi_rms_deg": math.degrees(_rms(dpsi_est)),
+        "a_mean": a_mean,
+        "a_rel_rms": a_rms / a_mean if a_mean > 0 else float("nan"),
+        "frames_with_estimate": int(np.sum(np.isfinite(rec["a_est"]))),
+    }
 
 
 def write_summary(summary: dict[str, Any], out_dir: Path) -> Path:
@@ -246,10 +258,10 @@ def write_figures(rec: Recording, out_dir: Path) -> list[Path]:
         plt.close(fig)
         paths.append(p)
 
-    # shape parameters
-    fig, axes = plt.subplots(3, 1, figsize=(9, 8), sharex=True)
+    # shape parameters, and the estimate's error
+    fig, axes = plt.subplots(4, 1, figsize=(9, 10), sharex=True)
     rows = (("a", "a [1/m]", 1.0), ("d", "d [m]", 1.0), ("psi", "ψ [deg]", 180 / math.pi))
-    for ax, (key, label, scale) in zip(axes, rows):
+    for ax, (key, label, scale) in zip(axes[:3], rows):
         ref = rec[f"{key}_ref"] * scale
         tru = rec[f"{key}_true"] * scale
         ax.plot(t, ref, "k--", lw=1.4, label="reference (plan)")
@@ -260,6 +272,18 @@ def write_figures(rec: Recording, out_dir: Path) -> list[Path]:
         ax.set_ylabel(label)
         ax.grid(alpha=0.3)
         _mark_events(ax, rec)
+    ax = axes[3]
+    ax.plot(t, rec["a_est"] - rec["a_true"], ".", color="tab:green", ms=2.5, label="a: estimated - true [1/m]")
+    ax.axhline(0.0, color="k", lw=0.8)
+    ax.set_ylabel("a error [1/m]")
+    ax.grid(alpha=0.3)
+    twin = ax.twinx()
+    twin.plot(t, np.degrees(wrap_angle(rec["psi_est"] - rec["psi_true"])), ".", color="tab:purple", ms=2.0,
+              label="ψ: estimated - true [deg]")
+    twin.set_ylabel("ψ error [deg]", color="tab:purple")
+    _mark_events(ax, rec)
+    handles = ax.get_legend_handles_labels()[0] + twin.get_legend_handles_labels()[0]
+    ax.legend(handles, [h.get_label() for h in handles], fontsize=8, loc="best")
     axes[0].legend(fontsize=8, loc="best")
     axes[-1].set_xlabel("t [s] from the plan's start")
     axes[0].set_title("rope shape: reference vs true vs estimated  " + title, fontsize=10)

@@ -150,12 +150,14 @@ class Baseline:
         c3 = clock()
         both = np.vstack([pts, frame.a1[None], frame.a2[None]])
         o3d.utility.random.seed(0)
-        model, inl = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(both)).segment_plane(s.gate.plane_tol, 3, 1000)
-        try:
-            _, psi, _roll = yaw_roll(np.array(model[:3]), frame.a1, frame.a2)
-        except ValueError:  # a horizontal plane (the water): no yaw at all
-            psi = float("nan")
-        rope = both[np.asarray(inl, int)]
+        psi, rope = float("nan"), both
+        if len(both) >= 3:  # (a frame without red points: A1 and A2 alone define no plane)
+            model, inl = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(both)).segment_plane(s.gate.plane_tol, 3, 1000)
+            try:
+                _, psi, _roll = yaw_roll(np.array(model[:3]), frame.a1, frame.a2)
+            except ValueError:  # a horizontal plane (the water): no yaw at all
+                psi = float("nan")
+            rope = both[np.asarray(inl, int)]
         c4 = clock()
         a = b = c = float("nan")
         if math.isfinite(psi):

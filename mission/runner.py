@@ -610,6 +610,7 @@ class Runner:
         self._servo_t_est = estimate.t
         rec = {"t": estimate.t, "a": estimate.a, "b": estimate.b, "c": estimate.c, "psi": estimate.psi,
                "roll": estimate.roll, "ok": estimate.ok, "endpoints_only": estimate.endpoints_only,
+               "low_quality": bool(getattr(estimate, "low_quality", False)),
                "n_points": estimate.n_points, "ms": estimate.ms, "reason": estimate.reason or ""}
         self.log.log("estimate", now, rec)
         core = self.core

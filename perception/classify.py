@@ -26,6 +26,7 @@ holds the blob mask (`Debug.not_rope_mask`) and the 3-D points it removed (`Debu
 """
 from __future__ import annotations
 
+import functools
 import math
 
 import cv2
@@ -45,24 +46,33 @@ def split_blobs(mask: np.ndarray, depth: np.ndarray, depth_scale: float, fx: flo
     dt = cv2.distanceTransform(mask, cv2.DIST_L2, 3)  # [mask px]
     # a core pixel is deeper inside the red than the bound at the farthest depth that matters
     # (`far`: litter near the rope is within ~L of the camera)
-    cand = dt > blob_half_width * fx / (far * stride)
-    if not cand.any():
-        return np.zeros_like(mask)
-    ii, jj = np.nonzero(cand)
+    thr = blob_half_width * fx / (far * stride)
+    if not float(dt.max()) > thr:
+        return np.zeros_like(mask)  # nothing thick enough even at the farthest depth (the usual frame)
+    nz = cv2.findNonZero(cv2.compare(dt, thr, cv2.CMP_GT)).reshape(-1, 2)  # (x, y) rows; ~10x np.nonzero
+    jj, ii = nz[:, 0], nz[:, 1]
     u0, v0 = origin
     z = depth[v0 + stride * ii, u0 + stride * jj].astype(np.float64) * depth_scale
     half = dt[ii, jj] * stride * z / fx  # [m]
     core_px = (z > 0) & (half > blob_half_width)
     if not core_px.any():
         return np.zeros_like(mask)
-    core = np.zeros_like(mask)
-    core[ii[core_px], jj[core_px]] = 255
-    # grow by the bound in mask pixels at the core's nearest depth (the largest radius)
+    ci, cj = ii[core_px], jj[core_px]
+    # grow by the bound in mask pixels at the core's nearest depth (the largest radius), within the
+    # core's bounding box grown as much (dilating the whole mask with a large kernel costs ~1 ms)
     grow = int(math.ceil(blob_half_width * fx / (float(z[core_px].min()) * stride))) + 1
     grow = min(grow, max_grow_px)
-    k = 2 * grow + 1
-    blob = cv2.dilate(core, cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (k, k)))
-    return cv2.bitwise_and(blob, mask)
+    h, w = mask.shape
+    i0, i1 = max(int(ci.min()) - grow, 0), min(int(ci.max()) + grow + 1, h)
+    j0, j1 = max(int(cj.min()) - grow, 0), min(int(cj.max()) + grow + 1, w)
+    outside = np.full((i1 - i0, j1 - j0), 255, np.uint8)
+    outside[ci - i0, cj - j0] = 0
+    # the core grown by `grow`: within that distance of it (a distance transform is cheaper than a
+    # dilation by a large disc)
+    near = cv2.compare(cv2.distanceTransform(outside, cv2.DIST_L2, 3), float(grow), cv2.CMP_LE)
+    blob = np.zeros_like(mask)
+    blob[i0:i1, j0:j1] = cv2.bitwise_and(near, mask[i0:i1, j0:j1])
+    return blob
 
 
 def surface_height(depth: np.ndarray, depth_scale: float, K: np.ndarray, T_world_camera: np.ndarray,
@@ -106,32 +116,40 @@ def rope_support(points_world: np.ndarray, rgb: np.ndarray, depth: np.ndarray, d
     R, t = T_world_camera[:3, :3], T_world_camera[:3, 3]
     pc = (points_world - t) @ R
     zc = pc[:, 2]
-    front = zc > max(depth_min, 1e-3)
-    pc, zc = pc[front], zc[front]
-    u = np.rint(K[0, 0] * pc[:, 0] / zc + K[0, 2]).astype(np.int64)
-    v = np.rint(K[1, 1] * pc[:, 1] / zc + K[1, 2]).astype(np.int64)
     h, w = depth.shape
     r = radius_px
-    inside = (u >= r) & (u < w - r) & (v >= r) & (v < h - r)
-    u, v, zc = u[inside], v[inside], zc[inside]
-    if len(u) == 0:
+    with np.errstate(divide="ignore", invalid="ignore"):
+        u = np.rint(K[0, 0] * pc[:, 0] / zc + K[0, 2])
+        v = np.rint(K[1, 1] * pc[:, 1] / zc + K[1, 2])
+    inside = (zc > max(depth_min, 1e-3)) & (u >= r) & (u < w - r) & (v >= r) & (v < h - r)
+    if not inside.any():
         return 0, 0
-    # a sparse neighbourhood: every second pixel out to ±r (the rope is ≥ 3 px wide where it matters)
-    offs = np.arange(-r, r + 1, 2) if r >= 2 else np.arange(-r, r + 1)
-    du, dv = np.meshgrid(offs, offs)
-    uu = u[:, None] + du.ravel()[None]  # (N, P)
-    vv = v[:, None] + dv.ravel()[None]
-    red_px = is_red(rgb[vv, uu].reshape(-1, 3)).reshape(uu.shape)
-    d = depth[vv, uu].astype(np.float64) * depth_scale
+    zc = zc[inside]
+    # a sparse neighbourhood: every second pixel out to ±r (the rope is ≥ 3 px wide where it matters),
+    # as offsets into the flattened image
+    idx = (v[inside].astype(np.int64) * w + u[inside].astype(np.int64))[:, None] + _offsets(r, w)[None]
+    red_px = is_red(rgb.reshape(-1, 3)[idx.ravel()]).reshape(idx.shape)
+    d = depth.ravel()[idx] * depth_scale
     # seen: red at the rope's depth (or red without a depth). Looking along the rope, a rope shifted
     # along its own image (e.g. lower, nearer) still lands on red pixels: the depth tells them apart
-    red = (red_px & ((d <= 0) | (np.abs(d - zc[:, None]) < depth_tol))).any(1)
+    zcol = zc[:, None]
+    red = (red_px & ((d <= 0) | (np.abs(d - zcol) < depth_tol))).any(1)
     # hidden (something nearer: an occluder) or unknown (no depth: glare, dropouts) over most of the
     # neighbourhood; a few dropped pixels (2 % of all) do not excuse a missing rope
-    nearer_or_none = ((d <= 0) | (d < zc[:, None] - occluder_margin)).mean(1) > 0.5
+    nearer_or_none = ((d <= 0) | (d < zcol - occluder_margin)).mean(1) > 0.5
     seen = int(np.count_nonzero(red))
     contradicted = int(np.count_nonzero(~red & ~nearer_or_none))
     return seen, contradicted
+
+
+@functools.lru_cache(maxsize=16)
+def _offsets(r: int, width: int) -> np.ndarray:
+    """Flattened-image offsets of `rope_support`'s neighbourhood: every second pixel within ±r."""
+    offs = np.arange(-r, r + 1, 2) if r >= 2 else np.arange(-r, r + 1)
+    dv, du = np.meshgrid(offs, offs, indexing="ij")
+    out = (dv * width + du).ravel()
+    out.setflags(write=False)
+    return out
 
 
 def roi_origin(roi: Roi | None) -> tuple[int, int]:

@@ -61,7 +61,7 @@ WARM_SHARE = 0.9
 ROI_REFRESH = 1.0
 JUMP_MAX_GAP = 0.2  # [s] an estimate is compared with the previous frame's only within this gap
 SURFACE_REFRESH = 0.5  # [s] the water's height is measured again at least this often
-N_SUPPORT = 48  # points of the fitted rope projected into the image to check that the camera sees it there
+N_SUPPORT = 32  # points of the fitted rope projected into the image to check that the camera sees it there
 
 
 @dataclass(frozen=True)
@@ -71,9 +71,9 @@ class Quality:
     support: share of the fitted rope's visible length where the camera sees red (NaN: too little of
     it in view to tell); inlier_share: share of the gated points the final fit kept; rms [m]: their RMS
     distance to the fitted curve; a2_offset [m]: the located A2's distance from robot 2's GPS A2
-    (NaN: not located); jump_deg [°], jump_a [-]: change from the previous frame (NaN: none within
-    JUMP_MAX_GAP) of the estimate's offset from the shape the attachment points imply (ψ, and a
-    relative to a); surface_z [m]: the water's measured
+    (NaN: not located); jump_deg [°], jump_a2 [m]: change from the previous frame (NaN: none within
+    JUMP_MAX_GAP) of the estimate's offset from what the robots' positions imply (ψ from the A1 -> A2
+    direction; the located A2 from robot 2's GPS A2); surface_z [m]: the water's measured
     height (NaN: not measured); span [m]: the rope's length between the outermost kept points, along the fitted curve."""
 
     support: float = math.nan
@@ -81,7 +81,7 @@ class Quality:
     rms: float = math.nan
     a2_offset: float = math.nan
     jump_deg: float = math.nan
-    jump_a: float = math.nan
+    jump_a2: float = math.nan
     surface_z: float = math.nan
     span: float = math.nan
 
@@ -167,9 +167,9 @@ class RopePipeline:
         self.fitter = ParabolaFitter(s.rope_length, s.length_band)
         self.debug = Debug()
         self._track: Track | None = None  # what the last good frame leaves the next (perception.track)
-        # (t, ψ offset, a offset) of the previous frame's fit from the endpoint model (the jump check)
-        self._last: tuple[float, float, float] | None = None
-        self._offset: tuple[float, float, float] | None = None
+        # (t, ψ offset [rad], A2 offset (3,) [m]) of the previous frame's fit from the robots' positions
+        self._last: tuple | None = None
+        self._offset: tuple | None = None
         self._surface: tuple[float, float] | None = None  # (t, height [m]) of the water, last measured
 
     def reset(self) -> None:
@@ -438,16 +438,16 @@ class RopePipeline:
         seen, contra = rope_support(pred, frame.rgb, frame.depth, float(frame.depth_scale), K, T,
                                     lambda px: is_red(px, seg), s.depth_min, radius)
         support = seen / (seen + contra) if seen + contra >= 6 else math.nan
-        # time: the estimate's offset from the shape the robots' positions imply (the endpoint model)
-        # changes slowly (a GPS bias, the wind's swing); a jump of it between frames is a fit that
-        # changed what it explains (litter), not a rope that moved (the robots' motion is taken out)
-        ref = self.fitter.endpoints_only(*world_to_parabola(a2[None], a1, psi)[0, 1:])
-        offset = (float(wrap_angle(psi - psi_from_attachments(a1, a2))), fit.a - ref.a)
-        jump_deg = jump_a = math.nan
+        # time: the estimate's offset from what the robots' positions imply (ψ of A1 -> A2 from the GPS;
+        # the located A2 from robot 2's GPS) changes slowly (a GPS bias, the wind's swing); a jump of
+        # it between frames is a fit that changed what it explains (litter), not a rope that moved (the
+        # robots' own motion is taken out)
+        offset = (float(wrap_angle(psi - psi_from_attachments(a1, a2))), a2_used - a2)
+        jump_deg = jump_a2 = math.nan
         last = self._last
         if last is not None and math.isfinite(t) and 0.0 <= t - last[0] <= JUMP_MAX_GAP:
             jump_deg = math.degrees(abs(float(wrap_angle(offset[0] - last[1]))))
-            jump_a = abs(offset[1] - last[2]) / max(abs(fit.a), 0.1)
+            jump_a2 = float(np.linalg.norm(offset[1] - last[2]))
         self._offset = (t, *offset)
         # the rope's length the kept points span (arc length along the fitted curve between the
         # outermost ones): a short piece, e.g. the rope mostly out of view, does not fix its shape
@@ -459,7 +459,7 @@ class RopePipeline:
             span = 0.0
         quality = Quality(support=support, inlier_share=len(used) / max(n_gated, 1), rms=rms, span=span,
                           a2_offset=float(np.linalg.norm(a2_used - a2)) if located is not None else math.nan,
-                          jump_deg=jump_deg, jump_a=jump_a, surface_z=dbg.surface_z)
+                          jump_deg=jump_deg, jump_a2=jump_a2, surface_z=dbg.surface_z)
         problems = []
         if quality.inlier_share < q.min_inlier_share:
             problems.append(f"{100 * quality.inlier_share:.0f} % of the gated points on the rope")
@@ -467,8 +467,8 @@ class RopePipeline:
             problems.append(f"the rope seen over {100 * span:.0f} cm only")
         if not quality.rms <= q.max_rms:
             problems.append(f"residual {100 * quality.rms:.1f} cm")
-        if jump_deg > q.max_jump_deg or jump_a > q.max_jump_a:
-            problems.append(f"jump from the previous frame (ψ {jump_deg:.1f}°, a {100 * jump_a:.0f} %)")
+        if jump_deg > q.max_jump_deg or jump_a2 > q.max_jump_a2:
+            problems.append(f"jump from the previous frame (ψ {jump_deg:.1f}°, A2 {100 * jump_a2:.0f} cm)")
         return quality, problems
 
 

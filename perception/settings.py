@@ -16,7 +16,7 @@ the file and the dotted key, e.g. ``robot1.yaml: perception.weights.w_d: must be
                 depth_sigma: 0.01, a2_sigma: 0.2}      # [m] 1-σ: rope point (camera), A2 (robot 2's GPS)
       length_band: [0.9, 1.1]           # 0.9 L <= g <= 1.1 L
       quality: {blob_half_width: 0.02, surface_clearance: 0.03, min_support: 0.7, min_inlier_share: 0.25,
-                max_rms: 0.025, max_jump_deg: 10.0, max_jump_a: 0.3, min_span: 0.4}   # rope or not rope
+                max_rms: 0.025, max_jump_deg: 10.0, max_jump_a2: 0.15, min_span: 0.2}   # rope or not rope
       camera:                           # robot-1 body (x forward, y left, z up) -> camera (OpenCV axes)
         translation: [0.05, -0.05, -0.05]
         pan_deg: -90.0                  # -90: looking to the robot's right, towards robot 2
@@ -100,8 +100,8 @@ class QualitySettings:
     projected into the image, is seen on less than this share of its visible length (the camera sees
     the water behind it instead) is not the rope: the estimate is endpoints-only. min_inlier_share:
     fewer of the gated points on the fitted rope, max_rms [m]: a larger RMS distance of its points,
-    max_jump_deg / max_jump_a: a yaw change [°] or a relative change of a from the previous frame
-    (≤ 0.2 s before) beyond these, min_span [m]: the kept points spanning less of the rope's length
+    max_jump_deg / max_jump_a2: a change [°] of the yaw's offset from A1 -> A2, or [m] of the located
+    A2's offset from robot 2's GPS, from the previous frame (≤ 0.2 s before) beyond these, min_span [m]: the kept points spanning less of the rope's length
     (the rope mostly out of view or hidden): the estimate is flagged low quality (the servo freezes)."""
 
     blob_half_width: float = 0.02
@@ -110,8 +110,8 @@ class QualitySettings:
     min_inlier_share: float = 0.25
     max_rms: float = 0.025
     max_jump_deg: float = 10.0
-    max_jump_a: float = 0.3
-    min_span: float = 0.4
+    max_jump_a2: float = 0.15
+    min_span: float = 0.2
 
 
 @dataclass(frozen=True)
@@ -260,7 +260,7 @@ class PerceptionSettings:
             min_inlier_share=q.number("min_inlier_share", dq.min_inlier_share, min=0.0, max=1.0),
             max_rms=q.number("max_rms", dq.max_rms, min=0.0, min_exclusive=True, max=1.0),
             max_jump_deg=q.number("max_jump_deg", dq.max_jump_deg, min=0.0, min_exclusive=True, max=180.0),
-            max_jump_a=q.number("max_jump_a", dq.max_jump_a, min=0.0, min_exclusive=True, max=100.0),
+            max_jump_a2=q.number("max_jump_a2", dq.max_jump_a2, min=0.0, min_exclusive=True, max=100.0),
             min_span=q.number("min_span", dq.min_span, min=0.0, max=100.0),
         )
         q.done()

@@ -6,6 +6,7 @@ Targets: no frame reported good but wrong (|ψ error| > 5° or |a error| > 20 %)
 of the frames with at least half of the rope in view give a good estimate; frames without the rope
 (litter only, rope hidden, nothing) are endpoints-only or not ok, never a fit; the accuracy targets
 (ψ p95 ≤ 0.5°, a p95 ≤ 5 %) hold on the good estimates. pytest -s prints the per-sequence table.
+The set is rendered once for the module (~20 s): those tests are `slow`; the cues' own tests are not.
 """
 import math
 
@@ -39,6 +40,7 @@ def scores(sequences):
     return {sc.name: sc for sc in out}
 
 
+@pytest.mark.slow
 def test_every_sequence_is_rendered_as_named(sequences):
     assert tuple(sequences) == hard_set.SEQUENCES
     for name in ("litter_lowest_1", "litter_lowest_3", "litter_lowest_5", "litter_lowest_10"):
@@ -55,11 +57,13 @@ def test_every_sequence_is_rendered_as_named(sequences):
     assert all(0.5 <= s.rope_in_view < 0.97 for s in sequences["glare"].samples)  # washed out in places
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("name", hard_set.SEQUENCES)
 def test_no_frame_is_reported_good_but_wrong(scores, name):
     assert scores[name].good_but_wrong == 0, scores[name].line()
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("name", [n for n in hard_set.SEQUENCES if n not in NO_ROPE])
 def test_frames_with_half_the_rope_in_view_give_good_estimates(scores, name):
     sc = scores[name]
@@ -67,12 +71,14 @@ def test_frames_with_half_the_rope_in_view_give_good_estimates(scores, name):
         assert sc.good_share >= 0.95, sc.line()
 
 
+@pytest.mark.slow
 def test_at_least_95_percent_good_over_the_set(scores):
     half = sum(sc.half_in_view for sc in scores.values())
     good = sum(sc.good_half for sc in scores.values())
     assert half >= 80 and good >= 0.95 * half
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("name", NO_ROPE)
 def test_frames_without_the_rope_are_never_a_fit(sequences, name):
     pipe = RopePipeline(PerceptionSettings(rope_length=sequences[name].rope_length))
@@ -82,6 +88,7 @@ def test_frames_without_the_rope_are_never_a_fit(sequences, name):
         assert not est.good
 
 
+@pytest.mark.slow
 def test_accuracy_targets_hold_on_the_good_estimates(scores):
     psi = np.concatenate([sc.psi_err for sc in scores.values()])
     a = np.concatenate([sc.a_err for sc in scores.values()])
@@ -90,6 +97,7 @@ def test_accuracy_targets_hold_on_the_good_estimates(scores):
     assert np.percentile(a, 95) <= 5.0
 
 
+@pytest.mark.slow
 def test_not_rope_is_exposed_for_a_litter_detector(sequences):
     """The debug output names what is red but not rope: the blob's pixels and its 3-D points (issue 15)."""
     seq = sequences["litter_lowest_10"]
@@ -111,6 +119,7 @@ def test_not_rope_is_exposed_for_a_litter_detector(sequences):
     assert est.quality is not None and abs(est.quality.surface_z - dbg.surface_z) < 1e-12
 
 
+@pytest.mark.slow
 def test_one_bad_frame_does_not_lock_the_tracker_onto_litter(sequences):
     """A tracked rope, then a frame with only litter where the rope was (the rope hidden), then the rope
     again: the bad frame is not a fit, and the next frame starts cold on the whole image."""

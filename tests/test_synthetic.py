@@ -7,7 +7,7 @@ import pytest
 
 from perception.segment import red_mask
 from perception.settings import PerceptionSettings, SegmentationSettings, SyntheticSettings
-from perception.sources.synthetic import SyntheticCamera, attachments_for, robot1_position, rope_points, true_shape
+from perception.sources.synthetic import SyntheticCamera, attachments_for, robot1_position, true_shape
 from planner.catenary import Catenary
 from planner.frames import tool_y_axis, world_to_parabola
 

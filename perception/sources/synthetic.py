@@ -34,7 +34,7 @@ import numpy as np
 from perception.settings import PerceptionSettings, SyntheticSettings, camera_transform
 from perception.sources import Frame, camera_pose
 from planner.catenary import Catenary
-from planner.frames import psi_from_attachments, tool_y_axis, world_to_parabola
+from planner.frames import psi_from_attachments, tool_y_axis
 
 ROPE_RGB = np.array([200.0, 22.0, 28.0])
 LITTER_RGB = np.array([215.0, 30.0, 26.0])

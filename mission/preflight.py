@@ -321,7 +321,9 @@ def check_camera(robot: int, source: str, frames: Optional[int], seconds: float,
     if source == "none":
         return Check(name, SKIP, "no camera on this robot (camera.source: none)")
     if error:
-        return Check(name, FAIL, f"{source}: {error}", "plug the RealSense into a USB 3 port; check camera.source")
+        fix = ("install it: pip install 'litter-rope[realsense]' (on the Pi: librealsense with its Python wrapper)"
+               if "not installed" in error else "plug the RealSense into a USB 3 port; check camera.source")
+        return Check(name, FAIL, f"{source}: {error}", fix)
     if source == "synthetic":
         return Check(name, SKIP, "synthetic camera (simulation)")
     if not frames:
@@ -366,7 +368,9 @@ def check_link(who: str, missing: Iterable[str], error: str = "", waited_s: floa
     """The Zenoh link: which of the other nodes were seen within `waited_s`."""
     name = f"{who} link"
     if error:
-        return Check(name, FAIL, error, "check link.listen / link.connect (and that `mission run` is not running here)")
+        fix = ("see the key line above" if "key" in error.lower() else
+               "check link.listen / link.connect and the TLS files (and that `mission run` is not running here)")
+        return Check(name, FAIL, error, fix)
     missing = sorted(missing)
     if missing:
         return Check(name, WARN, f"{', '.join(missing)} not seen in {waited_s:.0f} s",

@@ -187,6 +187,17 @@ def test_an_autopilot_that_does_not_answer_exits_3_naming_it(tmp_path):
     assert "robot2 autopilot" in text and f"udpin://127.0.0.1:{port}: no answer in 1 s" in text
 
 
+def test_an_autopilot_url_that_cannot_be_opened_fails_naming_it(tmp_path):
+    zenoh = {n: free_port(socket.SOCK_STREAM) for n in ("ground", "robot1", "robot2")}
+    cfgs = write_configs(tmp_path, {1: 14540}, zenoh)
+    data = yaml.safe_load(cfgs[1].read_text())
+    data["autopilot_url"] = "serial:///dev/litter-no-such-tty:921600"
+    cfgs[1].write_text(yaml.safe_dump(data))
+    code, text = check(cfgs[1], "--no-link", "--timeout", "1")
+    assert code == 1
+    assert "FAIL robot1 autopilot serial:///dev/litter-no-such-tty:921600: cannot open it" in flat(text)
+
+
 def test_plan_outside_the_geofence_fails(rig, tmp_path, tiny_plan):
     import json
     aps, cfgs = rig

@@ -71,6 +71,7 @@ class AutopilotReading:
     """What `read_autopilot` got (None: not received)."""
 
     answered: bool = False
+    open_error: str = ""      # MAVSDK could not open the connection (no such device, port busy)
     heartbeat_sysid: Optional[int] = None
     params: dict[str, Optional[float]] = field(default_factory=dict)
     fix_type: Optional[int] = None
@@ -106,7 +107,11 @@ async def read_autopilot(url: str, timeout: float) -> AutopilotReading:
     route_mavsdk_log()
     out = AutopilotReading()
     async with Mavsdk(Configuration.create_with_component_type(ComponentType.GROUND_STATION)) as sdk:
-        await sdk.add_any_connection(url)
+        try:
+            await sdk.add_any_connection(url)
+        except Exception as exc:   # MavsdkConnectionError: a missing or busy serial device, a bad address
+            out.open_error = str(exc) or type(exc).__name__
+            return out
         system = await sdk.first_autopilot(timeout_s=timeout)
         if system is None:
             return out
@@ -163,6 +168,10 @@ def autopilot_checks(cfg, reading: AutopilotReading, timeout: float) -> list[pf.
     from mission.frames import geodetic_to_ned
 
     who = f"robot{cfg.robot}"
+    if reading.open_error:
+        device = cfg.autopilot_url.split("://", 1)[-1].split(":", 1)[0]
+        return [pf.Check(f"{who} autopilot", pf.FAIL, f"{cfg.autopilot_url}: cannot open it ({reading.open_error})",
+                         f"is {device} there and free (`mission run` holds it while it runs)? check autopilot_url")]
     if not reading.answered:
         return [pf.Check(f"{who} autopilot", pf.FAIL, f"{cfg.autopilot_url}: no answer in {timeout:g} s",
                          "power the Pixhawk; check the cable, autopilot_url and its baud (SER_TEL2_BAUD)")]
@@ -329,7 +338,7 @@ async def _check(args, cfgs, ground) -> tuple[list[pf.Check], bool]:
         print(f"robot{cfg.robot}: reading the autopilot at {cfg.autopilot_url} ...", flush=True)
         reading = await read_autopilot(cfg.autopilot_url, timeout)
         readings[cfg.robot] = reading
-        timed_out |= not reading.answered
+        timed_out |= not reading.answered and not reading.open_error
         checks += autopilot_checks(cfg, reading, timeout)
     sysids = {r: int(x.params["MAV_SYS_ID"]) for r, x in readings.items() if x.params.get("MAV_SYS_ID") is not None}
     for cfg in cfgs:

@@ -336,7 +336,8 @@ async def _check(args, cfgs, ground) -> tuple[list[pf.Check], bool]:
     timed_out = False
     for cfg in cfgs:
         print(f"robot{cfg.robot}: reading the autopilot at {cfg.autopilot_url} ...", flush=True)
-        reading = await read_autopilot(cfg.autopilot_url, timeout)
+    got = await asyncio.gather(*(read_autopilot(cfg.autopilot_url, timeout) for cfg in cfgs))   # side by side
+    for cfg, reading in zip(cfgs, got):
         readings[cfg.robot] = reading
         timed_out |= not reading.answered and not reading.open_error
         checks += autopilot_checks(cfg, reading, timeout)

@@ -198,6 +198,22 @@ def test_an_autopilot_url_that_cannot_be_opened_fails_naming_it(tmp_path):
     assert "FAIL robot1 autopilot serial:///dev/litter-no-such-tty:921600: cannot open it" in flat(text)
 
 
+def test_camera_recorded_opens_and_realsense_missing_fails(rig, tmp_path):
+    aps, cfgs = rig
+    npz = tmp_path / "frames.npz"
+    assert main(["record", "-o", str(npz), "--frames", "2", "--separation", "1.6"]) == 0
+    data = yaml.safe_load(cfgs[1].read_text())
+    data["camera"] = {"source": "recorded", "recording": str(npz), "worker": "thread"}
+    cfgs[1].write_text(yaml.safe_dump(data))
+    code, text = check(cfgs[1], "--no-link")
+    assert "PASS robot1 camera recorded: 2 frames" in flat(text) and code == 0, text
+    data["camera"] = {"source": "realsense", "worker": "thread"}   # no RealSense on this machine
+    cfgs[1].write_text(yaml.safe_dump(data))
+    code, text = check(cfgs[1], "--no-link", "--camera-seconds", "1")
+    assert code == 1 and "FAIL robot1 camera realsense:" in flat(text)
+    assert "pyrealsense2 is not installed" in flat(text) or "cannot start the RealSense" in flat(text)
+
+
 def test_plan_outside_the_geofence_fails(rig, tmp_path, tiny_plan):
     import json
     aps, cfgs = rig

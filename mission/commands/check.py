@@ -193,12 +193,16 @@ def camera_check(cfg, seconds: float) -> pf.Check:
     cam = cfg.camera
     if cam.source in ("none", "synthetic"):
         return pf.check_camera(cfg.robot, cam.source, None, seconds, None)
-    if cam.source == "recorded":
+    if cam.source == "recorded":   # the recording opens and its frames decode (for `seconds` at most)
         try:
             from perception.sources.recorded import RecordedSource
             source = RecordedSource(cam.recording)
+            frames, t0 = 0, time.monotonic()
             try:
-                frames = sum(1 for _ in source)
+                for _ in source:
+                    frames += 1
+                    if time.monotonic() - t0 > seconds:
+                        break
             finally:
                 source.close()
         except Exception as exc:

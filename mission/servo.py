@@ -54,6 +54,7 @@ import numpy as np
 
 from mission.servo_model import interaction_matrix, relative_from_shape
 from planner.frames import wrap_angle
+from planner.declare import read_settings, setting
 from planner.validate import Section
 
 
@@ -85,42 +86,27 @@ class ShapeSample:
 class ServoSettings:
     """Gains and limits of the shape servo (robot config, section `servo`)."""
 
-    enabled: bool = True
-    #: proportional gain = designed decay rate of the shape error [1/s]
-    k_c: float = 0.5
-    #: integral gain on the windowed error integral [1/s²]
-    k_i: float = 0.05
-    #: n_w: number of estimates in the sliding integration window
-    window: int = 30
-    #: bound on |v_rel| [m/s]; each robot moves at most half of it
-    v_rel_max: float = 0.3
-    #: bound on each robot's accumulated correction |Δp_i| [m]
-    dp_max: float = 0.5
-    #: an estimate older than this [s] freezes the servo
-    stale_after_s: float = 0.5
-    #: λ of the damped least-squares inverse of J (J's rows are in 1/m², 1/m, rad/m)
-    damping: float = 0.02
-    #: the servo never commands the attachment points farther apart than this fraction of the rope
-    #: length (nor farther than the plan itself, if the plan is closer to taut) [-]
-    max_span: float = 0.98
+    enabled: bool = setting(True, "run the shape servo (leader); false: fly the plan uncorrected")
+    k_c: float = setting(0.5, "proportional gain = designed decay rate of the shape error", unit="1/s",
+                         min=0.0, max=20.0, min_exclusive=True)
+    k_i: float = setting(0.05, "integral gain on the windowed error integral", unit="1/s²", min=0.0, max=20.0)
+    window: int = setting(30, "n_w: number of estimates in the sliding integration window", min=1, max=100_000)
+    v_rel_max: float = setting(0.3, "bound on |v_rel|; each robot moves at most half of it", unit="m/s",
+                               min=0.0, max=5.0, min_exclusive=True)
+    dp_max: float = setting(0.5, "bound on each robot's accumulated correction |Δp_i|", unit="m",
+                            min=0.0, max=5.0, min_exclusive=True)
+    stale_after_s: float = setting(0.5, "an estimate older than this freezes the servo", unit="s",
+                                   min=0.0, max=10.0, min_exclusive=True)
+    damping: float = setting(0.02, "λ of the damped least-squares inverse of J (J's rows in 1/m², 1/m, rad/m)",
+                             min=0.0, max=10.0)
+    max_span: float = setting(0.98, "the servo never commands the attachment points farther apart than this "
+                                    "fraction of the rope length (nor farther than the plan itself, if the plan "
+                                    "is closer to taut)", min=0.5, max=1.0)
 
     @classmethod
     def from_section(cls, section: Section) -> "ServoSettings":
         """Read the `servo` section of a robot config; unknown keys are errors naming the key."""
-        d = cls()
-        settings = cls(
-            enabled=section.boolean("enabled", d.enabled),
-            k_c=section.number("k_c", d.k_c, min=0.0, max=20.0, min_exclusive=True),
-            k_i=section.number("k_i", d.k_i, min=0.0, max=20.0),
-            window=section.number("window", d.window, min=1, max=100_000, integer=True),
-            v_rel_max=section.number("v_rel_max", d.v_rel_max, min=0.0, max=5.0, min_exclusive=True),
-            dp_max=section.number("dp_max", d.dp_max, min=0.0, max=5.0, min_exclusive=True),
-            stale_after_s=section.number("stale_after_s", d.stale_after_s, min=0.0, max=10.0, min_exclusive=True),
-            damping=section.number("damping", d.damping, min=0.0, max=10.0),
-            max_span=section.number("max_span", d.max_span, min=0.5, max=1.0),
-        )
-        section.done()
-        return settings
+        return read_settings(cls, section)
 
 
 @dataclass(frozen=True)

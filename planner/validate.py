@@ -70,6 +70,8 @@ class Section:
         self.path = path
         self.source = source
         self._read: set[str] = set()
+        #: every key this mapping may have, when a declaration (planner.declare) says so
+        self.declared: set[str] | None = None
 
     # -- construction ---------------------------------------------------------------------------
     @classmethod
@@ -101,6 +103,9 @@ class Section:
         self._read.add(key)
         if key not in self.data:
             if default is _REQUIRED:
+                typo = self._misspelt(key)
+                if typo is not None:
+                    raise self.error(typo, f"unknown key (did you mean {key!r}? it is required)")
                 raise self.error(key, "missing (required)")
             return default
         return self.data[key]
@@ -154,12 +159,20 @@ class Section:
             raise self.error(key, f"needs at least {min_len} entries, got {len(value)}")
         return value
 
+    def _misspelt(self, key: str) -> str | None:
+        """A key of the data that looks like a misspelling of the missing `key`: not read yet and not
+        declared. Without a declaration only a close match counts (z_max is no typo of z_min)."""
+        candidates = [str(k) for k in self.data if k not in self._read
+                      and (self.declared is None or k not in self.declared)]
+        hits = difflib.get_close_matches(key, candidates, n=1, cutoff=0.6 if self.declared is not None else 0.8)
+        return hits[0] if hits else None
+
     def done(self) -> None:
         """Reject keys that were never read: they are typos or settings this version ignores."""
         unknown = [k for k in self.data if k not in self._read]
         if unknown:
             key = str(unknown[0])
-            known = sorted(str(k) for k in self._read)
+            known = sorted(str(k) for k in self._read | (self.declared or set()))
             hint = difflib.get_close_matches(key, known, n=1)
             msg = "unknown key" + (f" (did you mean {hint[0]!r}?)" if hint else "")
             if known:

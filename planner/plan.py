@@ -193,8 +193,9 @@ class Plan:
         """sha256 hex digest of the canonical JSON."""
         return hashlib.sha256(self.canonical_json()).hexdigest()
 
-    def save(self, path: str | Path) -> None:
-        """Write the plan atomically (temporary file in the same directory, fsync, rename)."""
+    def save(self, path: str | Path) -> str:
+        """Write the plan atomically (temporary file in the same directory, fsync, rename); its
+        `digest` (computed from the bytes written: the JSON is encoded once)."""
         path = Path(path)
         data = self.canonical_json()  # fails before anything is written
         fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent or ".")
@@ -211,6 +212,7 @@ class Plan:
             except FileNotFoundError:
                 pass
             raise
+        return hashlib.sha256(data).hexdigest()
 
     @classmethod
     def load(cls, path: str | Path) -> "Plan":

@@ -52,10 +52,12 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
-from scipy.interpolate import BSpline, make_interp_spline
-from scipy.optimize import minimize_scalar
+
+if TYPE_CHECKING:  # scipy is imported by the waypoint segment alone (0.4 s of `mission plan` otherwise)
+    from scipy.interpolate import BSpline
 
 from planner.frames import wrap_angle
 from planner.validate import InputError
@@ -411,6 +413,9 @@ def _arc(spec: ArcSpec, p0: np.ndarray, litter: np.ndarray, tol: float, source) 
 
 def _waypoints(spec: WaypointsSpec, p0: np.ndarray, v_in: np.ndarray | None, litter: np.ndarray,
                tol: float, source, a_in: np.ndarray | None = None, v_out: np.ndarray | None = None) -> SplinePath:
+    from scipy.interpolate import make_interp_spline
+    from scipy.optimize import minimize_scalar
+
     pts = np.vstack([p0, np.asarray(spec.points, dtype=float)])
     chords = np.linalg.norm(np.diff(pts, axis=0), axis=1)
     if np.any(chords < 1e-6):

@@ -36,7 +36,7 @@ def run(args: argparse.Namespace) -> int:
     elapsed = time.perf_counter() - start
     try:
         out.parent.mkdir(parents=True, exist_ok=True)
-        plan.save(out)
+        digest = plan.save(out)
     except OSError as exc:
         print(f"mission plan: cannot write {out}: {exc.strerror or exc}")
         return EXIT_FAILED
@@ -61,7 +61,7 @@ def run(args: argparse.Namespace) -> int:
           f"(limit {robots.max_roll_deg:g}°), max robot speed {speed:.2f} m/s")
     low = min(float(plan.robot(i).position[:, 2].min()) for i in (1, 2))
     print(f"  lowest robot height {low:.2f} m (limit {robots.min_height:g} m)")
-    print(f"  written: {out} (sha256 {plan.digest()[:16]}…)")
+    print(f"  written: {out} (sha256 {digest[:16]}…)")
     for f in figures:
         print(f"  figure: {f}")
     return EXIT_OK

@@ -65,6 +65,7 @@ from mission import compat
 from mission.config import RobotConfig
 from mission.exitcodes import StopCause
 from mission.flightlog import FlightLog
+from mission.leader import LeaderStep
 from mission.link.clock import ClockOffset
 from mission.link.messages import Correction as CorrectionMessage
 from mission.link.messages import Pose, State
@@ -191,14 +192,12 @@ class Runner:
         self._failures: list[ActionFailure] = []
         self._actions: asyncio.Queue | None = None
         self._last_state_pub = -math.inf
-        self._last_reason = ""
         self._published_state: Optional[str] = None
         self.plan_verdicts = PlanVerdicts(cfg.robot)   # the core's verdicts, answered to the ground
         self._corr_limiter = RateLimiter(CORRECTION_INTERVAL)
         self._corr_seq = 0
         self._own_correction: Optional[tuple[np.ndarray, float]] = None   # robot 1: (Δp1, monotonic time)
-        self._servo_t_est: Optional[float] = None
-        self.servo = None
+        self.leader: Optional[LeaderStep] = leader_step(cfg) if cfg.role == "leader" else None
         self.scene: Optional[Scene] = None
         self.log: Optional[FlightLog] = None
         self.link = None
@@ -231,7 +230,7 @@ class Runner:
     @property
     def reason(self) -> str:
         """The reason of the last abort, refusal or reasoned state change (what State.reason says)."""
-        return self._last_reason
+        return self.core.last_reason
 
     def kill(self, task: asyncio.Task) -> None:
         """Fault injection (tests, simulation): end `task` (the one running `run`) as a hard kill
@@ -297,7 +296,7 @@ class Runner:
                                                     "tick_time": self.tick_time.summary(),
                                                     "skipped": self.schedule.skipped if self.schedule else 0,
                                                     "state": self.core.state.value})
-        summary = RunSummary(self.core.state.value, self._last_reason, self.ticks, self.jitter.summary(),
+        summary = RunSummary(self.core.state.value, self.core.last_reason, self.ticks, self.jitter.summary(),
                              self.schedule.skipped if self.schedule else 0, str(flog.path), self.core.plan_digest,
                              self.stop_cause, self.stop_detail)
         if cancelled:
@@ -325,9 +324,6 @@ class Runner:
             self._perception = _default_perception(cfg, self)
         if self._perception is not None:
             self._perception.start()
-        if cfg.role == "leader" and cfg.servo.enabled:
-            from mission.servo import ShapeServo
-            self.servo = ShapeServo(cfg.servo, cfg.perception.rope_length)
         period = 1.0 / cfg.setpoint_rate_hz
         self.schedule = sched = DeadlineSchedule(period, loop.time())
         self.started.set()
@@ -403,7 +399,7 @@ class Runner:
                     and verdict.reason.startswith(("stale", "issued")):
                 # authentic, new, but out of its time window: tell the ground at once (replays get no answer)
                 self._refused_counter = verdict.message.counter
-                self._last_reason = f"{verdict.message.kind} refused: {verdict.reason}"
+                self.core.note_refusal(f"{verdict.message.kind} refused: {verdict.reason}")
                 self._published_state = None
         st = self._peer_state.latest
         peer_state, peer_reason = (st.state, st.reason) if st is not None else (p.state if p is not None else None, "")
@@ -571,8 +567,6 @@ class Runner:
         state = decision.state.value
         publish_now = state != self._published_state
         for ev in decision.events:
-            if ev.kind in ("abort", "refused", "plan_rejected") or (ev.kind == "state" and ev.reason):
-                self._last_reason = ev.reason
             if ev.kind == "refused":
                 self._refused_counter = self._tick_counters.get(ev.data.get("command"))
             if ev.publish:
@@ -589,46 +583,45 @@ class Runner:
             self._last_state_pub = now_mono
 
     def _publish_state(self, link, state: str, tel, now: float) -> None:
-        core = self.core
+        status = self.core.status()      # state, reason, plan digest and t0: the core's alone
         link.publish_state(State(
-            robot=self.robot, t=now, state=state, reason=self._last_reason[:500],
-            plan_digest=core.plan_digest, gps_fix=gps_fix_name(tel.gps_fix_type) if tel else "",
+            robot=self.robot, t=now, state=state, reason=status["reason"][:500],
+            plan_digest=status["plan_digest"], gps_fix=gps_fix_name(tel.gps_fix_type) if tel else "",
             battery_percent=(None if tel is None or tel.battery_percent is None
                              else min(max(tel.battery_percent, 0.0), 100.0)),
             flight_mode=tel.flight_mode if tel else "", armed=bool(tel.armed) if tel else False,
-            t0=core.t0, refused=self._refused_counter))
+            t0=status["t0"], refused=self._refused_counter))
         self._published_state = state
 
     # -- servo (robot 1) ------------------------------------------------------------------------
     def _servo_step(self, link, obs: Observation, now: float, now_mono: float) -> None:
-        """Robot 1: at the estimate rate, run the shape servo; Δp1 for the core, Δp2 to robot 2."""
-        if self._perception is None:
+        """Robot 1, once per new estimate: log it, run the leader's servo step (mission.leader: the same
+        decision as in the fast simulation); Δp1 for the core, Δp2 to robot 2."""
+        if self._perception is None or self.leader is None:
             return
         estimate = self._perception.latest()
-        if estimate is None or estimate.t == self._servo_t_est:
+        if not self.leader.is_new(estimate):
             return                        # the servo runs at the estimate rate
-        self._servo_t_est = estimate.t
         rec = {"t": estimate.t, "a": estimate.a, "b": estimate.b, "c": estimate.c, "psi": estimate.psi,
                "roll": estimate.roll, "ok": estimate.ok, "endpoints_only": estimate.endpoints_only,
                "n_points": estimate.n_points, "ms": estimate.ms, "reason": estimate.reason or ""}
         self.log.log("estimate", now, rec)
         core = self.core
-        if self.servo is None or core.state is not CoreState.EXECUTING or core.t0 is None:
+        step = self.leader.step(now, estimate, core.state, core.t0, core.plan, obs.peer_alive,
+                                obs.peer.age if obs.peer is not None else None)
+        if step is None:
             return
-        plan_t = min(max(now - core.t0, 0.0), float(core.plan.duration))
-        s_ref = core.plan.servo_reference.sample(plan_t)
-        peer_ok = obs.peer_alive and obs.peer is not None and obs.peer.age <= self.cfg.limits.peer_freeze_after
-        out = self.servo.update(now, estimate, s_ref, peer_ok)
-        self._own_correction = (np.asarray(out.dp1 if self.robot == 1 else out.dp2, float), now_mono)
-        dp_peer = out.dp2 if self.robot == 1 else out.dp1
+        out = step.out
+        self._own_correction = (step.correction_of(self.robot), now_mono)
         if self._corr_limiter.ready(now_mono):
+            dp_peer = step.correction_of(self.peer)
             link.publish_correction(CorrectionMessage(now, self._corr_seq, tuple(float(x) for x in dp_peer),
                                                       out.frozen))
             self._corr_seq += 1
             self.counters.corrections_sent += 1
         self.log.log("servo", now, {"e": out.error, "v_rel": out.v_rel, "dp1": out.dp1, "dp2": out.dp2,
                                     "frozen": out.frozen, "reason": out.reason or "", "saturated": out.saturated,
-                                    "s_ref": s_ref, "plan_time": plan_t})
+                                    "s_ref": step.s_ref, "plan_time": step.plan_time})
 
     # -- stopping -------------------------------------------------------------------------------
     async def _clean_stop(self, vehicle, link) -> None:
@@ -698,6 +691,14 @@ async def _open_link(cfg: RobotConfig, robot: int, attempts: int = 8, wait: floa
 #: vehicle is in OFFBOARD, so it never overrides a pilot).
 SETPOINT_WATCHDOG_PERIODS = 25
 SETPOINT_WATCHDOG_MIN_S = 0.5
+
+
+def leader_step(cfg: RobotConfig) -> LeaderStep:
+    """Robot 1's servo step (mission.leader) with the config's gains and its peer freeze limit."""
+    from mission.servo import ShapeServo
+
+    servo = ShapeServo(cfg.servo, cfg.perception.rope_length) if cfg.servo.enabled else None
+    return LeaderStep(servo, cfg.limits.peer_freeze_after)
 
 
 def setpoint_watchdog_s(cfg: RobotConfig) -> float:

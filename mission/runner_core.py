@@ -200,6 +200,11 @@ class RunnerCore:
         return Decision(self.state, setpoint, tuple(self._actions), tuple(self._events),
                         self._log_records(now, obs, setpoint))
 
+    def note_refusal(self, reason: str) -> None:
+        """A command the shell's link checks refused before it reached the core (authentic but out
+        of its time window): its reason is published next, as the core's own refusals are."""
+        self.last_reason = reason
+
     def status(self) -> dict:
         """What the shell publishes as the robot's State message (on every change and at >= 1 Hz):
         state value, the reason of the last state change / abort / refusal, plan digest, t0."""

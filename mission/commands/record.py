@@ -5,8 +5,8 @@ Sources:
              --yaw-deg with its hook at --hook, optionally moving with --velocity; for tests, demos and
              estimator tuning.
   realsense  a RealSense camera (optional extra pyrealsense2) on a bench, with static poses given on
-             the command line (--robot1, --robot2, --yaw-deg); in flight the runner records through
-             the estimator worker instead.
+             the command line (--robot1, --robot2, --yaw-deg); in flight the runner logs every
+             estimate to its flight log, not the frames.
   npz        re-record (e.g. cut with --frames) another recorded file.
 """
 from __future__ import annotations

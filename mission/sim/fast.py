@@ -13,7 +13,8 @@ calls, exactly where the field's async shells sit:
                      at once (an in-memory link), unless a robot was killed
     ground           prepare when both robots are airborne and hold the plan, start(t0 = now + lead)
                      when both are ready (as `mission start`)
-    leader           at the camera rate: estimate -> ShapeServo -> corrections for both robots
+    leader           at the camera rate: estimate -> mission.leader.LeaderStep (the field runner's servo
+                     step) -> corrections for both robots
 
 Time: `now` = seconds since the simulation started (both robots share it: no clock skew); the plan's
 time is t = now - t0. Each robot ticks at its setpoint rate (50 Hz), the world at `physics_rate_hz`.
@@ -34,6 +35,7 @@ from typing import Any, Callable, Optional
 
 import numpy as np
 
+from mission.leader import LeaderStep
 from mission.observation import (GPS_FIX_TYPES, Abort, ActionFailure, Correction, Observation, PeerPose, Prepare, Start,
                                  Telemetry)
 from mission.runner_core import Action, CoreSettings, RunnerCore, State
@@ -159,9 +161,8 @@ class FastSimulation:
         cores = self.opt.robot_core or {i: default_core_settings(i, plan, scenario.robots.min_separation) for i in (1, 2)}
         self.robots = {name: _Robot(name, i, RunnerCore(dataclasses.replace(cores[i], auto_takeoff=True)))
                        for i, name in enumerate(ROBOTS, 1)}
-        self.servo = ShapeServo(self.opt.servo_settings or ServoSettings(), self.L)
-        if not self.opt.servo:
-            self.servo = ShapeServo(dataclasses.replace(self.servo.settings, enabled=False), self.L)
+        servo = ShapeServo(self.opt.servo_settings or ServoSettings(), self.L) if self.opt.servo else None
+        self.leader = LeaderStep(servo, self.robots["robot1"].core.settings.limits.peer_freeze_after)
         self.events = sorted(list(s.events) + list(self.opt.extra_events), key=lambda e: e.at)
         self.recorder = Recorder({
             "scenario": getattr(scenario, "source", None), "mode": "fast", "seed": s.seed,
@@ -172,7 +173,7 @@ class FastSimulation:
         self._pipeline = None
         if self.camera_on:
             self._init_camera()
-        # As on robot 1 (perception.worker): every raw estimate goes through the shape Kalman filter.
+        # As on robot 1 (mission.runner_perception): every raw estimate goes through the shape Kalman filter.
         from perception.kalman import ShapeKalman
         from perception.settings import PerceptionSettings
         self._kalman = ShapeKalman((self.opt.perception_settings or PerceptionSettings()).kalman)
@@ -422,21 +423,22 @@ class FastSimulation:
         return ", ".join(f"{r.name} {r.state.value}" for r in self.robots.values())
 
     def _leader_step(self, t_plan: float) -> None:
-        """Robot 1 at the camera rate: estimate, servo, corrections to both robots."""
+        """Robot 1 at the camera rate: estimate, then the leader's servo step (mission.leader: the
+        runner's decision), corrections to both robots over the in-memory link."""
         r1, r2 = self.robots["robot1"], self.robots["robot2"]
         if not r1.alive:
             return
         est = self._estimate_shape(self.now) if r1.state is State.EXECUTING or r1.state is State.FINISHED else None
         if est is not None:
             self._estimate = est
-        if r1.state is not State.EXECUTING:
+        peer_age = None if r2.last_pose_t is None else self.now - r2.last_pose_t
+        core = r1.core
+        step = self.leader.step(self.now, est, core.state, core.t0, core.plan, r2.alive, peer_age)
+        if step is None:
             return
-        ref = self.refs.sample(t_plan)
-        peer_ok = r2.alive and r2.last_pose_t is not None and self.now - r2.last_pose_t < 0.3
-        out = self.servo.update(self.now, self._estimate, (ref["a"], ref["b"], ref["psi"]), peer_ok)
-        r1.correction = (out.dp1.copy(), self.now)
+        r1.correction = (step.correction_of(1), self.now)
         if r2.alive:
-            r2.correction = (out.dp2.copy(), self.now)
+            r2.correction = (step.correction_of(2), self.now)
 
     def _record(self, t_plan: float) -> None:
         w = self.world

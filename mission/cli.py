@@ -13,9 +13,6 @@ Exit codes shared by all sub-commands: `mission.exitcodes` (0 success, 1 failed,
 """
 from __future__ import annotations
 
-import argparse
-import importlib
-import logging
 import sys
 
 from mission.exitcodes import EXIT_BAD_INPUT, EXIT_FAILED, EXIT_INTERRUPTED, EXIT_OK, EXIT_TIMEOUT
@@ -36,6 +33,7 @@ COMMANDS: dict[str, str] = {
     "autopilot": "a PX4-free MAVLink mock autopilot on loopback (tests, simulation)",
     "simulate": "the whole mission in closed loop on this machine",
     "log": "summarise and plot flight logs (.mcap) of mission run",
+    "config": "the keys of robot, ground and scenario files: type, default, range, unit, meaning",
 }
 
 
@@ -55,6 +53,10 @@ def main(argv: list[str] | None = None) -> int:
     if name not in COMMANDS:
         print(f"mission: unknown command {name!r}\n\n{_usage()}", file=sys.stderr)
         return EXIT_BAD_INPUT
+    import argparse
+    import importlib
+    import logging
+
     module = importlib.import_module(f"mission.commands.{name}")
     parser = argparse.ArgumentParser(prog=f"mission {name}", description=COMMANDS[name])
     parser.add_argument("-v", "--verbose", action="store_true", help="debug logging")

@@ -35,8 +35,6 @@ import typing
 from dataclasses import dataclass
 from typing import Any, Callable, Optional
 
-import numpy as np
-
 from planner.validate import _REQUIRED as _SECTION_REQUIRED
 from planner.validate import Section
 
@@ -73,11 +71,13 @@ class Spec:
 def setting(default: Any = REQUIRED, doc: str = "", *, unit: str = "", min: Optional[float] = None,
             max: Optional[float] = None, min_exclusive: bool = False, choices=None, key: Optional[str] = None,
             deg: bool = False, n: Optional[int] = None, parse: Optional[Callable[[Section, str], Any]] = None,
-            kind: str = "", factory: Optional[Callable[[], Any]] = None) -> Any:
+            kind: str = "", factory: Optional[Callable[[], Any]] = None, required: bool = False) -> Any:
     """A dataclass field declared as a settings key. `default` REQUIRED: the key must be given (the
-    field then has no default either); `factory`: a default made per instance (arrays, sections)."""
+    field then has no default either); `required=True`: the file must give it although the
+    dataclass has a default (for code that builds one directly); `factory`: a default made per
+    instance (arrays, sections)."""
     spec = Spec(doc, unit, min, max, min_exclusive, tuple(choices) if choices is not None else None, key, deg, n,
-                parse, kind, default is REQUIRED and factory is None)
+                parse, kind, required or (default is REQUIRED and factory is None))
     meta = {_META: spec}
     if factory is not None:
         return dataclasses.field(default_factory=factory, metadata=meta)
@@ -198,12 +198,12 @@ def _read_one(sec: Section, name: str, k: Key) -> Any:
         if default is None:
             return sec.string(name, None, choices=spec.choices)
         return sec.string(name, default, choices=spec.choices)
-    file_default = _SECTION_REQUIRED if default is REQUIRED else _file_value(default, spec)
+    file_default = _SECTION_REQUIRED if default is REQUIRED or spec.required else _file_value(default, spec)
     if k.kind == "vector":
         if default is None and not sec.has(name):
             return sec.raw(name, None)
         value = sec.vector(name, _length(k), file_default)
-        value = np.radians(value) if spec.deg else value
+        value = value * (math.pi / 180.0) if spec.deg else value
         return tuple(float(v) for v in value) if isinstance(default, tuple) else value
     # int, float
     value = sec.number(name, file_default, min=spec.min, max=spec.max, min_exclusive=spec.min_exclusive,
@@ -269,7 +269,7 @@ def _type_text(k: Key) -> str:
 
 
 def _default_text(k: Key) -> str:
-    if k.default is REQUIRED:
+    if k.default is REQUIRED or k.spec.required:
         return "required"
     value = _file_value(k.default, k.spec)
     if value is None:

@@ -17,10 +17,13 @@ from __future__ import annotations
 import difflib
 import math
 from pathlib import Path
-from typing import Any, Iterable, Sequence
+from typing import TYPE_CHECKING, Any, Iterable, Sequence
 
-import numpy as np
-import yaml
+if TYPE_CHECKING:
+    import numpy as np
+
+# numpy and yaml are imported where they are used: the ground commands (`mission status`) read
+# their config through this module and start without either
 
 
 class InputError(ValueError):
@@ -48,6 +51,8 @@ def read_input(path: str | Path) -> bytes:
 
 def load_yaml(path: str | Path) -> Any:
     """Parse a YAML file; a missing file or a syntax error is an `InputError` naming the file."""
+    import yaml
+
     path = Path(path)
     text = read_input(path)
     try:
@@ -206,6 +211,8 @@ def check_number(
 
 def check_vector(value: Any, n: int, key: str, source: str | Path | None = None) -> np.ndarray:
     """A list of `n` finite numbers as a float array of shape (n,)."""
+    import numpy as np
+
     if not isinstance(value, (list, tuple, np.ndarray)) or len(value) != n:
         raise InputError(f"must be a list of {n} numbers, got {value!r}", key, source)
     return np.array([check_number(v, f"{key}[{i}]", source) for i, v in enumerate(value)], dtype=float)
@@ -213,6 +220,8 @@ def check_vector(value: Any, n: int, key: str, source: str | Path | None = None)
 
 def check_array(value: Any, shape: Sequence[int | None], key: str, source: str | Path | None = None) -> np.ndarray:
     """A float array of the given shape (None = any length), all finite."""
+    import numpy as np
+
     try:
         arr = np.asarray(value, dtype=float)
     except (TypeError, ValueError):

@@ -39,6 +39,7 @@ from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Iterable, Sequence
 
+from planner.declare import read_settings, setting
 from planner.validate import Section
 
 from mission.link import keys
@@ -97,32 +98,33 @@ class PlanRejected(RobotFailed):
 
 
 # -- configuration --------------------------------------------------------------------------------
+def _link(section: Section, key: str) -> LinkSettings:
+    return LinkSettings.from_section(section.section(key))
+
+
 @dataclass(frozen=True)
 class GroundConfig:
-    link: LinkSettings
-    ack_timeout_s: float = 10.0
-    ready_timeout_s: float = 120.0
-    start_lead_s: float = 5.0
-    start_confirm_timeout_s: float = 5.0
-    abort_timeout_s: float = 5.0
-    status_period_s: float = 0.5
+    """The ground computer's config (config/ground.yaml): the link and the commands' timeouts."""
+
+    link: LinkSettings = setting(doc="the Zenoh link to both robots (the link keys)", parse=_link,
+                                 kind="mapping (link keys)")
+    ack_timeout_s: float = setting(10.0, "mission push: wait this long for both robots to acknowledge the plan",
+                                   unit="s", min=0.1, max=600.0)
+    ready_timeout_s: float = setting(120.0, "mission start: wait this long for both robots to reach the start pose",
+                                     unit="s", min=0.1, max=3600.0)
+    start_lead_s: float = setting(5.0, "mission start: t0 = (time of the start command) + this", unit="s",
+                                  min=0.5, max=600.0)
+    start_confirm_timeout_s: float = setting(5.0, "mission start: both must report executing within t0 + this",
+                                             unit="s", min=0.1, max=600.0)
+    abort_timeout_s: float = setting(5.0, "mission abort: resend until both confirm, at most this long", unit="s",
+                                     min=0.1, max=600.0)
+    status_period_s: float = setting(0.5, "mission status: table refresh period", unit="s", min=0.05, max=60.0)
     source: Path | None = None
 
     @classmethod
     def load(cls, path: str | Path) -> "GroundConfig":
         """Read ground.yaml; an InputError names the file and the key."""
-        with Section.from_yaml(path) as cfg:
-            link = LinkSettings.from_section(cfg.section("link"))
-            return cls(
-                link=link,
-                ack_timeout_s=cfg.number("ack_timeout_s", 10.0, min=0.1, max=600.0),
-                ready_timeout_s=cfg.number("ready_timeout_s", 120.0, min=0.1, max=3600.0),
-                start_lead_s=cfg.number("start_lead_s", 5.0, min=0.5, max=600.0),
-                start_confirm_timeout_s=cfg.number("start_confirm_timeout_s", 5.0, min=0.1, max=600.0),
-                abort_timeout_s=cfg.number("abort_timeout_s", 5.0, min=0.1, max=600.0),
-                status_period_s=cfg.number("status_period_s", 0.5, min=0.05, max=60.0),
-                source=Path(path),
-            )
+        return read_settings(cls, Section.from_yaml(path), source=Path(path))
 
 
 # -- signing --------------------------------------------------------------------------------------

@@ -33,6 +33,7 @@ import json
 from dataclasses import dataclass
 from pathlib import Path
 
+from planner.declare import read_settings, setting
 from planner.validate import Section
 
 from . import keys
@@ -43,15 +44,34 @@ RX_MARGIN_BYTES = 65536
 PROTOCOLS = ("tcp", "udp", "tls", "quic", "ws", "unixsock-stream")
 
 
+def _base(section: Section) -> Path:
+    """The folder relative paths are resolved against: the config file's."""
+    return Path(section.source).resolve().parent if section.source else Path.cwd()
+
+
+def _tls_file(section: Section, key: str) -> Path | None:
+    """The path of a TLS file; its existence is checked when the link opens (`to_zenoh_config`)."""
+    value = section.string(key) if key == "root_ca" else section.string(key, None)
+    return None if value is None else _resolve(_base(section), value)
+
+
 @dataclass(frozen=True)
 class TlsSettings:
     """TLS files (checked when the link opens, so a config can be read on a computer without them)
     and whether Zenoh's access control is applied (mutual TLS only: it matches certificate names)."""
 
-    root_ca: Path
-    cert: Path | None = None
-    key: Path | None = None
-    access_control: bool = True
+    root_ca: Path = setting(doc="CA that signed the other nodes' certificates", parse=_tls_file, kind="path")
+    cert: Path | None = setting(None, "this node's certificate (mutual TLS when cert and key are given)",
+                                parse=_tls_file, kind="path")
+    key: Path | None = setting(None, "this node's private key (mode 600)", parse=_tls_file, kind="path")
+    access_control: bool = setting(True, "Zenoh's ACL: each certificate may publish only its own node's keys "
+                                         "(mutual TLS only)")
+
+    @classmethod
+    def _check(cls, v: dict, section: Section) -> None:
+        if (v["cert"] is None) != (v["key"] is None):
+            raise section.error("cert" if v["cert"] is None else "key", "cert and key go together")
+        v["access_control"] = v["access_control"] and v["cert"] is not None
 
     def missing(self) -> list[tuple[str, Path]]:
         """The (key, path) of the files that do not exist."""
@@ -92,71 +112,61 @@ def access_control(prefix: str) -> dict:
             "policies": policies}
 
 
+def _prefix(section: Section, key: str) -> str:
+    prefix = section.string(key, "litter")
+    try:
+        keys.check_prefix(prefix)
+    except ValueError as exc:
+        raise section.error(key, str(exc)) from None
+    return prefix
+
+
+def _key_file(section: Section, key: str) -> Path:
+    if not section.has(key):
+        section.string(key)              # a misspelt key_file is named as such
+    return _resolve(_base(section), section.string(key))
+
+
 @dataclass(frozen=True)
 class LinkSettings:
-    prefix: str = "litter"
-    listen: tuple[str, ...] = ()
-    connect: tuple[str, ...] = ()
-    key_file: Path | None = None
-    generate_key: bool = False
-    command_max_age_s: float = 10.0
-    lease_ms: int = 1000
-    multicast_scouting: bool = False
-    tls: TlsSettings | None = None
-    #: Zenoh's wait for the configured peers when opening (scouting/delay), ms.
-    open_delay_ms: int = 500
-    #: authenticated telemetry older (or further in the future) than this, by the sender's clock, is refused (s)
-    freshness_s: float = 1.0
-    #: largest plan message read (bytes); larger ones are refused before any decoding
-    plan_max_bytes: int = 8_000_000
+    """The Zenoh link of a robot or the ground (section `link`)."""
+
+    prefix: str = setting("litter", "key prefix; each robot pair sharing a network has its own", parse=_prefix,
+                          kind="string")
+    listen: tuple[str, ...] = setting((), "endpoints this node listens on (PROTOCOL/HOST:PORT)",
+                                      parse=lambda s, k: _endpoints(s, k), kind="list of endpoints")
+    connect: tuple[str, ...] = setting((), "endpoints of the other nodes", parse=lambda s, k: _endpoints(s, k),
+                                       kind="list of endpoints")
+    key_file: Path | None = setting(doc="the shared HMAC key file of ground and robots (relative: to this "
+                                        "file's folder)", parse=_key_file, kind="path",
+                                    factory=lambda: None, required=True)
+    generate_key: bool = setting(False, "simulation only: create key_file on first use")
+    command_max_age_s: float = setting(10.0, "a robot refuses commands signed longer ago than this", unit="s",
+                                       min=1.0, max=300.0)
+    lease_ms: int = setting(1000, "a frozen peer is declared gone after about this long", unit="ms",
+                            min=100, max=60000)
+    multicast_scouting: bool = setting(False, "true only on a trusted LAN; the endpoints stay explicit")
+    tls: TlsSettings | None = setting(None, "TLS (tls/ or quic/ endpoints): encryption and mutual authentication")
+    open_delay_ms: int = setting(500, "opening waits up to this for the configured peers to connect (Zenoh's "
+                                      "scouting/delay)", unit="ms", min=0, max=10000)
+    freshness_s: float = setting(1.0, "authenticated telemetry older (or further in the future) than this, by "
+                                      "the sender's clock, is refused", unit="s", min=0.05, max=30.0)
+    plan_max_bytes: int = setting(8_000_000, "largest plan message read; larger ones are refused before any "
+                                             "decoding", unit="bytes", min=10_000, max=500_000_000)
 
     # -- parsing -------------------------------------------------------------------------------
     @classmethod
     def from_section(cls, section: Section) -> "LinkSettings":
         """Parse a `link:` mapping; errors name the file and the key (``link.connect[1]``)."""
-        base = Path(section.source).resolve().parent if section.source else Path.cwd()
-        prefix = section.string("prefix", "litter")
-        try:
-            keys.check_prefix(prefix)
-        except ValueError as exc:
-            raise section.error("prefix", str(exc)) from None
-        listen = _endpoints(section, "listen")
-        connect = _endpoints(section, "connect")
-        if not listen and not connect:
+        return read_settings(cls, section)
+
+    @classmethod
+    def _check(cls, v: dict, section: Section) -> None:
+        if not v["listen"] and not v["connect"]:
             raise section.error(None, "needs at least one endpoint in listen or connect")
-        key_file = section.string("key_file", None)
-        generate_key = section.boolean("generate_key", False)
-        if key_file is None:
-            raise section.error("key_file", "missing (required): the shared HMAC key file of ground and robots")
-        tls = None
-        if section.has("tls"):
-            with section.section("tls") as t:
-                root_ca = _file(t, "root_ca", base, required=True)
-                cert = _file(t, "cert", base)
-                key = _file(t, "key", base)
-                if (cert is None) != (key is None):
-                    raise t.error("cert" if cert is None else "key", "cert and key go together")
-                acl = t.boolean("access_control", True)
-            tls = TlsSettings(root_ca, cert, key, acl and cert is not None)
-        uses_tls = any(e.startswith("tls/") or e.startswith("quic/") for e in listen + connect)
-        if uses_tls and tls is None:
+        uses_tls = any(e.startswith(("tls/", "quic/")) for e in v["listen"] + v["connect"])
+        if uses_tls and v["tls"] is None:
             raise section.error("tls", "tls/ or quic/ endpoints need a tls: section (root_ca, cert, key)")
-        settings = cls(
-            prefix=prefix,
-            listen=listen,
-            connect=connect,
-            key_file=_resolve(base, key_file),
-            generate_key=generate_key,
-            command_max_age_s=section.number("command_max_age_s", 10.0, min=1.0, max=300.0),
-            lease_ms=section.number("lease_ms", 1000, min=100, max=60000, integer=True),
-            multicast_scouting=section.boolean("multicast_scouting", False),
-            tls=tls,
-            open_delay_ms=section.number("open_delay_ms", 500, min=0, max=10000, integer=True),
-            freshness_s=section.number("freshness_s", 1.0, min=0.05, max=30.0),
-            plan_max_bytes=section.number("plan_max_bytes", 8_000_000, min=10_000, max=500_000_000, integer=True),
-        )
-        section.done()
-        return settings
 
     # -- zenoh ---------------------------------------------------------------------------------
     def to_zenoh_config(self):
@@ -205,14 +215,6 @@ class LinkSettings:
 def _resolve(base: Path, value: str) -> Path:
     p = Path(value).expanduser()
     return p if p.is_absolute() else (base / p)
-
-
-def _file(section: Section, key: str, base: Path, required: bool = False) -> Path | None:
-    """The path of a TLS file; its existence is checked when the link opens (`to_zenoh_config`)."""
-    value = section.string(key) if required else section.string(key, None)
-    if value is None:
-        return None
-    return _resolve(base, value)
 
 
 def _endpoints(section: Section, key: str) -> tuple[str, ...]:

@@ -29,6 +29,16 @@ DOCUMENTED_WARNS = {"COM_RC_OVERRIDE", "NAV_RCL_ACT", "link", "clock"}
 
 
 
+def write_ground(tmp_path: Path, zenoh: dict[str, int]) -> Path:
+    data = yaml.safe_load((ROOT / "config/ground-sim.yaml").read_text())
+    data["link"].update(listen=[f"tcp/127.0.0.1:{zenoh['ground']}"], key_file=str(tmp_path / "link.key"),
+                        generate_key=False,
+                        connect=[f"tcp/127.0.0.1:{zenoh['robot1']}", f"tcp/127.0.0.1:{zenoh['robot2']}"])
+    path = tmp_path / "ground.yaml"
+    path.write_text(yaml.safe_dump(data))
+    return path
+
+
 def write_configs(tmp_path: Path, ports: dict[int, int], zenoh: dict[str, int]) -> dict[int, Path]:
     key = tmp_path / "link.key"
     key.write_text("ab" * 32 + "\n")
@@ -55,7 +65,9 @@ def rig(tmp_path, mock_vehicle_factory):
     aps = {r: mock_vehicle_factory(home=homes[r], sysid=r, px4_params=P.px4_default_params(), gps_fix=6)
            for r in (1, 2)}
     zenoh = {n: free_port(socket.SOCK_STREAM) for n in ("ground", "robot1", "robot2")}
-    return aps, write_configs(tmp_path, {r: ap.port for r, ap in aps.items()}, zenoh)
+    cfgs = write_configs(tmp_path, {r: ap.port for r, ap in aps.items()}, zenoh)
+    cfgs["ground"] = write_ground(tmp_path, zenoh)
+    return aps, cfgs
 
 
 def check(*args) -> tuple[int, str]:
@@ -88,11 +100,21 @@ def test_px4_defaults_pass_with_the_documented_warns(rig):
     assert set(found.get("WARN", [])) <= DOCUMENTED_WARNS, text
     assert {"COM_RC_OVERRIDE", "NAV_RCL_ACT"} <= set(found["WARN"]), text   # PX4's own defaults
     for name in ("COM_OF_LOSS_T", "COM_OBL_RC_ACT", "RC_MAP_FLTMODE", "MAV_SYS_ID", "fix", "origin", "battery",
-                 "log_dir", "key"):
+                 "log_dir", "key", "GPS"):   # "GPS": robotN clock vs GPS
         assert name in found["PASS"], (name, text)
     assert "(distinct from the other robot)" in text
     assert code == 0, text
     assert all(len(line) <= 100 for line in text.splitlines() if line[:4] in ("PASS", "WARN", "FAIL", "SKIP", "    "))
+
+
+def test_the_link_sees_peer_and_ground(rig):
+    aps, cfgs = rig
+    code, text = check(cfgs[1], cfgs[2], "--ground", cfgs["ground"], "--link-wait", "5")
+    for node in ("robot1", "robot2", "ground"):
+        assert f"PASS {node} link peer and ground on the link" in flat(text), text
+    assert "PASS ground link key" in flat(text)
+    code, text = check("--ground", cfgs["ground"], "--link-wait", "1")       # alone on the ground
+    assert "WARN ground link robot1, robot2 not seen in 1 s" in flat(text) and code == 0, text
 
 
 @pytest.mark.parametrize("name, value, words", [
@@ -116,6 +138,14 @@ def test_each_dangerous_parameter_fails_naming_it(rig, name, value, words):
     assert len(fails) == 1 and f"robot1 {name}" in fails[0], text
     assert f"FAIL robot1 {name} " in flat(text) and words in flat(text).split(f"FAIL robot1 {name} ")[1], text
     assert code == 1
+
+
+def test_a_clock_off_gps_time_fails(rig):
+    aps, cfgs = rig
+    aps[1].unix_time_offset_s = -0.2     # the autopilot's GPS time 0.2 s behind this computer's clock
+    code, text = check(cfgs[1], "--no-link")
+    assert code == 1
+    assert re.search(r"FAIL robot1 clock vs GPS this computer is \+2\d\d ms from the autopilot's GPS time", flat(text))
 
 
 def test_same_sysid_on_both_robots_fails(rig):
@@ -155,6 +185,33 @@ def test_an_autopilot_that_does_not_answer_exits_3_naming_it(tmp_path):
     code, text = check(cfgs[2], "--no-link", "--timeout", "1")
     assert code == 3
     assert "robot2 autopilot" in text and f"udpin://127.0.0.1:{port}: no answer in 1 s" in text
+
+
+def test_an_autopilot_url_that_cannot_be_opened_fails_naming_it(tmp_path):
+    zenoh = {n: free_port(socket.SOCK_STREAM) for n in ("ground", "robot1", "robot2")}
+    cfgs = write_configs(tmp_path, {1: 14540}, zenoh)
+    data = yaml.safe_load(cfgs[1].read_text())
+    data["autopilot_url"] = "serial:///dev/litter-no-such-tty:921600"
+    cfgs[1].write_text(yaml.safe_dump(data))
+    code, text = check(cfgs[1], "--no-link", "--timeout", "1")
+    assert code == 1
+    assert "FAIL robot1 autopilot serial:///dev/litter-no-such-tty:921600: cannot open it" in flat(text)
+
+
+def test_camera_recorded_opens_and_realsense_missing_fails(rig, tmp_path):
+    aps, cfgs = rig
+    npz = tmp_path / "frames.npz"
+    assert main(["record", "-o", str(npz), "--frames", "2", "--separation", "1.6"]) == 0
+    data = yaml.safe_load(cfgs[1].read_text())
+    data["camera"] = {"source": "recorded", "recording": str(npz), "worker": "thread"}
+    cfgs[1].write_text(yaml.safe_dump(data))
+    code, text = check(cfgs[1], "--no-link")
+    assert "PASS robot1 camera recorded: 2 frames" in flat(text) and code == 0, text
+    data["camera"] = {"source": "realsense", "worker": "thread"}   # no RealSense on this machine
+    cfgs[1].write_text(yaml.safe_dump(data))
+    code, text = check(cfgs[1], "--no-link", "--camera-seconds", "1")
+    assert code == 1 and "FAIL robot1 camera realsense:" in flat(text)
+    assert "pyrealsense2 is not installed" in flat(text) or "cannot start the RealSense" in flat(text)
 
 
 def test_plan_outside_the_geofence_fails(rig, tmp_path, tiny_plan):

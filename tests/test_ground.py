@@ -26,7 +26,7 @@ class Responder:
 
     def __init__(self, link_net, robot, on_prepare="ready", initial="waiting_takeoff", answer=None):
         self.link_net, self.robot, self.on_prepare, self.answer = link_net, robot, on_prepare, answer
-        self.state, self.reason, self.t0 = initial, "", None
+        self.state, self.reason, self.t0, self.refused = initial, "", None, None
         self.link = Link(link_net.settings(f"robot{robot}"), f"robot{robot}")
         self.plans = PlanReceiver(link_net.key, link_net.prefix, parse=None)
         self.commands = CommandReceiver(link_net.key, link_net.prefix)
@@ -58,6 +58,10 @@ class Responder:
                     self.state = "ready"
                 elif cmd.kind == "prepare" and self.on_prepare == "aborted":
                     self.state, self.reason = "aborted", "geofence: start pose outside"
+                elif cmd.kind == "prepare" and self.on_prepare == "refuse":
+                    # as the runner answers a refused prepare: the command's counter and the reason
+                    self.refused, self.reason = cmd.counter, ("prepare refused: separation 0.80 m below "
+                                                              "limits.min_separation 0.80 m")
                 elif cmd.kind == "start" and self.state == "ready":
                     self.t0 = cmd.t0
             if self.t0 is not None and time.time() >= self.t0 and self.state == "ready":
@@ -66,7 +70,7 @@ class Responder:
                                           # with `answer`, its (stand-in) runner core holds no plan
                                           plan_digest=self.plans.digest if self.answer is None else None,
                                           gps_fix="rtk_fixed", battery_percent=76.0,
-                                          flight_mode="OFFBOARD", t0=self.t0))
+                                          flight_mode="OFFBOARD", t0=self.t0, refused=self.refused))
             self.link.publish_pose(Pose(robot=self.robot, t=time.time(), position=[1.0 * self.robot, -2.0, 3.5],
                                         velocity=[0, 0, 0], yaw=0.0, state=self.state, mode="OFFBOARD"))
             await asyncio.sleep(0.05)
@@ -339,3 +343,64 @@ def test_live_status_stops_on_ctrl_c(link_net, tmp_path):
             proc.wait()
     assert proc.returncode == cli.EXIT_INTERRUPTED, err
     assert "interrupted" in err
+
+
+async def test_a_refused_prepare_returns_at_once_with_the_reason_and_aborts_both(link_net, tmp_path, plan_file, capsys):
+    """Issue 16: `mission start` waited its whole ready_timeout_s (120 s) when a robot had refused."""
+    cfg = str(link_net.write_ground_config(tmp_path / "g.yaml", ready_timeout_s=120.0))
+    async with Responder(link_net, 1) as r1, Responder(link_net, 2, on_prepare="refuse") as r2:
+        assert await run_cli("push", plan_file, "--config", cfg) == cli.EXIT_OK
+        capsys.readouterr()
+        t = time.monotonic()
+        rc = await run_cli("start", "--config", cfg)
+        took = time.monotonic() - t
+        await asyncio.sleep(0.3)
+    err = capsys.readouterr().err
+    assert rc == cli.EXIT_FAILED and took < 10.0, (took, err)
+    assert "robot2 refused prepare: prepare refused: separation 0.80 m below limits.min_separation" in err
+    assert "abort sent to robot1 and robot2" in err
+    assert r1.received[-1] == "abort" and r2.received[-1] == "abort" and "start" not in r1.received
+
+
+async def test_start_names_the_plan_and_refuses_another(link_net, ground_yaml, plan_file, capsys):
+    async with Responder(link_net, 1) as r1, Responder(link_net, 2):
+        assert await run_cli("push", plan_file, "--config", ground_yaml) == cli.EXIT_OK
+        capsys.readouterr()
+        assert await run_cli("start", "--config", ground_yaml, "--plan", "0123abcd") == cli.EXIT_FAILED
+        assert f"the robots hold plan {r1.plans.digest[:12]}, not the plan 0123abcd" in capsys.readouterr().err
+        assert r1.received == []                                       # nothing was sent
+        assert await run_cli("start", "--config", ground_yaml, "--plan", r1.plans.digest[:10], "--lead",
+                             "0.5") == cli.EXIT_OK
+        assert f"starting plan {r1.plans.digest}" in capsys.readouterr().out
+    assert await run_cli("start", "--config", ground_yaml, "--plan", "xyz") == cli.EXIT_BAD_INPUT
+
+
+def test_abort_and_push_run_while_live_status_is_open(link_net, tmp_path, plan_file):
+    """Issue 16: with `mission status` open, `mission abort` failed with "Address already in use".
+    Real processes, one ground config (which lists a listen endpoint): every ground command is a
+    client, so they run side by side."""
+    import signal
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    cfg = link_net.write_ground_config(tmp_path / "ground.yaml", status_period_s=0.1, abort_timeout_s=1.0,
+                                       ack_timeout_s=1.0)
+    root = Path(__file__).resolve().parent.parent
+    mission = [sys.executable, "-m", "mission"]
+    status = subprocess.Popen(mission + ["status", "--config", str(cfg)], cwd=root, stdout=subprocess.PIPE,
+                              stderr=subprocess.PIPE, text=True)
+    try:
+        assert status.stdout.readline().strip()                       # the live table is up
+        for argv in (["abort", "--config", str(cfg)], ["push", plan_file, "--config", str(cfg)]):
+            p = subprocess.run(mission + argv, cwd=root, capture_output=True, text=True, timeout=60)
+            # no robot is on this link: each command times out naming them (exit 3), not exit 1 on the port
+            assert p.returncode == cli.EXIT_TIMEOUT, p.stderr
+            assert "Address already in use" not in p.stderr and "robot1" in p.stderr
+        assert status.poll() is None                                  # the status is still running
+        status.send_signal(signal.SIGINT)
+        status.communicate(timeout=30)
+    finally:
+        if status.poll() is None:
+            status.kill()
+            status.wait()

@@ -174,6 +174,9 @@ class PushResult:
     ack_s: dict[int, float] = field(default_factory=dict)   #: seconds from put to each ack
 
 
+#: After a robot rejected a pushed plan, the others' answers are awaited at most this long (s).
+REJECTION_GRACE_S = 0.5
+
 #: Runner states in which a new plan is checked (mission.runner_core: plans are considered only
 #: while the runner waits; waiting_autopilot: once the autopilot is ready).
 CHECKS_PLANS = ("waiting_plan", "waiting_takeoff")
@@ -202,7 +205,8 @@ async def push_plan(link: Link, plan: dict, signer: GroundSigner, timeout: float
     for its digest: accepted (its PlanAck, or a State reporting that digest) or rejected (a PlanAck
     with accepted=false and the reasons of its runner's check).
 
-    Ends as soon as every robot has answered, or at `timeout` (s). `PlanRejected` (exit code 1 in
+    Ends as soon as every robot has answered, REJECTION_GRACE_S after the first rejection, or at
+    `timeout` (s). `PlanRejected` (exit code 1 in
     `mission push`) names each robot that rejected the plan with its reasons (and any that stayed
     silent); `RobotTimeout` names the robots that did not answer, with the likely cause."""
     acks = {r: link.acks(r) for r in robots}
@@ -226,6 +230,8 @@ async def push_plan(link: Link, plan: dict, signer: GroundSigner, timeout: float
                 if refusal is not None and not accepted:
                     rejections[r] = refusal.reasons
                     pending.discard(r)
+                    # one refusal decides the push: wait only a moment for the others' answers
+                    deadline = min(deadline, time.monotonic() + REJECTION_GRACE_S)
                     log.warning("robot%d rejected plan %s: %s", r, msg.digest[:12],
                                 "; ".join(refusal.reasons) or "no reason given")
                 elif accepted:

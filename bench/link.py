@@ -8,6 +8,10 @@
    decoded Pose in the receiver's asyncio loop (the path the runner sees). Target p99 <= 3 ms.
 2. Pose round trip to a second *process* that echoes robot 1's poses as robot 2's (two sessions,
    two interpreters, as on two computers): RTT p50/p99 and RTT/2.
+4. Under attack (issue 11): a robot's link (pose, state, correction, command and plan
+   subscriptions, as a runner holds them) and a 50 Hz loop like its setpoint loop, while another
+   process without the key puts 5 MB messages on every key, 50 MB ones on a pose and the plan key,
+   100 MB of garbage plans and 3000 garbage commands: the loop's lateness and the peer pose's age.
 3. Plan delivery to a late joiner: the ground serves a signed plan of 60 s at 50 Hz; a robot opens
    its link afterwards; time from starting to open until the PlanReceiver accepted the plan.
 
@@ -173,6 +177,40 @@ async def late_joiner(net: LinkNet, repeats: int = 5) -> tuple[list[float], list
     return times, after_open, len(signed), lags
 
 
+async def under_attack(net: LinkNet) -> tuple[list[float], list[float], dict, float]:
+    """(loop lateness ms, peer pose age ms, refusal counts, attack seconds)."""
+    from tests.fixtures.attacker import spawn
+
+    p = net.prefix
+    keys_ = [f"{p}/robot2/pose", f"{p}/robot1/pose", f"{p}/robot2/state", f"{p}/robot1/correction",
+             f"{p}/ground/command", f"{p}/ground/plan", f"{p}/robot2/ack"]
+    steps = ([{"key": k, "size": 5_000_000} for k in keys_]
+             + [{"key": k, "size": 50_000_000, "fill": "{"} for k in (f"{p}/robot2/pose", f"{p}/ground/plan")]
+             + [{"key": f"{p}/ground/plan", "size": 5_000_000, "count": 20}, {"key": f"{p}/ground/command",
+                                                                             "garbage": 3000}])
+    async with Link(net.settings("robot1"), "robot1") as r1, Link(net.settings("robot2"), "robot2") as r2:
+        peer = r1.poses(2)
+        r1.states(2), r1.corrections(), r1.commands_raw()
+        r1.follow_plans(PlanReceiver(load_key(net.key_file), net.prefix, parse=None), robot=1)
+        await asyncio.sleep(0.5)
+        proc = spawn([net.endpoint("robot1")], steps)
+        lat, ages = [], []
+        t0 = t_next = time.perf_counter()
+        try:
+            while proc.poll() is None:
+                t_next += 0.02
+                await asyncio.sleep(max(0.0, t_next - time.perf_counter()))
+                lat.append((time.perf_counter() - t_next) * 1000)
+                r2.publish_pose(Pose(robot=2, t=time.time(), position=[0.0, 0.0, 2.0], velocity=[0, 0, 0], yaw=0.0))
+                if (age := peer.age()) is not None:
+                    ages.append(age * 1000)
+        finally:
+            if proc.poll() is None:
+                proc.kill()
+            proc.wait()
+        return lat, ages, r1.refusals.totals, time.perf_counter() - t0
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--samples", type=int, default=500)
@@ -201,7 +239,14 @@ def main() -> None:
         print(f"   Link open returned -> plan accepted: {ms_summary(after_open)}  (open waits up to open_delay_ms=100 "
               "for the absent robot 2)")
         print(f"   lateness of a 50 Hz loop tick meanwhile (plan checked in a worker thread): {ms_summary(lags)}")
-    print(f"(cpu count {os.cpu_count()}, python {sys.version.split()[0]})")
+        lat, ages, refused, attack_s = asyncio.run(under_attack(net()))
+        print(f"under attack for {attack_s:.1f} s (another process, no key: 5 MB on every key, 50 MB on a pose and "
+              "the plan key, 100 MB of garbage plans, 3000 garbage commands):")
+        print(f"   lateness of a 50 Hz loop tick: {ms_summary(lat)}   (target: no gap over 100 ms)")
+        print(f"   age of the peer's newest pose:  {ms_summary(ages)}")
+        print(f"   refused: {', '.join(f'{n} {what}' for what, n in sorted(refused.items(), key=lambda x: -x[1]))}")
+    print(f"(cpu count {os.cpu_count()}, python {sys.version.split()[0]}, load average "
+          f"{', '.join(f'{x:.1f}' for x in os.getloadavg())})")
 
 
 if __name__ == "__main__":

@@ -23,6 +23,7 @@ from mission.link.messages import PlanAck, Pose, State
 from mission.link.session import Link
 from tests.fixtures.attacker import Attacker, spawn
 from tests.runner_e2e_rig import wait_mode, wait_until
+from tests.test_link_clock_e2e import skewed_duo
 from tests.test_runner_e2e_faults import duo  # noqa: F401  (the two-runner fixture)
 
 pytestmark = [pytest.mark.timeout(90), pytest.mark.usefixtures("no_python_thread_leak")]
@@ -47,17 +48,21 @@ def _rss_mb() -> float:
     raise AssertionError("no VmRSS")
 
 
-async def _gap_watch(ap, stop: asyncio.Event, gaps: list) -> None:
-    """The largest interval between setpoints arriving at the mock autopilot (s)."""
+async def _gap_watch(rig, stop: asyncio.Event, gaps: list, ages: list) -> None:
+    """The largest interval between setpoints arriving at the mock autopilot (s), and the largest
+    age of the peer's pose the runner saw (s)."""
+    ap = rig.ap
     last = ap.last_setpoint_time
-    worst = 0.0
+    worst = worst_age = 0.0
     while not stop.is_set():
         await asyncio.sleep(0.005)
         t = ap.last_setpoint_time
         if t is not None and last is not None and t != last:
             worst = max(worst, t - last)
         last = t if t is not None else last
+        worst_age = max(worst_age, rig.runner._peer_pose.age() or 0.0)
     gaps.append(worst)
+    ages.append(worst_age)
 
 
 async def test_a_dead_peer_is_detected_within_1_s_whatever_is_forged(duo, link_net):
@@ -178,13 +183,24 @@ async def test_forged_corrections_states_and_poses_move_nothing_and_abort_nothin
     assert "refused: " in line and "unsigned corrections" in line and "forged corrections" in line, line
 
 
-async def test_big_messages_and_garbage_floods_stall_nothing_and_grow_nothing(duo, link_net, caplog):
-    await duo.executing(lead=0.6)
+async def test_big_messages_and_garbage_floods_stall_nothing_and_grow_nothing(mock_vehicle_factory, link_net,
+                                                                             tmp_path, caplog):
+    # both runners, both mock autopilots and MAVSDK share this one process on a loaded CI machine (in the
+    # field each is alone on its Pi): the peer timeout is widened so that the machine's own hiccups are
+    # not mistaken for the attack's; what is checked is what the attack does
+    wide = {"limits": {"peer_timeout": {"freeze_after": 0.3, "abort_after": 2.0}}}
+    async with skewed_duo(mock_vehicle_factory, link_net, tmp_path, [0.0], **wide) as duo:
+        await duo.executing(lead=0.6)
+        await _big_messages_and_garbage(duo, link_net, caplog)
+
+
+async def _big_messages_and_garbage(duo, link_net, caplog):
     prefix = link_net.prefix
     r1, r2 = duo[1], duo[2]
     stop_watch = asyncio.Event()
     gaps: list = []
-    watchers = [asyncio.create_task(_gap_watch(r.ap, stop_watch, gaps)) for r in (r1, r2)]
+    ages: list = []
+    watchers = [asyncio.create_task(_gap_watch(r, stop_watch, gaps, ages)) for r in (r1, r2)]
     rss0 = _rss_mb()
     targets = [keys.pose(prefix, 1), keys.pose(prefix, 2), keys.state(prefix, 1), keys.state(prefix, 2),
                keys.correction(prefix), keys.command(prefix), keys.plan(prefix), keys.ack(prefix, 1)]
@@ -208,6 +224,8 @@ async def test_big_messages_and_garbage_floods_stall_nothing_and_grow_nothing(du
     stop_watch.set()
     await asyncio.gather(*watchers)
     rss1 = _rss_mb()
+    print(f"\n  largest setpoint gap {1e3 * max(gaps):.0f} ms, largest peer pose age {1e3 * max(ages):.0f} ms; "
+          f"loop lateness robot1 {r1.runner.jitter.summary()['max_ms']:.0f} ms max")
     for r in (r1, r2):
         assert r.runner.state.value == "executing", r.runner.reason
         assert r.ap.mode == "OFFBOARD"

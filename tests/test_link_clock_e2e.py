@@ -22,10 +22,11 @@ pytestmark = [pytest.mark.timeout(90), pytest.mark.usefixtures("no_python_thread
 
 
 @contextlib.asynccontextmanager
-async def skewed_duo(mock_vehicle_factory, link_net, tmp_path, offset: list):
-    """Two runners; robot 2's wall clock is time.time() + offset[0] (change offset[0] to step it)."""
+async def skewed_duo(mock_vehicle_factory, link_net, tmp_path, offset: list, **cfg_over):
+    """Two runners; robot 2's wall clock is time.time() + offset[0] (change offset[0] to step it).
+    `cfg_over`: robot config overrides (tests.runner_e2e_rig.make_robot)."""
     plan = short_plan()
-    rigs = {r: make_robot(r, plan, mock_vehicle_factory, link_net, tmp_path) for r in (1, 2)}
+    rigs = {r: make_robot(r, plan, mock_vehicle_factory, link_net, tmp_path, **cfg_over) for r in (1, 2)}
     signer = ground.GroundSigner.from_settings(link_net.settings("ground"))
     async with Link(link_net.settings("ground"), "ground") as glink:
         rigs[1].start(connect_timeout=20.0)

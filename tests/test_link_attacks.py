@@ -26,7 +26,7 @@ from tests.runner_e2e_rig import wait_mode, wait_until
 from tests.test_link_clock_e2e import skewed_duo
 from tests.test_runner_e2e_faults import duo  # noqa: F401  (the two-runner fixture)
 
-pytestmark = [pytest.mark.timeout(90), pytest.mark.usefixtures("no_python_thread_leak")]
+pytestmark = [pytest.mark.slow, pytest.mark.timeout(90), pytest.mark.usefixtures("no_python_thread_leak")]
 
 
 def _forged_sig(payload: bytes) -> bytes:
@@ -179,7 +179,7 @@ async def test_forged_corrections_states_and_poses_move_nothing_and_abort_nothin
 
     assert cli.main(["log", summary.log_path]) == cli.EXIT_OK
     out = capsys.readouterr().out
-    line = next(l for l in out.splitlines() if l.strip().startswith("link"))
+    line = next(row for row in out.splitlines() if row.strip().startswith("link"))
     assert "refused: " in line and "unsigned corrections" in line and "forged corrections" in line, line
 
 

@@ -22,7 +22,7 @@ from mission.sim.settings import parse_simulation
 from planner.validate import InputError
 
 ROOT = Path(__file__).resolve().parents[1]
-pytestmark = pytest.mark.timeout(60)
+pytestmark = [pytest.mark.slow, pytest.mark.timeout(60)]
 
 
 async def reported_fix(port: int, timeout: float = 10.0) -> FixType:

@@ -39,6 +39,7 @@ from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Iterable, Sequence
 
+from planner.declare import read_settings, setting
 from planner.validate import Section
 
 from mission.link import keys
@@ -97,32 +98,33 @@ class PlanRejected(RobotFailed):
 
 
 # -- configuration --------------------------------------------------------------------------------
+def _link(section: Section, key: str) -> LinkSettings:
+    return LinkSettings.from_section(section.section(key))
+
+
 @dataclass(frozen=True)
 class GroundConfig:
-    link: LinkSettings
-    ack_timeout_s: float = 10.0
-    ready_timeout_s: float = 120.0
-    start_lead_s: float = 5.0
-    start_confirm_timeout_s: float = 5.0
-    abort_timeout_s: float = 5.0
-    status_period_s: float = 0.5
+    """The ground computer's config (config/ground.yaml): the link and the commands' timeouts."""
+
+    link: LinkSettings = setting(doc="the Zenoh link to both robots (the link keys)", parse=_link,
+                                 kind="mapping (link keys)")
+    ack_timeout_s: float = setting(10.0, "mission push: wait this long for both robots to acknowledge the plan",
+                                   unit="s", min=0.1, max=600.0)
+    ready_timeout_s: float = setting(120.0, "mission start: wait this long for both robots to reach the start pose",
+                                     unit="s", min=0.1, max=3600.0)
+    start_lead_s: float = setting(5.0, "mission start: t0 = (time of the start command) + this", unit="s",
+                                  min=0.5, max=600.0)
+    start_confirm_timeout_s: float = setting(5.0, "mission start: both must report executing within t0 + this",
+                                             unit="s", min=0.1, max=600.0)
+    abort_timeout_s: float = setting(5.0, "mission abort: resend until both confirm, at most this long", unit="s",
+                                     min=0.1, max=600.0)
+    status_period_s: float = setting(0.5, "mission status: table refresh period", unit="s", min=0.05, max=60.0)
     source: Path | None = None
 
     @classmethod
     def load(cls, path: str | Path) -> "GroundConfig":
         """Read ground.yaml; an InputError names the file and the key."""
-        with Section.from_yaml(path) as cfg:
-            link = LinkSettings.from_section(cfg.section("link"))
-            return cls(
-                link=link,
-                ack_timeout_s=cfg.number("ack_timeout_s", 10.0, min=0.1, max=600.0),
-                ready_timeout_s=cfg.number("ready_timeout_s", 120.0, min=0.1, max=3600.0),
-                start_lead_s=cfg.number("start_lead_s", 5.0, min=0.5, max=600.0),
-                start_confirm_timeout_s=cfg.number("start_confirm_timeout_s", 5.0, min=0.1, max=600.0),
-                abort_timeout_s=cfg.number("abort_timeout_s", 5.0, min=0.1, max=600.0),
-                status_period_s=cfg.number("status_period_s", 0.5, min=0.05, max=60.0),
-                source=Path(path),
-            )
+        return read_settings(cls, Section.from_yaml(path), source=Path(path))
 
 
 # -- signing --------------------------------------------------------------------------------------
@@ -174,6 +176,9 @@ class PushResult:
     ack_s: dict[int, float] = field(default_factory=dict)   #: seconds from put to each ack
 
 
+#: After a robot rejected a pushed plan, the others' answers are awaited at most this long (s).
+REJECTION_GRACE_S = 0.5
+
 #: Runner states in which a new plan is checked (mission.runner_core: plans are considered only
 #: while the runner waits; waiting_autopilot: once the autopilot is ready).
 CHECKS_PLANS = ("waiting_plan", "waiting_takeoff", "finished", "aborted")
@@ -202,7 +207,8 @@ async def push_plan(link: Link, plan: dict, signer: GroundSigner, timeout: float
     for its digest: accepted (its PlanAck, or a State reporting that digest) or rejected (a PlanAck
     with accepted=false and the reasons of its runner's check).
 
-    Ends as soon as every robot has answered, or at `timeout` (s). `PlanRejected` (exit code 1 in
+    Ends as soon as every robot has answered, REJECTION_GRACE_S after the first rejection, or at
+    `timeout` (s). `PlanRejected` (exit code 1 in
     `mission push`) names each robot that rejected the plan with its reasons (and any that stayed
     silent); `RobotTimeout` names the robots that did not answer, with the likely cause."""
     acks = {r: link.acks(r) for r in robots}
@@ -227,6 +233,8 @@ async def push_plan(link: Link, plan: dict, signer: GroundSigner, timeout: float
                 if refusal is not None and not accepted:
                     rejections[r] = refusal.reasons
                     pending.discard(r)
+                    # one refusal decides the push: wait only a moment for the others' answers
+                    deadline = min(deadline, time.monotonic() + REJECTION_GRACE_S)
                     log.warning("robot%d rejected plan %s: %s", r, msg.digest[:12],
                                 "; ".join(refusal.reasons) or "no reason given")
                 elif accepted:

@@ -1,30 +1,37 @@
 """World frame <-> geodetic <-> each vehicle's PX4 local NED (DESIGN.md §2), one place, tested.
 
-World W: origin at the RTK base (`base`, a GeoPoint), x north, y west, z up (m). As a local
-tangent frame it is ENU rotated: (e, n, u) = (-y, x, z).
+**PX4's local projection** (PX4-Autopilot src/lib/geo/geo.cpp `MapProjection::project` /
+`reproject`, radius `CONSTANTS_RADIUS_OF_EARTH` = 6 371 000 m in src/lib/geo/geo.h): an azimuthal
+equidistant projection on a sphere of radius R around a reference point (lat0, lon0) — the point at
+great-circle angle c and initial bearing β from the reference lands at (north, east) = R·c·(cos β, sin β):
 
-Vehicle local NED: origin at that vehicle's EKF origin (GPS_GLOBAL_ORIGIN), x north, y east, z
-down (m). Each vehicle has its own origin, so the same world point has different NED coordinates on
-the two vehicles.
+    cos c = sin φ0 sin φ + cos φ0 cos φ cos Δλ,        k = c / sin c   (k = 1 at c = 0)
+    north = k R (cos φ0 sin φ - sin φ0 cos φ cos Δλ),  east = k R cos φ sin Δλ
 
-Both are tangent planes of the WGS-84 ellipsoid (pymap3d's ENU/NED), so W -> NED is an exact affine
-map through ECEF:
+and back, with c = √(north² + east²)/R:
 
-    p_ecef = ecef(base) + R_ecef_enu(base) · S · p_W,      S = [[0,-1,0],[1,0,0],[0,0,1]]  (W -> ENU)
-    p_ned  = R_ned_ecef(origin) · (p_ecef - ecef(origin))
+    φ = asin(cos c sin φ0 + (north/R) sin c cos φ0 / c),
+    λ = λ0 + atan2((east/R) sin c, c cos φ0 cos c - (north/R) sin φ0 sin c).
 
-`WorldNedTransform` precomputes the 3x3 matrix and the offset (a few µs per call instead of a full
-geodetic chain); tests check it against pymap3d's geodetic chain.
+Altitudes are AMSL as PX4 reports them; PX4's local down is **origin altitude - altitude** (no
+curvature term). A WGS-84 tangent plane (what this module used before, through ECEF) differs from
+this by ~0.2 % of the distance to the origin: ~0.29 m at 150 m (issue 13).
+
+World W: origin at the RTK base (`base`, a GeoPoint), x north, y west, z up (m). W is built the way
+PX4 builds a local frame, with the base as the reference point: (x, -y) = project(lat, lon; base),
+z = alt - base.alt. So W and each vehicle's NED are the same kind of frame around different points,
+and W -> NED goes through geodetic coordinates exactly as PX4's own conversions do.
+
+Vehicle local NED: origin at that vehicle's EKF origin (GPS_GLOBAL_ORIGIN, not HOME), x north, y
+east, z down (m). Each vehicle has its own origin, so the same world point has different NED
+coordinates on the two vehicles.
+
+`WorldNedTransform` maps points exactly (closed form, vectorised: a few µs per call) and free
+vectors (velocity, acceleration, force) with the Jacobian of the point map at the base (the
+projection is not affine: the Jacobian varies by ~1e-5 per 100 m, i.e. µm/s on a 0.5 m/s velocity).
 
 Yaw: world yaw ψ (from north, counter-clockwise about up) is NED yaw -ψ (from north, clockwise
-seen from above). The two tangent planes are also rotated about the vertical by the meridian
-convergence Δlon·sin(lat) (≈ 1e-5 rad per km of separation between base and origin), which is
-neglected for yaw.
-
-Altitudes: `alt_m` is the height the GeoPoint was given in (the project uses AMSL as PX4 reports it,
-treated as the ellipsoidal height of pymap3d; the offset between the two cancels in every difference
-taken here). PX4's own local frame is an azimuthal-equidistant projection with z = -(alt - alt_origin);
-it differs from the tangent plane by r²/(2R) in z: 0.8 mm at 100 m from the origin, 8 cm at 1 km.
+seen from above); the meridian convergence between base and origin (≈ 1e-5 rad per km) is neglected.
 """
 from __future__ import annotations
 
@@ -32,13 +39,10 @@ import math
 from dataclasses import dataclass, field
 
 import numpy as np
-import pymap3d
 
 from planner.frames import wrap_angle
 from planner.validate import InputError
 
-_W_TO_ENU = np.array([[0.0, -1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, 1.0]])
-_NED_TO_ENU = np.array([[0.0, 1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, -1.0]])
 
 
 @dataclass(frozen=True)
@@ -84,11 +88,67 @@ def _vec3(p, name: str) -> np.ndarray:
     return a
 
 
-# -- full chain via pymap3d (the reference; geodetic in and out) ---------------------------------
+#: PX4's CONSTANTS_RADIUS_OF_EARTH (m), src/lib/geo/geo.h
+EARTH_RADIUS_M = 6371000.0
+
+
+def _project1(lat_deg: float, lon_deg: float, ref: GeoPoint) -> tuple[float, float]:
+    lat, dlon = math.radians(lat_deg), math.radians(lon_deg - ref.lon_deg)
+    lat0 = math.radians(ref.lat_deg)
+    s0, c0, s, c, cdl = math.sin(lat0), math.cos(lat0), math.sin(lat), math.cos(lat), math.cos(dlon)
+    ang = math.acos(min(max(s0 * s + c0 * c * cdl, -1.0), 1.0))
+    k = ang / math.sin(ang) if ang > 0 else 1.0
+    return k * (c0 * s - s0 * c * cdl) * EARTH_RADIUS_M, k * c * math.sin(dlon) * EARTH_RADIUS_M
+
+
+def _reproject1(north: float, east: float, ref: GeoPoint) -> tuple[float, float]:
+    x, y = north / EARTH_RADIUS_M, east / EARTH_RADIUS_M
+    ang = math.hypot(x, y)
+    if ang == 0:
+        return ref.lat_deg, ref.lon_deg
+    lat0 = math.radians(ref.lat_deg)
+    s0, c0, sc, cc = math.sin(lat0), math.cos(lat0), math.sin(ang), math.cos(ang)
+    lat = math.asin(min(max(cc * s0 + x * sc * c0 / ang, -1.0), 1.0))
+    return math.degrees(lat), ref.lon_deg + math.degrees(math.atan2(y * sc, ang * c0 * cc - x * s0 * sc))
+
+
+def project(lat_deg, lon_deg, ref: GeoPoint):
+    """PX4's MapProjection::project: (lat, lon) degrees -> (north, east) m around `ref`.
+    Scalars in, floats out; arrays in, arrays out."""
+    if np.ndim(lat_deg) == 0 and np.ndim(lon_deg) == 0:
+        return _project1(float(lat_deg), float(lon_deg), ref)
+    lat = np.radians(np.asarray(lat_deg, float))
+    dlon = np.radians(np.asarray(lon_deg, float) - ref.lon_deg)
+    lat0 = math.radians(ref.lat_deg)
+    s0, c0 = math.sin(lat0), math.cos(lat0)
+    s, c, cdl = np.sin(lat), np.cos(lat), np.cos(dlon)
+    ang = np.arccos(np.clip(s0 * s + c0 * c * cdl, -1.0, 1.0))
+    sin_ang = np.sin(ang)
+    k = np.divide(ang, sin_ang, out=np.ones_like(ang), where=ang > 0)
+    return k * (c0 * s - s0 * c * cdl) * EARTH_RADIUS_M, k * c * np.sin(dlon) * EARTH_RADIUS_M
+
+
+def reproject(north, east, ref: GeoPoint):
+    """PX4's MapProjection::reproject: (north, east) m around `ref` -> (lat, lon) degrees.
+    Scalars in, floats out; arrays in, arrays out."""
+    if np.ndim(north) == 0 and np.ndim(east) == 0:
+        return _reproject1(float(north), float(east), ref)
+    x, y = np.asarray(north, float) / EARTH_RADIUS_M, np.asarray(east, float) / EARTH_RADIUS_M
+    lat0 = math.radians(ref.lat_deg)
+    s0, c0 = math.sin(lat0), math.cos(lat0)
+    ang = np.hypot(x, y)
+    sc, cc = np.sin(ang), np.cos(ang)
+    x_over = np.divide(x * sc, ang, out=np.zeros_like(ang), where=ang > 0)
+    lat = np.arcsin(np.clip(cc * s0 + x_over * c0, -1.0, 1.0))
+    lon = math.radians(ref.lon_deg) + np.arctan2(y * sc, ang * c0 * cc - x * s0 * sc)
+    return np.degrees(lat), np.degrees(lon)
+
+
 def world_to_geodetic(p_W, base: GeoPoint) -> GeoPoint | list[GeoPoint]:
     """World point (m) -> GeoPoint. For an (N,3) array, a list of GeoPoints."""
     p = _vec3(p_W, "p_W")
-    lat, lon, alt = pymap3d.enu2geodetic(-p[..., 1], p[..., 0], p[..., 2], base.lat_deg, base.lon_deg, base.alt_m)
+    lat, lon = reproject(p[..., 0], -p[..., 1], base)
+    alt = base.alt_m + p[..., 2]
     if p.ndim == 1:
         return GeoPoint(float(lat), float(lon), float(alt))
     return [GeoPoint(float(a), float(b), float(c)) for a, b, c in zip(lat, lon, alt)]
@@ -96,67 +156,72 @@ def world_to_geodetic(p_W, base: GeoPoint) -> GeoPoint | list[GeoPoint]:
 
 def geodetic_to_world(geo: GeoPoint, base: GeoPoint) -> np.ndarray:
     """GeoPoint -> world point (m)."""
-    e, n, u = pymap3d.geodetic2enu(geo.lat_deg, geo.lon_deg, geo.alt_m, base.lat_deg, base.lon_deg, base.alt_m)
-    return np.array([float(n), -float(e), float(u)])
+    n, e = project(geo.lat_deg, geo.lon_deg, base)
+    return np.array([float(n), -float(e), geo.alt_m - base.alt_m])
 
 
 def geodetic_to_ned(geo: GeoPoint, ekf_origin: GeoPoint) -> np.ndarray:
-    """GeoPoint -> local NED (m) of a vehicle whose EKF origin is `ekf_origin`."""
-    n, e, d = pymap3d.geodetic2ned(geo.lat_deg, geo.lon_deg, geo.alt_m,
-                                   ekf_origin.lat_deg, ekf_origin.lon_deg, ekf_origin.alt_m)
-    return np.array([float(n), float(e), float(d)])
+    """GeoPoint -> local NED (m) of a vehicle whose EKF origin is `ekf_origin`, as PX4 computes it."""
+    n, e = project(geo.lat_deg, geo.lon_deg, ekf_origin)
+    return np.array([float(n), float(e), ekf_origin.alt_m - geo.alt_m])
 
 
 def ned_to_geodetic(p_ned, ekf_origin: GeoPoint) -> GeoPoint:
-    """Local NED (m) -> GeoPoint."""
+    """Local NED (m) -> GeoPoint, as PX4 computes it."""
     p = _vec3(p_ned, "p_ned")
-    lat, lon, alt = pymap3d.ned2geodetic(p[0], p[1], p[2], ekf_origin.lat_deg, ekf_origin.lon_deg, ekf_origin.alt_m)
-    return GeoPoint(float(lat), float(lon), float(alt))
+    lat, lon = reproject(p[0], p[1], ekf_origin)
+    return GeoPoint(float(lat), float(lon), ekf_origin.alt_m - float(p[2]))
 
 
-# -- the cached affine map -------------------------------------------------------------------------
-def _ecef(geo: GeoPoint) -> np.ndarray:
-    return np.array(pymap3d.geodetic2ecef(geo.lat_deg, geo.lon_deg, geo.alt_m), dtype=float)
-
-
-def _R_ecef_enu(geo: GeoPoint) -> np.ndarray:
-    """Columns: the east, north, up unit vectors at `geo`, in ECEF (from pymap3d.enu2uvw)."""
-    cols = [pymap3d.enu2uvw(*basis, geo.lat_deg, geo.lon_deg) for basis in np.eye(3)]
-    return np.array(cols, dtype=float).T
-
-
+# -- the transform ---------------------------------------------------------------------------------
 @dataclass(frozen=True)
 class WorldNedTransform:
-    """W <-> one vehicle's local NED, precomputed: p_ned = R_ned_world p_W + t_ned (exact affine map)."""
+    """W <-> one vehicle's local NED: points exactly through geodetic coordinates (PX4's projection
+    at both ends), free vectors with R_ned_world, the Jacobian of the point map at the base."""
 
     base: GeoPoint
     ekf_origin: GeoPoint
     R_ned_world: np.ndarray = field(init=False, repr=False, compare=False)
-    t_ned: np.ndarray = field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
-        R_ecef_ned = _R_ecef_enu(self.ekf_origin) @ _NED_TO_ENU
-        R_ecef_world = _R_ecef_enu(self.base) @ _W_TO_ENU
-        R = R_ecef_ned.T @ R_ecef_world
-        t = R_ecef_ned.T @ (_ecef(self.base) - _ecef(self.ekf_origin))
+        h = 1.0  # m; the map is smooth at this scale (second derivative ~1/R)
+        cols = [(self.world_to_ned(h * e) - self.world_to_ned(-h * e)) / (2 * h) for e in np.eye(3)]
+        R = np.array(cols, dtype=float).T
         R.setflags(write=False)
-        t.setflags(write=False)
+        Ri = np.linalg.inv(R)
+        Ri.setflags(write=False)
         object.__setattr__(self, "R_ned_world", R)
-        object.__setattr__(self, "t_ned", t)
+        object.__setattr__(self, "_R_world_ned", Ri)
 
     def world_to_ned(self, p_W) -> np.ndarray:
         """World point(s) (m, shape (3,) or (N,3)) -> local NED (m)."""
-        return _vec3(p_W, "p_W") @ self.R_ned_world.T + self.t_ned
+        p = _vec3(p_W, "p_W")
+        if p.ndim == 1:
+            lat, lon = _reproject1(float(p[0]), -float(p[1]), self.base)
+            n, e = _project1(lat, lon, self.ekf_origin)
+            return np.array([n, e, self.ekf_origin.alt_m - (self.base.alt_m + float(p[2]))])
+        lat, lon = reproject(p[..., 0], -p[..., 1], self.base)
+        n, e = project(lat, lon, self.ekf_origin)
+        d = self.ekf_origin.alt_m - (self.base.alt_m + p[..., 2])
+        return np.stack([n, e, d], axis=-1)
 
     def ned_to_world(self, p_ned) -> np.ndarray:
-        return (_vec3(p_ned, "p_ned") - self.t_ned) @ self.R_ned_world
+        p = _vec3(p_ned, "p_ned")
+        if p.ndim == 1:
+            lat, lon = _reproject1(float(p[0]), float(p[1]), self.ekf_origin)
+            x, e = _project1(lat, lon, self.base)
+            return np.array([x, -e, (self.ekf_origin.alt_m - float(p[2])) - self.base.alt_m])
+        lat, lon = reproject(p[..., 0], p[..., 1], self.ekf_origin)
+        x, e = project(lat, lon, self.base)
+        z = (self.ekf_origin.alt_m - p[..., 2]) - self.base.alt_m
+        return np.stack([x, -e, z], axis=-1)
 
     def world_vec_to_ned(self, v_W) -> np.ndarray:
-        """A free vector (velocity m/s, force N): rotation only."""
+        """A free vector (velocity m/s, acceleration m/s², force N): the map's Jacobian at the base."""
         return _vec3(v_W, "v_W") @ self.R_ned_world.T
 
     def ned_vec_to_world(self, v_ned) -> np.ndarray:
-        return _vec3(v_ned, "v_ned") @ self.R_ned_world
+        return _vec3(v_ned, "v_ned") @ self._R_world_ned.T
 
     @staticmethod
     def yaw_world_to_ned(psi):

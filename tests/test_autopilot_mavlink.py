@@ -44,6 +44,10 @@ async def mavsdk_to(ap):
             link.close()
 
 
+#: PX4 enters OFFBOARD only after the setpoint stream has flowed for more than a second (docs v1.16)
+WARMUP_S = 1.2
+
+
 async def until(fn, timeout=8.0, period=0.05, what="condition"):
     """Poll async fn() until it returns a truthy value; that value, or fail after timeout."""
     deadline = time.monotonic() + timeout
@@ -78,8 +82,17 @@ async def test_two_vehicles_discovery_and_telemetry_agree_with_their_own_origins
                 pos = await link.tel.position()
                 return pos if math.isfinite(pos.latitude_deg) else None
             pos = await until(have_position, what="position")
-            pv = await link.tel.position_velocity_ned()
-            home = await link.tel.home()
+
+            async def have_pv():  # LOCAL_POSITION_NED at 1 Hz: PX4's Normal-mode rate until asked
+                pv = await link.tel.position_velocity_ned()
+                return pv if math.isfinite(pv.position.north_m) else None
+            pv = await until(have_pv, what="local position")
+            pos = await link.tel.position()
+
+            async def have_home():
+                h = await link.tel.home()
+                return h if math.isfinite(h.latitude_deg) else None
+            home = await until(have_home, what="home")
             # NED and global telemetry agree through this vehicle's origin (pymap3d reference)
             from mission.frames import GeoPoint
             geo = GeoPoint(pos.latitude_deg, pos.longitude_deg, pos.absolute_altitude_m)
@@ -87,7 +100,9 @@ async def test_two_vehicles_discovery_and_telemetry_agree_with_their_own_origins
             ned = np.array([pv.position.north_m, pv.position.east_m, pv.position.down_m])
             assert from_global == pytest.approx(ned, abs=0.02)  # 1e-7 deg quantisation ~ 1 cm
             assert ned == pytest.approx(ap.true_position_ned(), abs=1e-3)
-            assert home.latitude_deg == pytest.approx(ap.home.lat_deg, abs=1e-7)
+            # HOME_POSITION is where the vehicle stood at start, not the EKF origin (as on PX4)
+            assert home.latitude_deg == pytest.approx(ap.home_position.lat_deg, abs=1e-7)
+            assert abs(home.latitude_deg - origin.latitude_deg) > 5e-6  # 2 m north of its origin
             assert pos.relative_altitude_m == pytest.approx(0.0, abs=0.01)
 
             async def healthy():
@@ -137,7 +152,9 @@ async def test_arm_takeoff_offboard_position_velocity_and_land(mock_vehicle_fact
             await link.off.start()
         assert err.value.result == OffboardResult.NO_SETPOINT_SET
         target = np.array([0.4, -0.3, -2.2])
+        await link.tel.set_rate_position_velocity_ned(30.0)  # 1 Hz on PX4's Normal-mode link until asked
         await link.off.set_position_velocity_ned(PositionNedYaw(*target, 30.0), VelocityNedYaw(0.0, 0.0, 0.0, 0.0))
+        await asyncio.sleep(WARMUP_S)
         await link.off.start()
         await wait_mode(link, FlightMode.OFFBOARD, 2.0)
         assert ap.mode == "OFFBOARD"
@@ -190,6 +207,7 @@ async def test_faults_seen_as_with_px4(mock_vehicle_factory):
 
         # offboard, then the pilot flips to POSCTL: MAVSDK sees it at once
         await link.off.set_position_ned(PositionNedYaw(0.0, 0.0, -1.5, 0.0))
+        await asyncio.sleep(WARMUP_S)
         await link.off.start()
         await wait_mode(link, FlightMode.OFFBOARD, 2.0)
         t0 = time.monotonic()
@@ -199,13 +217,15 @@ async def test_faults_seen_as_with_px4(mock_vehicle_factory):
         assert ap.mode == "POSCTL"  # MAVSDK's setpoints keep coming, PX4 ignores them
         await link.off.stop()
 
-        # offboard loss: setpoints stop arriving -> HOLD after COM_OF_LOSS_T, announced
+        # offboard loss: setpoints stop arriving -> PX4's default failsafe (COM_OBL_RC_ACT = 0:
+        # Position mode) after COM_OF_LOSS_T, announced as a failsafe
         await link.off.set_position_ned(PositionNedYaw(0.0, 0.0, -1.5, 0.0))
+        await asyncio.sleep(WARMUP_S)
         await link.off.start()
         await wait_mode(link, FlightMode.OFFBOARD, 2.0)
         ap.link_loss(1.5, send=False, receive=True)
-        await wait_mode(link, FlightMode.HOLD, 3.0)
-        assert any("offboard" in t.lower() for t in ap.statustexts)
+        await wait_mode(link, FlightMode.POSCTL, 3.0)
+        assert any("failsafe" in t.lower() and "offboard" in t.lower() for t in ap.statustexts)
         await link.off.stop()
 
         # (total link loss -> is_connected false: tests/test_vehicle.py)
@@ -236,6 +256,7 @@ async def _true_alt_above(ap, alt):
 async def test_gps_noise_is_on_the_reports_only(mock_vehicle_factory):
     ap = mock_vehicle_factory(gps_noise_m=0.5, seed=3)
     async with mavsdk_to(ap) as link:
+        await link.tel.set_rate_position_velocity_ned(30.0)
         ned = []
         # aclosing: the subscription ends here, before MAVSDK is destroyed
         async with contextlib.aclosing(link.tel.subscribe_position_velocity_ned()) as updates:

@@ -97,15 +97,37 @@ def test_offboard_needs_a_recent_setpoint_stream():
     v = airborne()
     assert v.set_mode("OFFBOARD").result == px4.TEMPORARILY_REJECTED
     sp = Setpoint(position=np.array([2.0, 1.0, -3.0]), velocity=np.zeros(3), yaw=0.5)
-    v.offboard_setpoint(sp)
+    stream(v, sp, 1.2)
     hover(v, 1.5)  # the stream stopped 1.5 s ago > COM_OF_LOSS_T
     assert v.set_mode("OFFBOARD").result == px4.TEMPORARILY_REJECTED
-    v.offboard_setpoint(sp)
+    stream(v, sp, 1.2)
     assert v.set_mode("OFFBOARD").accepted
     stream(v, sp, 12.0)
     assert v.mode == "OFFBOARD"
     assert v.state().position == pytest.approx([2.0, 1.0, -3.0], abs=0.02)
     assert v.state().yaw == pytest.approx(0.5, abs=1e-3)
+
+
+def test_offboard_entry_needs_more_than_a_second_of_stream():
+    """PX4 docs (v1.16, flight_modes/offboard): "PX4 enables offboard control only after receiving the
+    signal for more than a second"; the signal must keep a rate > 2 Hz (a longer gap restarts it)."""
+    v = airborne()
+    sp = Setpoint(position=np.array([0.0, 0.0, -3.0]), velocity=np.zeros(3))
+    stream(v, sp, 0.5)
+    out = v.set_mode("OFFBOARD")
+    assert out.result == px4.TEMPORARILY_REJECTED and "offboard signal" in out.reason
+    assert v.rc_mode_switch("OFFBOARD").result == px4.TEMPORARILY_REJECTED
+    stream(v, sp, 0.45)
+    assert v.set_mode("OFFBOARD").result == px4.TEMPORARILY_REJECTED  # 0.95 s: not more than a second
+    stream(v, sp, 0.1)
+    assert v.set_mode("OFFBOARD").accepted
+    # a stream with a gap longer than 0.5 s (below 2 Hz) starts its warm-up again
+    v.set_mode("HOLD")
+    hover(v, 0.6)
+    stream(v, sp, 0.8)
+    assert v.set_mode("OFFBOARD").result == px4.TEMPORARILY_REJECTED
+    stream(v, sp, 0.3)
+    assert v.set_mode("OFFBOARD").accepted
 
 
 def test_setpoints_outside_offboard_are_not_flown():
@@ -116,11 +138,15 @@ def test_setpoints_outside_offboard_are_not_flown():
     assert np.linalg.norm(v.state().position - p0) < 0.05
 
 
-@pytest.mark.parametrize("timeout", [0.5, 1.0])
-def test_offboard_loss_goes_to_hold_after_the_timeout(timeout):
-    v = airborne(params=Px4Params(offboard_loss_timeout_s=timeout))
+@pytest.mark.parametrize("timeout, action", [(0.5, None), (1.0, None), (1.0, "HOLD")])
+def test_offboard_loss_takes_the_failsafe_action_after_the_timeout(timeout, action):
+    """COM_OF_LOSS_T, then COM_OBL_RC_ACT: PX4's default is 0 = Position mode (PX4 parameter reference,
+    COM_OBL_RC_ACT; docs v1.18 flight_modes/offboard), Hold only when the team sets 5."""
+    params = Px4Params(offboard_loss_timeout_s=timeout) if action is None else Px4Params(
+        offboard_loss_timeout_s=timeout, offboard_loss_mode=action)
+    v = airborne(params=params)
     sp = Setpoint(position=np.array([0.0, 0.0, -3.0]), velocity=np.zeros(3))
-    stream(v, sp, 0.5)
+    stream(v, sp, 1.2)
     assert v.set_mode("OFFBOARD").accepted
     stream(v, sp, 1.0)
     v.offboard_setpoint(sp)  # the last one, now
@@ -132,19 +158,22 @@ def test_offboard_loss_goes_to_hold_after_the_timeout(timeout):
         if v.mode != "OFFBOARD":
             t_lost = (i + 1) * dt
             break
-    assert v.mode == "HOLD"
+    assert v.mode == (action or "POSCTL")
     assert t_lost == pytest.approx(timeout, abs=2 * dt)
-    assert any("offboard" in e.text.lower() for e in v.pop_events())
+    texts = [e.text for e in v.pop_events()]
+    assert any("failsafe" in t.lower() and "offboard" in t.lower() for t in texts), texts
 
 
 def test_rc_mode_switch_ends_offboard_at_once_and_holds_position():
     v = airborne()
     sp = Setpoint(position=np.array([0.0, 0.0, -3.0]), velocity=np.array([1.0, 0.0, 0.0]))
-    v.offboard_setpoint(sp)
-    v.set_mode("OFFBOARD")
+    stream(v, Setpoint(position=np.array([0.0, 0.0, -3.0]), velocity=np.zeros(3)), 1.2)
+    assert v.set_mode("OFFBOARD").accepted
     stream(v, Setpoint(position=np.full(3, np.nan), velocity=np.array([1.0, 0.0, 0.0])), 3.0)
+    v.pop_events()
     v.rc_mode_switch("POSCTL")
     assert v.mode == "POSCTL"
+    assert v.pop_events() == []  # PX4 announces no text for a pilot's switch
     p_switch = v.state().position.copy()
     stream(v, sp, 5.0)  # the companion keeps streaming: ignored
     assert v.mode == "POSCTL"
@@ -155,7 +184,7 @@ def test_rc_mode_switch_ends_offboard_at_once_and_holds_position():
 def test_rc_switch_to_offboard_needs_the_setpoint_stream():
     v = airborne()
     assert v.rc_mode_switch("OFFBOARD").result == px4.TEMPORARILY_REJECTED and v.mode == "HOLD"
-    v.offboard_setpoint(Setpoint(position=np.array([0.0, 0.0, -3.0]), velocity=np.zeros(3)))
+    stream(v, Setpoint(position=np.array([0.0, 0.0, -3.0]), velocity=np.zeros(3)), 1.2)
     assert v.rc_mode_switch("OFFBOARD").accepted and v.mode == "OFFBOARD"
 
 

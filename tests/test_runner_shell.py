@@ -1,10 +1,9 @@
 """The pure pieces of the runner shell (mission/runner_adapt.py): the frame conversion at the vehicle
-boundary against pymap3d's geodetic chain, the absolute-deadline schedule against brute force, the
+boundary against PX4's projection written independently (tests/test_frames.py), the absolute-deadline schedule against brute force, the
 peer-halt rule, the correction rate limit, command mapping."""
 import math
 
 import numpy as np
-import pymap3d
 import pytest
 
 from mission.frames import GeoPoint
@@ -14,16 +13,17 @@ from mission.runner_adapt import (DeadlineSchedule, FrameCache, JitterStats, Pee
                                   command_from_message, setpoint_to_ned, telemetry_from_state)
 from mission.setpoints import Setpoint
 from mission.vehicle import VehicleState
+from tests.test_frames import destination, great_circle_ned
 
 BASE = GeoPoint(37.4125, -6.0011, 10.0)
 ORIGINS = [GeoPoint(37.4131, -6.0020, 12.5), GeoPoint(37.4110, -5.9990, 8.0)]
 
 
 def world_from_ned_reference(p_ned, origin: GeoPoint) -> np.ndarray:
-    """NED of `origin` -> geodetic -> ENU of the base -> W (x = n, y = -e, z = u), all pymap3d."""
-    lat, lon, alt = pymap3d.ned2geodetic(*p_ned, origin.lat_deg, origin.lon_deg, origin.alt_m)
-    e, n, u = pymap3d.geodetic2enu(lat, lon, alt, BASE.lat_deg, BASE.lon_deg, BASE.alt_m)
-    return np.array([n, -e, u])
+    """NED of `origin` -> geodetic -> PX4-like frame of the base -> W (x = n, y = -e, z = -d), by the
+    great-circle definition of PX4's projection."""
+    n, e, d = great_circle_ned(destination(origin, *p_ned), BASE)
+    return np.array([n, -e, -d])
 
 
 @pytest.mark.parametrize("origin", ORIGINS)

@@ -48,7 +48,9 @@ async def test_fly_offboard_with_feed_forward_then_hold_and_land(mock_vehicle_fa
         p0 = s.position_ned.copy()
         vel = np.array([0.0, 0.6, 0.0])
         yaw = math.radians(-100.0)
-        await v.set_setpoint(p0, vel, yaw)
+        for _ in range(25):  # PX4 enters OFFBOARD only after > 1 s of setpoints
+            await v.set_setpoint(p0, np.zeros(3), yaw)
+            await asyncio.sleep(0.05)
         await v.start_offboard()
         await v.wait_for(lambda s: s.flight_mode == "OFFBOARD", 2.0, "OFFBOARD")
         t0 = asyncio.get_running_loop().time()
@@ -114,7 +116,10 @@ async def test_setpoint_watchdog_ends_offboard_when_the_runner_hangs_but_not_aft
         s = await v.wait_for(lambda s: s.in_air and s.position_ned is not None, 5.0, "in the air")
         p = s.position_ned.copy()
         for attempt in ("hang", "pilot"):
-            await v.set_setpoint(p, [0.0, 0.0, 0.0], 0.0)
+            v.reopen_stream()
+            for _ in range(25):  # PX4 enters OFFBOARD only after > 1 s of setpoints
+                await v.set_setpoint(p, [0.0, 0.0, 0.0], 0.0)
+                await asyncio.sleep(0.05)
             await v.start_offboard()
             await v.wait_for(lambda s: s.flight_mode == "OFFBOARD", 2.0, "OFFBOARD")
             for _ in range(10):

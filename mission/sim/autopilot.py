@@ -3,16 +3,23 @@
 The imperative shell around `px4.Px4Vehicle` (pure): one thread per vehicle, in real time, that
 - sends to udp HOST:PORT (MAVSDK listens with ``udpin://HOST:PORT``) from its own ephemeral port and
   answers whoever talks back, as a PX4 UDP link does;
-- streams what MAVSDK needs to discover and follow a PX4 vehicle (DESIGN.md §6) at PX4-like rates:
-  HEARTBEAT, SYS_STATUS, EXTENDED_SYS_STATE, LOCAL_POSITION_NED, GLOBAL_POSITION_INT, ATTITUDE,
-  GPS_RAW_INT, BATTERY_STATUS, HOME_POSITION, GPS_GLOBAL_ORIGIN (rates changeable with
-  MAV_CMD_SET_MESSAGE_INTERVAL, as on PX4), STATUSTEXT for PX4's announcements;
+- streams what MAVSDK needs to discover and follow a PX4 vehicle (DESIGN.md §6) at the rates of a
+  PX4 MAVLink instance in **Normal mode** (TELEM1's default; PX4 src/modules/mavlink/mavlink_main.cpp,
+  `configure_streams_to_default`, case MAVLINK_MODE_NORMAL: LOCAL_POSITION_NED 1 Hz, ATTITUDE 15 Hz,
+  GLOBAL_POSITION_INT 5 Hz, SYS_STATUS / EXTENDED_SYS_STATE / GPS_RAW_INT 1 Hz, BATTERY_STATUS and
+  HOME_POSITION 0.5 Hz) until a client asks for others with MAV_CMD_SET_MESSAGE_INTERVAL (as on PX4;
+  `ONBOARD_RATES_HZ` are the rates of an "Onboard" link, for clients that cannot ask);
+  GPS_GLOBAL_ORIGIN only on request (MAV_CMD_REQUEST_MESSAGE), STATUSTEXT for PX4's announcements;
 - answers every COMMAND_LONG / COMMAND_INT with a COMMAND_ACK (PX4's accept/deny decisions come from
   the pure logic), flies SET_POSITION_TARGET_LOCAL_NED with its type_mask while in OFFBOARD, and
   serves PARAM_SET / PARAM_REQUEST_READ for the few PX4 parameters it models (`PARAMS`).
 
-Each vehicle has its own home = EKF origin (a GeoPoint); what it reports in GLOBAL_POSITION_INT is
-its local NED position converted with `mission.frames.ned_to_geodetic` from that origin.
+Each vehicle has its own EKF origin (the `home` argument, a GeoPoint: the origin of its local NED,
+reported in GPS_GLOBAL_ORIGIN) and, as on PX4, a HOME_POSITION that is NOT the EKF origin: where the
+vehicle stood when the mock started (PX4 sets home at arming / first fix on the ground; the EKF
+origin where the estimator first had GPS). GLOBAL_POSITION_INT is its local NED position converted
+with PX4's own projection (`mission.frames.ned_to_geodetic`: azimuthal equidistant on a 6 371 km
+sphere, altitude = origin altitude - down), relative_alt is above HOME_POSITION.
 
 Faults, injectable while running: `link_loss`, `deny_commands`, `rc_mode_switch`, `gps_glitch`,
 `gps_fix`, `set_battery`, `wind`; `set_external_force_provider` couples vehicles (rope tension).
@@ -36,7 +43,7 @@ from typing import Callable, Iterable
 import numpy as np
 from pymavlink.dialects.v20 import common as mavlink2
 
-from mission.frames import GeoPoint, ned_to_geodetic
+from mission.frames import GeoPoint, geodetic_to_ned, ned_to_geodetic
 from mission.sim import px4
 from mission.sim.dynamics import ModelState, VehicleModel, VehicleParams
 
@@ -45,9 +52,23 @@ log = logging.getLogger(__name__)
 ForceProvider = Callable[[ModelState], "np.ndarray | Iterable[float]"]
 
 M = mavlink2
-#: default stream rates (Hz) by message id — a PX4 UDP "onboard" link, trimmed for a shared CPU
+#: default stream rates (Hz) by message id: a PX4 MAVLink instance in Normal mode (mavlink_main.cpp,
+#: MAVLINK_MODE_NORMAL); GPS_GLOBAL_ORIGIN 0 = only on request
 DEFAULT_RATES_HZ: dict[int, float] = {
     M.MAVLINK_MSG_ID_HEARTBEAT: 1.0,
+    M.MAVLINK_MSG_ID_SYS_STATUS: 1.0,
+    M.MAVLINK_MSG_ID_EXTENDED_SYS_STATE: 1.0,
+    M.MAVLINK_MSG_ID_LOCAL_POSITION_NED: 1.0,
+    M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT: 5.0,
+    M.MAVLINK_MSG_ID_ATTITUDE: 15.0,
+    M.MAVLINK_MSG_ID_GPS_RAW_INT: 1.0,
+    M.MAVLINK_MSG_ID_BATTERY_STATUS: 0.5,
+    M.MAVLINK_MSG_ID_HOME_POSITION: 0.5,
+    M.MAVLINK_MSG_ID_GPS_GLOBAL_ORIGIN: 0.0,
+}
+#: the rates of an "Onboard" instance (trimmed for a shared CPU), for `rates_hz=ONBOARD_RATES_HZ`
+ONBOARD_RATES_HZ: dict[int, float] = {
+    **DEFAULT_RATES_HZ,
     M.MAVLINK_MSG_ID_SYS_STATUS: 5.0,
     M.MAVLINK_MSG_ID_EXTENDED_SYS_STATE: 5.0,
     M.MAVLINK_MSG_ID_LOCAL_POSITION_NED: 30.0,
@@ -55,8 +76,6 @@ DEFAULT_RATES_HZ: dict[int, float] = {
     M.MAVLINK_MSG_ID_ATTITUDE: 30.0,
     M.MAVLINK_MSG_ID_GPS_RAW_INT: 5.0,
     M.MAVLINK_MSG_ID_BATTERY_STATUS: 1.0,
-    M.MAVLINK_MSG_ID_HOME_POSITION: 0.5,
-    M.MAVLINK_MSG_ID_GPS_GLOBAL_ORIGIN: 0.2,
 }
 _ON_REQUEST = {M.MAVLINK_MSG_ID_AUTOPILOT_VERSION}
 
@@ -93,8 +112,9 @@ class _Sender:
 class MockAutopilot:
     """One simulated PX4 vehicle speaking MAVLink 2 over UDP. Context manager, or start()/stop().
 
-    port, host: where it sends (MAVSDK's ``udpin://host:port``). home: its home and EKF origin
-    (lat, lon in degrees, alt in m), where it stands at start (on the ground, disarmed, HOLD).
+    port, host: where it sends (MAVSDK's ``udpin://host:port``). home: its EKF origin (lat, lon in
+    degrees, alt in m AMSL), the origin of its local NED; it stands at `position_ned` at start (on the
+    ground, disarmed, HOLD), which is its HOME_POSITION (`home_position`).
     sysid: MAVLink system id (component id 1, the autopilot). gps_noise_m: standard deviation of
     white noise on the reported position (m; the controller and the truth are not affected).
     rates_hz: overrides of DEFAULT_RATES_HZ by message id. physics_rate_hz: steps per second.
@@ -115,6 +135,9 @@ class MockAutopilot:
         if not 5.0 <= physics_rate_hz <= 1000.0:
             raise ValueError(f"physics_rate_hz must be in [5, 1000], got {physics_rate_hz}")
         self.port, self.host, self.sysid, self.home = port, host, sysid, home
+        #: HOME_POSITION: where the vehicle stands at start (PX4: not the EKF origin)
+        self.home_position = ned_to_geodetic(np.array([float(position_ned[0]), float(position_ned[1]),
+                                                       max(float(position_ned[2]), 0.0)]), home)
         self.name = name or f"mock-autopilot-{sysid}@{port}"
         self.gps_noise_m = float(gps_noise_m)
         self._rng = np.random.default_rng(seed)
@@ -196,6 +219,11 @@ class MockAutopilot:
 
     def true_geodetic(self) -> GeoPoint:
         return ned_to_geodetic(self.true_position_ned(), self.home)
+
+    @property
+    def ekf_origin(self) -> GeoPoint:
+        """The origin of this vehicle's local NED (GPS_GLOBAL_ORIGIN) — the `home` argument."""
+        return self.home
 
     @property
     def rates_hz(self) -> dict[int, float]:
@@ -456,7 +484,7 @@ class MockAutopilot:
                 name = px4.mode_name(int(p[1]), int(p[2]))
                 out = self._px4.set_mode(name) if name != "UNKNOWN" else px4.DENIED
         elif cmd == M.MAV_CMD_NAV_TAKEOFF:
-            alt = None if not math.isfinite(p7) else p7 - self.home.alt_m  # param7 is AMSL
+            alt = None if not math.isfinite(p7) else p7 - self.home_position.alt_m  # param7 is AMSL
             out = self._px4.takeoff(alt)
         elif cmd == M.MAV_CMD_NAV_LAND:
             out = self._px4.land()
@@ -546,7 +574,7 @@ class MockAutopilot:
             hdg = int(round(math.degrees(s.yaw) * 100)) % 36000
             vel = np.clip(np.round(s.velocity * 100), -32767, 32767).astype(int).tolist()
             msg = mav.global_position_int_encode(boot_ms, _e7(g.lat_deg), _e7(g.lon_deg), int(round(g.alt_m * 1000)),
-                                                 int(round((g.alt_m - self.home.alt_m) * 1000)), *vel, hdg)
+                                                 int(round((g.alt_m - self.home_position.alt_m) * 1000)), *vel, hdg)
         elif msg_id == M.MAVLINK_MSG_ID_ATTITUDE:
             roll, pitch, yaw = s.attitude()
             msg = mav.attitude_encode(boot_ms, roll, pitch, yaw, 0.0, 0.0, s.yaw_rate)
@@ -566,9 +594,10 @@ class MockAutopilot:
             msg = mav.battery_status_encode(0, M.MAV_BATTERY_FUNCTION_ALL, M.MAV_BATTERY_TYPE_LIPO, 32767, cells,
                                             1000 if v.armed else 50, -1, -1, int(round(b * 100)))
         elif msg_id == M.MAVLINK_MSG_ID_HOME_POSITION:
-            h = self.home
+            h = self.home_position
+            x, y, z = (float(c) for c in geodetic_to_ned(h, self.home))
             msg = mav.home_position_encode(_e7(h.lat_deg), _e7(h.lon_deg), int(round(h.alt_m * 1000)),
-                                           0.0, 0.0, 0.0, [1.0, 0.0, 0.0, 0.0], 0.0, 0.0, 0.0, int(time.time() * 1e6))
+                                           x, y, z, [1.0, 0.0, 0.0, 0.0], 0.0, 0.0, 0.0, int(time.time() * 1e6))
         elif msg_id == M.MAVLINK_MSG_ID_GPS_GLOBAL_ORIGIN:
             h = self.home
             msg = mav.gps_global_origin_encode(_e7(h.lat_deg), _e7(h.lon_deg), int(round(h.alt_m * 1000)),
@@ -596,4 +625,4 @@ def _cell_voltage(fraction: float) -> float:
     return 3.5 + 0.7 * min(max(fraction, 0.0), 1.0)
 
 
-__all__ = ["MockAutopilot", "DEFAULT_RATES_HZ", "PARAMS", "ForceProvider"]
+__all__ = ["MockAutopilot", "DEFAULT_RATES_HZ", "ONBOARD_RATES_HZ", "PARAMS", "ForceProvider"]

@@ -16,9 +16,15 @@ Behaviour reproduced (PX4 defaults; parameter names in `Px4Params`):
   forced. Auto-disarm 2 s after landing (COM_DISARM_LAND), 10 s after arming without taking off
   (COM_DISARM_PRFLT).
 - Offboard setpoints are recorded in every mode (they make the "offboard signal") but flown only in
-  OFFBOARD. Switching to OFFBOARD is refused without a setpoint younger than COM_OF_LOSS_T. In
-  OFFBOARD, no setpoint for longer than COM_OF_LOSS_T -> failsafe to HOLD (configurable), reported.
-- The pilot's RC mode switch is always obeyed and ends OFFBOARD at once.
+  OFFBOARD. **Warm-up rule**: "PX4 enables offboard control only after receiving the signal for more
+  than a second" (docs.px4.io v1.16 flight_modes/offboard): switching (or arming) into OFFBOARD is
+  refused unless the setpoints have been arriving without a gap of more than 0.5 s (the documented
+  2 Hz minimum) for longer than `offboard_warmup_s` (1 s), the last one within COM_OF_LOSS_T. In
+  OFFBOARD, no setpoint for longer than COM_OF_LOSS_T -> the offboard-loss failsafe, **Position mode
+  by default** (COM_OBL_RC_ACT = 0 "Position mode", PX4 parameter reference; docs v1.18: "PX4 will
+  trigger the configured Offboard-loss failsafe action (COM_OBL_RC_ACT)"), announced with a STATUSTEXT
+  that names the failsafe.
+- The pilot's RC mode switch is always obeyed and ends OFFBOARD at once; PX4 announces no text for it.
 - TAKEOFF climbs at MPC_TKO_SPEED to the takeoff altitude, then HOLD. LAND descends at
   MPC_LAND_SPEED, detects touchdown, disarms. RETURN_TO_LAUNCH climbs to RTL altitude, flies home, lands.
 - Position loss (GPS fix < 3D for longer than the EKF's GPS timeout): position modes fail over to
@@ -183,7 +189,9 @@ def trapezoid(distance: float, v_max: float, accel: float, t: float) -> tuple[fl
 @dataclass(frozen=True)
 class Px4Params:
     offboard_loss_timeout_s: float = 1.0  # COM_OF_LOSS_T
-    offboard_loss_mode: str = "HOLD"  # what PX4 does on offboard loss here (COM_OBL_RC_ACT-like)
+    offboard_loss_mode: str = "POSCTL"  # COM_OBL_RC_ACT: PX4's default 0 = Position mode (HOLD = 5)
+    offboard_warmup_s: float = 1.0  # the setpoint stream must have been flowing this long before OFFBOARD
+    offboard_stream_gap_s: float = 0.5  # a longer gap between setpoints restarts the warm-up (2 Hz rule)
     takeoff_altitude_m: float = 2.5  # MIS_TAKEOFF_ALT (above home)
     takeoff_speed: float = 1.5  # MPC_TKO_SPEED, m/s
     takeoff_acceptance_m: float = 0.8  # NAV_MC_ALT_RAD: takeoff "complete" within this of the altitude
@@ -203,7 +211,9 @@ class Px4Params:
         if self.low_battery_action not in ("WARN", "RETURN_TO_LAUNCH", "LAND"):
             raise ValueError(f"Px4Params.low_battery_action: must be WARN, RETURN_TO_LAUNCH or LAND, "
                              f"got {self.low_battery_action!r}")
-        for name in ("offboard_loss_timeout_s", "takeoff_altitude_m", "takeoff_speed", "land_speed",
+        if not self.offboard_warmup_s >= 0:
+            raise ValueError(f"Px4Params.offboard_warmup_s: must be >= 0, got {self.offboard_warmup_s}")
+        for name in ("offboard_loss_timeout_s", "offboard_stream_gap_s", "takeoff_altitude_m", "takeoff_speed", "land_speed",
                      "gps_loss_timeout_s"):
             if not getattr(self, name) > 0:
                 raise ValueError(f"Px4Params.{name}: must be > 0, got {getattr(self, name)}")
@@ -253,6 +263,7 @@ class Px4Vehicle:
         self.mode = "HOLD"
         self._events: list[Event] = []
         self._last_setpoint_t = -math.inf
+        self._stream_start_t = math.inf  # when the current unbroken setpoint stream began
         self._offboard_sp: Setpoint | None = None
         self._hold_sp = self._hold_here()
         self._takeoff_target_down = 0.0
@@ -294,6 +305,10 @@ class Px4Vehicle:
         """True if an offboard setpoint arrived within COM_OF_LOSS_T."""
         return self.t - self._last_setpoint_t <= self.params.offboard_loss_timeout_s
 
+    def offboard_available(self) -> bool:
+        """May OFFBOARD be entered now: a live signal that has been flowing for longer than the warm-up."""
+        return self.offboard_signal() and self.t - self._stream_start_t > self.params.offboard_warmup_s
+
     def arm_check(self) -> str:
         """Why arming would be refused now ("" if it would be accepted). Also SYS_STATUS's pre-arm bit."""
         if not self.health.sensors_ok:
@@ -306,7 +321,7 @@ class Px4Vehicle:
             return "Arming denied: not landed"
         if self.mode in _NO_ARM_MODES:
             return f"Arming denied: not possible in {self.mode}"
-        if self.mode == "OFFBOARD" and not self.offboard_signal():
+        if self.mode == "OFFBOARD" and not self.offboard_available():
             return "Arming denied: no offboard signal"
         return ""
 
@@ -351,7 +366,7 @@ class Px4Vehicle:
             reason = f"Switching to {name} is currently not available: no valid position"
             self._say(SEV_CRITICAL, reason)
             return Outcome(TEMPORARILY_REJECTED, reason)
-        if name == "OFFBOARD" and not self.offboard_signal():
+        if name == "OFFBOARD" and not self.offboard_available():
             reason = "Switching to Offboard is currently not available: no offboard signal"
             self._say(SEV_CRITICAL, reason)
             return Outcome(TEMPORARILY_REJECTED, reason)
@@ -383,6 +398,8 @@ class Px4Vehicle:
 
     def offboard_setpoint(self, setpoint: Setpoint) -> None:
         """An offboard setpoint (SET_POSITION_TARGET_LOCAL_NED) arrived now."""
+        if self.t - self._last_setpoint_t > self.params.offboard_stream_gap_s:
+            self._stream_start_t = self.t  # a new stream: the warm-up starts again
         self._last_setpoint_t = self.t
         self._offboard_sp = setpoint
 
@@ -391,12 +408,11 @@ class Px4Vehicle:
         *to* OFFBOARD without a live setpoint stream is refused, as PX4 does."""
         if name not in MODES:
             raise ValueError(f"unknown flight mode {name!r}; known: {', '.join(MODES)}")
-        if name == "OFFBOARD" and not self.offboard_signal():
+        if name == "OFFBOARD" and not self.offboard_available():
             reason = "Switching to Offboard is currently not available: no offboard signal"
             self._say(SEV_CRITICAL, reason)
             return Outcome(TEMPORARILY_REJECTED, reason)
-        self._say(SEV_INFO, f"RC mode switch: {name}")
-        self._enter(name)
+        self._enter(name)  # PX4 sends no text for a pilot's switch
         return Outcome(ACCEPTED)
 
     def pilot_takeoff(self, altitude_m: float) -> Outcome:
@@ -435,7 +451,7 @@ class Px4Vehicle:
         self._check_battery()
         if self.mode == "OFFBOARD" and not self.offboard_signal():
             target = self.params.offboard_loss_mode
-            self._say(SEV_CRITICAL, f"Failsafe: no offboard signal, switching to {target}")
+            self._say(SEV_CRITICAL, f"Failsafe activated: no offboard signal, switching to {target}")
             self._enter(target if self.position_valid or target not in _POSITION_MODES else "LAND")
         self.model.set_setpoint(self._current_setpoint())
         state = self.model.step(dt, external_force_ned)

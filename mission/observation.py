@@ -58,6 +58,8 @@ class Telemetry:
     connected: bool                      # MAVSDK is_connected (drops 3 s after heartbeats stop)
     ekf_origin_known: bool               # the vehicle's EKF origin is known (needed for W <-> NED)
     age: float = 0.0                     # s since the last position update
+    failsafe: Optional[str] = None       # a recent PX4 STATUSTEXT naming a failsafe (None: none seen)
+    stream_problems: tuple = ()          # telemetry streams arriving below what the runner needs (texts)
 
 
 @dataclass(frozen=True)

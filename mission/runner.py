@@ -15,7 +15,11 @@ deadlines rather than bursting), in this order:
 2. `decision = core.tick(now, observation)` (pure);
 3. the world setpoint -> this vehicle's NED (position, velocity feed-forward, yaw) -> MAVSDK;
 4. the actions, in order, by one worker task (a slow MAVSDK command never stalls the setpoint
-   stream; a failure comes back to the core as `ActionFailure` on the next tick);
+   stream; a failure comes back to the core as `ActionFailure` on the next tick). Each action carries
+   the `mission.vehicle.CommandBasis` of the tick that decided it (flight mode, armed, telemetry
+   time): the vehicle drops it, unsent, when that basis is stale or has changed by the time MAVSDK would
+   send it (issue 13: no queue of HOLDs delivered late behind a dead link); RELEASE closes the
+   setpoint stream without a mode command;
 5. publish: pose (world frame, wall-clock stamped) every tick, State on every change / published
    event and at 1 Hz, Correction to robot 2 (robot 1, servo on, <= 30 Hz), the plan verdict (PlanAck:
    acceptance, or rejection with the core's reasons) when the core has checked a plan
@@ -166,6 +170,7 @@ class Runner:
         self.ticks = 0
         self.schedule: Optional[DeadlineSchedule] = None
         self.last_telemetry = None
+        self._last_vs = None                   # this tick's VehicleState (the basis of its actions)
         self.started: Optional[asyncio.Event] = None   # set once the loop ticks (created in run())
 
     # -- public ---------------------------------------------------------------------------------
@@ -314,11 +319,12 @@ class Runner:
 
     def _observe(self, vehicle, link, now: float, now_mono: float) -> Observation:
         tel = None
+        vs = None
         if self._vehicle_ready:
             vs = vehicle.state()
             tf = self.frames.update(vs.ekf_origin)
             tel = telemetry_from_state(vs, tf, now_mono)
-        self.last_telemetry = tel
+        self.last_telemetry, self._last_vs = tel, vs
 
         peer = None
         p = self._peer_pose.latest
@@ -385,7 +391,7 @@ class Runner:
                 and tel is not None and tel.flight_mode == "OFFBOARD" and now_mono - self._last_shell_hold >= 1.0):
             self._last_shell_hold = now_mono
             log.warning("robot%d: aborted while PX4 was entering OFFBOARD: HOLD", self.robot)
-            self._actions.put_nowait(Action.HOLD)
+            self._actions.put_nowait((Action.HOLD, self._basis()))
 
     def _scene(self, now: float, obs: Observation) -> Optional[Scene]:
         """Robot 1's pose and robot 2's position (world) as this runner knows them now."""
@@ -415,31 +421,48 @@ class Runner:
                     log.warning("robot%d: setpoint not sent (%d so far): %s", self.robot,
                                 self.counters.setpoint_errors, str(exc) or type(exc).__name__)
         for action in decision.actions:
-            self._actions.put_nowait(action)
+            self._actions.put_nowait((action, self._basis()))
+
+    def _basis(self):
+        """The CommandBasis of this tick's decisions (None before the vehicle reports)."""
+        from mission.vehicle import CommandBasis
+
+        vs = self._last_vs
+        return None if vs is None else CommandBasis.of(vs)
 
     async def _action_worker(self, vehicle) -> None:
+        from mission.vehicle import CommandDropped
+
         while True:
-            action = await self._actions.get()
+            item = await self._actions.get()
+            action, basis = item if isinstance(item, tuple) else (item, None)
+            t_start = time.monotonic()
             try:
-                await bounded(self._do_action(vehicle, action), ACTION_TIMEOUT)
+                await bounded(self._do_action(vehicle, action, basis), ACTION_TIMEOUT)
                 log.info("robot%d: action %s done", self.robot, action.value)
             except asyncio.CancelledError:
                 raise
             except Exception as exc:
                 msg = str(exc) or type(exc).__name__
+                if action is Action.START_OFFBOARD and not isinstance(exc, CommandDropped):
+                    # the autopilot's own words (PX4: "Switching to Offboard is currently not available: ...")
+                    texts = getattr(vehicle, "status_texts_since", lambda t: [])(t_start - 0.2)
+                    if texts:
+                        msg = f"{msg} (autopilot: {texts[-1]})"
                 log.warning("robot%d: action %s failed: %s", self.robot, action.value, msg)
                 self._failures.append(ActionFailure(action.value, msg))
                 self.log.log("events", self.wall_clock(), {"kind": "action_failed", "reason": msg,
                                                            "publish": False, "action": action.value})
 
-    async def _do_action(self, vehicle, action: Action) -> None:
+    async def _do_action(self, vehicle, action: Action, basis=None) -> None:
         if not self._vehicle_ready:
             raise RuntimeError("autopilot not connected")
+        kw = {} if basis is None else {"basis": basis}
         if action is Action.START_OFFBOARD:
             if self.core.state not in COMMANDING:
                 log.info("robot%d: offboard start skipped: the run is %s", self.robot, self.core.state.value)
                 return
-            await vehicle.start_offboard()
+            await vehicle.start_offboard(**kw)
             self._offboard_started = True
             if self.core.state is CoreState.ABORTED:
                 # the abort came while PX4 was switching: PX4 is now in OFFBOARD on a setpoint nobody
@@ -447,14 +470,16 @@ class Runner:
                 log.warning("robot%d: aborted while offboard was engaging: HOLD", self.robot)
                 await vehicle.hold()
         elif action is Action.HOLD:
-            await vehicle.hold()
+            await vehicle.hold(**kw)
         elif action is Action.RELEASE:
-            # No mode change (that would fight the pilot): we simply send no more setpoints.
+            # No mode change (that would fight the pilot): the setpoint stream ends, MAVSDK's re-sending too.
             log.warning("robot%d: released the vehicle to the pilot; no more setpoints", self.robot)
+            if hasattr(vehicle, "release"):
+                await vehicle.release("released to the pilot")
         elif action is Action.ARM:
-            await vehicle.arm()
+            await vehicle.arm(**kw)
         elif action is Action.TAKEOFF:
-            await vehicle.takeoff(self.cfg.takeoff_altitude)
+            await vehicle.takeoff(self.cfg.takeoff_altitude, **kw)
         else:  # pragma: no cover - the core has no other actions
             raise ValueError(f"unknown action {action!r}")
 
@@ -539,8 +564,10 @@ class Runner:
             elif link.session is not None:
                 self._publish_state(link, core.state.value, tel, now)
             if vs is not None and vs.flight_mode == "OFFBOARD":
+                from mission.vehicle import CommandBasis
                 try:
-                    await bounded(vehicle.hold(), STOP_HOLD_TIMEOUT)
+                    # on this telemetry only: dropped if it is stale (a dead link) or PX4 left OFFBOARD
+                    await bounded(vehicle.hold(basis=CommandBasis.of(vs)), STOP_HOLD_TIMEOUT)
                     log.info("robot%d: stopped: vehicle in HOLD", self.robot)
                 except Exception as exc:  # TimeoutError: the autopilot is gone or does not answer
                     log.error("robot%d: HOLD on stop failed (%s); PX4's offboard-loss failsafe takes over",

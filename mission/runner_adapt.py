@@ -70,7 +70,9 @@ def telemetry_from_state(vs: Any, transform: Optional[WorldNedTransform], now_mo
     return Telemetry(position=p, velocity=v, yaw=yaw, flight_mode=str(vs.flight_mode),
                      armed=bool(vs.armed), in_air=bool(vs.in_air), gps_fix_type=int(vs.gps_fix_type),
                      battery_percent=bat, connected=bool(vs.connected),
-                     ekf_origin_known=transform is not None and bool(np.all(np.isfinite(p))), age=age)
+                     ekf_origin_known=transform is not None and bool(np.all(np.isfinite(p))), age=age,
+                     failsafe=getattr(vs, "failsafe_text", None),
+                     stream_problems=tuple(getattr(vs, "stream_problems", ()) or ()))
 
 
 def setpoint_to_ned(sp: Setpoint, transform: WorldNedTransform) -> tuple[np.ndarray, np.ndarray, float]:

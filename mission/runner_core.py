@@ -13,8 +13,10 @@ States (string values are what is published and logged)::
 
     waiting_autopilot ──(connected, telemetry flowing, EKF origin known, GPS fix >= gps_fix_min)──▶
     waiting_plan ──(plan accepted: inside the geofence, robots never closer than min_separation)──▶
-    waiting_takeoff ──(prepare, pilot has taken off, checks pass; action start_offboard)──▶
-    transit ──(start pose reached: trapezoidal speed-limited straight line, yaw slewed)──▶
+    waiting_takeoff ──(prepare, pilot has taken off, checks pass)──▶
+    transit ──(warm-up: stream the current pose for `offboard_warmup` s, then start_offboard, retried
+               every `offboard_retry` s while PX4 refuses, up to `offboard_timeout`; once PX4 reports
+               OFFBOARD: the jerk-limited straight line to the start pose, yaw slewed)──▶
     ready ──(start(t0) accepted; at now >= t0)──▶ executing ──(t - t0 >= plan duration)──▶ finished
 
     finished holds the last planned pose (plus the last correction) in offboard until the pilots
@@ -22,6 +24,22 @@ States (string values are what is published and logged)::
     pilot mode switch or disarm while commanding → passive: no setpoint ever again in this run, no
     mode change by us (never fight the pilot), an abort is published so the peer holds.
     aborted, passive and finished are final for the run: restart `mission run` for another run.
+
+PX4's offboard entry (issue 13): "PX4 enables offboard control only after receiving the signal for
+more than a second" (docs.px4.io v1.16, flight_modes/offboard), so OFFBOARD is requested only after
+the warm-up, and a refusal (TEMPORARILY_REJECTED while the signal is young) is retried within the
+offboard timeout; the abort that ends it names the autopilot's last reason.
+
+Commands on fresh telemetry only (issue 13): HOLD is decided only while the telemetry is fresh
+(`command_max_age`) and shows OFFBOARD under our control; with stale telemetry (a dead link) nothing is
+decided, so no HOLD queues up behind the link, and when fresh telemetry returns showing another mode
+(PX4's failsafe or the pilot took over) none is sent at all. The shell drops a decided command whose
+basis has gone stale before MAVSDK sends it (mission.vehicle.CommandBasis).
+
+Leaving OFFBOARD is named by what the telemetry can tell: a recent PX4 STATUSTEXT naming a failsafe
+(`Telemetry.failsafe`) -> "PX4 failsafe: ..."; otherwise "left OFFBOARD for MODE (pilot or failsafe)".
+PX4's default offboard-loss action is Position mode (COM_OBL_RC_ACT = 0), indistinguishable from a
+pilot's switch to Position mode by the mode alone.
 
 Auto take-off (`auto_takeoff`, simulation only): in waiting_takeoff the core asks for arm + takeoff
 (repeated every `takeoff_retry` s while not in the air); otherwise it never arms or takes off.
@@ -107,7 +125,9 @@ class TransitSettings:
     arrive_radius: float = 0.3          # m, position within this of the start pose = arrived
     arrive_yaw: float = math.radians(10)  # rad
     timeout_margin: float = 15.0        # s beyond the profile's duration before aborting
-    offboard_timeout: float = 3.0       # s for PX4 to report OFFBOARD after start_offboard
+    offboard_timeout: float = 3.0       # s for PX4 to report OFFBOARD after the first start_offboard
+    offboard_warmup: float = 1.2        # s of setpoint stream before OFFBOARD is asked for (PX4: > 1 s)
+    offboard_retry: float = 0.5         # s between offboard requests PX4 refused
 
 
 @dataclass(frozen=True)
@@ -126,6 +146,7 @@ class CoreSettings:
     auto_takeoff: bool = False
     takeoff_retry: float = 5.0          # s between repeated arm/takeoff requests (auto_takeoff)
     hold_retry: float = 1.0             # s between repeated hold requests while still in OFFBOARD
+    command_max_age: float = 0.5        # s: mode commands are decided only on telemetry this fresh
 
 
 def plan_trajectory(plan: Any, robot: int) -> Trajectory:
@@ -174,12 +195,17 @@ class RunnerCore:
         self.t0: Optional[float] = None
         self._last_now: Optional[float] = None
         self._transit: Optional[TransitProfile] = None
-        self._transit_started = 0.0
-        self._offboard_requested = 0.0
+        self._transit_started: Optional[float] = None   # when PX4 was seen in OFFBOARD (transit's τ = 0)
+        self._warmup_until = 0.0
+        self._offboard_requested: Optional[float] = None  # first start_offboard of this transit
+        self._offboard_last_request = -math.inf
+        self._offboard_refusal = ""                       # the autopilot's last reason for refusing
+        self._offboard_retry_due = True                   # no request in flight (none yet, or refused)
         self._mode_at_request: Optional[str] = None
         self._offboard_confirmed = False
-        self._hold_requested: Optional[float] = None
+        self._hold_requested: Optional[float] = None    # last HOLD decided (-inf: one is due)
         self._hold_confirmed = False
+        self._tel: Optional[Telemetry] = None             # this tick's telemetry
         self._takeoff_requested: Optional[float] = None
         self._last_setpoint: Optional[Setpoint] = None
         # per-tick outputs
@@ -189,6 +215,7 @@ class RunnerCore:
     # ------------------------------------------------------------------------------------------
     def tick(self, now: float, obs: Observation) -> Decision:
         self._actions, self._events = [], []
+        self._tel = obs.telemetry
         dt = 0.0 if self._last_now is None else max(now - self._last_now, 0.0)
         self._last_now = now
         setpoint = self._step(now, dt, obs)
@@ -220,9 +247,10 @@ class RunnerCore:
                                                                        "state": self.state.value}))
         self._set_state(State.ABORTED, reason)
         if was_commanding and self._offboard_confirmed:
-            # We hold the vehicle: PX4 HOLD, repeated until PX4 leaves OFFBOARD.
-            self._actions.append(Action.HOLD)
-            self._hold_requested, self._hold_confirmed = now, False
+            # We hold the vehicle: PX4 HOLD, decided only on fresh telemetry that shows OFFBOARD, and
+            # repeated until PX4 leaves OFFBOARD (_keep_holding).
+            self._hold_requested, self._hold_confirmed = -math.inf, False
+            self._keep_holding(now, self._tel)
         else:
             # We never had control (offboard not engaged): the pilot has it, so no mode change.
             if was_commanding:
@@ -283,21 +311,33 @@ class RunnerCore:
             self._offboard_confirmed = True
             return None
         if self._offboard_confirmed:
-            return f"pilot switched to {tel.flight_mode}"
+            if tel.failsafe:
+                return f"PX4 failsafe ({tel.failsafe}): now {tel.flight_mode}"
+            return f"left OFFBOARD for {tel.flight_mode} (pilot or failsafe)"
         if self._mode_at_request is not None and tel.flight_mode != self._mode_at_request:
             return f"pilot switched to {tel.flight_mode} while offboard was engaging"
         return None
 
     def _on_action_failure(self, now: float, action: str, message: str) -> None:
-        if action == Action.START_OFFBOARD.value and self.state in COMMANDING:
+        if action == Action.START_OFFBOARD.value and self.state is State.TRANSIT and not self._offboard_confirmed:
+            # PX4 refuses while its offboard signal is young (TEMPORARILY_REJECTED): retried by the
+            # transit step until offboard_timeout; the last reason goes into the abort
+            self._offboard_refusal, self._offboard_retry_due = message, True
+            self._events.append(Event("info", f"offboard start refused: {message}", False, {"action": action}))
+        elif action == Action.START_OFFBOARD.value and self.state in COMMANDING:
             self._offboard_confirmed = False
             self._abort(now, f"offboard start failed: {message}")
         else:
             self._events.append(Event("info", f"action {action} failed: {message}", True, {"action": action}))
 
+    def fresh(self, tel: Optional[Telemetry]) -> bool:
+        """Telemetry a mode command may be decided on: connected, position no older than command_max_age."""
+        return tel is not None and tel.connected and tel.age <= self.settings.command_max_age
+
     def _keep_holding(self, now: float, tel: Optional[Telemetry]) -> None:
-        """After an abort: repeat the hold request while PX4 still reports OFFBOARD."""
-        if self._hold_confirmed or self._hold_requested is None or tel is None:
+        """After an abort: HOLD while fresh telemetry shows PX4 still in OFFBOARD (repeated every
+        hold_retry s); nothing while the telemetry is stale; done once fresh telemetry shows another mode."""
+        if self._hold_confirmed or self._hold_requested is None or not self.fresh(tel):
             return
         if tel.flight_mode != OFFBOARD:
             self._hold_confirmed = True
@@ -416,27 +456,32 @@ class RunnerCore:
                 peer_profile = TransitProfile(obs.peer.position, peer_goal, 0.0, 0.0, t.speed, t.accel, t.yaw_rate)
                 clearance = transit_min_distance(profile, peer_profile)
             reasons = self.supervisor.refuse_prepare(obs, clearance)
+            reasons += [f"telemetry too slow: {p}" for p in tel.stream_problems]
             steps = np.append(np.arange(0.0, profile.duration, 0.1), profile.duration)
             if why := self.supervisor.path_leaves_fence(profile.sample(x).position for x in steps):
                 reasons.append(why)
             if reasons:
                 self._refuse("prepare", reasons)
                 continue
-            self._transit, self._transit_started = profile, now
-            self._offboard_requested, self._mode_at_request = now, tel.flight_mode
+            self._transit, self._transit_started = profile, None
+            self._warmup_until = now + t.offboard_warmup
+            self._offboard_requested, self._offboard_last_request = None, -math.inf
+            self._offboard_refusal, self._mode_at_request = "", tel.flight_mode
+            self._offboard_retry_due = True
             self._offboard_confirmed = False
-            self._actions.append(Action.START_OFFBOARD)
-            self._set_state(State.TRANSIT, f"prepare: {profile.distance:.1f} m to the start pose")
+            self._set_state(State.TRANSIT, f"prepare: {profile.distance:.1f} m to the start pose "
+                                           f"after a {t.offboard_warmup:g} s setpoint warm-up")
             return profile.sample(0.0)
         return None
 
     def _transit_step(self, now: float, tel: Telemetry) -> Optional[Setpoint]:
         t = self.settings.transit
-        if not self._offboard_confirmed and now - self._offboard_requested > t.offboard_timeout:
-            self._abort(now, f"PX4 did not switch to OFFBOARD within {t.offboard_timeout:g} s")
-            return None
-        tau = now - self._transit_started
         prof = self._transit
+        if not self._offboard_confirmed:
+            return self._engage_offboard(now, tel)
+        if self._transit_started is None:
+            self._transit_started = now          # PX4 flies our setpoints from here: the transit begins
+        tau = now - self._transit_started
         if tau > prof.duration + t.timeout_margin:
             self._abort(now, f"start pose not reached {t.timeout_margin:g} s after the transit's "
                              f"{prof.duration:.1f} s (error {np.linalg.norm(tel.position - prof.p1):.2f} m)")
@@ -447,6 +492,24 @@ class RunnerCore:
                     and abs(wrap_angle(tel.yaw - float(yaw1))) <= t.arrive_yaw):
                 self._set_state(State.READY, "start pose reached")
         return prof.sample(tau)
+
+    def _engage_offboard(self, now: float, tel: Telemetry) -> Optional[Setpoint]:
+        """Warm-up stream, then start_offboard (retried while refused) until PX4 reports OFFBOARD."""
+        t = self.settings.transit
+        hold_here = self._transit.sample(0.0)
+        if now < self._warmup_until:
+            return hold_here
+        if self._offboard_requested is not None and now - self._offboard_requested > t.offboard_timeout:
+            why = f": {self._offboard_refusal}" if self._offboard_refusal else ""
+            self._abort(now, f"PX4 did not switch to OFFBOARD within {t.offboard_timeout:g} s of the request "
+                             f"(after a {t.offboard_warmup:g} s setpoint warm-up){why}")
+            return None
+        if self._offboard_retry_due and now - self._offboard_last_request >= t.offboard_retry and self.fresh(tel):
+            self._actions.append(Action.START_OFFBOARD)
+            self._offboard_last_request, self._offboard_retry_due = now, False
+            if self._offboard_requested is None:
+                self._offboard_requested = now
+        return hold_here
 
     def _start_pose(self) -> Setpoint:
         p, _, yaw = self._own.sample(0.0)

@@ -104,6 +104,8 @@ RATE_WINDOW_S = 2.0
 COMMAND_LIFETIME_S = 0.5
 #: status texts kept (with their time) for failsafe naming and refusal reasons
 STATUS_TEXTS_KEPT = 50
+#: a STATUSTEXT naming a failsafe counts for the mode change it explains this long (s)
+FAILSAFE_TEXT_WINDOW_S = 5.0
 
 
 @dataclass(frozen=True)
@@ -222,6 +224,7 @@ class VehicleState:
     stream_rates: dict = field(default_factory=dict)  # measured Hz by StreamRate.key (after RATE_WINDOW_S)
     stream_problems: tuple = ()  # rate_problems(stream_rates): streams below what the runner needs
     stream_closed: str | None = None  # why the setpoint stream is closed (None: open)
+    failsafe_text: str | None = None  # the latest STATUSTEXT naming a failsafe, within FAILSAFE_TEXT_WINDOW_S
 
     @property
     def position_age(self) -> float | None:
@@ -557,8 +560,10 @@ class Vehicle:
                 kw[key] = v[key]
         t = time.monotonic()
         rates = self._measured_rates(t)
+        failsafe = next((text for when, text in reversed(self._status_texts)
+                         if t - when <= FAILSAFE_TEXT_WINDOW_S and "failsafe" in text.lower()), None)
         return VehicleState(time=t, connected=self._connected, stream_rates=rates, stream_problems=rate_problems(rates),
-                            stream_closed=self._stream_closed, **kw)
+                            stream_closed=self._stream_closed, failsafe_text=failsafe, **kw)
 
     async def wait_for(self, predicate: Callable[[VehicleState], bool], timeout_s: float,
                        what: str = "the condition") -> VehicleState:

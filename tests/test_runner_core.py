@@ -69,6 +69,14 @@ class Harness:
                 return d
         raise AssertionError(f"never reached {state}, stuck in {self.core.state}")
 
+    def to_offboard(self, max_s=3.0):
+        """Step through the warm-up until PX4 (this harness) is in OFFBOARD."""
+        for _ in range(int(max_s / DT)):
+            self.step()
+            if self.mode == "OFFBOARD":
+                return
+        raise AssertionError("offboard never engaged")
+
     def to_ready(self):
         self.step()
         self.step()
@@ -258,7 +266,9 @@ def test_peer_silence_freezes_corrections_in_the_core_then_aborts():
 def test_rc_mode_switch_makes_the_runner_passive_for_good(when):
     h = Harness(plan=LinePlan(duration=2.0))
     if when is State.TRANSIT:
-        h.step(), h.step(), h.step([Prepare()]), h.step(), h.step()
+        h.step(), h.step(), h.step([Prepare()])
+        h.to_offboard()
+        h.step(), h.step()
     elif when is State.READY:
         h.to_ready()
     else:
@@ -292,24 +302,54 @@ def test_disarm_or_a_mode_change_while_offboard_engages_is_the_pilot():
     assert d.state is State.PASSIVE
 
 
-def test_offboard_that_never_engages_or_fails_aborts_without_a_mode_change():
+def test_offboard_is_asked_for_after_the_warm_up_and_retried_while_refused():
+    """PX4 enables offboard only after more than a second of setpoints (docs v1.16 flight_modes/offboard)
+    and refuses it before (TEMPORARILY_REJECTED): stream first, ask, retry, then abort with its reason."""
+    h = Harness()
+    h.step(), h.step()
+    d = h.step([Prepare()])
+    assert d.state is State.TRANSIT and Action.START_OFFBOARD not in d.actions and d.setpoint is not None
+    requests = []
+    for k in range(int(1.5 / DT)):
+        d = h.step()
+        if Action.START_OFFBOARD in d.actions:
+            requests.append(k * DT)
+            break
+        assert d.setpoint is not None and np.allclose(d.setpoint.position, h.pos)  # warm-up: hold here
+    assert requests and requests[0] >= 1.0                    # the warm-up (offboard_warmup 1.2 s)
+    # PX4 refuses; the core asks again every offboard_retry (0.5 s) while the refusal is reported
+    h.mode = "POSCTL"
+    asked = 1
+    reason = "UNKNOWN (autopilot: Switching to Offboard is currently not available: no offboard signal)"
+    core = h.core
+    for k in range(1, 400):
+        d = core.tick(h.t + k * DT, Observation(telemetry(h.pos, flight_mode="POSCTL"), peer(h.peer_start), True,
+                                                plan=h.plan,
+                                                failed_actions=(ActionFailure("start_offboard", reason),)
+                                                if k % 10 == 0 else ()))
+        asked += d.actions.count(Action.START_OFFBOARD)
+        if d.state is State.ABORTED:
+            break
+    assert d.state is State.ABORTED and d.actions == (Action.RELEASE,)  # the pilot flies it: no HOLD
+    (ab,) = published(d, "abort")
+    assert "OFFBOARD" in ab.reason and "no offboard signal" in ab.reason, ab.reason
+    assert k * DT == pytest.approx(3.0, abs=3 * DT)           # offboard_timeout after the first request
+    assert 4 <= asked <= 7
+
+
+def test_offboard_that_never_engages_aborts_without_a_mode_change():
     h = Harness()
     h.step(), h.step(), h.step([Prepare()])
     h.mode = "POSCTL"                                       # PX4 did not switch (vehicle model ignores it)
     core = h.core
-    for k in range(1, 200):
+    for k in range(1, 300):
         d = core.tick(h.t + k * DT, Observation(telemetry(h.pos, flight_mode="POSCTL"), peer(h.peer_start), True,
                                                 plan=h.plan))
         if d.state is State.ABORTED:
             break
     assert d.state is State.ABORTED and "OFFBOARD" in published(d, "abort")[0].reason
     assert d.actions == (Action.RELEASE,)                  # the pilot still flies it: no HOLD
-    assert k * DT == pytest.approx(3.0, abs=2 * DT)        # offboard_timeout
-    h = Harness()
-    h.step(), h.step(), h.step([Prepare()])
-    d = h.step(failed=[ActionFailure("start_offboard", "COMMAND_DENIED")])
-    assert d.state is State.ABORTED and Action.RELEASE in d.actions and Action.HOLD not in d.actions
-    assert "COMMAND_DENIED" in published(d, "abort")[0].reason
+    assert k * DT == pytest.approx(1.2 + 3.0, abs=2 * DT)  # warm-up + offboard_timeout
 
 
 # -- aborts -----------------------------------------------------------------------------------------
@@ -341,7 +381,16 @@ def test_each_safety_rule_aborts_the_run_holds_and_tells_the_peer(rule):
     d = h.run_until(State.ABORTED, max_s=3.0)
     (ab,) = published(d, "abort")
     assert ab.reason.startswith(rule) and ab.data["origin"] == "local"
-    assert Action.HOLD in d.actions and d.setpoint is None
+    assert d.setpoint is None
+    if rule == "autopilot":
+        # decided on telemetry from an autopilot that is not connected: no HOLD now (it would be
+        # delivered late); one as soon as fresh telemetry shows PX4 still in OFFBOARD
+        assert Action.HOLD not in d.actions
+        assert all(Action.HOLD not in h.step().actions for _ in range(10))
+        h.tel_kw = {}
+        assert Action.HOLD in h.step().actions
+    else:
+        assert Action.HOLD in d.actions
     for _ in range(5):
         assert h.step().setpoint is None
 
@@ -502,3 +551,46 @@ def test_a_prepare_in_the_tick_the_plan_arrives_is_refused_not_half_taken():
     assert d.state is State.WAITING_TAKEOFF and Action.START_OFFBOARD not in d.actions
     assert _refusals(d, "prepare") and d.setpoint is None
     assert h.step([Prepare()]).state is State.TRANSIT
+
+
+# -- commands on fresh telemetry only; failsafe named (issue 13) -----------------------------------
+
+def test_no_hold_is_decided_on_stale_telemetry_and_none_when_px4_has_left_offboard():
+    """A two-way link loss: telemetry goes stale, PX4's failsafe puts the vehicle in Position mode.
+    No HOLD may be decided while the telemetry is stale (it would be delivered when the link returns),
+    and none once fresh telemetry shows the failsafe's mode."""
+    h = Harness()
+    h.to_executing()
+    for age in (0.3, 0.7, 1.5, 3.0, 6.0):             # the telemetry ages: tracking rule, then timeout
+        h.tel_kw = {"age": age}
+        d = h.step()
+        assert Action.HOLD not in d.actions or age <= 0.5
+    assert h.core.state is State.ABORTED
+    holds = [h.step().actions.count(Action.HOLD) for _ in range(int(3.0 / DT))]
+    assert sum(holds) == 0                              # still stale: nothing queued behind the link
+    h.tel_kw, h.mode = {"age": 0.02}, "POSCTL"          # the link returns: PX4's failsafe has the vehicle
+    assert sum(h.step().actions.count(Action.HOLD) for _ in range(100)) == 0
+    h.mode = "OFFBOARD"                                 # (and confirmed: later telemetry changes nothing)
+    assert sum(h.step().actions.count(Action.HOLD) for _ in range(100)) == 0
+
+
+@pytest.mark.parametrize("failsafe, expected", [
+    ("Failsafe activated: no offboard signal, switching to POSCTL", "PX4 failsafe"),
+    (None, "left OFFBOARD for POSCTL (pilot or failsafe)")])
+def test_leaving_offboard_is_named_failsafe_only_when_px4_said_so(failsafe, expected):
+    h = Harness()
+    h.to_executing()
+    h.mode = "POSCTL"
+    h.tel_kw = {"failsafe": failsafe}
+    d = h.step()
+    assert d.state is State.PASSIVE and d.actions == (Action.RELEASE,)
+    assert expected in h.core.last_reason, h.core.last_reason
+
+
+def test_prepare_refused_naming_a_stream_that_arrives_too_slowly():
+    h = Harness()
+    h.step(), h.step()
+    h.tel_kw = {"stream_problems": ("LOCAL_POSITION_NED arrives at 1.0 Hz (needs >= 15 Hz; 30 Hz requested)",)}
+    d = h.step([Prepare()])
+    (r,) = [e for e in d.events if e.kind == "refused"]
+    assert "LOCAL_POSITION_NED arrives at 1.0 Hz" in r.reason and d.state is State.WAITING_TAKEOFF

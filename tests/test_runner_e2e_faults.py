@@ -63,10 +63,11 @@ async def test_peer_killed_mid_run_both_hold_within_one_second(duo):
     r2.runner.kill(r2.task)
     await asyncio.gather(r2.task, return_exceptions=True)
     r2.task = None
-    # robot 2 (killed): PX4's offboard-loss failsafe; robot 1: liveliness lost -> abort -> HOLD
-    await asyncio.gather(wait_mode(duo[1].ap, "HOLD", 2.0), wait_mode(duo[2].ap, "HOLD", 2.0))
+    # robot 2 (killed): PX4's offboard-loss failsafe, by default Position mode (COM_OBL_RC_ACT = 0);
+    # robot 1: liveliness lost -> abort -> HOLD
+    await asyncio.gather(wait_mode(duo[1].ap, "HOLD", 2.0), wait_mode(duo[2].ap, "POSCTL", 2.0))
     elapsed = time.monotonic() - t_kill
-    assert elapsed < 1.0, f"both in HOLD only {elapsed:.2f} s after the kill"
+    assert elapsed < 1.0, f"both stopped only {elapsed:.2f} s after the kill"
     assert duo[1].runner.state.value == "aborted"
     assert "peer" in duo[1].runner.reason or "silent" in duo[1].runner.reason
 
@@ -93,9 +94,10 @@ async def test_link_loss_to_one_autopilot_aborts_both(duo):
     await duo.executing()
     r1, r2 = duo[1], duo[2]
     r2.ap.link_loss(3.0)
-    # robot 2's runner: no telemetry for limits.telemetry_timeout -> abort; PX4 (no setpoints) holds
+    # robot 2's runner: no telemetry for limits.telemetry_timeout -> abort; PX4 (no setpoints) takes
+    # its offboard-loss failsafe, Position mode by default
     await wait_until(lambda: r2.runner.state.value == "aborted", 3.0, "robot 2 aborted")
-    await wait_mode(r2.ap, "HOLD", 1.0)
+    await wait_mode(r2.ap, "POSCTL", 1.0)
     await wait_mode(r1.ap, "HOLD", 1.0)
     assert r1.runner.state.value == "aborted"
     assert "autopilot" in r2.runner.reason or "telemetry" in r2.runner.reason

@@ -61,7 +61,7 @@ def test_perception_in_the_loop_with_the_synthetic_camera(channel):
 
 
 @pytest.mark.parametrize("event, who, reason", [
-    (Event(2.0, "rc_switch", "robot1"), "robot1", "pilot switched to POSCTL"),
+    (Event(2.0, "rc_switch", "robot1"), "robot1", "left OFFBOARD for POSCTL (pilot or failsafe)"),
     (Event(2.0, "kill", "robot2"), "robot1", "peer silent"),
 ])
 def test_pilot_switch_or_dead_robot_ends_in_a_safe_hold_with_the_reason(channel, event, who, reason):

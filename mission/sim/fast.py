@@ -111,6 +111,7 @@ class _Robot:
     core: RunnerCore
     alive: bool = True
     streaming: bool = False
+    stream_closed: bool = False          # after hold / release: MAVSDK never streams again in this run
     last_sp: Optional[VehicleSetpoint] = None
     state: State = State.WAITING_AUTOPILOT
     inbox: list = field(default_factory=list)
@@ -257,6 +258,9 @@ class FastSimulation:
         if sp is not None:
             r.last_sp = VehicleSetpoint(position=world_to_ned(sp.position), velocity=world_to_ned(sp.velocity),
                                         yaw=-float(sp.yaw))
+            # MAVSDK streams from the first setpoint (the warm-up PX4 needs before OFFBOARD), until the
+            # stream is closed for good (hold / release)
+            r.streaming = r.streaming or not r.stream_closed
         for action in decision.actions:
             if action is Action.ARM:
                 out = veh.arm()
@@ -267,18 +271,16 @@ class FastSimulation:
                 if not out.accepted:
                     r.failures.append(ActionFailure(action.value, out.reason))
             elif action is Action.START_OFFBOARD:
-                # MAVSDK: set a setpoint (starts its stream), then offboard.start() (mode switch).
-                r.streaming = True
+                # MAVSDK: the stream runs since the first setpoint; offboard.start() is the mode switch.
                 veh.offboard_setpoint(r.last_sp)
                 out = veh.set_mode("OFFBOARD")
                 if not out.accepted:
-                    r.streaming = False
                     r.failures.append(ActionFailure(action.value, out.reason))
             elif action is Action.HOLD:
-                r.streaming = False
+                r.streaming, r.stream_closed = False, True
                 veh.set_mode("HOLD")
             elif action is Action.RELEASE:
-                r.streaming = False
+                r.streaming, r.stream_closed = False, True
         if r.streaming and r.last_sp is not None:
             veh.offboard_setpoint(r.last_sp)
         for ev in decision.events:

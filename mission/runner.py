@@ -484,7 +484,7 @@ class Runner:
         if decision.state is CoreState.ABORTED and Action.RELEASE in decision.actions:
             self._released_aborted = True
         if (self._released_aborted and self._offboard_started and decision.state is CoreState.ABORTED
-                and tel is not None and tel.flight_mode == "OFFBOARD" and now_mono - self._last_shell_hold >= 1.0):
+                and self.core.fresh(tel) and tel.flight_mode == "OFFBOARD" and now_mono - self._last_shell_hold >= 1.0):
             self._last_shell_hold = now_mono
             log.warning("robot%d: aborted while PX4 was entering OFFBOARD: HOLD", self.robot)
             self._actions.put_nowait((Action.HOLD, self._basis()))
@@ -508,8 +508,9 @@ class Runner:
         tf = self.frames.transform
         if sp is not None and tf is not None and self._vehicle_ready:
             p, v, yaw = setpoint_to_ned(sp, tf)
+            acc = None if sp.acceleration is None else tf.world_vec_to_ned(np.asarray(sp.acceleration, float))
             try:
-                await bounded(vehicle.set_setpoint(p, v, yaw), SETPOINT_TIMEOUT)
+                await bounded(vehicle.set_setpoint(p, v, yaw, acc), SETPOINT_TIMEOUT)
                 self.counters.setpoints_sent += 1
             except Exception as exc:  # VehicleError, ValueError, TimeoutError: the tracking rule sees the result
                 self.counters.setpoint_errors += 1

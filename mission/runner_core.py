@@ -128,6 +128,7 @@ class TransitSettings:
     offboard_timeout: float = 3.0       # s for PX4 to report OFFBOARD after the first start_offboard
     offboard_warmup: float = 1.2        # s of setpoint stream before OFFBOARD is asked for (PX4: > 1 s)
     offboard_retry: float = 0.5         # s between offboard requests PX4 refused
+    start_skew: float = 1.5             # s: the two transits are checked for start delays up to this
 
 
 @dataclass(frozen=True)
@@ -252,6 +253,10 @@ class RunnerCore:
             # repeated until PX4 leaves OFFBOARD (_keep_holding).
             self._hold_requested, self._hold_confirmed = -math.inf, False
             self._keep_holding(now, self._tel)
+            if Action.HOLD not in self._actions:
+                # stale telemetry (a dead link): no mode command, but stop the setpoint stream so
+                # that PX4's own offboard-loss failsafe takes over if it is still in OFFBOARD
+                self._actions.append(Action.RELEASE)
         else:
             # We never had control (offboard not engaged): the pilot has it, so no mode change.
             if was_commanding:
@@ -471,7 +476,7 @@ class RunnerCore:
             if obs.peer is not None:
                 peer_goal = np.asarray(self._peer_traj.sample(0.0)[0], float)
                 peer_profile = TransitProfile(obs.peer.position, peer_goal, 0.0, 0.0, t.speed, t.accel, t.yaw_rate)
-                clearance = transit_min_distance(profile, peer_profile)
+                clearance = transit_min_distance(profile, peer_profile, skew=t.start_skew)
             reasons = self.supervisor.refuse_prepare(obs, clearance)
             reasons += [f"telemetry too slow: {p}" for p in tel.stream_problems]
             steps = np.append(np.arange(0.0, profile.duration, 0.1), profile.duration)

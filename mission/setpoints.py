@@ -3,17 +3,27 @@
 World frame W (x north, y west, z up), metres, seconds, radians. Pure: time is an argument.
 
 **Transit** (prepare -> ready): a straight line from the position p0 where the runner took over to
-the plan's start position p1, with a trapezoidal speed profile (acceleration `accel` m/s², cruise
-speed `speed` m/s; triangular when the distance D < speed²/accel):
+the plan's start position p1, along a **jerk-limited** speed profile: the speed rises from 0 to v_p
+and falls back along the quintic smoothstep h(u) = 10u³ - 15u⁴ + 6u⁵ (u = τ/t_a), with a cruise at
+v_p between (issue 13: a trapezoid's acceleration steps, flown without acceleration feed-forward,
+overshot the start pose by ~0.15 m on a PX4-like controller):
 
-    t_a = min(speed/accel, sqrt(D/accel)),  v_peak = accel·t_a,  t_c = (D - accel·t_a²)/v_peak,
-    s(τ) = ½ a τ²                       for τ <= t_a
-         = ½ a t_a² + v_peak (τ - t_a)   for τ <= t_a + t_c
-         = D - ½ a (T - τ)²             up to T = 2 t_a + t_c,
+    t_a = 1.875 v_p / accel       (peak of h' is 15/8: the acceleration never exceeds `accel`)
+    v_p = min(speed, sqrt(D accel / 1.875))   (no cruise when the move is short)
+    s(τ) = v_p t_a H(τ/t_a)                  for τ <= t_a,   H(u) = 2.5u⁴ - 3u⁵ + u⁶ (∫h, H(1) = 1/2)
+         = v_p t_a / 2 + v_p (τ - t_a)       cruise, up to T - t_a
+         = D - v_p t_a H((T - τ)/t_a)        up to T = 2 t_a + t_c,  t_c = D / v_p - t_a,
 
-position p0 + s(τ)·u with u = (p1 - p0)/D and feed-forward velocity ṡ(τ)·u, so ‖v‖ <= speed always.
-Yaw turns the short way from ψ0 to ψ1 at `yaw_rate` rad/s; the transit lasts as long as the longer of
-the two.
+position p0 + s(τ)·u with u = (p1 - p0)/D, velocity ṡ(τ)·u and **acceleration s̈(τ)·u as
+feed-forward** (MAVSDK 4's `set_position_velocity_acceleration_ned` sends all three; PX4's position
+controller adds them). Acceleration and jerk are continuous and zero at both ends, ‖v‖ <= speed,
+‖a‖ <= accel; the vehicle arrives at rest with nothing to overshoot. Yaw turns the short way from ψ0
+to ψ1 along the same smoothstep (rate <= `yaw_rate`); the transit lasts as long as the longer of the two.
+
+**Separation during the transits** (`transit_min_distance`): the two robots' transits are checked
+before the take-over for every relative start delay up to `skew` s either way (each robot's transit
+starts when its own PX4 reports OFFBOARD, not at the same instant), e.g. robots handed over side by
+side 1.8 m apart converging onto start poses 0.9 m apart.
 
 **Corrections** Δp from the shape visual servoing are applied as
 
@@ -40,15 +50,20 @@ from planner.frames import wrap_angle
 
 @dataclass(frozen=True)
 class Setpoint:
-    """What the vehicle is told to do, world frame: position (3,) m, velocity ff (3,) m/s, yaw rad."""
+    """What the vehicle is told to do, world frame: position (3,) m, velocity ff (3,) m/s, yaw rad,
+    and optionally acceleration ff (3,) m/s² (None: zero)."""
 
     position: np.ndarray
     velocity: np.ndarray
     yaw: float
+    acceleration: Optional[np.ndarray] = None
 
     def to_record(self) -> dict:
-        return {"position": [float(v) for v in self.position], "velocity": [float(v) for v in self.velocity],
-                "yaw": float(self.yaw)}
+        rec = {"position": [float(v) for v in self.position], "velocity": [float(v) for v in self.velocity],
+               "yaw": float(self.yaw)}
+        if self.acceleration is not None:
+            rec["acceleration"] = [float(v) for v in self.acceleration]
+        return rec
 
 
 def clamp_norm(v: np.ndarray, limit: float) -> np.ndarray:
@@ -58,8 +73,18 @@ def clamp_norm(v: np.ndarray, limit: float) -> np.ndarray:
     return v * (limit / n) if n > limit else v
 
 
+_H_PEAK = 1.875  # max of h'(u) = 30u²(1 - u)², at u = 1/2
+
+
+def _smooth(u: float) -> tuple[float, float, float]:
+    """(H(u), h(u), h'(u)) of the quintic smoothstep h = 10u³ - 15u⁴ + 6u⁵ on u in [0, 1]."""
+    u = min(max(u, 0.0), 1.0)
+    u2, u3 = u * u, u * u * u
+    return 2.5 * u2 * u2 - 3.0 * u2 * u3 + u3 * u3, u3 * (10.0 - 15.0 * u + 6.0 * u2), 30.0 * u2 * (1.0 - u) ** 2
+
+
 class TransitProfile:
-    """Speed-limited straight-line transit from (p0, ψ0) to (p1, ψ1); `sample(τ)` with τ s since start."""
+    """Jerk-limited straight-line transit from (p0, ψ0) to (p1, ψ1); `sample(τ)` with τ s since start."""
 
     def __init__(self, p0, p1, yaw0: float, yaw1: float, speed: float, accel: float, yaw_rate: float):
         if speed <= 0 or accel <= 0 or yaw_rate <= 0:
@@ -70,41 +95,55 @@ class TransitProfile:
         d = self.p1 - self.p0
         self.distance = float(np.linalg.norm(d))
         self.u = d / self.distance if self.distance > 0 else np.zeros(3)
-        self.t_acc = min(speed / accel, math.sqrt(self.distance / accel))
-        self.v_peak = accel * self.t_acc
-        self.t_cruise = (self.distance - accel * self.t_acc ** 2) / self.v_peak if self.v_peak > 0 else 0.0
+        self.v_peak = min(speed, math.sqrt(self.distance * accel / _H_PEAK))
+        self.t_acc = _H_PEAK * self.v_peak / accel
+        self.t_cruise = max(self.distance / self.v_peak - self.t_acc, 0.0) if self.v_peak > 0 else 0.0
         self.t_move = 2 * self.t_acc + self.t_cruise
-        self.t_yaw = abs(self.dyaw) / yaw_rate
+        self.t_yaw = _H_PEAK * abs(self.dyaw) / yaw_rate       # smoothstep: peak rate 1.875 Δψ / t_yaw
         self.duration = max(self.t_move, self.t_yaw)
 
-    def _s(self, tau: float) -> tuple[float, float]:
-        a, ta, tc, T = self.accel, self.t_acc, self.t_cruise, self.t_move
-        if tau <= 0:
-            return 0.0, 0.0
+    def _s(self, tau: float) -> tuple[float, float, float]:
+        """(distance m, speed m/s, acceleration m/s²) along the line at τ."""
+        ta, T, vp = self.t_acc, self.t_move, self.v_peak
+        if tau <= 0 or T <= 0:
+            return 0.0, 0.0, 0.0
         if tau >= T:
-            return self.distance, 0.0
+            return self.distance, 0.0, 0.0
         if tau <= ta:
-            return 0.5 * a * tau * tau, a * tau
-        if tau <= ta + tc:
-            return 0.5 * a * ta * ta + self.v_peak * (tau - ta), self.v_peak
-        r = T - tau
-        return self.distance - 0.5 * a * r * r, a * r
+            H, h, dh = _smooth(tau / ta)
+            return vp * ta * H, vp * h, vp * dh / ta
+        if tau <= T - ta:
+            return 0.5 * vp * ta + vp * (tau - ta), vp, 0.0
+        H, h, dh = _smooth((T - tau) / ta)
+        return self.distance - vp * ta * H, vp * h, -vp * dh / ta
 
     def sample(self, tau: float) -> Setpoint:
-        s, v = self._s(tau)
-        frac = min(max(tau, 0.0) / self.t_yaw, 1.0) if self.t_yaw > 0 else 1.0
+        s, v, a = self._s(tau)
+        frac = _smooth(tau / self.t_yaw)[1] if self.t_yaw > 0 else 1.0
         yaw = float(wrap_angle(self.yaw0 + frac * self.dyaw))
-        return Setpoint(self.p0 + s * self.u, v * self.u, yaw)
+        return Setpoint(self.p0 + s * self.u, v * self.u, yaw, a * self.u)
 
     def done(self, tau: float) -> bool:
         return tau >= self.duration
 
 
-def transit_min_distance(a: TransitProfile, b: TransitProfile, dt: float = 0.05) -> float:
-    """Closest approach (m) of two transits started at the same moment, sampled every dt s."""
-    T = max(a.duration, b.duration)
-    ts = np.append(np.arange(0.0, T, dt), T)
-    return float(min(np.linalg.norm(a.sample(t).position - b.sample(t).position) for t in ts))
+def transit_min_distance(a: TransitProfile, b: TransitProfile, dt: float = 0.05, skew: float = 0.0) -> float:
+    """Closest approach (m) of two transits, b starting δ s after a for every δ in [-skew, skew]
+    (steps of dt), each holding its start before it begins and its end after it ends."""
+    T = max(a.duration, b.duration) + skew
+    ts = np.append(np.arange(-skew, T, dt), T)
+    pa = np.array([a.sample(t).position for t in ts])
+    pb = np.array([b.sample(t).position for t in ts])
+    shifts = range(-int(round(skew / dt)), int(round(skew / dt)) + 1)
+    best = math.inf
+    n = len(ts)
+    for k in shifts:          # b's clock is a's shifted by k·dt
+        if k >= 0:
+            d = np.linalg.norm(pa[k:] - pb[:n - k], axis=1)
+        else:
+            d = np.linalg.norm(pa[:n + k] - pb[-k:], axis=1)
+        best = min(best, float(d.min()))
+    return best
 
 
 @dataclass

@@ -105,13 +105,16 @@ class RobotRig:
 
 
 def make_robot(robot: int, plan: Plan, mock_vehicle_factory, link_net, tmp_path: Path, *,
-               px4_params: Optional[px4.Px4Params] = None, gps_noise_m: float = 0.0, **cfg_over) -> RobotRig:
-    """A mock autopilot on the ground below robot `robot`'s plan start, and its runner's config."""
+               px4_params: Optional[px4.Px4Params] = None, gps_noise_m: float = 0.0,
+               origin_offset=None, ground_offset=None, **cfg_over) -> RobotRig:
+    """A mock autopilot on the ground below robot `robot`'s plan start, and its runner's config.
+    origin_offset / ground_offset (world x, y, m from the plan's start): where its EKF origin lies and
+    where it stands (default ORIGIN_OFFSETS / GROUND_OFFSETS)."""
     start = np.asarray(plan.robot(robot).position[0], float)
-    origin_w = np.array([*(start[:2] + ORIGIN_OFFSETS[robot]), 0.0])
+    origin_w = np.array([*(start[:2] + (ORIGIN_OFFSETS[robot] if origin_offset is None else origin_offset)), 0.0])
     home = world_to_geodetic(origin_w, BASE)
     tf = WorldNedTransform(BASE, home)
-    ground_w = np.array([*(start[:2] + GROUND_OFFSETS[robot]), 0.0])
+    ground_w = np.array([*(start[:2] + (GROUND_OFFSETS[robot] if ground_offset is None else ground_offset)), 0.0])
     p_ned = tf.world_to_ned(ground_w)
     p_ned[2] = max(p_ned[2], 0.0)
     ap = mock_vehicle_factory(home=home, sysid=robot, px4_params=px4_params or px4.Px4Params(),

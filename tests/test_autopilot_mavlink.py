@@ -194,6 +194,7 @@ async def _armable(link):
 async def test_faults_seen_as_with_px4(mock_vehicle_factory):
     ap = mock_vehicle_factory(px4_params=Px4Params(offboard_loss_timeout_s=0.5))
     async with mavsdk_to(ap) as link:
+        await link.tel.set_rate_position_velocity_ned(30.0)  # 1 Hz on PX4's Normal-mode link until asked
         await until(lambda: _armable(link), what="armable")
         # command denial injected; then PX4's own pre-arm refusal
         ap.deny_commands(400, count=1)

@@ -157,29 +157,54 @@ def test_state_changes_are_published_and_logged():
 
 # -- transit ------------------------------------------------------------------------------------
 
-def test_transit_profile_is_speed_limited_and_consistent():
+def test_transit_profile_is_jerk_limited_and_consistent():
     p0, p1 = np.array([0.0, 0, 2]), np.array([3.0, -4.0, 3.0])
     prof = TransitProfile(p0, p1, 0.0, 0.0, speed=0.5, accel=0.5, yaw_rate=1.0)
-    ts = np.arange(0.0, prof.duration + 1.0, 0.001)
-    P = np.array([prof.sample(t).position for t in ts])
-    V = np.array([prof.sample(t).velocity for t in ts])
+    dt = 0.001
+    ts = np.arange(0.0, prof.duration + 1.0, dt)
+    sps = [prof.sample(t) for t in ts]
+    P, V, A = (np.array([getattr(sp, k) for sp in sps]) for k in ("position", "velocity", "acceleration"))
     assert np.linalg.norm(V, axis=1).max() <= 0.5 + 1e-12
-    fd = np.diff(P, axis=0) / 0.001
-    assert np.linalg.norm(fd, axis=1).max() <= 0.5 + 1e-6
+    assert np.linalg.norm(A, axis=1).max() <= 0.5 + 1e-12
+    fd = np.diff(P, axis=0) / dt
     assert np.allclose(fd, 0.5 * (V[1:] + V[:-1]), atol=1e-3)        # velocity ff = dp/dt
+    assert np.allclose(np.diff(V, axis=0) / dt, 0.5 * (A[1:] + A[:-1]), atol=1e-3)   # acceleration ff = dv/dt
+    jerk = np.linalg.norm(np.diff(A, axis=0) / dt, axis=1)
+    assert jerk.max() < 2.0                                           # continuous acceleration: no steps
+    assert np.linalg.norm(A[0]) < 1e-9 and np.linalg.norm(A[-1]) < 1e-9 and np.linalg.norm(V[-1]) < 1e-12
     assert np.allclose(P[0], p0) and np.allclose(P[-1], p1)
+    # no overshoot: the distance along the line only grows, never past the goal
+    along = (P - p0) @ prof.u
+    assert np.all(np.diff(along) >= -1e-12) and along.max() <= prof.distance + 1e-12
     D = np.linalg.norm(p1 - p0)
-    assert prof.duration == pytest.approx(D / 0.5 + 0.5 / 0.5)        # trapezoid: D/v + v/a
+    assert prof.duration == pytest.approx(D / 0.5 + 1.875 * 0.5 / 0.5)   # D/v + t_a, t_a = 1.875 v/a
     short = TransitProfile(p0, p0 + [0.2, 0, 0], 0.0, 0.0, speed=0.5, accel=0.5, yaw_rate=1.0)
-    assert short.duration == pytest.approx(2 * math.sqrt(0.2 / 0.5))   # triangle: 2·sqrt(D/a)
+    v_p = math.sqrt(0.2 * 0.5 / 1.875)
+    assert short.duration == pytest.approx(2 * 1.875 * v_p / 0.5)       # no cruise
+    assert max(np.linalg.norm(short.sample(t).acceleration) for t in np.arange(0, short.duration, 0.01)) <= 0.5 + 1e-9
 
 
 def test_transit_yaw_turns_the_short_way_at_the_yaw_rate():
     prof = TransitProfile(np.zeros(3), np.zeros(3), math.radians(170), math.radians(-170),
                           speed=0.5, accel=0.5, yaw_rate=math.radians(10))
-    assert prof.duration == pytest.approx(2.0)                          # 20°, not 340°
-    yaws = np.unwrap([prof.sample(t).yaw for t in np.arange(0, 2.5, 0.01)])
+    assert prof.duration == pytest.approx(1.875 * 2.0)                  # 20°, not 340°, smoothstep
+    yaws = np.unwrap([prof.sample(t).yaw for t in np.arange(0, 4.0, 0.01)])
     assert np.all(np.diff(yaws) >= -1e-12) and np.max(np.diff(yaws)) <= math.radians(10) * 0.01 + 1e-9
+    assert yaws[-1] == pytest.approx(yaws[0] + math.radians(20))
+
+
+def test_side_by_side_hand_over_converging_keeps_the_separation_for_any_start_delay():
+    """Handed over side by side 1.8 m apart, converging onto start poses 0.9 m apart (min_separation
+    0.8): the transits never bring the robots closer than the start poses, whichever starts first."""
+    from mission.setpoints import transit_min_distance
+    a = TransitProfile([0.0, 0.9, 2.0], [2.0, 0.45, 2.0], 0.0, 0.0, speed=0.5, accel=0.5, yaw_rate=1.0)
+    b = TransitProfile([0.0, -0.9, 2.0], [2.0, -0.45, 2.0], 0.0, 0.0, speed=0.5, accel=0.5, yaw_rate=1.0)
+    assert transit_min_distance(a, b) == pytest.approx(0.9, abs=1e-6)
+    assert transit_min_distance(a, b, skew=1.5) == pytest.approx(0.9, abs=1e-6)
+    # crossing paths are caught at some delay even when the simultaneous start would pass
+    c = TransitProfile([0.0, 0.0, 2.0], [0.0, -3.0, 2.0], 0.0, 0.0, speed=0.5, accel=0.5, yaw_rate=1.0)
+    d = TransitProfile([-3.0, -1.5, 2.0], [0.0, -1.5, 2.0], 0.0, 0.0, speed=0.5, accel=0.5, yaw_rate=1.0)
+    assert transit_min_distance(c, d, skew=3.0) < 0.3 < transit_min_distance(c, d)
 
 
 def test_transit_in_the_core_respects_the_speed_and_reaches_the_start_pose():
@@ -387,7 +412,7 @@ def test_each_safety_rule_aborts_the_run_holds_and_tells_the_peer(rule):
     if rule == "autopilot":
         # decided on telemetry from an autopilot that is not connected: no HOLD now (it would be
         # delivered late); one as soon as fresh telemetry shows PX4 still in OFFBOARD
-        assert Action.HOLD not in d.actions
+        assert Action.HOLD not in d.actions and Action.RELEASE in d.actions   # the stream stops: PX4's failsafe
         assert all(Action.HOLD not in h.step().actions for _ in range(10))
         h.tel_kw = {}
         assert Action.HOLD in h.step().actions

@@ -22,8 +22,13 @@ def _world(sim: dict, y_half: float = 1.0) -> World:
 
 
 def _offboard(w: World, targets: dict, seconds: float) -> None:
-    """Climb, then fly both vehicles to fixed world positions in OFFBOARD for `seconds`."""
-    for _ in range(int(3.0 * 50)):
+    """Climb, then fly both vehicles to fixed world positions in OFFBOARD for `seconds` (PX4 enters
+    OFFBOARD only after more than a second of setpoints: they stream from the start of the climb's
+    last 1.2 s)."""
+    for k in range(int(3.0 * 50)):
+        if k >= int(1.8 * 50):
+            for robot, p in targets.items():
+                w.vehicles[robot].offboard_setpoint(Setpoint(position=world_to_ned(p), velocity=np.zeros(3), yaw=0.0))
         w.step(0.02)
     for _ in range(int(seconds * 50)):
         for robot, p in targets.items():

@@ -17,10 +17,13 @@ from __future__ import annotations
 import difflib
 import math
 from pathlib import Path
-from typing import Any, Iterable, Sequence
+from typing import TYPE_CHECKING, Any, Iterable, Sequence
 
-import numpy as np
-import yaml
+if TYPE_CHECKING:
+    import numpy as np
+
+# numpy and yaml are imported where they are used: the ground commands (`mission status`) read
+# their config through this module and start without either
 
 
 class InputError(ValueError):
@@ -48,6 +51,8 @@ def read_input(path: str | Path) -> bytes:
 
 def load_yaml(path: str | Path) -> Any:
     """Parse a YAML file; a missing file or a syntax error is an `InputError` naming the file."""
+    import yaml
+
     path = Path(path)
     text = read_input(path)
     try:
@@ -70,6 +75,8 @@ class Section:
         self.path = path
         self.source = source
         self._read: set[str] = set()
+        #: every key this mapping may have, when a declaration (planner.declare) says so
+        self.declared: set[str] | None = None
 
     # -- construction ---------------------------------------------------------------------------
     @classmethod
@@ -101,6 +108,9 @@ class Section:
         self._read.add(key)
         if key not in self.data:
             if default is _REQUIRED:
+                typo = self._misspelt(key)
+                if typo is not None:
+                    raise self.error(typo, f"unknown key (did you mean {key!r}? it is required)")
                 raise self.error(key, "missing (required)")
             return default
         return self.data[key]
@@ -154,12 +164,20 @@ class Section:
             raise self.error(key, f"needs at least {min_len} entries, got {len(value)}")
         return value
 
+    def _misspelt(self, key: str) -> str | None:
+        """A key of the data that looks like a misspelling of the missing `key`: not read yet and not
+        declared. Without a declaration only a close match counts (z_max is no typo of z_min)."""
+        candidates = [str(k) for k in self.data if k not in self._read
+                      and (self.declared is None or k not in self.declared)]
+        hits = difflib.get_close_matches(key, candidates, n=1, cutoff=0.6 if self.declared is not None else 0.8)
+        return hits[0] if hits else None
+
     def done(self) -> None:
         """Reject keys that were never read: they are typos or settings this version ignores."""
         unknown = [k for k in self.data if k not in self._read]
         if unknown:
             key = str(unknown[0])
-            known = sorted(str(k) for k in self._read)
+            known = sorted(str(k) for k in self._read | (self.declared or set()))
             hint = difflib.get_close_matches(key, known, n=1)
             msg = "unknown key" + (f" (did you mean {hint[0]!r}?)" if hint else "")
             if known:
@@ -193,6 +211,8 @@ def check_number(
 
 def check_vector(value: Any, n: int, key: str, source: str | Path | None = None) -> np.ndarray:
     """A list of `n` finite numbers as a float array of shape (n,)."""
+    import numpy as np
+
     if not isinstance(value, (list, tuple, np.ndarray)) or len(value) != n:
         raise InputError(f"must be a list of {n} numbers, got {value!r}", key, source)
     return np.array([check_number(v, f"{key}[{i}]", source) for i, v in enumerate(value)], dtype=float)
@@ -200,6 +220,8 @@ def check_vector(value: Any, n: int, key: str, source: str | Path | None = None)
 
 def check_array(value: Any, shape: Sequence[int | None], key: str, source: str | Path | None = None) -> np.ndarray:
     """A float array of the given shape (None = any length), all finite."""
+    import numpy as np
+
     try:
         arr = np.asarray(value, dtype=float)
     except (TypeError, ValueError):

@@ -18,7 +18,7 @@ from mission.link.session import Link
 from tests.runner_e2e_rig import fly_to_ready, make_robot, prepare_both, short_plan, wait_mode, wait_until
 from tests.test_frames import destination, great_circle_ned
 
-pytestmark = [pytest.mark.timeout(120), pytest.mark.usefixtures("no_python_thread_leak")]
+pytestmark = [pytest.mark.slow, pytest.mark.timeout(120), pytest.mark.usefixtures("no_python_thread_leak")]
 
 #: EKF origins 150 m from each robot's start, in different directions (world x north, y west)
 FAR_ORIGINS = {1: np.array([150.0, 0.0]), 2: np.array([-106.07, -106.07])}

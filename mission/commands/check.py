@@ -1,6 +1,7 @@
 """`mission check`: the preflight of the real rig, run on each robot's Pi before `mission run`.
 
-    mission check config/robot1.yaml [config/robot2.yaml] [--plan plan.json] [--timeout 10]
+    mission check config/robot1.yaml [config/robot2.yaml] [--ground config/ground.yaml] [--plan plan.json]
+    mission check --ground config/ground.yaml          # on the ground computer
 
 For each robot config it reads what the safety case depends on and prints a PASS/WARN/FAIL/SKIP
 table with the fix for each line (decisions: `mission.preflight`, pure):
@@ -44,7 +45,9 @@ log = logging.getLogger(__name__)
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("configs", nargs="+", metavar="ROBOT.yaml", help="robot config(s) to check (one or both)")
+    parser.add_argument("configs", nargs="*", metavar="ROBOT.yaml", help="robot config(s) to check (one or both)")
+    parser.add_argument("--ground", metavar="GROUND.yaml",
+                        help="also (or only) check the ground computer: its key, TLS key, link and clock")
     parser.add_argument("--plan", help="also check this plan (mission plan's JSON) against each robot's limits")
     parser.add_argument("--timeout", default="10", help="seconds to wait for each autopilot (default 10)")
     parser.add_argument("--link-wait", default="3", help="seconds to wait for the other nodes on the link (default 3)")
@@ -68,12 +71,14 @@ class AutopilotReading:
     """What `read_autopilot` got (None: not received)."""
 
     answered: bool = False
+    open_error: str = ""      # MAVSDK could not open the connection (no such device, port busy)
     heartbeat_sysid: Optional[int] = None
     params: dict[str, Optional[float]] = field(default_factory=dict)
     fix_type: Optional[int] = None
     satellites: Optional[int] = None
     battery_percent: Optional[float] = None
     origin: Optional[object] = None   # mission.frames.GeoPoint
+    clock_offset_s: Optional[float] = None   # this computer's clock - the autopilot's SYSTEM_TIME
 
 
 async def _poll(get, ok, timeout: float):
@@ -102,7 +107,11 @@ async def read_autopilot(url: str, timeout: float) -> AutopilotReading:
     route_mavsdk_log()
     out = AutopilotReading()
     async with Mavsdk(Configuration.create_with_component_type(ComponentType.GROUND_STATION)) as sdk:
-        await sdk.add_any_connection(url)
+        try:
+            await sdk.add_any_connection(url)
+        except Exception as exc:   # MavsdkConnectionError: a missing or busy serial device, a bad address
+            out.open_error = str(exc) or type(exc).__name__
+            return out
         system = await sdk.first_autopilot(timeout_s=timeout)
         if system is None:
             return out
@@ -127,16 +136,42 @@ async def read_autopilot(url: str, timeout: float) -> AutopilotReading:
             origin = await _poll(tel.get_gps_global_origin, lambda o: math.isfinite(o.latitude_deg), 3.0)
             if origin is not None:
                 out.origin = GeoPoint(origin.latitude_deg, origin.longitude_deg, origin.altitude_m)
+            out.clock_offset_s = await _clock_offset(tel)
         finally:
             param.destroy()
             tel.destroy()
     return out
 
 
+async def _clock_offset(tel, samples: int = 2, timeout: float = 3.0) -> Optional[float]:
+    """Median of (this computer's time at arrival - SYSTEM_TIME.time_unix_usec) over a few samples
+    (PX4 sends it at 1 Hz from its GPS-set clock; 0 before it knows the time). The subscription task
+    is cancelled before the plugin is destroyed (an `async for` hangs after destroy: DESIGN §6)."""
+    offsets: list[float] = []
+
+    async def collect():
+        async for us in tel.subscribe_unix_epoch_time():
+            if us > 0:
+                offsets.append(time.time() - us * 1e-6)
+            if len(offsets) >= samples:
+                return
+
+    task = asyncio.create_task(collect())
+    await asyncio.wait({task}, timeout=timeout)
+    task.cancel()
+    with contextlib.suppress(asyncio.CancelledError, Exception):
+        await task
+    return float(np.median(offsets)) if offsets else None
+
+
 def autopilot_checks(cfg, reading: AutopilotReading, timeout: float) -> list[pf.Check]:
     from mission.frames import geodetic_to_ned
 
     who = f"robot{cfg.robot}"
+    if reading.open_error:
+        device = cfg.autopilot_url.split("://", 1)[-1].split(":", 1)[0]
+        return [pf.Check(f"{who} autopilot", pf.FAIL, f"{cfg.autopilot_url}: cannot open it ({reading.open_error})",
+                         f"is {device} there and free (`mission run` holds it while it runs)? check autopilot_url")]
     if not reading.answered:
         return [pf.Check(f"{who} autopilot", pf.FAIL, f"{cfg.autopilot_url}: no answer in {timeout:g} s",
                          "power the Pixhawk; check the cable, autopilot_url and its baud (SER_TEL2_BAUD)")]
@@ -149,6 +184,7 @@ def autopilot_checks(cfg, reading: AutopilotReading, timeout: float) -> list[pf.
         dist = float(np.linalg.norm(geodetic_to_ned(reading.origin, cfg.world_origin)[:2]))
     out.append(pf.check_origin(cfg.robot, dist))
     out.append(pf.check_battery(cfg.robot, reading.battery_percent, cfg.limits.battery_min_percent))
+    out.append(pf.check_clock_offset(cfg.robot, reading.clock_offset_s, cfg.limits.clock_skew_max))
     return out
 
 
@@ -157,12 +193,16 @@ def camera_check(cfg, seconds: float) -> pf.Check:
     cam = cfg.camera
     if cam.source in ("none", "synthetic"):
         return pf.check_camera(cfg.robot, cam.source, None, seconds, None)
-    if cam.source == "recorded":
+    if cam.source == "recorded":   # the recording opens and its frames decode (for `seconds` at most)
         try:
             from perception.sources.recorded import RecordedSource
             source = RecordedSource(cam.recording)
+            frames, t0 = 0, time.monotonic()
             try:
-                frames = sum(1 for _ in source)
+                for _ in source:
+                    frames += 1
+                    if time.monotonic() - t0 > seconds:
+                        break
             finally:
                 source.close()
         except Exception as exc:
@@ -195,7 +235,7 @@ def log_dir_check(robot: int, path: Path) -> pf.Check:
         free = shutil.disk_usage(existing).free
     except OSError:
         free = None
-    err = "" if writable else (f"not writable by this user" if existing == path else
+    err = "" if writable else ("not writable by this user" if existing == path else
                                f"does not exist and {existing} is not writable by this user")
     return pf.check_log_dir(robot, str(path), writable, free, err)
 
@@ -215,6 +255,19 @@ def key_check(who: str, key_file: Optional[Path], generated: bool = False) -> pf
     except (OSError, UnicodeDecodeError, KeyFileError) as exc:
         return pf.check_key_file(who, str(key_file), None, str(getattr(exc, "strerror", None) or exc))
     return pf.check_key_file(who, str(key_file), mode)
+
+
+def tls_key_check(who: str, path: Path) -> pf.Check:
+    """The link's TLS private key: present and readable by this user only."""
+    try:
+        mode = path.stat().st_mode
+    except OSError as exc:
+        return pf.Check(f"{who} TLS key", pf.FAIL, f"{path}: {exc.strerror or exc}",
+                        "make the certificates with scripts/make-link-certs.sh and copy this node's")
+    if mode & 0o077:
+        return pf.Check(f"{who} TLS key", pf.FAIL, f"{path}: mode {mode & 0o777:o}, readable by others",
+                        f"chmod 600 {path}")
+    return pf.Check(f"{who} TLS key", pf.PASS, f"{path}: mode {mode & 0o777:o}")
 
 
 class _Timex(ctypes.Structure):
@@ -254,18 +307,18 @@ def plan_check(cfg, plan_path: str) -> pf.Check:
     return pf.check_plan(cfg.robot, SafetySupervisor(cfg.limits).check_plan(times, p_own, p_peer))
 
 
-async def link_checks(cfgs, wait_s: float) -> list[pf.Check]:
-    """Open every given robot's link at once (so two robots checked together see each other)."""
-    from mission.link.session import Link, LinkError
+async def link_checks(nodes, wait_s: float) -> list[pf.Check]:
+    """Open every given node's link at once (`nodes`: (name, LinkSettings)), so that nodes checked
+    together on one machine see each other, and wait for the others' liveliness tokens."""
+    from mission.link.session import Link
 
     out: list[pf.Check] = []
     async with contextlib.AsyncExitStack() as stack:
         links = {}
-        for cfg in cfgs:
-            who = f"robot{cfg.robot}"
+        for who, settings in nodes:
             try:
-                links[who] = await stack.enter_async_context(Link(cfg.link, who))
-            except (LinkError, OSError) as exc:
+                links[who] = await stack.enter_async_context(Link(settings, who))
+            except Exception as exc:   # LinkError (endpoints, TLS files), KeyFileError
                 out.append(pf.check_link(who, [], str(exc)))
         deadline = time.monotonic() + wait_s
         for who, link in links.items():
@@ -276,7 +329,9 @@ async def link_checks(cfgs, wait_s: float) -> list[pf.Check]:
 
 
 # -- the command ----------------------------------------------------------------------------------
-async def _check(args, cfgs) -> tuple[list[pf.Check], bool]:
+async def _check(args, cfgs, ground) -> tuple[list[pf.Check], bool]:
+    from mission.safety import SafetyLimits
+
     timeout = _seconds(args.timeout, "--timeout")
     link_wait = _seconds(args.link_wait, "--link-wait")
     cam_s = _seconds(args.camera_seconds, "--camera-seconds")
@@ -285,9 +340,10 @@ async def _check(args, cfgs) -> tuple[list[pf.Check], bool]:
     timed_out = False
     for cfg in cfgs:
         print(f"robot{cfg.robot}: reading the autopilot at {cfg.autopilot_url} ...", flush=True)
-        reading = await read_autopilot(cfg.autopilot_url, timeout)
+    got = await asyncio.gather(*(read_autopilot(cfg.autopilot_url, timeout) for cfg in cfgs))   # side by side
+    for cfg, reading in zip(cfgs, got):
         readings[cfg.robot] = reading
-        timed_out |= not reading.answered
+        timed_out |= not reading.answered and not reading.open_error
         checks += autopilot_checks(cfg, reading, timeout)
     sysids = {r: int(x.params["MAV_SYS_ID"]) for r, x in readings.items() if x.params.get("MAV_SYS_ID") is not None}
     for cfg in cfgs:
@@ -301,25 +357,39 @@ async def _check(args, cfgs) -> tuple[list[pf.Check], bool]:
             checks.append(await asyncio.to_thread(camera_check, cfg, cam_s))
         checks.append(log_dir_check(cfg.robot, cfg.log_dir))
         checks.append(key_check(who, cfg.link.key_file, cfg.link.generate_key))
+        if cfg.link.tls is not None and cfg.link.tls.key is not None:
+            checks.append(tls_key_check(who, cfg.link.tls.key))
         if args.plan:
             checks.append(plan_check(cfg, args.plan))
+    nodes = [(f"robot{c.robot}", c.link) for c in cfgs]
+    if ground is not None:
+        nodes.append(("ground", ground.link))
+        checks.append(key_check("ground", ground.link.key_file, ground.link.generate_key))
+        if ground.link.tls is not None and ground.link.tls.key is not None:
+            checks.append(tls_key_check("ground", ground.link.tls.key))
     synced, err = read_clock()
-    checks.append(pf.check_clock("this computer", synced, err, min(c.limits.clock_skew_max for c in cfgs)))
+    skew = min((c.limits.clock_skew_max for c in cfgs), default=SafetyLimits.__dataclass_fields__["clock_skew_max"].default)
+    checks.append(pf.check_clock("this computer", synced, err, skew))
     if not args.no_link:
-        checks += await link_checks(cfgs, link_wait)
+        checks += await link_checks(nodes, link_wait)
     return checks, timed_out
 
 
 def run(args: argparse.Namespace) -> int:
     from mission.config import RobotConfig
 
+    from mission.ground import GroundConfig
+
+    if not args.configs and not args.ground:
+        raise InputError("give a robot config (ROBOT.yaml) and/or --ground GROUND.yaml", "ROBOT.yaml")
     cfgs = [RobotConfig.load(p) for p in args.configs]
+    ground = GroundConfig.load(args.ground) if args.ground else None
     robots = [c.robot for c in cfgs]
     if len(set(robots)) != len(robots):
         raise InputError(f"two configs for robot{robots[0]}: give each robot's config once", "ROBOT.yaml")
     if args.plan and not Path(args.plan).is_file():
         raise InputError(f"file not found: {args.plan}", "--plan")
-    checks, timed_out = asyncio.run(_check(args, cfgs))
+    checks, timed_out = asyncio.run(_check(args, cfgs, ground))
     print(pf.table(checks))
     print(pf.summary(checks))
     code = pf.exit_code(checks, timed_out)

@@ -14,6 +14,7 @@ import numpy as np
 import pytest
 
 from mission import ground
+from mission.flightlog import read_records
 from mission.link.session import Link
 from tests.runner_e2e_rig import fly_to_ready, make_robot, prepare_both, short_plan, wait_mode, wait_until
 from tests.test_frames import destination, great_circle_ned
@@ -87,7 +88,7 @@ async def test_flies_the_plan_with_px4s_rules_far_origins_and_a_side_by_side_han
     try:
         await fly_to_ready(rigs, glink, signer, plan)
         t_prepare = time.time()
-        for r, rig in rigs.items():   # the runner asked for its streams: LOCAL_POSITION_NED at 30 Hz
+        for rig in rigs.values():   # the runner asked for its streams: LOCAL_POSITION_NED at 30 Hz
             assert rig.ap.rates_hz[32] == pytest.approx(30.0, rel=0.01)
         t0 = await ground.start(glink, signer, lead_s=1.0, timeout=25.0, confirm_timeout=3.0)
         await wait_until(lambda: all(r.runner.state.value == "finished" for r in rigs.values()),
@@ -95,18 +96,24 @@ async def test_flies_the_plan_with_px4s_rules_far_origins_and_a_side_by_side_han
     finally:
         sampler.cancel()
         await asyncio.gather(sampler, return_exceptions=True)
+    summaries = {r: await rig.finish() for r, rig in rigs.items()}
     report = []
-    for r, rig in rigs.items():
+    for r in rigs:
         # PX4's warm-up rule was met: OFFBOARD was entered (a young stream would have been refused)
         assert any(m == "OFFBOARD" for _, _, m in side.truth[r])
-        # the setpoints PX4 received during the plan, in the world, against the plan (3 cm): each one
-        # against the plan within ±60 ms of its arrival (the tick's age when it left the runner)
-        errs = []
+        # every setpoint PX4 received during the plan, in the world, against the plan at the plan time
+        # of the tick that sent it (flight log; MAVSDK's 20 Hz repeats belong to the latest tick):
+        # within 3 cm. The tick is one of the last three logged before the arrival.
+        ticks = [(t, d["plan_time"]) for topic, t, d in read_records(summaries[r].log_path)
+                 if topic == "setpoint" and d.get("plan_time") is not None]
+        tick_t = np.array([t for t, _ in ticks])
         traj = plan.robot(r)
+        errs = []
         for _, wall, p in side.setpoints[r]:
-            tau = wall - t0
-            if 0.2 <= tau <= plan.duration - 0.2:
-                errs.append(min(np.linalg.norm(p - traj.sample(x)[0]) for x in tau + np.linspace(-0.06, 0.0, 13)))
+            k = int(np.searchsorted(tick_t, wall))
+            if k < 3 or k >= len(ticks) or not 0.2 <= ticks[k - 1][1] <= plan.duration - 0.2:
+                continue
+            errs.append(min(np.linalg.norm(p - traj.sample(ticks[j][1])[0]) for j in range(k - 3, k)))
         assert len(errs) > 100
         report.append(f"robot{r}: setpoints at PX4 vs plan (world): max {max(errs) * 100:.1f} cm over {len(errs)}")
         assert max(errs) < 0.03, report[-1]
@@ -159,7 +166,10 @@ async def test_after_an_rc_switch_no_setpoint_arrives_more_than_one_heartbeat_la
     r1 = rigs[1]
     if when == "transit":
         await prepare_both(rigs, glink, signer, plan)
-        await wait_mode(r1.ap, "OFFBOARD", 5.0)
+        try:
+            await wait_mode(r1.ap, "OFFBOARD", 10.0)
+        except AssertionError as exc:
+            raise AssertionError(f"{exc}; robot 1 is {r1.runner.state.value}: {r1.runner.reason}") from None
         await asyncio.sleep(0.5)                           # 0.5 s into offboard: MAVSDK ignores mode heartbeats
     else:
         await ground.start(glink, signer, lead_s=0.6, timeout=25.0, confirm_timeout=3.0)

@@ -38,7 +38,7 @@ _ORDER = {PASS: 0, SKIP: 0, WARN: 1, FAIL: 2}
 SAFETY_PARAMS = ("COM_OF_LOSS_T", "COM_OBL_RC_ACT", "COM_RC_OVERRIDE", "COM_RC_IN_MODE", "COM_RCL_EXCEPT",
                  "NAV_RCL_ACT", "NAV_DLL_ACT", "GF_ACTION", "COM_LOW_BAT_ACT", "RC_MAP_FLTMODE",
                  "COM_FLTMODE1", "COM_FLTMODE2", "COM_FLTMODE3", "COM_FLTMODE4", "COM_FLTMODE5", "COM_FLTMODE6",
-                 "RC_MAP_OFFB_SW", "MAV_SYS_ID", "EKF2_GPS_CTRL", "RTL_RETURN_ALT",
+                 "RC_MAP_OFFB_SW", "MAV_SYS_ID", "EKF2_GPS_CTRL", "GPS_1_CONFIG", "RTL_RETURN_ALT",
                  "MAV_0_CONFIG", "MAV_0_MODE", "MAV_1_CONFIG", "MAV_1_MODE", "SER_TEL1_BAUD", "SER_TEL2_BAUD")
 
 #: the longest offboard-loss timeout the safety case accepts [s] (README: PX4 holds a vehicle whose
@@ -191,6 +191,13 @@ def check_params(values: Values, who: str = "") -> list[Check]:
                              "set EKF2_GPS_CTRL to 7 (PX4 default)"))
         else:
             out.append(Check(p + "EKF2_GPS_CTRL", PASS, f"{g}: GPS position fused"))
+    gc = need("GPS_1_CONFIG")
+    if gc is not None:
+        if gc == 0:
+            out.append(Check(p + "GPS_1_CONFIG", FAIL, "0: no GPS driver runs", "set GPS_1_CONFIG to the receiver's "
+                             "port (201 = GPS 1, PX4 default) and reboot"))
+        else:
+            out.append(Check(p + "GPS_1_CONFIG", PASS, f"{gc}" + (" (GPS 1)" if gc == 201 else "")))
     return out
 
 

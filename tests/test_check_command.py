@@ -146,6 +146,9 @@ def test_a_clock_off_gps_time_fails(rig):
     code, text = check(cfgs[1], "--no-link")
     assert code == 1
     assert re.search(r"FAIL robot1 clock vs GPS this computer is \+2\d\d ms from the autopilot's GPS time", flat(text))
+    aps[1].unix_time_offset_s = 0.3      # ... and 0.3 s ahead: this computer is behind
+    code, text = check(cfgs[1], "--no-link")
+    assert code == 1 and re.search(r"FAIL robot1 clock vs GPS this computer is -(29\d|30\d) ms", flat(text)), text
 
 
 def test_same_sysid_on_both_robots_fails(rig):

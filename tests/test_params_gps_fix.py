@@ -15,6 +15,7 @@ from pathlib import Path
 
 import pytest
 from mavsdk.asyncio import ComponentType, Configuration, Mavsdk
+from mavsdk.asyncio.plugins.param import ParamAsync
 from mavsdk.asyncio.plugins.telemetry import FixType, TelemetryAsync
 
 from mission.observation import GPS_FIX_TYPES
@@ -57,18 +58,43 @@ def test_mock_refuses_a_fix_type_mavlink_does_not_have():
         MockAutopilot(14540, GeoPoint(37.41, -5.99, 30.0), gps_fix=9)
 
 
-async def test_autopilot_command_reports_rtk_fixed(free_udp_port):
+async def test_autopilot_command_reports_rtk_fixed_and_the_params_given(free_udp_port):
     proc = subprocess.Popen([sys.executable, "-m", "mission", "autopilot", "--port", str(free_udp_port),
-                             "--home", "37.41,-5.99,30", "--gps-fix", "rtk_fixed"], cwd=ROOT,
+                             "--home", "37.41,-5.99,30", "--gps-fix", "rtk_fixed", "--param", "COM_OBL_RC_ACT=5",
+                             "--param", "com_of_loss_t=0.5"], cwd=ROOT,
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
                             env={**os.environ, "PYTHONPATH": str(ROOT)})
     try:
         assert await reported_fix(free_udp_port, timeout=15.0) == FixType.RTK_FIXED
+        async with Mavsdk(Configuration.create_with_component_type(ComponentType.GROUND_STATION)) as sdk:
+            await sdk.add_any_connection(f"udpin://127.0.0.1:{free_udp_port}")
+            system = await sdk.first_autopilot(timeout_s=10.0)
+            param = ParamAsync(system)
+            try:
+                assert await param.get_param_int("COM_OBL_RC_ACT") == 5
+                assert await param.get_param_float("COM_OF_LOSS_T") == pytest.approx(0.5)
+            finally:
+                param.destroy()
     finally:
         proc.terminate()
         _, err = proc.communicate(timeout=10)
     assert proc.returncode == 0, err
-    assert "GPS rtk_fixed" in err
+    assert "GPS rtk_fixed, COM_OBL_RC_ACT=5, COM_OF_LOSS_T=0.5" in err
+
+
+@pytest.mark.parametrize("param, message", [
+    ("NOPE=1", "--param: must be NAME=VALUE with NAME one of"),
+    ("COM_OBL_RC_ACT", "--param: must be NAME=VALUE"),
+    ("COM_OBL_RC_ACT=9", "COM_OBL_RC_ACT: must be in [0, 7]"),
+    ("NAV_DLL_ACT=1.5", "is an INT32 parameter"),
+    ("COM_OF_LOSS_T=soon", "could not convert"),
+])
+def test_autopilot_command_names_a_bad_param(param, message):
+    from mission.cli import main
+    err = io.StringIO()
+    with contextlib.redirect_stderr(err):
+        code = main(["autopilot", "--port", "14540", "--home", "37,-5,30", "--param", param])
+    assert code == 2 and message in err.getvalue()
 
 
 def test_autopilot_command_names_a_bad_fix():

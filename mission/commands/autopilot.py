@@ -1,6 +1,7 @@
 """`mission autopilot`: run one PX4-free mock autopilot until interrupted.
 
     mission autopilot --port 14540 --home 37.41,-5.99,30 [--sysid 1] [--host 127.0.0.1] [--gps-fix rtk_fixed]
+                      [--param COM_OBL_RC_ACT=5 ...]
 
 It sends MAVLink 2 to udp HOST:PORT, where MAVSDK listens (``udpin://HOST:PORT``, e.g. the runner's
 ``autopilot_url``). SIGINT and SIGTERM stop it cleanly (exit 0 on SIGTERM, 130 on Ctrl-C).
@@ -29,6 +30,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--gps-fix", default="fix_3d",
                         help="GPS fix type it reports: " + ", ".join(GPS_FIX_TYPES) + " (default fix_3d; "
                              "rtk_float or rtk_fixed to rehearse configs with gps_fix_min: rtk_float)")
+    parser.add_argument("--param", action="append", default=[], metavar="NAME=VALUE",
+                        help="a PX4 parameter it serves (and flies by) other than PX4's default, e.g. "
+                             "COM_OBL_RC_ACT=5; repeat for more (names: mission/sim/params.py)")
 
 
 def _int(text: str, key: str, lo: int, hi: int) -> int:
@@ -51,6 +55,24 @@ def _float(text: str, key: str, lo: float) -> float:
     return value
 
 
+def _params(items: list[str]) -> dict[str, float]:
+    """--param NAME=VALUE items, each checked against PX4's table (type and range)."""
+    from mission.sim.params import PX4_PARAMS, ParamTable
+
+    out: dict[str, float] = {}
+    for item in items:
+        name, sep, text = item.partition("=")
+        name = name.strip().upper()
+        if not sep or name not in PX4_PARAMS:
+            raise InputError(f"must be NAME=VALUE with NAME one of {', '.join(PX4_PARAMS)}, got {item!r}", "--param")
+        try:
+            out[name] = float(text)
+            ParamTable().set(name, out[name])
+        except ValueError as exc:
+            raise InputError(f"{item!r}: {exc}", "--param") from None
+    return out
+
+
 def run(args: argparse.Namespace) -> int:
     from mission.sim.autopilot import MockAutopilot
 
@@ -61,6 +83,7 @@ def run(args: argparse.Namespace) -> int:
     if args.gps_fix not in GPS_FIX_TYPES:
         raise InputError(f"must be one of {', '.join(GPS_FIX_TYPES)}, got {args.gps_fix!r}", "--gps-fix")
     fix = GPS_FIX_TYPES[args.gps_fix]
+    params = _params(args.param)
 
     stop = threading.Event()
     received: list[int] = []
@@ -69,15 +92,16 @@ def run(args: argparse.Namespace) -> int:
         received.append(signum)
         stop.set()
 
-    ap = MockAutopilot(port, home, sysid=sysid, host=args.host, gps_noise_m=noise, gps_fix=fix)
+    ap = MockAutopilot(port, home, sysid=sysid, host=args.host, gps_noise_m=noise, gps_fix=fix, params=params)
     old = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
     try:
         try:
             ap.start()
         except OSError as exc:
             raise InputError(f"cannot use address {args.host!r}: {exc.strerror or exc}", "--host") from None
-        log.info("mock autopilot sysid %d, home %s, GPS %s: sending to udp %s:%d (MAVSDK: udpin://%s:%d)",
-                 sysid, home, args.gps_fix, args.host, port, args.host, port)
+        log.info("mock autopilot sysid %d, home %s, GPS %s%s: sending to udp %s:%d (MAVSDK: udpin://%s:%d)",
+                 sysid, home, args.gps_fix, "".join(f", {n}={v:g}" for n, v in params.items()),
+                 args.host, port, args.host, port)
         while not stop.wait(0.5) and ap.running:
             pass
         try:

@@ -143,10 +143,12 @@ async def read_autopilot(url: str, timeout: float) -> AutopilotReading:
     return out
 
 
-async def _clock_offset(tel, samples: int = 2, timeout: float = 3.0) -> Optional[float]:
-    """Median of (this computer's time at arrival - SYSTEM_TIME.time_unix_usec) over a few samples
-    (PX4 sends it at 1 Hz from its GPS-set clock; 0 before it knows the time). The subscription task
-    is cancelled before the plugin is destroyed (an `async for` hangs after destroy: DESIGN §6)."""
+async def _clock_offset(tel, samples: int = 3, timeout: float = 3.5) -> Optional[float]:
+    """The smallest (this computer's time at arrival - SYSTEM_TIME.time_unix_usec) over a few samples
+    (PX4 sends it at 1 Hz from its GPS-set clock; 0 before it knows the time): transport and
+    scheduling only ever delay a sample, so the least delayed one is the best estimate (NTP's
+    minimum-delay filter). The subscription task is cancelled before the plugin is destroyed (an
+    `async for` hangs after destroy: DESIGN §6)."""
     offsets: list[float] = []
 
     async def collect():
@@ -161,7 +163,7 @@ async def _clock_offset(tel, samples: int = 2, timeout: float = 3.0) -> Optional
     task.cancel()
     with contextlib.suppress(asyncio.CancelledError, Exception):
         await task
-    return float(np.median(offsets)) if offsets else None
+    return min(offsets) if offsets else None
 
 
 def autopilot_checks(cfg, reading: AutopilotReading, timeout: float) -> list[pf.Check]:

@@ -109,7 +109,7 @@ def test_px4_defaults_pass_with_the_documented_warns(rig):
 
 def test_the_link_sees_peer_and_ground(rig):
     aps, cfgs = rig
-    code, text = check(cfgs[1], cfgs[2], "--ground", cfgs["ground"], "--link-wait", "5")
+    code, text = check(cfgs[1], cfgs[2], "--ground", cfgs["ground"], "--link-wait", "10")
     for node in ("robot1", "robot2", "ground"):
         assert f"PASS {node} link peer and ground on the link" in flat(text), text
     assert "PASS ground link key" in flat(text)

@@ -18,6 +18,12 @@ Modules (one idea each):
 - `auth`      -- HMAC-SHA256 sign/verify bound to the key expression, key file loading (>= 32
   bytes hex; generated race-free for simulation configs), the ground's persisted
   `MonotonicCounter`, the receivers' `ReplayGuard`.
+- `envelope`  -- `Sealer` / `Opener`: telemetry (poses, states, corrections, acks) sealed with the key,
+  a per-sender sequence and the sender's clock; opened (size, MAC, freshness, sequence) before
+  decoding; a refusal is `Refused(kind)`.
+- `clock`     -- `ClockOffset`: the peers' clock offset from the poses' echoes (NTP-style, symmetric).
+- `refusals`  -- `Refusals`: what was refused, counted by kind, one log line per key and interval,
+  ``describe(counts)`` -> "312 unsigned poses, 4 replayed commands".
 - `receivers` -- robot side, pure: `PlanReceiver.offer(bytes, source) -> Verdict` and
   `CommandReceiver.offer(bytes, now) -> Verdict`: verify, replay-guard, version-check, parse
   (``planner.plan.Plan.from_dict``); a refused message is logged with its cause and changes nothing.
@@ -34,10 +40,11 @@ How the runner uses it (robot ``i``, peer ``j``)::
                                                    # runner core's verdict (PlanVerdicts) is the ack;
                                                    # plans.plan is the newest valid Plan (or None)
         cmd_sub = link.commands_raw()              # for data in cmd_sub.drain(): v = commands.offer(data, time.time())
-        peer = link.poses(j)                       # .latest (Pose), .age(), .clock_offset()
+        peer = link.poses(j)                       # .latest (Pose, authenticated), .age(), .arrival_hooks
         corr = link.corrections()                  # robot 2 only
         ...each tick: link.publish_pose(Pose(...)); link.publish_state(State(...)) on change / 1 Hz
-        peer_alive = f"robot{j}" in link.alive     # liveliness; link.on_alive_change(cb)
+        peer_alive = f"robot{j}" in link.alive     # liveliness: a fast sign of death only (it is not
+                                                   # authenticated); life = fresh authenticated poses
 
 `Subscription` (what the subscribe methods return) lives in the loop thread: `latest`,
 `received_at` (monotonic), `age()`, `drain()`, ``await next(timeout)``, ``async for``,

@@ -255,3 +255,46 @@ async def test_a_stalled_loop_is_named_a_stall_not_a_pilot_switch(duo):
             "control loop stalled 1.0 s") or "peer" in runner.reason, runner.reason
         assert "pilot" not in runner.reason
     assert any(duo[r].runner.reason.startswith("control loop stalled") for r in (1, 2))
+
+
+async def test_a_restarted_runner_refuses_an_old_plan_and_an_old_abort_replayed(mock_vehicle_factory, link_net,
+                                                                                tmp_path):
+    """Recorded by an attacker, replayed to a runner that restarted: the older plan and the stale
+    abort are refused (the replay guards persist in log_dir); the plan it held comes back."""
+    from tests.runner_e2e_rig import make_robot, short_plan
+
+    plan = short_plan()
+    rig = make_robot(1, plan, mock_vehicle_factory, link_net, tmp_path,
+                     link={**link_net.link_section("robot1"), "command_max_age_s": 1.0})
+    signer = ground.GroundSigner.from_settings(link_net.settings("ground"))
+    prefix = link_net.prefix
+    old = plan.to_dict()
+    new = {**old, "scenario": {**old["scenario"], "description": "second push"}}
+    async with Link(link_net.settings("ground"), "ground") as glink:
+        with Attacker([link_net.endpoint("ground"), link_net.endpoint("robot1")]) as att:
+            att.record(keys.plan(prefix))
+            att.record(keys.command(prefix))
+            rig.start(connect_timeout=20.0)
+            try:
+                first = await ground.push_plan(glink, old, signer, timeout=10.0, robots=(1,))
+                await wait_until(lambda: att.copies(keys.plan(prefix)), 2.0, "the first plan recorded")
+                recorded_plan = att.copies(keys.plan(prefix))[0]
+                await ground.abort(glink, signer, "recorded abort", timeout=2.0, robots=(1,))
+                recorded_abort = att.copies(keys.command(prefix))[0]
+                await rig.finish()
+                rig.start(connect_timeout=20.0)            # a new runner, as after a reboot
+                await wait_until(lambda: rig.runner.core.plan_digest == first.digest, 10.0,
+                                 "the restarted runner holds the plan it held before (re-served)")
+                second = await ground.push_plan(glink, new, signer, timeout=10.0, robots=(1,))
+                await asyncio.sleep(1.2)                   # the abort is stale now (command_max_age_s 1 s)
+                for _ in range(3):
+                    att.put(keys.plan(prefix), recorded_plan, block=True)
+                    att.put(keys.command(prefix), recorded_abort, block=True)
+                    await asyncio.sleep(0.2)
+                await asyncio.sleep(0.5)
+                assert rig.runner._plans.digest == second.digest != first.digest
+                assert rig.runner.state.value == "waiting_takeoff", rig.runner.reason
+                refused = rig.runner.refusals.totals
+                assert refused.get("replayed plans", 0) >= 1 and refused.get("replayed commands", 0) >= 1, refused
+            finally:
+                await rig.finish()

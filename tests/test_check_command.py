@@ -9,6 +9,7 @@ import contextlib
 import io
 import re
 import socket
+import time
 from pathlib import Path
 
 import numpy as np
@@ -149,6 +150,17 @@ def test_a_clock_off_gps_time_fails(rig):
     aps[1].unix_time_offset_s = 0.3      # ... and 0.3 s ahead: this computer is behind
     code, text = check(cfgs[1], "--no-link")
     assert code == 1 and re.search(r"FAIL robot1 clock vs GPS this computer is -(29\d|30\d) ms", flat(text)), text
+
+
+def test_an_autopilot_deaf_to_parameter_requests_fails_every_parameter_quickly(rig):
+    aps, cfgs = rig
+    aps[1].link_loss(60.0, send=False, receive=True)    # it streams telemetry, hears nothing
+    t0 = time.monotonic()
+    code, text = check(cfgs[1], "--no-link", "--timeout", "5")
+    assert code == 1 and time.monotonic() - t0 < 40     # three timeouts, then the rest are not asked
+    assert "FAIL robot1 COM_OF_LOSS_T not read from the autopilot" in flat(text)
+    assert "FAIL robot1 COM_OBL_RC_ACT not read from the autopilot" in flat(text)
+    assert "PASS robot1 GPS fix" in flat(text)          # telemetry still flows
 
 
 def test_same_sysid_on_both_robots_fails(rig):

@@ -120,13 +120,17 @@ async def read_autopilot(url: str, timeout: float) -> AutopilotReading:
         try:
             with contextlib.suppress(Exception):
                 out.heartbeat_sysid = int(await system.get_system_id())
+            timeouts = 0
             for name in pf.SAFETY_PARAMS:
-                is_int = PX4_PARAMS[name].type == INT32
-                try:
-                    value = await (param.get_param_int(name) if is_int else param.get_param_float(name))
-                except Exception as exc:   # ParamError: DOES_NOT_EXIST, TIMEOUT, WRONG_TYPE
-                    log.debug("%s: %s: %s", url, name, exc)
-                    value = None
+                value = None
+                if timeouts < 3:   # an autopilot that answers no parameter request: not 27 timeouts
+                    is_int = PX4_PARAMS[name].type == INT32
+                    try:
+                        value = await (param.get_param_int(name) if is_int else param.get_param_float(name))
+                        timeouts = 0
+                    except Exception as exc:   # ParamError: DOES_NOT_EXIST, TIMEOUT, WRONG_TYPE
+                        log.debug("%s: %s: %s", url, name, exc)
+                        timeouts += "TIMEOUT" in str(exc)
                 out.params[name] = value
             gps = await _poll(tel.gps_info, lambda g: g.num_satellites > 0 or int(g.fix_type) > 1, 3.0)
             if gps is not None:

@@ -73,7 +73,9 @@ async def bench_vehicle(seconds: float) -> None:
             ap.pilot_takeoff(2.0)
             await v.wait_for(lambda s: s.in_air, 5.0, "in air")
             p = v.state().position_ned.copy()
-            await v.set_setpoint(p, np.zeros(3), 0.0)
+            for _ in range(60):  # PX4 (and the mock) enter OFFBOARD after > 1 s of setpoints
+                await v.set_setpoint(p, np.zeros(3), 0.0)
+                await asyncio.sleep(0.02)
             await v.start_offboard()
             call_ms, latency_ms = [], []
             c0, w0 = time.process_time(), time.perf_counter()

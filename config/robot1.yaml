@@ -33,12 +33,15 @@ takeoff_altitude: 2.5       # m above the take-off point, used only with auto_ta
 
 transit:                    # on `prepare`: fly from where the pilot left the robot to the plan's start
   speed: 0.5                # m/s, cruise speed of the straight-line transit
-  accel: 0.5                # m/s², acceleration at both ends of the transit
+  accel: 0.5                # m/s², peak acceleration (jerk-limited ramps at both ends)
   yaw_rate_deg: 30          # deg/s, yaw turn rate towards the start yaw
   arrive_radius: 0.3        # m, within this of the start position the robot is "ready"
   arrive_yaw_deg: 10        # deg, and within this of the start yaw
   timeout_margin: 15        # s beyond the planned transit time before giving up (abort)
-  offboard_timeout: 3       # s for PX4 to report OFFBOARD after the runner asked for it (else abort)
+  offboard_timeout: 3       # s for PX4 to report OFFBOARD after the runner first asked (retried meanwhile; else abort)
+  offboard_warmup: 1.2      # s of setpoints before asking for OFFBOARD (PX4 wants > 1 s of stream)
+  offboard_retry: 0.5       # s between requests while PX4 refuses (TEMPORARILY_REJECTED)
+  start_skew: 1.5           # s: the two transits are checked for start delays up to this (separation)
 
 limits:
   correction:               # shape visual-servoing corrections added to the planned position

@@ -137,6 +137,11 @@ class RobotConfig:
                                                  min_exclusive=True)),
                 timeout_margin=t.number("timeout_margin", d.timeout_margin, min=0.0, max=600.0),
                 offboard_timeout=t.number("offboard_timeout", d.offboard_timeout, min=0.1, max=30.0),
+                # PX4 enables offboard only after more than a second of setpoints (docs v1.16)
+                offboard_warmup=t.number("offboard_warmup", d.offboard_warmup, min=1.0, max=10.0,
+                                         min_exclusive=True),
+                offboard_retry=t.number("offboard_retry", d.offboard_retry, min=0.1, max=5.0),
+                start_skew=t.number("start_skew", d.start_skew, min=0.0, max=10.0),
             )
 
         with s.section("limits") as lim:

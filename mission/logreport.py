@@ -27,7 +27,9 @@ from typing import Any, Iterable, Optional
 import numpy as np
 
 # the simulation report's NaN-skipping statistics and JSON cleaning serve here unchanged
-from mission.sim.report import _clean, _max, _rms
+from mission.stats import finite_max as _max
+from mission.stats import json_safe as _clean
+from mission.stats import rms as _rms
 
 EXECUTING = "executing"
 

@@ -24,36 +24,10 @@ from typing import Any, TextIO
 import numpy as np
 
 from mission.sim.recording import Recording
+from mission.stats import finite_max as _max
+from mission.stats import json_safe as _clean
+from mission.stats import rms as _rms
 from planner.frames import parabola_to_world, wrap_angle
-
-
-def _rms(x: np.ndarray) -> float:
-    x = np.asarray(x, float)
-    x = x[np.isfinite(x)]
-    return float(np.sqrt(np.mean(x * x))) if x.size else float("nan")
-
-
-def _max(x: np.ndarray) -> float:
-    x = np.asarray(x, float)
-    x = x[np.isfinite(x)]
-    return float(np.max(x)) if x.size else float("nan")
-
-
-def _clean(v: Any) -> Any:
-    """JSON-safe: NaN -> None, numpy -> python."""
-    if isinstance(v, dict):
-        return {k: _clean(x) for k, x in v.items()}
-    if isinstance(v, (list, tuple)):
-        return [_clean(x) for x in v]
-    if isinstance(v, (np.floating, float)):
-        return None if not math.isfinite(float(v)) else round(float(v), 6)
-    if isinstance(v, np.integer):
-        return int(v)
-    if isinstance(v, np.bool_):
-        return bool(v)
-    if isinstance(v, np.ndarray):
-        return _clean(v.tolist())
-    return v
 
 
 def summarize(rec: Recording) -> dict[str, Any]:

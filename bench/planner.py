@@ -16,6 +16,10 @@ this). A last row plans 120 s circling 1.5 m around the litter, where every step
 worst case for the certification solve), and one more plans the 120 s sweep with a separation rate
 limit of 0.05 m/s (the coupled horizon problem; no baseline).
 
+(c) whole processes: `mission plan` on the 120 s sweep written as a scenario file, next to the
+    in-process time, and the per-step baseline as its own process (Python start, CasADi import,
+    build, solve, write), both timed from the outside (wall and CPU). `--process` runs only this.
+
 Run:  OMP_NUM_THREADS=1 .venv/bin/python bench/planner.py      (about a minute)
 The planner's time is the median of 5 runs (the minimum is printed too: the machine may be shared).
 Target: 120 s at 50 Hz in under 0.5 s, at least 20x faster than the baseline, linear in the horizon.
@@ -24,8 +28,13 @@ from __future__ import annotations
 
 import copy
 import dataclasses
+import json
+import os
+import resource
 import statistics
+import subprocess
 import sys
+import tempfile
 import time
 from pathlib import Path
 
@@ -37,6 +46,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from planner.scenario import Scenario  # noqa: E402
 from planner.shape import PerStepIpopt, plan_scenario  # noqa: E402
 
+ROOT = Path(__file__).resolve().parents[1]
 BASE = yaml.safe_load((Path(__file__).resolve().parents[1] / "config/scenarios/grass_straight.yaml").read_text())
 RATE = 50.0
 SPEED = 0.5
@@ -81,6 +91,68 @@ def time_baseline(plan, steps: slice | None = None):
     return time.perf_counter() - t0, d
 
 
+def sweep_dict(duration: float) -> dict:
+    d = copy.deepcopy(BASE)
+    litter = d["litter"]
+    d["hook_reference"]["rate_hz"] = RATE
+    d["hook_reference"]["start"] = [litter[0], litter[1] - SPEED * duration / 2, 0.0]
+    d["hook_reference"]["segments"] = [{"line": {"velocity": [0.0, SPEED, 0.0], "duration": duration}}]
+    return d
+
+
+#: The baseline as a whole process: start Python, import CasADi and the planner module, build the
+#: per-step IPOPT problem, solve every step, write the separations. Its inputs (w_gr, d_max per step)
+#: are handed over precomputed: the rest of the pipeline is free for the baseline, as in-process.
+BASELINE_PROCESS = """
+import json, sys
+import numpy as np
+from planner.shape import PerStepIpopt
+a = json.load(open(sys.argv[1]))
+base = PerStepIpopt(a["L"], a["L_hook"], a["m"], a["d_min"])
+_, d = base.solve_all(np.asarray(a["w"]), np.asarray(a["d_max"]))
+json.dump({"d": np.asarray(d).tolist()}, open(sys.argv[2], "w"))
+"""
+
+
+def time_process(argv: list[str], repeats: int) -> tuple[float, float, float]:
+    """(median wall, min wall, median CPU user+sys) [s] of running `argv` as a new process."""
+    env = {**os.environ, "PYTHONPATH": str(ROOT), "OMP_NUM_THREADS": "1"}
+    walls, cpus = [], []
+    for _ in range(repeats):
+        before = resource.getrusage(resource.RUSAGE_CHILDREN)
+        t0 = time.perf_counter()
+        subprocess.run(argv, cwd=ROOT, env=env, check=True, stdout=subprocess.DEVNULL)
+        walls.append(time.perf_counter() - t0)
+        after = resource.getrusage(resource.RUSAGE_CHILDREN)
+        cpus.append(after.ru_utime - before.ru_utime + after.ru_stime - before.ru_stime)
+    return statistics.median(walls), min(walls), statistics.median(cpus)
+
+
+def whole_process(horizon: float = 120.0, repeats: int = 5) -> None:
+    """`mission plan` as a user runs it, next to the in-process time, and the per-step IPOPT baseline
+    timed the same way (a whole process). Targets: `mission plan` <= 0.25 s for 120 s at 50 Hz,
+    >= 25x faster than the baseline process."""
+    with tempfile.TemporaryDirectory() as tmp:
+        tmp = Path(tmp)
+        scenario = tmp / "sweep.yaml"
+        scenario.write_text(yaml.safe_dump(sweep_dict(horizon)))
+        t_in, t_in_min, plan = time_planner(sweep(horizon), repeats)
+        wall, wall_min, cpu = time_process([sys.executable, "-m", "mission", "plan", str(scenario),
+                                            "-o", str(tmp / "plan.json")], repeats)
+        inputs = tmp / "baseline.json"
+        inputs.write_text(json.dumps({"L": plan.rope_length, "L_hook": plan.hook_length, "m": plan.rope_mass,
+                                      "d_min": plan.d_min, "w": plan.w_gr.tolist(), "d_max": plan.d_max.tolist()}))
+        b_wall, b_min, b_cpu = time_process([sys.executable, "-c", BASELINE_PROCESS, str(inputs),
+                                             str(tmp / "d.json")], 1)
+        d_base = np.asarray(json.loads((tmp / "d.json").read_text())["d"])
+    print(f"\nwhole process, {horizon:g} s at {RATE:g} Hz ({plan.n} steps), median of {repeats} (min; CPU user+sys; the baseline once):")
+    print(f"  in-process plan_scenario      {t_in:6.3f} s (min {t_in_min:.3f})")
+    print(f"  mission plan (process)        {wall:6.3f} s (min {wall_min:.3f}; CPU {cpu:.3f} s)   target <= 0.25 s")
+    print(f"  per-step IPOPT (process)      {b_wall:6.3f} s (min {b_min:.3f}; CPU {b_cpu:.3f} s)")
+    print(f"  speed-up of mission plan      {b_wall / wall:6.1f}x wall, {b_cpu / cpu:.1f}x CPU   target >= 25x; "
+          f"max |Δd| {float(np.max(np.abs(d_base - plan.d))):.1e} m")
+
+
 def main() -> None:
     plan_scenario(sweep(5.0))  # load CasADi's IPOPT plugin once, outside the measurements
     print(f"planning the rope shape at {RATE:g} Hz (OMP_NUM_THREADS should be 1)")
@@ -115,7 +187,12 @@ def main() -> None:
     print(f"{'120':>7}s {plan.n:6d} | {t_plan:8.3f}s {t_min:6.3f}s {t_plan / plan.n * 1e6:7.1f}µs | {'-':>10} {'-':>9} | "
           f"{'-':>8} | {'-':>9} | with max_separation_rate 0.05 m/s: coupled IPOPT solve over "
           f"{plan.solver['window_steps']} steps, {plan.solver['casadi_iterations']} iterations")
+    whole_process(120.0)
 
 
 if __name__ == "__main__":
-    main()
+    if "--process" in sys.argv[1:]:
+        plan_scenario(sweep(5.0))
+        whole_process(120.0)
+    else:
+        main()

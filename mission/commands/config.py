@@ -27,7 +27,7 @@ SECTIONS: dict[str, list[tuple[str, str]]] = {
     ],
     "scenario": [
         ("", "(rope, robots, litter, weights, hook_reference: planner/scenario.py)"),
-        ("simulation", "(mission/sim/settings.py)"),
+        ("simulation", "mission.sim.settings:SimSettings"),
     ],
 }
 

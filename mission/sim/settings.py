@@ -62,13 +62,14 @@ for ``rtk`` —, camera noise, frame drops, litter placement) come from
 """
 from __future__ import annotations
 
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 from mission.observation import GPS_FIX_TYPES
+from planner.declare import read_settings, setting
 from planner.validate import InputError, Section
 
 ROBOTS = ("robot1", "robot2")
@@ -82,62 +83,124 @@ GPS_KINDS = {
 GPS_KIND_FIX = {"rtk": "rtk_fixed", "gps": "fix_3d"}
 
 
+def _zeros3() -> np.ndarray:
+    return np.zeros(3)
+
+
 @dataclass(frozen=True)
 class WindSettings:
-    velocity: np.ndarray = field(default_factory=lambda: np.zeros(3))
-    gust_std: float = 0.0
-    gust_time_constant: float = 2.0
-    drag: float = 0.35
+    velocity: np.ndarray = setting(doc="steady wind, world frame (blowing towards +x for [1, 0, 0])", unit="m/s",
+                                   factory=_zeros3)
+    gust_std: float = setting(0.0, "standard deviation of each gust component (Gauss-Markov)", unit="m/s",
+                              min=0.0, max=20.0)
+    gust_time_constant: float = setting(2.0, "correlation time of the gusts", unit="s", min=0.0, max=1e3,
+                                        min_exclusive=True)
+    drag: float = setting(0.35, "linear aerodynamic drag of one vehicle", unit="N/(m/s)", min=0.0, max=20.0)
 
 
 @dataclass(frozen=True)
 class GpsSettings:
-    """One robot's position sensor. `bias` None means: draw it from N(0, bias_std²) per run."""
-    kind: str = "rtk"
-    noise_std: float = 0.02
-    bias: np.ndarray | None = None
-    bias_std: float = 0.0
-    time_constant: float = 1.0
-    fix: int = GPS_FIX_TYPES["rtk_fixed"]   # GPS fix type the autopilot reports (MAVSDK FixType value)
+    """One robot's position sensor. `bias` None means: draw it from N(0, bias_std²) per run. The
+    defaults of noise_std, bias_std, time_constant and fix are those of its `kind` (GPS_KINDS)."""
+    kind: str = setting("rtk", "rtk: 0.02 m noise, no bias, rtk_fixed; gps: 0.5 m noise, 1.0 m random bias, "
+                               "fix_3d", choices=tuple(GPS_KINDS))
+    noise_std: float = setting(0.02, "white + correlated noise std (default by kind)", unit="m", min=0.0, max=20.0)
+    bias: np.ndarray | None = setting(None, "fixed bias (world); absent: drawn from N(0, bias_std²) per run",
+                                      unit="m", n=3)
+    bias_std: float = setting(0.0, "std of the drawn bias (default by kind)", unit="m", min=0.0, max=20.0)
+    time_constant: float = setting(1.0, "correlation time of the noise (default by kind)", unit="s", min=0.0,
+                                   max=1e4, min_exclusive=True)
+    fix: int = setting(GPS_FIX_TYPES["rtk_fixed"], "GPS fix type the autopilot reports (default by kind)",
+                       parse=lambda s, k: GPS_FIX_TYPES[s.string(k, choices=tuple(GPS_FIX_TYPES))],
+                       kind=" | ".join(GPS_FIX_TYPES))
+
+
+def _gps(sec: Section) -> GpsSettings:
+    """One robot's `gps:` mapping: the kind first, which sets the other keys' defaults."""
+    kind = sec.string("kind", "rtk", choices=tuple(GPS_KINDS))
+    noise, bias_std, tau = GPS_KINDS[kind]
+    defaults = {"noise_std": noise, "bias_std": bias_std, "time_constant": tau, "fix": GPS_KIND_FIX[kind]}
+    data = {**defaults, **sec.data}
+    return read_settings(GpsSettings, Section(data, sec.path, sec.source))
+
+
+def _gps_pair(section: Section, key: str) -> dict[str, GpsSettings]:
+    with section.section(key, {}) as g:
+        return {robot: _gps(g.section(robot, {})) for robot in ROBOTS}
+
+
+def _events(section: Section, key: str) -> tuple[Event, ...]:
+    events = []
+    for i, raw in enumerate(section.sequence(key, [])):
+        with Section(raw, section.key_path(key) + f"[{i}]", section.source) as ev:
+            at = ev.number("at", min=0.0)
+            kinds = [k for k in ("rc_switch", "kill") if ev.has(k)]
+            if len(kinds) != 1:
+                raise ev.error(None, "needs exactly one of 'rc_switch: ROBOT' or 'kill: ROBOT'")
+            robot = ev.string(kinds[0], choices=ROBOTS)
+            events.append(Event(at, kinds[0], robot))
+    return tuple(sorted(events, key=lambda e: e.at))
+
+
+@dataclass(frozen=True)
+class _EstimateNoise:
+    a: float = setting(0.05, "std of a", unit="1/m", min=0.0, max=10.0)
+    b: float = setting(0.05, "std of b", min=0.0, max=10.0)
+    psi: float = setting(0.01, "std of ψ", unit="rad", min=0.0, max=1.0)
+
+
+def _estimate_noise(section: Section, key: str) -> tuple[float, float, float]:
+    n = read_settings(_EstimateNoise, section.section(key, {}))
+    return (n.a, n.b, n.psi)
 
 
 @dataclass(frozen=True)
 class CameraSettings:
-    enabled: bool = True
-    width: int = 320
-    height: int = 240
-    depth_noise: float = 0.0025
-    estimate_noise: tuple[float, float, float] = (0.05, 0.05, 0.01)   # a [1/m], b [-], psi [rad]
-    frame_drop: float = 0.0
+    enabled: bool = setting(True, "false: the exact-shape estimate with noise (Monte Carlo speed)")
+    width: int = setting(320, "synthetic image size (640x480 renders ~7x slower); K scales with it", unit="px",
+                         min=64, max=1920)
+    height: int = setting(240, "synthetic image height", unit="px", min=48, max=1080)
+    depth_noise: float = setting(0.0025, "depth noise σ_z = depth_noise·z² (RealSense-like)", unit="1/m",
+                                 min=0.0, max=1.0)
+    estimate_noise: tuple[float, float, float] = setting(
+        (0.05, 0.05, 0.01), "std of the exact-model estimate (camera off): a [1/m], b [-], psi [rad]",
+        parse=_estimate_noise, kind="mapping {a, b, psi}")
+    frame_drop: float = setting(0.0, "probability that a frame is lost", min=0.0, max=1.0)
 
 
 @dataclass(frozen=True)
 class DownwashSettings:
-    induced_velocity: float = 6.5
-    core_radius: float = 0.2
-    spread: float = 0.1
-    drift_factor: float = 0.05
+    induced_velocity: float = setting(6.5, "hover induced velocity sqrt(T/(2 rho A)) of a 2 kg X500", unit="m/s",
+                                      min=0.0, max=50.0)
+    core_radius: float = setting(0.2, "jet radius at the rotor plane", unit="m", min=0.01, max=5.0)
+    spread: float = setting(0.1, "jet widening per metre of height (tan of the half-angle)", min=0.0, max=5.0)
+    drift_factor: float = setting(0.05, "litter drift speed per unit air speed at the surface", min=0.0, max=1.0)
 
 
 @dataclass(frozen=True)
 class LitterSettings:
-    radius: float = 0.10
-    relaxation_time: float = 1.5
-    randomize_radius: float = 0.0
-    wind_factor: float = 0.02
+    radius: float = setting(0.10, "horizontal radius of the litter item", unit="m", min=0.0, max=5.0)
+    relaxation_time: float = setting(1.5, "time for the litter's drift to follow a change of forcing", unit="s",
+                                     min=0.01, max=1e3)
+    randomize_radius: float = setting(0.0, "litter placed uniformly in a disc of this radius (per run)", unit="m",
+                                      min=0.0, max=50.0)
+    wind_factor: float = setting(0.02, "leeway: litter drift speed per unit wind speed", min=0.0, max=1.0)
 
 
 @dataclass(frozen=True)
 class CaptureSettings:
-    contact_height: float = 0.08
-    hook_reach: float = 0.05
+    contact_height: float = setting(0.08, "rope points at or below this height have their hooks in the water",
+                                    unit="m", min=0.0, max=1.0)
+    hook_reach: float = setting(0.05, "how far the hooks reach beyond the rope's centre line", unit="m",
+                                min=0.0, max=1.0)
 
 
 @dataclass(frozen=True)
 class RopeSimSettings:
-    segments: int = 40
-    taut_stiffness: float = 400.0
-    max_force: float = 30.0
+    segments: int = setting(40, "samples of the catenary along its length", min=8, max=1000)
+    taut_stiffness: float = setting(400.0, "elastic term once the attachments are further apart than L",
+                                    unit="N/m", min=1.0, max=1e6)
+    max_force: float = setting(30.0, "bound of the rope force on one vehicle", unit="N", min=1.0, max=1e4)
 
 
 @dataclass(frozen=True)
@@ -150,126 +213,45 @@ class Event:
 
 @dataclass(frozen=True)
 class SimSettings:
-    seed: int = 0
-    surface: str = "water"
-    duration_margin: float = 3.0
-    physics_rate_hz: float = 50.0
-    camera_rate_hz: float = 30.0
-    wind: WindSettings = field(default_factory=WindSettings)
-    current: np.ndarray = field(default_factory=lambda: np.zeros(3))
-    gps: dict[str, GpsSettings] = field(default_factory=lambda: {r: GpsSettings() for r in ROBOTS})
-    camera: CameraSettings = field(default_factory=CameraSettings)
-    downwash: DownwashSettings = field(default_factory=DownwashSettings)
-    litter: LitterSettings = field(default_factory=LitterSettings)
-    capture: CaptureSettings = field(default_factory=CaptureSettings)
-    rope: RopeSimSettings = field(default_factory=RopeSimSettings)
-    events: tuple[Event, ...] = ()
+    """The scenario's `simulation:` section."""
+
+    seed: int = setting(0, "random seed of gusts, GPS noise, camera noise, frame drops", min=0, max=2**63 - 1)
+    surface: str = setting("water", "water: the litter floats and drifts; grass: it stays put (camera "
+                                    "background too)", choices=("water", "grass"))
+    duration_margin: float = setting(3.0, "flown after the plan's last sample (hold at the end)", unit="s",
+                                     min=0.0, max=600.0)
+    physics_rate_hz: float = setting(50.0, "integration rate of the vehicle + rope + litter dynamics", unit="Hz",
+                                     min=50.0, max=2000.0)
+    camera_rate_hz: float = setting(30.0, "robot 1's RGB-D frame rate", unit="Hz", min=1.0, max=120.0)
+    wind: WindSettings = setting(doc="wind", factory=WindSettings)
+    current: np.ndarray = setting(doc="water current at the surface (z ignored)", unit="m/s", factory=_zeros3)
+    gps: dict[str, GpsSettings] = setting(
+        doc="per robot (robot1, robot2): the GpsSettings keys; kind sets the defaults", parse=_gps_pair,
+        kind="mapping robot1/robot2 -> {kind, noise_std, bias, bias_std, time_constant, fix}",
+        factory=lambda: {r: GpsSettings() for r in ROBOTS})
+    camera: CameraSettings = setting(doc="robot 1's simulated camera", factory=CameraSettings)
+    downwash: DownwashSettings = setting(doc="the rotors' downwash on the water", factory=DownwashSettings)
+    litter: LitterSettings = setting(doc="the floating litter", factory=LitterSettings)
+    capture: CaptureSettings = setting(doc="when the hooks catch the litter", factory=CaptureSettings)
+    rope: RopeSimSettings = setting(doc="the simulated rope", factory=RopeSimSettings)
+    events: tuple[Event, ...] = setting((), "scripted faults: {at: s, rc_switch: ROBOT} or {at: s, kill: ROBOT}",
+                                        parse=_events, kind="list of events")
+
+    @classmethod
+    def _check(cls, v: dict, section: Section) -> None:
+        if v["camera_rate_hz"] > v["physics_rate_hz"]:
+            raise section.error("camera_rate_hz", f"must be <= physics_rate_hz ({v['physics_rate_hz']:g}), "
+                                                  f"got {v['camera_rate_hz']:g}")
+        v["current"] = np.array([v["current"][0], v["current"][1], 0.0])
 
     def with_(self, **changes: Any) -> "SimSettings":
         """A copy with some fields replaced (command-line overrides, sweeps)."""
         return replace(self, **changes)
 
 
-def _gps(sec: Section) -> GpsSettings:
-    kind = sec.string("kind", "rtk", choices=tuple(GPS_KINDS))
-    noise, bias_std, tau = GPS_KINDS[kind]
-    bias = sec.vector("bias") if sec.has("bias") else None
-    out = GpsSettings(
-        kind=kind,
-        noise_std=sec.number("noise_std", noise, min=0.0, max=20.0),
-        bias=bias,
-        bias_std=sec.number("bias_std", bias_std, min=0.0, max=20.0),
-        time_constant=sec.number("time_constant", tau, min=0.0, max=1e4, min_exclusive=True),
-        fix=GPS_FIX_TYPES[sec.string("fix", GPS_KIND_FIX[kind], choices=tuple(GPS_FIX_TYPES))],
-    )
-    sec.done()
-    return out
-
-
 def parse_simulation(data: Any, source: str | Path | None = None, path: str = "simulation") -> SimSettings:
     """Validate the raw ``simulation:`` mapping (None = all defaults). Errors name `source` and the key."""
-    with Section(data, path, source) as sim:
-        seed = sim.number("seed", 0, min=0, max=2**63 - 1, integer=True)
-        surface = sim.string("surface", "water", choices=("water", "grass"))
-        margin = sim.number("duration_margin", 3.0, min=0.0, max=600.0)
-        physics = sim.number("physics_rate_hz", 50.0, min=50.0, max=2000.0)
-        camera_rate = sim.number("camera_rate_hz", 30.0, min=1.0, max=120.0)
-        if camera_rate > physics:
-            raise sim.error("camera_rate_hz", f"must be <= physics_rate_hz ({physics:g}), got {camera_rate:g}")
-
-        with sim.section("wind", {}) as w:
-            wind = WindSettings(
-                velocity=w.vector("velocity", default=[0.0, 0.0, 0.0]),
-                gust_std=w.number("gust_std", 0.0, min=0.0, max=20.0),
-                gust_time_constant=w.number("gust_time_constant", 2.0, min=0.0, max=1e3, min_exclusive=True),
-                drag=w.number("drag", 0.35, min=0.0, max=20.0),
-            )
-        current = sim.vector("current", default=[0.0, 0.0, 0.0])
-        current = np.array([current[0], current[1], 0.0])
-
-        gps = {}
-        with sim.section("gps", {}) as g:
-            for robot in ROBOTS:
-                gps[robot] = _gps(g.section(robot, {}))
-
-        with sim.section("camera", {}) as c:
-            est = c.section("estimate_noise", {})
-            estimate_noise = (est.number("a", 0.05, min=0.0, max=10.0), est.number("b", 0.05, min=0.0, max=10.0),
-                              est.number("psi", 0.01, min=0.0, max=1.0))
-            est.done()
-            camera = CameraSettings(
-                enabled=c.boolean("enabled", True),
-                width=c.number("width", 320, min=64, max=1920, integer=True),
-                height=c.number("height", 240, min=48, max=1080, integer=True),
-                depth_noise=c.number("depth_noise", 0.0025, min=0.0, max=1.0),
-                estimate_noise=estimate_noise,
-                frame_drop=c.number("frame_drop", 0.0, min=0.0, max=1.0),
-            )
-
-        with sim.section("downwash", {}) as dw:
-            downwash = DownwashSettings(
-                induced_velocity=dw.number("induced_velocity", 6.5, min=0.0, max=50.0),
-                core_radius=dw.number("core_radius", 0.2, min=0.01, max=5.0),
-                spread=dw.number("spread", 0.1, min=0.0, max=5.0),
-                drift_factor=dw.number("drift_factor", 0.05, min=0.0, max=1.0),
-            )
-
-        with sim.section("litter", {}) as li:
-            litter = LitterSettings(
-                radius=li.number("radius", 0.10, min=0.0, max=5.0),
-                relaxation_time=li.number("relaxation_time", 1.5, min=0.01, max=1e3),
-                randomize_radius=li.number("randomize_radius", 0.0, min=0.0, max=50.0),
-                wind_factor=li.number("wind_factor", 0.02, min=0.0, max=1.0),
-            )
-
-        with sim.section("capture", {}) as ca:
-            capture = CaptureSettings(
-                contact_height=ca.number("contact_height", 0.08, min=0.0, max=1.0),
-                hook_reach=ca.number("hook_reach", 0.05, min=0.0, max=1.0),
-            )
-
-        with sim.section("rope", {}) as ro:
-            rope = RopeSimSettings(
-                segments=ro.number("segments", 40, min=8, max=1000, integer=True),
-                taut_stiffness=ro.number("taut_stiffness", 400.0, min=1.0, max=1e6),
-                max_force=ro.number("max_force", 30.0, min=1.0, max=1e4),
-            )
-
-        events = []
-        for i, raw in enumerate(sim.sequence("events", [])):
-            with Section(raw, sim.key_path("events") + f"[{i}]", source) as ev:
-                at = ev.number("at", min=0.0)
-                kinds = [k for k in ("rc_switch", "kill") if ev.has(k)]
-                if len(kinds) != 1:
-                    raise ev.error(None, "needs exactly one of 'rc_switch: ROBOT' or 'kill: ROBOT'")
-                robot = ev.string(kinds[0], choices=ROBOTS)
-                events.append(Event(at, kinds[0], robot))
-
-    return SimSettings(
-        seed=seed, surface=surface, duration_margin=margin, physics_rate_hz=physics, camera_rate_hz=camera_rate, wind=wind,
-        current=current, gps=gps, camera=camera, downwash=downwash, litter=litter, capture=capture, rope=rope,
-        events=tuple(sorted(events, key=lambda e: e.at)),
-    )
+    return read_settings(SimSettings, Section(data, path, source))
 
 
 def parse_event_flag(text: str) -> Event:

@@ -37,25 +37,36 @@ from typing import Any
 import numpy as np
 
 from planner.reference import ArcSpec, LineSpec, SegmentSpec, WaypointsSpec
+from planner.declare import read_settings, setting
 from planner.validate import InputError, Section, check_vector, load_yaml
 
 
 @dataclass(frozen=True)
 class RopeParams:
-    length: float  # L [m]
-    mass: float  # m [kg]
-    hook_length: float  # L_hook [m], the middle piece carrying the hooks
-    attach_offset: float  # z_att [m], robot CoM above its attachment point
+    length: float = setting(doc="L, the rope between the attachment points", unit="m", min=0.0, min_exclusive=True)
+    mass: float = setting(doc="m, the rope's mass", unit="kg", min=0.0, min_exclusive=True)
+    hook_length: float = setting(doc="L_hook, the middle piece carrying the hooks", unit="m", min=0.0,
+                                 min_exclusive=True)
+    attach_offset: float = setting(doc="z_att, robot CoM above its attachment point", unit="m", min=0.0)
+
+    @classmethod
+    def _check(cls, v: dict, section: Section) -> None:
+        if v["hook_length"] >= v["length"]:
+            raise section.error("hook_length", f"must be shorter than rope.length ({v['length']:g} m), "
+                                               f"got {v['hook_length']:g}")
 
 
 @dataclass(frozen=True)
 class RobotLimits:
-    mass: float  # M [kg] of each robot
-    min_separation: float  # d_min [m]
-    min_height: float  # h_min [m], lowest allowed CoM height (world z)
-    max_roll_deg: float  # φ_max [deg]
-    max_separation_rate: float | None  # |ḋ| limit [m/s]; None = per-step problem
-    max_yaw_rate_deg: float = 30.0  # [deg/s]
+    mass: float = setting(doc="M, the mass of each robot", unit="kg", min=0.0, min_exclusive=True)
+    min_separation: float = setting(doc="d_min, closest the robots may come", unit="m", min=0.0, min_exclusive=True)
+    min_height: float = setting(doc="h_min, lowest allowed CoM height (world z)", unit="m")
+    max_roll_deg: float = setting(doc="φ_max, largest roll the rope may pull a robot to", unit="deg", min=0.0,
+                                  min_exclusive=True, max=45.0)
+    max_separation_rate: float | None = setting(None, "|ḋ| limit; null = the paper's per-step problem",
+                                                unit="m/s", min=0.0, min_exclusive=True)
+    max_yaw_rate_deg: float = setting(30.0, "sharper turns of the travel direction are errors", unit="deg/s",
+                                      min=0.0, min_exclusive=True, max=360.0)
 
     @property
     def max_roll(self) -> float:
@@ -70,86 +81,69 @@ class RobotLimits:
 
 @dataclass(frozen=True)
 class Weights:
-    w: float  # weight of the unused hook width [N/m]
-    k_gr: float  # sigmoid steepness [1/m]
-    k_pos: float  # distance [m] where the sigmoid passes w/2
+    w: float = setting(doc="weight of the unused hook width", unit="N/m", min=0.0)
+    k_gr: float = setting(doc="sigmoid steepness", unit="1/m", min=0.0)
+    k_pos: float = setting(doc="distance where the sigmoid passes w/2", unit="m", min=0.0)
 
 
 #: Default hook_reference.max_accel [m/s²]: a 0.5 m/s sweep is reached from rest in 3 s over 0.75 m.
 DEFAULT_MAX_ACCEL = 0.25
 
 
+def _segments(section: Section, key: str) -> tuple[SegmentSpec, ...]:
+    raw = section.sequence(key, min_len=1)
+    return tuple(_segment(item, f"{section.key_path(key)}[{i}]", section.source) for i, item in enumerate(raw))
+
+
 @dataclass(frozen=True)
 class HookReferenceSpec:
-    rate_hz: float
-    start: np.ndarray  # (3,) [m]
-    segments: tuple[SegmentSpec, ...]
-    litter_tolerance: float = 0.5  # [m]
-    max_accel: float | None = DEFAULT_MAX_ACCEL  # [m/s²]; None = segments chained with velocity steps
+    rate_hz: float = setting(doc="sample rate of the plan", unit="Hz", min=1.0, max=1000.0)
+    start: np.ndarray = setting(doc="where the hook starts (world)", unit="m", n=3)
+    segments: tuple[SegmentSpec, ...] = setting(doc="line / arc / waypoints segments, chained from start",
+                                                parse=_segments, kind="list of segments")
+    litter_tolerance: float = setting(0.5, "`until: litter` must pass this close", unit="m", min=0.0,
+                                      min_exclusive=True)
+    max_accel: float | None = setting(DEFAULT_MAX_ACCEL, "start and end at rest, blend velocity changes with "
+                                                         "|acceleration| <= this; null = velocity steps",
+                                      unit="m/s²", min=0.0, min_exclusive=True, max=20.0)
+
+
+def _simulation(section: Section, key: str) -> dict:
+    """Kept raw: `mission simulate` validates it (mission.sim.settings)."""
+    value = section.raw(key, {})
+    if value is None:
+        return {}
+    if not isinstance(value, dict):
+        raise section.error(key, f"must be a mapping of keys, got {type(value).__name__}")
+    return copy.deepcopy(value)
 
 
 @dataclass
 class Scenario:
-    rope: RopeParams
-    robots: RobotLimits
-    litter: np.ndarray  # (3,) [m], world
-    weights: Weights
-    hook_reference: HookReferenceSpec
-    simulation: dict = field(default_factory=dict)  # raw, validated by the simulation
-    description: str = ""
+    rope: RopeParams = setting(doc="the rope")
+    robots: RobotLimits = setting(doc="limits of both robots")
+    litter: np.ndarray = setting(doc="where the litter floats (world)", unit="m", n=3)
+    weights: Weights = setting(doc="the planner's weights")
+    hook_reference: HookReferenceSpec = setting(doc="the hook's planned path")
+    simulation: dict = setting(doc="the simulated world (validated by mission simulate; see simulation.*)",
+                               parse=_simulation, kind="mapping", factory=dict)
+    description: str = setting("", "free text")
     raw: dict = field(default_factory=dict)  # the whole input, JSON-normalised (echoed in the plan)
     source: str | None = None
+
+    @classmethod
+    def _check(cls, v: dict, section: Section) -> None:
+        rope, robots = v["rope"], v["robots"]
+        if robots.min_separation >= rope.length:
+            raise InputError(
+                f"the rope ({rope.length:g} m) is not longer than robots.min_separation "
+                f"({robots.min_separation:g} m): the robots cannot keep that distance", "rope.length", section.source)
 
     @classmethod
     def from_dict(cls, data: Any, source: str | Path | None = None) -> "Scenario":
         """Validate a parsed scenario mapping; `InputError` names `source` and the dotted key."""
         src = str(source) if source is not None else None
-        top = Section(data, "", src)
-        with top.section("rope") as s:
-            length = s.number("length", min=0.0, min_exclusive=True)
-            rope = RopeParams(
-                length=length,
-                mass=s.number("mass", min=0.0, min_exclusive=True),
-                hook_length=s.number("hook_length", min=0.0, min_exclusive=True),
-                attach_offset=s.number("attach_offset", min=0.0),
-            )
-            if rope.hook_length >= length:
-                raise s.error("hook_length", f"must be shorter than rope.length ({length:g} m), got {rope.hook_length:g}")
-        with top.section("robots") as s:
-            robots = RobotLimits(
-                mass=s.number("mass", min=0.0, min_exclusive=True),
-                min_separation=s.number("min_separation", min=0.0, min_exclusive=True),
-                min_height=s.number("min_height"),
-                max_roll_deg=s.number("max_roll_deg", min=0.0, min_exclusive=True, max=45.0),
-                max_separation_rate=s.number("max_separation_rate", None, min=0.0, min_exclusive=True,
-                                             allow_none=True),
-                max_yaw_rate_deg=s.number("max_yaw_rate_deg", 30.0, min=0.0, min_exclusive=True, max=360.0),
-            )
-        if robots.min_separation >= rope.length:
-            raise InputError(
-                f"the rope ({rope.length:g} m) is not longer than robots.min_separation "
-                f"({robots.min_separation:g} m): the robots cannot keep that distance", "rope.length", src)
-        litter = top.vector("litter", 3)
-        with top.section("weights") as s:
-            weights = Weights(w=s.number("w", min=0.0), k_gr=s.number("k_gr", min=0.0), k_pos=s.number("k_pos", min=0.0))
-        with top.section("hook_reference") as s:
-            rate = s.number("rate_hz", min=1.0, max=1000.0)
-            start = s.vector("start", 3)
-            tol = s.number("litter_tolerance", 0.5, min=0.0, min_exclusive=True)
-            max_accel = s.number("max_accel", DEFAULT_MAX_ACCEL, min=0.0, min_exclusive=True, max=20.0,
-                                 allow_none=True)
-            raw_segments = s.sequence("segments", min_len=1)
-            segments = tuple(_segment(item, f"{s.key_path('segments')}[{i}]", src) for i, item in enumerate(raw_segments))
-            hook = HookReferenceSpec(rate, start, segments, tol, max_accel)
-        simulation = top.raw("simulation", {})
-        if simulation is None:
-            simulation = {}
-        if not isinstance(simulation, dict):
-            raise top.error("simulation", f"must be a mapping of keys, got {type(simulation).__name__}")
-        description = top.string("description", "")
-        top.done()
-        return cls(rope, robots, litter, weights, hook, copy.deepcopy(simulation), description,
-                   _json_normalise(data), src)
+        return read_settings(cls, Section(data, "", src), raw=_json_normalise(data), source=src)
 
 
 def load_scenario(path: str | Path) -> Scenario:

@@ -26,7 +26,7 @@ SECTIONS: dict[str, list[tuple[str, str]]] = {
         ("link", "mission.link.settings:LinkSettings"),
     ],
     "scenario": [
-        ("", "(rope, robots, litter, weights, hook_reference: planner/scenario.py)"),
+        ("", "planner.scenario:Scenario"),
         ("simulation", "mission.sim.settings:SimSettings"),
     ],
 }

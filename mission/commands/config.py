@@ -19,7 +19,7 @@ SECTIONS: dict[str, list[tuple[str, str]]] = {
         ("", "(robot, role, autopilot_url, world_origin, setpoint_rate_hz, transit, limits, camera: "
              "mission/config.py)"),
         ("link", "mission.link.settings:LinkSettings"),
-        ("perception", "(perception/settings.py)"),
+        ("perception", "perception.settings:PerceptionSettings"),
     ],
     "ground": [
         ("", "mission.ground:GroundConfig"),

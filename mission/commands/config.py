@@ -19,15 +19,15 @@ SECTIONS: dict[str, list[tuple[str, str]]] = {
         ("", "(robot, role, autopilot_url, world_origin, setpoint_rate_hz, transit, limits, camera: "
              "mission/config.py)"),
         ("link", "mission.link.settings:LinkSettings"),
-        ("perception", "(perception/settings.py)"),
+        ("perception", "perception.settings:PerceptionSettings"),
     ],
     "ground": [
         ("", "mission.ground:GroundConfig"),
         ("link", "mission.link.settings:LinkSettings"),
     ],
     "scenario": [
-        ("", "(rope, robots, litter, weights, hook_reference: planner/scenario.py)"),
-        ("simulation", "(mission/sim/settings.py)"),
+        ("", "planner.scenario:Scenario"),
+        ("simulation", "mission.sim.settings:SimSettings"),
     ],
 }
 

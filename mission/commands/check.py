@@ -120,13 +120,17 @@ async def read_autopilot(url: str, timeout: float) -> AutopilotReading:
         try:
             with contextlib.suppress(Exception):
                 out.heartbeat_sysid = int(await system.get_system_id())
+            timeouts = 0
             for name in pf.SAFETY_PARAMS:
-                is_int = PX4_PARAMS[name].type == INT32
-                try:
-                    value = await (param.get_param_int(name) if is_int else param.get_param_float(name))
-                except Exception as exc:   # ParamError: DOES_NOT_EXIST, TIMEOUT, WRONG_TYPE
-                    log.debug("%s: %s: %s", url, name, exc)
-                    value = None
+                value = None
+                if timeouts < 3:   # an autopilot that answers no parameter request: not 27 timeouts
+                    is_int = PX4_PARAMS[name].type == INT32
+                    try:
+                        value = await (param.get_param_int(name) if is_int else param.get_param_float(name))
+                        timeouts = 0
+                    except Exception as exc:   # ParamError: DOES_NOT_EXIST, TIMEOUT, WRONG_TYPE
+                        log.debug("%s: %s: %s", url, name, exc)
+                        timeouts += "TIMEOUT" in str(exc)
                 out.params[name] = value
             gps = await _poll(tel.gps_info, lambda g: g.num_satellites > 0 or int(g.fix_type) > 1, 3.0)
             if gps is not None:
@@ -143,10 +147,12 @@ async def read_autopilot(url: str, timeout: float) -> AutopilotReading:
     return out
 
 
-async def _clock_offset(tel, samples: int = 2, timeout: float = 3.0) -> Optional[float]:
-    """Median of (this computer's time at arrival - SYSTEM_TIME.time_unix_usec) over a few samples
-    (PX4 sends it at 1 Hz from its GPS-set clock; 0 before it knows the time). The subscription task
-    is cancelled before the plugin is destroyed (an `async for` hangs after destroy: DESIGN §6)."""
+async def _clock_offset(tel, samples: int = 3, timeout: float = 3.5) -> Optional[float]:
+    """The smallest (this computer's time at arrival - SYSTEM_TIME.time_unix_usec) over a few samples
+    (PX4 sends it at 1 Hz from its GPS-set clock; 0 before it knows the time): transport and
+    scheduling only ever delay a sample, so the least delayed one is the best estimate (NTP's
+    minimum-delay filter). The subscription task is cancelled before the plugin is destroyed (an
+    `async for` hangs after destroy: DESIGN §6)."""
     offsets: list[float] = []
 
     async def collect():
@@ -161,7 +167,7 @@ async def _clock_offset(tel, samples: int = 2, timeout: float = 3.0) -> Optional
     task.cancel()
     with contextlib.suppress(asyncio.CancelledError, Exception):
         await task
-    return float(np.median(offsets)) if offsets else None
+    return min(offsets) if offsets else None
 
 
 def autopilot_checks(cfg, reading: AutopilotReading, timeout: float) -> list[pf.Check]:

@@ -78,3 +78,15 @@ def ellipsoid_gate(points_W: np.ndarray, a1: np.ndarray, a2: np.ndarray, rope_le
         return np.zeros(0, bool)
     s = np.linalg.norm(points_W - a1, axis=1) + np.linalg.norm(points_W - a2, axis=1)
     return s <= rope_length + margin
+
+
+def to_axis(points_C: np.ndarray, offset: float) -> np.ndarray:
+    """Camera-frame points (N, 3) [m] on the rope's visible surface moved `offset` [m] farther along
+    their rays, onto the rope's axis on average: a ray through the rope's image at a fraction x of its
+    half-width from the middle meets the surface √(1 - x²)·r before the axis' depth, π/4·r on average
+    over the width (r the radius). Without it the fitted catenary runs ~6 mm towards the camera and
+    its sag reads ~1.3 % high (the real-time simulation's 320x240 camera, issue 14)."""
+    if offset <= 0 or len(points_C) == 0:
+        return points_C
+    n = np.sqrt(np.einsum("ij,ij->i", points_C, points_C))[:, None]
+    return points_C * (1.0 + offset / np.maximum(n, 1e-9))

@@ -5,7 +5,8 @@ Stages (paper, Methods "Parabola shape estimation", with the fixes of DESIGN.md 
 1. segment   HSV red mask (perception.segment), of the region of interest the last frame's rope leaves
              (perception.track) or of the whole image
 2. deproject mask pixels with a valid depth -> camera points (perception.cloud)
-3. voxel     voxel-grid centroids, camera frame; then to the world frame with T_world_camera
+3. voxel     voxel-grid centroids, camera frame, moved from the rope's visible surface onto its axis
+             (perception.cloud.to_axis, `rope_diameter`); then to the world frame with T_world_camera
 4. gate      ellipsoid |p - A1| + |p - A2| ≤ L + margin (rejects litter away from the rope)
 5. plane     planes through A1 and pairs of points, most inliers, least-squares refit (perception.plane);
              from the last frame's plane when its inliers still hold
@@ -40,7 +41,7 @@ import cv2
 import numpy as np
 
 from perception.classify import rope_support, split_blobs, surface_height
-from perception.cloud import deproject_mask, ellipsoid_gate, to_world, voxel_centroids
+from perception.cloud import deproject_mask, ellipsoid_gate, to_axis, to_world, voxel_centroids
 from perception.fit import ParabolaFit, ParabolaFitter, _g_scalar
 from perception.kalman import ShapeKalman
 from perception.anchor import curve, fit_anchor, initial_theta, model_shape, theta_through_vertex
@@ -251,7 +252,7 @@ class RopePipeline:
         pts_c = deproject_mask(rope_mask, frame.depth, scale, K, s.depth_min, s.depth_max,
                                s.segmentation.stride, origin)
         c2 = clock()
-        vox = voxel_centroids(pts_c, s.voxel_size)
+        vox = to_axis(voxel_centroids(pts_c, s.voxel_size), 0.25 * math.pi * 0.5 * s.rope_diameter)
         pts_w = to_world(vox, T)
         c3 = clock()
         w = s.weights

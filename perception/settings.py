@@ -10,6 +10,7 @@ the file and the dotted key, e.g. ``robot1.yaml: perception.weights.w_d: must be
                      roi_margin_px: 64}  # segment the last frame's rope region grown by this; 0: whole image
       depth: {min: 0.2, max: 6.0}       # valid depth range [m]
       voxel_size: 0.01                  # [m], voxel grid in the camera frame
+      rope_diameter: 0.016              # [m] as the camera sees it: its points lie on the rope's near side
       gate: {ellipsoid_margin: 0.05, plane_tol: 0.03, fit_tol: 0.05, min_points: 8, plane_candidates: 48,
              max_roll_deg: 30.0, a2_sigmas: 2.0}   # margin widened by a2_sigmas·a2_sigma
       weights: {w_m: 100.0, w_d: 1.0, w_p: 100.0,      # parabola fit: A1, depth points, located A2
@@ -193,6 +194,11 @@ class PerceptionSettings:
     realsense: RealSenseSettings = field(default_factory=RealSenseSettings)
     synthetic: SyntheticSettings = field(default_factory=SyntheticSettings)
     quality: QualitySettings = field(default_factory=QualitySettings)
+    # [m] the rope's thickness as the camera sees it. The camera measures the rope's near surface; its
+    # axis lies π/4·radius farther along the ray on average over the rope's width (perception.cloud.
+    # to_axis). Not a constant of the plan (which carries length, mass, hook, attachment): only the
+    # camera's points depend on it. 0: no correction
+    rope_diameter: float = 0.016
 
     def replace(self, **changes) -> "PerceptionSettings":
         import dataclasses
@@ -226,6 +232,7 @@ class PerceptionSettings:
         dep.done()
 
         voxel_size = s.number("voxel_size", d.voxel_size, min=1e-4, max=0.5)
+        rope_diameter = s.number("rope_diameter", d.rope_diameter, min=0.0, max=0.2)
 
         g = s.section("gate", {})
         dg = d.gate
@@ -322,7 +329,8 @@ class PerceptionSettings:
         sy.done()
         s.done()
         return cls(rope_length, segmentation, depth_min, depth_max, voxel_size, gate, weights,
-                   (float(band[0]), float(band[1])), T, kalman, realsense, synthetic, quality)
+                   (float(band[0]), float(band[1])), T, kalman, realsense, synthetic, quality,
+                   rope_diameter=rope_diameter)
 
     @classmethod
     def from_yaml(cls, path) -> "PerceptionSettings":

@@ -23,7 +23,7 @@ test: $(STAMP)
 	$(BIN)/python -m pytest
 
 simulate: $(STAMP)
-	$(BIN)/mission simulate $(SCENARIO) --out $(OUT)
+	$(BIN)/mission simulate $(SCENARIO) --robot1 config/robot1.yaml --robot2 config/robot2.yaml --ground config/ground.yaml --out $(OUT)
 
 plan: $(STAMP)
 	$(BIN)/mission plan $(SCENARIO) -o $(OUT)/plan.json --plots $(OUT)

@@ -60,7 +60,8 @@ limits:
   start_lead_max: 30        # s; a start time t0 further ahead than this is refused (so is one already past)
   telemetry_timeout: 1.0    # s without a position from the autopilot = autopilot lost (abort)
 
-log_dir: /var/log/litter    # one MCAP flight log per run is written here (open it in Foxglove)
+log_dir: ~/litter/logs      # one MCAP flight log per run is written here (open it in Foxglove);
+                            # checked writable at start-up (exit 2 naming it). ~ = the runner's user
 
 camera:                     # robot 2 carries no camera
   source: none              # realsense, recorded (replay a .npz), synthetic (simulation) or none

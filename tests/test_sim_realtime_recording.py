@@ -88,25 +88,33 @@ def test_recording_times_corrections_estimates_and_events(scenario_plan):
     assert [e["t"] for e in rec.events] == sorted(e["t"] for e in rec.events)
 
 
-def test_generated_robot_configs_are_valid_and_fly_this_plan(scenario_plan, tmp_path):
+def test_generated_robot_configs_are_the_field_configs_with_only_the_simulation_keys_replaced(scenario_plan, tmp_path):
+    """Rehearsal = field: everything but the autopilot URL, link endpoints/key, log folder, camera
+    source and the runner's own take-off is the team's config, unchanged (limits not relaxed)."""
     sc, plan = scenario_plan
     key = tmp_path / "link.key"
     key.write_bytes(b"k" * 32)
     for robot in (1, 2):
-        base = yaml.safe_load((CONFIG / f"robot{robot}-sim.yaml").read_text())
-        cfg = robot_config(robot, base, autopilot_port=15000 + robot, listen=f"tcp/127.0.0.1:{17000 + robot}",
-                           connect=["tcp/127.0.0.1:17000"], prefix="sim-x", key_file=key, log_dir=tmp_path / "logs",
-                           plan=plan, scenario=sc)
+        source = CONFIG / f"robot{robot}.yaml"
+        base = yaml.safe_load(source.read_text())
+        cfg, replaced = robot_config(robot, base, source, autopilot_port=15000 + robot,
+                                     listen=f"tcp/127.0.0.1:{17000 + robot}", connect=["tcp/127.0.0.1:17000"],
+                                     prefix="sim-x", key_file=key, log_dir=tmp_path / "logs", plan=plan)
         path = tmp_path / f"robot{robot}.yaml"
         path.write_text(yaml.safe_dump(cfg))
-        rc = RobotConfig.load(path)                     # every key validated
+        rc, field = RobotConfig.load(path), RobotConfig.load(source)     # every key validated
         assert rc.autopilot_url == f"udpin://127.0.0.1:{15000 + robot}"
         assert rc.link.prefix == "sim-x" and rc.link.listen == (f"tcp/127.0.0.1:{17000 + robot}",)
-        assert rc.auto_takeoff
+        assert rc.link.key_file == key and rc.log_dir == tmp_path / "logs"
+        assert rc.auto_takeoff and not field.auto_takeoff
         assert rc.takeoff_altitude == pytest.approx(plan.robot(robot).sample(0.0)[0][2], abs=0.01)
-        for t in np.linspace(0.0, plan.duration, 30):   # the whole plan lies inside the geofence
-            p = plan.robot(robot).sample(t)[0]
-            assert rc.limits.geofence.contains_xy(p[0], p[1]) and rc.limits.geofence.z_min < p[2]
-        assert rc.limits.min_separation == pytest.approx(0.6 * sc.robots.min_separation)
-        assert (rc.camera.source == "synthetic") == (robot == 1)
-        assert math.isclose(rc.perception.rope_length, sc.rope.length)
+        assert repr(rc.limits) == repr(field.limits) and rc.corrections == field.corrections   # the team's limits
+        assert rc.transit == field.transit and rc.servo == field.servo
+        assert repr(rc.perception) == repr(field.perception)
+        assert rc.link.lease_ms == field.link.lease_ms and rc.world_origin == field.world_origin
+        assert (rc.camera.source == "synthetic") == (robot == 1) and rc.camera.worker == field.camera.worker
+        changed = {line.split(": ")[1] for line in replaced}
+        assert changed <= {"autopilot_url", "link.prefix", "link.listen", "link.connect", "link.key_file",
+                           "log_dir", "auto_takeoff", "takeoff_altitude", "camera.source"}, changed
+        assert f"robot{robot}: autopilot_url: serial:///dev/ttyAMA0:921600 -> udpin://127.0.0.1:{15000 + robot}" \
+            in replaced

@@ -7,7 +7,8 @@ point clouds (open3d). The rope length is the file's `rope_length`; `--config ro
 robot config's `perception:` settings.
 
 Exit codes: 0 every frame processed (each line says whether its estimate is ok), 1 no frame gave an
-ok estimate, 2 bad input (file, key or option named).
+ok estimate, 2 bad input (file, key or option named; an --overlay or --ply folder that is a file, cannot
+be created or is not writable is refused before the first frame).
 """
 from __future__ import annotations
 
@@ -59,6 +60,11 @@ def run(args: argparse.Namespace) -> int:
     from perception.settings import PerceptionSettings
     from perception.sources.recorded import RecordedSource
 
+    from mission.outputs import writable_dir
+
+    for option, folder in (("--overlay", args.overlay), ("--ply", args.ply)):
+        if folder is not None:
+            writable_dir(folder, option)          # before the first frame: exit 2 naming the path
     settings = PerceptionSettings.from_yaml(args.config) if args.config else PerceptionSettings()
     with RecordedSource(args.frames) as source:
         settings = settings.replace(rope_length=source.rope_length)

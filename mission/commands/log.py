@@ -14,7 +14,8 @@ record and the output says so. `--json` prints one JSON object per log per line 
 a, b, ψ with the servo reference, and the servo error) and <stem>-correction.png when logged.
 
 Exit codes: 0 every log summarised; 2 a path is missing, a directory or not an MCAP flight log (the
-message names it and the cause; the other logs are still summarised).
+message names it and the cause; the other logs are still summarised), or the --plots folder is a
+file, cannot be created or is not writable (checked before any log is read).
 """
 from __future__ import annotations
 
@@ -44,6 +45,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     from mission import logreport
 
+    from mission.outputs import writable_dir
+
+    if args.plots:
+        writable_dir(args.plots, "--plots")       # before reading any log: exit 2 naming the path
     rc = EXIT_OK
     for i, name in enumerate(args.logs):
         path = Path(name)

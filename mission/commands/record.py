@@ -1,5 +1,11 @@
 """`mission record -o FRAMES.npz`: record RGB-D frames with poses to a .npz file (DESIGN.md §8).
 
+The output path is checked before the camera opens (exit 2 naming it: a folder, a folder that does not
+exist and cannot be created, not writable). Frames are streamed to disk as they arrive
+(`perception.sources.npz_stream`: memory stays at about one frame whatever --frames is) with a
+progress line on stderr, and the file appears only when complete: Ctrl-C (exit 130) or a failure
+leaves no file, and an existing file is replaced only by a complete new one.
+
 Sources:
   synthetic  the renderer (catenary rope, water or grass, litter): a rope of --separation metres at yaw
              --yaw-deg with its hook at --hook, optionally moving with --velocity; for tests, demos and
@@ -51,9 +57,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    from mission.outputs import writable_file
     from perception.settings import PerceptionSettings
-    from perception.sources.recorded import write_npz
+    from perception.sources.npz_stream import NpzStreamWriter
 
+    out = writable_file(args.output, "--output")       # before the camera opens
     settings = PerceptionSettings.from_yaml(args.config) if args.config else PerceptionSettings()
     n = int(check_number(args.frames, "--frames", min=1, max=100000, integer=True))
     length = settings.rope_length if args.rope_length is None else check_number(args.rope_length, "--rope-length", min=0.1)
@@ -66,14 +74,66 @@ def run(args: argparse.Namespace) -> int:
             raise InputError("is required with --source npz", "--input")
         from perception.sources.recorded import RecordedSource
 
-        with RecordedSource(args.input) as src:
-            length = src.rope_length if args.rope_length is None else length
-            frames = [f for _, f in zip(range(n), src)]
-    if frames is None:
+        src = RecordedSource(args.input)
+        length = src.rope_length if args.rope_length is None else length
+        frames = _take(src, n)
+    bar = _progress(n)
+    try:
+        with NpzStreamWriter(out, length) as rec:      # streamed to disk; the file appears only when complete
+            for frame in frames:
+                rec.add(frame)
+                bar(rec.count, rec.bytes)
+    except KeyboardInterrupt:
+        _end_progress()
+        log.warning("interrupted: nothing written to %s", out)
+        raise
+    except _NoCamera as exc:
+        _end_progress()
+        log.error("%s", exc)
         return EXIT_FAILED
-    count = write_npz(args.output, frames, length)
-    log.info("wrote %d frames to %s", count, args.output)
+    _end_progress()
+    log.info("wrote %d frames to %s", rec.count, out)
     return EXIT_OK
+
+
+class _NoCamera(Exception):
+    """The RealSense could not be opened."""
+
+
+def _take(src, n: int):
+    with src:
+        for _, f in zip(range(n), src):
+            yield f
+
+
+def _progress(total: int):
+    """A progress line on stderr: ``record 120/300 frames 110 MB`` (rewritten in place on a terminal,
+    every 10 % otherwise)."""
+    import sys
+    import time
+
+    tty = sys.stderr.isatty()
+    state = {"last": 0.0, "step": max(1, total // 10)}
+
+    def update(done: int, nbytes: int) -> None:
+        now = time.monotonic()
+        line = f"record {done}/{total} frames {nbytes / 1e6:.0f} MB"
+        if tty and (now - state["last"] >= 0.1 or done == total):
+            sys.stderr.write(f"\r{line}\033[K")
+            sys.stderr.flush()
+            state["last"] = now
+        elif not tty and (done % state["step"] == 0 or done == total):
+            print(line, file=sys.stderr, flush=True)
+
+    return update
+
+
+def _end_progress() -> None:
+    import sys
+
+    if sys.stderr.isatty():
+        sys.stderr.write("\n")
+        sys.stderr.flush()
 
 
 def _synthetic(args, settings, n: int, length: float) -> list:
@@ -85,14 +145,19 @@ def _synthetic(args, settings, n: int, length: float) -> list:
     cam = SyntheticCamera(settings)
     rng = np.random.default_rng(args.seed)
     hook0, vel = np.array(args.hook, float), np.array(args.velocity, float)
-    frames = []
+    return _render(cam, rng, hook0, vel, d, psi, rate, args, n, length)
+
+
+def _render(cam, rng, hook0, vel, d, psi, rate, args, n: int, length: float):
+    """The synthetic frames, one at a time (a generator: the caller streams them to disk)."""
+    from perception.sources.synthetic import attachments_for
+
     for i in range(n):
         t = i / rate
         a1, a2 = attachments_for(hook0 + vel * t, d, psi, length, args.rope_mass)
         T = cam.camera_pose(a1 + np.array([0.0, 0.0, args.attach_offset]), psi)
-        frames.append(cam.render(T, a1, a2, length, args.rope_mass, litter=args.litter, background=args.background,
-                                 t=t, rng=rng, depth_shift_px=(args.misalign_px, 0)))
-    return frames
+        yield cam.render(T, a1, a2, length, args.rope_mass, litter=args.litter, background=args.background,
+                         t=t, rng=rng, depth_shift_px=(args.misalign_px, 0))
 
 
 def _realsense(args, settings, n: int):
@@ -105,10 +170,13 @@ def _realsense(args, settings, n: int):
     p1, p2 = np.array(args.robot1, float), np.array(args.robot2, float)
     down = np.array([0.0, 0.0, args.attach_offset])
     pose = (T_world_body(p1, psi), p1 - down, p2 - down)
+    return _stream_realsense(RealSenseSource, RealSenseUnavailable, settings, pose, n)
+
+
+def _stream_realsense(source_cls, unavailable, settings, pose, n: int):
     try:
-        with RealSenseSource(settings, lambda t: pose) as src:
-            frames = [f for _, f in zip(range(n), src)]
-    except RealSenseUnavailable as exc:
-        log.error("%s", exc)
-        return None
-    return frames
+        with source_cls(settings, lambda t: pose) as src:
+            for _, f in zip(range(n), src):
+                yield f
+    except unavailable as exc:
+        raise _NoCamera(str(exc)) from None

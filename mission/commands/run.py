@@ -37,6 +37,8 @@ def run(args: argparse.Namespace) -> int:
     if args.stop_after is not None and not args.stop_after > 0:
         raise InputError(f"must be > 0 s, got {args.stop_after:g}", "--stop-after")
     cfg = RobotConfig.load(args.config)
+    from mission.outputs import writable_dir
+    writable_dir(cfg.log_dir, "log_dir", source=cfg.source)   # before the autopilot: exit 2 naming it
     received: list[str] = []
 
     async def main():

@@ -18,6 +18,12 @@ Without ``--fast`` the field stack runs as separate processes on loopback in rea
 ground commands here); with ``--fast`` the same planner, runner cores, estimator and servo run in
 this process on simulated time (`mission.sim.fast`), ~20x faster than real time without the camera.
 
+Rehearsal = field: both modes fly the team's own configs, ``--robot1 ROBOT1.yaml --robot2 ROBOT2.yaml
+--ground GROUND.yaml`` (default: the shipped field configs config/robot1.yaml, robot2.yaml,
+ground.yaml): their limits, transit, servo and perception settings, unrelaxed. The real-time mode
+replaces only what a simulation must (autopilot URLs, link endpoints and key, log folders, robot 1's
+camera source, the runners' own take-off) and prints each replacement.
+
 The world, the disturbances and the faults come from the scenario's ``simulation:`` section
 (mission/sim/settings.py documents every key); the flags override some of them.
 """
@@ -35,7 +41,15 @@ log = logging.getLogger(__name__)
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("scenario", help="scenario YAML (with an optional simulation: section)")
+    parser.add_argument("scenario", help="scenario YAML (with an optional simulation: section), or the name of "
+                                         "a shipped one (water_channel, grass_straight, grass_semicircle)")
+    cfg = parser.add_argument_group("the team's configs to rehearse (default: the shipped field configs)")
+    cfg.add_argument("--robot1", type=Path, default=None, metavar="ROBOT1.yaml",
+                     help="robot 1's config as flown in the field (default: config/robot1.yaml)")
+    cfg.add_argument("--robot2", type=Path, default=None, metavar="ROBOT2.yaml",
+                     help="robot 2's config as flown in the field (default: config/robot2.yaml)")
+    cfg.add_argument("--ground", type=Path, default=None, metavar="GROUND.yaml",
+                     help="the ground computer's config (default: config/ground.yaml)")
     parser.add_argument("--fast", action="store_true",
                         help="in-process simulation, faster than real time (Monte Carlo); "
                              "without it: the real stack as separate processes, in real time")
@@ -68,8 +82,24 @@ def run(args: argparse.Namespace) -> int:
     from planner.shape import plan_scenario
     from planner.validate import InputError
 
+    from mission.config import RobotConfig
+    from mission.outputs import writable_dir
+    from mission.shipped import resolve_scenario
+    from mission.sim.fast import field_options
+    from mission.sim.realtime import RealtimeOptions, field_config_paths
+
     if args.runs < 1:
         raise InputError(f"must be >= 1, got {args.runs}", "--runs")
+    if args.out is not None:
+        writable_dir(args.out, "--out")          # before hours of flight, not after
+    args.scenario = str(resolve_scenario(args.scenario))
+    robot_paths, ground_path = field_config_paths(RealtimeOptions(robot_configs={1: args.robot1, 2: args.robot2},
+                                                                  ground_config=args.ground))
+    robot_cfgs = [RobotConfig.load(robot_paths[i]) for i in (1, 2)]
+    field = field_options(robot_cfgs)
+    args.robot_paths, args.ground_path = robot_paths, ground_path
+    print(f"rehearsing with the team's configs: robot1 {robot_paths[1]}, robot2 {robot_paths[2]}"
+          + ("" if args.fast or args.sweep or (args.servo and "," in args.servo) else f", ground {ground_path}"))
     scenario = load_scenario(args.scenario)
     settings = parse_simulation(scenario.simulation, scenario.source)       # errors name simulation.* keys
     if args.seed is not None:
@@ -93,7 +123,7 @@ def run(args: argparse.Namespace) -> int:
         try:
             results = run_ablation(scenario, plan_scenario, weights, servo, args.runs, settings.seed,
                                    camera=camera, progress=progress,
-                                   base_options=FastOptions(extra_events=events))
+                                   base_options=FastOptions(extra_events=events, **field))
         finally:
             bar.close()
         rows = table(results)
@@ -113,7 +143,7 @@ def run(args: argparse.Namespace) -> int:
     plan = plan_scenario(scenario)
     bar = Progress(plan.duration + settings.duration_margin, "simulate", enabled=_progress_enabled(args))
     opts = FastOptions(camera=camera, servo=servo[0], extra_events=events, keep_logs=args.out is not None,
-                       progress=lambda done, total, note: bar.update(done, note))
+                       progress=lambda done, total, note: bar.update(done, note), **field)
     try:
         rec = run_fast(scenario, plan, settings, opts)
     finally:
@@ -145,8 +175,9 @@ def _run_realtime(args, scenario, settings, events) -> int:
         tmp = tempfile.TemporaryDirectory(prefix="litter-simulate-")
         out = Path(tmp.name)
     try:
-        summary = run_realtime(args.scenario, out, RealtimeOptions(events=events, progress=_progress_enabled(args),
-                                                                   figures=not args.no_figures))
+        opts = RealtimeOptions(events=events, progress=_progress_enabled(args), figures=not args.no_figures,
+                               robot_configs=args.robot_paths, ground_config=args.ground_path)
+        summary = run_realtime(args.scenario, out, opts, on_replaced=_print_replaced)
         _print_headline(summary, None, args.out)
         for why in summary.get("failures") or []:
             print(f"  FAILURE: {why}")
@@ -156,6 +187,14 @@ def _run_realtime(args, scenario, settings, events) -> int:
     if summary.get("interrupted"):
         return EXIT_INTERRUPTED
     return EXIT_OK if summary.get("outcome") == "captured" else EXIT_FAILED
+
+
+def _print_replaced(lines: list[str]) -> None:
+    """What the simulation changed in the team's configs (and nothing else)."""
+    print("replaced for the simulation (everything else is the team's):")
+    for line in lines:
+        print(f"  {line}")
+    sys.stdout.flush()
 
 
 def _print_headline(summary: dict, rec, out: Path | None) -> None:

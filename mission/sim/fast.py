@@ -37,7 +37,6 @@ import numpy as np
 from mission.observation import (Abort, ActionFailure, Correction, Observation, PeerPose, Prepare, Start,
                                  Telemetry)
 from mission.runner_core import Action, CoreSettings, RunnerCore, State
-from mission.safety import Geofence, SafetyLimits
 from mission.servo import ServoSettings, ShapeSample, ShapeServo
 from mission.servo_model import shape_from_attachments
 from mission.sim.dynamics import Setpoint as VehicleSetpoint
@@ -68,7 +67,8 @@ class FastOptions:
     keep_logs: bool = False                # keep the cores' log records (for the MCAP file)
     record_rate_hz: float = 25.0           # samples per second in the Recording
     progress: Optional[Callable[[float, float, str], None]] = None   # (done s, total s, note)
-    robot_core: Optional[dict[int, CoreSettings]] = None     # from robot configs; None = simulation defaults
+    robot_core: Optional[dict[int, CoreSettings]] = None     # from robot configs (`field_options`);
+                                                             # None: the shipped field configs (all three)
     servo_settings: Optional[ServoSettings] = None
     perception_settings: Any = None
 
@@ -94,15 +94,18 @@ class PlanRefs:
         return {"hook": hook, "a": float(a), "b": float(b), "psi": float(psi), "d": float(np.interp(tc, self.t, self.d))}
 
 
-def default_core_settings(robot: int, plan: Any, min_separation: float) -> CoreSettings:
-    """Simulation defaults: a geofence 10 m around the plan, a separation floor of 0.6·d_min, auto take-off."""
-    pts = np.concatenate([np.asarray(plan_robot(plan, i).sample(t)[0], float)[None]
-                          for i in (1, 2) for t in np.linspace(0.0, float(plan.duration), 50)])
-    lo, hi = pts[:, :2].min(0) - 10.0, pts[:, :2].max(0) + 10.0
-    fence = Geofence.box(lo, hi, 0.2, float(pts[:, 2].max()) + 10.0)
-    limits = SafetyLimits(geofence=fence, min_separation=0.6 * min_separation,
-                          gps_fix_min=FIX_TYPE["gps"])
-    return CoreSettings(robot=robot, limits=limits, auto_takeoff=True)
+def field_options(robot_configs: Any = None) -> dict[str, Any]:
+    """The FastOptions fields that come from the team's robot configs (`mission.config.RobotConfig`,
+    robot 1 first; None: the shipped field configs): each core's settings (limits, transit), robot
+    1's servo and perception settings. The simulation relaxes none of them."""
+    from mission.config import RobotConfig
+    from mission.shipped import shipped
+
+    if robot_configs is None:
+        robot_configs = [RobotConfig.load(shipped(f"robot{i}.yaml")) for i in (1, 2)]
+    cfgs = {c.robot: c for c in robot_configs}
+    return {"robot_core": {i: cfgs[i].core_settings() for i in (1, 2)}, "servo_settings": cfgs[1].servo,
+            "perception_settings": cfgs[1].perception}
 
 
 # -- the simulation -------------------------------------------------------------------------------------
@@ -158,7 +161,9 @@ class FastSimulation:
         self._takeoff_alt = {name: float(plan_robot(plan, i).sample(0.0)[0][2]) for i, name in enumerate(ROBOTS, 1)}
         self.world = World(s, starts, litter, rope.length, rope.mass, rope.hook_length, rope.attach_offset,
                            scenario.robots.mass, self.rng)
-        cores = self.opt.robot_core or {i: default_core_settings(i, plan, scenario.robots.min_separation) for i in (1, 2)}
+        if self.opt.robot_core is None:       # the shipped field configs: the same limits as in the field
+            self.opt = dataclasses.replace(self.opt, **field_options())
+        cores = self.opt.robot_core
         self.robots = {name: _Robot(name, i, RunnerCore(dataclasses.replace(cores[i], auto_takeoff=True)))
                        for i, name in enumerate(ROBOTS, 1)}
         self.servo = ShapeServo(self.opt.servo_settings or ServoSettings(), self.L)
@@ -184,6 +189,7 @@ class FastSimulation:
         self._estimate: Optional[Any] = None
         self._taut_reported = False
         self._stop_at: Optional[float] = None
+        self._refused: Optional[str] = None       # the first refusal before the start (robot: reason)
 
     # -- perception --------------------------------------------------------------------------------
     def _init_camera(self) -> None:
@@ -301,6 +307,8 @@ class FastSimulation:
                 peer.inbox.append(Abort(ev.reason, "peer"))
         elif ev.kind in ("refused", "plan_rejected"):
             self.recorder.event(t, r.name, ev.kind, ev.reason)
+            if self.t0 is None and self._refused is None:     # as `mission start`: a refusal ends it
+                self._refused = f"{r.name}: {ev.reason}"
 
     # -- ground -------------------------------------------------------------------------------------
     def _ground_step(self) -> None:
@@ -377,6 +385,10 @@ class FastSimulation:
                 done = max(t_plan, 0.0) if self.t0 is not None else 0.0
                 self.opt.progress(done, duration + s.duration_margin, self._note())
             # -- termination
+            if self.t0 is None and self._refused is not None:
+                self.recorder.meta["outcome"] = "not_started"
+                self.recorder.event(self.now, None, "abort", f"the start was refused by {self._refused}")
+                break
             if self.t0 is None and self.now > self.opt.prepare_timeout:
                 self.recorder.meta["outcome"] = "not_started"
                 self.recorder.event(self.now, None, "abort", "the robots did not get ready in "

@@ -2,6 +2,13 @@
 
     summary = run_realtime("config/scenarios/water_channel.yaml", "out/sim", RealtimeOptions())
 
+Rehearsal = field: the robots and the ground fly the TEAM'S configs (`RealtimeOptions.robot_configs`,
+``ground_config``; default the shipped field configs config/robot1.yaml, robot2.yaml, ground.yaml),
+with only what a simulation must replace (`mission.sim.field_config`: autopilot URLs, link endpoints,
+prefix and key, log folders, robot 1's camera source, the runners' own take-off) — the limits, servo
+and perception settings are the team's, so a plan the field would refuse is refused here too. The
+replacements are in the summary (``replaced``) and printed by `mission simulate`.
+
 What runs (all on loopback, in a fresh temporary run directory with generated configs: free ports
 for MAVLink and Zenoh, a fresh link key, a prefix of its own so that two simulations never mix):
 
@@ -14,7 +21,7 @@ for MAVLink and Zenoh, a fresh link key, a prefix of its own so that two simulat
     ground    this process                          mission.ground: push, prepare + start, abort
 
 Sequence: plan (`planner.shape.plan_scenario`) -> start the world and both runners (the runners
-take off by themselves: ``auto_takeoff``) -> push the plan -> when both hover, prepare + start at
+take off by themselves: ``auto_takeoff``) -> both runners on the link -> push the plan -> when both hover, prepare + start at
 t0 = now + lead (`mission.ground.start`) -> t0 announced to the world (scripted RC switches are
 timed from it) -> a progress bar on stderr until the plan's end + ``duration_margin`` (or until both
 robots have stopped) -> stop everything -> outputs.
@@ -47,7 +54,7 @@ import tempfile
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Optional
+from typing import Any, Callable, Optional
 
 import numpy as np
 
@@ -57,7 +64,6 @@ from mission.sim.settings import ROBOTS, Event, SimSettings, parse_simulation
 
 log = logging.getLogger(__name__)
 
-CONFIG_DIR = Path(__file__).resolve().parents[2] / "config"
 HALTED = ("aborted", "passive", "finished")
 
 
@@ -67,7 +73,9 @@ class RealtimeOptions:
     events: tuple[Event, ...] = ()        # extra scripted faults (--event), on top of the scenario's
     progress: bool = True                 # the progress bar on stderr
     figures: bool = True
-    start_lead: float = 2.0               # s between the start command and t0
+    robot_configs: Optional[dict[int, Path]] = None   # the team's robot configs (None: the shipped field ones)
+    ground_config: Optional[Path] = None              # the team's ground config (None: the shipped field one)
+    start_lead: Optional[float] = None    # s between the start command and t0 (None: the ground config's)
     ready_timeout: float = 90.0           # s for take-off + transit until both are ready
     connect_timeout: float = 30.0         # s for a runner to hear its autopilot
     hold_after_stop: float = 2.0          # s watched after both robots stopped (the hold)
@@ -77,35 +85,18 @@ class RealtimeOptions:
 
 
 # -- small pure helpers ---------------------------------------------------------------------------
-def _geofence_section(core_settings) -> dict:
-    g = core_settings.limits.geofence
-    return {"polygon": [[float(x), float(y)] for x, y in g.polygon], "z_min": float(g.z_min),
-            "z_max": float(g.z_max)}
+def robot_config(robot: int, base: dict, source: Path, *, autopilot_port: int, listen: str, connect: list[str],
+                 prefix: str, key_file: Path, log_dir: Path, plan: Any) -> tuple[dict, list[str]]:
+    """Robot `robot`'s sim config: the team's config `base` (read from `source`) with only this run's
+    autopilot port, link endpoints, key and log folder, the synthetic camera, and a take-off straight
+    to the plan's start height (`mission.sim.field_config`); returns it and the replacements made."""
+    from mission.sim.field_config import sim_robot_config
 
-
-def robot_config(robot: int, base: dict, *, autopilot_port: int, listen: str, connect: list[str], prefix: str,
-                 key_file: Path, log_dir: Path, plan: Any, scenario: Any) -> dict:
-    """Robot `robot`'s sim config: `base` (config/robot{i}-sim.yaml) with this run's ports, key, logs,
-    the fast simulation's limits for this plan (geofence 10 m around it, separation floor 0.6·d_min)
-    and a take-off straight to the plan's start height."""
-    from mission.sim.fast import default_core_settings
-
-    cfg = json.loads(json.dumps(base))          # deep copy of plain YAML data
-    core = default_core_settings(robot, plan, scenario.robots.min_separation)
-    cfg["autopilot_url"] = f"udpin://127.0.0.1:{autopilot_port}"
-    cfg["link"] = {"prefix": prefix, "listen": [listen], "connect": list(connect), "key_file": str(key_file),
-                   "generate_key": False}
     z0 = float(plan.robot(robot).sample(0.0)[0][2])
-    cfg["auto_takeoff"] = True
-    cfg["takeoff_altitude"] = max(0.5, round(z0, 2))
-    limits = cfg.setdefault("limits", {})
-    limits["geofence"] = _geofence_section(core)
-    limits["min_separation"] = float(core.limits.min_separation)
-    cfg["log_dir"] = str(log_dir)
-    if robot == 1:
-        cfg["camera"] = {"source": "synthetic"}
-        cfg.setdefault("perception", {})["rope_length"] = float(scenario.rope.length)
-    return cfg
+    link = {"prefix": prefix, "listen": [listen], "connect": list(connect), "key_file": str(key_file),
+            "generate_key": False}
+    return sim_robot_config(base, source, autopilot_url=f"udpin://127.0.0.1:{autopilot_port}", link=link,
+                            log_dir=log_dir, takeoff_altitude=max(0.5, z0))
 
 
 def _interp(t: np.ndarray, ts: np.ndarray, values: np.ndarray, hold: float = math.inf) -> np.ndarray:
@@ -230,6 +221,28 @@ def load_truth(path: Path) -> tuple[dict[str, np.ndarray], dict]:
     return data, meta
 
 
+def field_config_paths(opt: "RealtimeOptions") -> tuple[dict[int, Path], Path]:
+    """The team's robot and ground configs to rehearse with: `opt`'s, else the shipped field configs."""
+    from mission.shipped import shipped
+
+    robots = {i: Path((opt.robot_configs or {}).get(i) or shipped(f"robot{i}.yaml")) for i in (1, 2)}
+    return robots, Path(opt.ground_config or shipped("ground.yaml"))
+
+
+def _check_configs(robots: dict[int, Path], ground_path: Path):
+    """Every key of the team's configs checked before anything starts (InputError naming file and key);
+    robot i's config must say ``robot: i``. Returns the ground config."""
+    from mission.config import RobotConfig
+    from mission.ground import GroundConfig
+    from planner.validate import InputError
+
+    for i, path in robots.items():
+        cfg = RobotConfig.load(path)
+        if cfg.robot != i:
+            raise InputError(f"is robot {cfg.robot}'s config, given as robot {i}'s", "robot", path)
+    return GroundConfig.load(ground_path)
+
+
 # -- the orchestrator -----------------------------------------------------------------------------
 @dataclass
 class _Run:
@@ -256,12 +269,16 @@ class RealtimeSimulation:
         self.t0: Optional[float] = None
         self.stop_wall: Optional[float] = None
         self.killed: set[str] = set()
+        self.replaced: list[str] = []
+        self.robot_sources, self.ground_source = field_config_paths(self.opt)
+        self.ground_cfg = _check_configs(self.robot_sources, self.ground_source)
 
     # -- set-up ------------------------------------------------------------------------------------
     def prepare(self) -> _Run:
         import yaml
 
         from mission.link.auth import load_key
+        from mission.sim.field_config import sim_ground_config
 
         run_dir = Path(tempfile.mkdtemp(prefix="litter-sim-"))
         tcp = free_ports(4)
@@ -275,20 +292,22 @@ class RealtimeSimulation:
         plan_path = run_dir / "plan.json"
         self.plan.save(plan_path)
         paths = {"plan": plan_path, "key": key, "logs": run_dir / "logs", "truth": run_dir / "world.npz"}
+        self.replaced = []
         for i in (1, 2):
-            base = yaml.safe_load((CONFIG_DIR / f"robot{i}-sim.yaml").read_text())
+            source = self.robot_sources[i]
             peer = f"robot{3 - i}"
-            cfg = robot_config(i, base, autopilot_port=ports[f"mav{i}"], listen=ep[f"robot{i}"],
-                               connect=[ep["ground"], ep[peer]], prefix=run.prefix, key_file=key,
-                               log_dir=paths["logs"], plan=self.plan, scenario=self.scenario)
+            cfg, replaced = robot_config(i, yaml.safe_load(source.read_text()), source,
+                                         autopilot_port=ports[f"mav{i}"], listen=ep[f"robot{i}"],
+                                         connect=[ep["ground"], ep[peer]], prefix=run.prefix, key_file=key,
+                                         log_dir=paths["logs"], plan=self.plan)
+            self.replaced += replaced
             paths[f"robot{i}"] = run_dir / f"robot{i}.yaml"
             paths[f"robot{i}"].write_text(yaml.safe_dump(cfg, sort_keys=False))
-        ground = {"link": {"prefix": run.prefix, "listen": [ep["ground"]],
-                           "connect": [ep["robot1"], ep["robot2"], ep["world"]], "key_file": str(key),
-                           "generate_key": False},
-                  "ack_timeout_s": 30, "ready_timeout_s": float(self.opt.ready_timeout),
-                  "start_lead_s": float(self.opt.start_lead), "start_confirm_timeout_s": 5,
-                  "abort_timeout_s": 5}
+        ground, replaced = sim_ground_config(
+            yaml.safe_load(self.ground_source.read_text()),
+            link={"prefix": run.prefix, "listen": [ep["ground"]], "connect": [ep["robot1"], ep["robot2"], ep["world"]],
+                  "key_file": str(key), "generate_key": False})
+        self.replaced += replaced
         paths["ground"] = run_dir / "ground.yaml"
         paths["ground"].write_text(yaml.safe_dump(ground, sort_keys=False))
         world = {"scenario": str(self.scenario_path), "plan": str(plan_path),
@@ -326,6 +345,16 @@ class RealtimeSimulation:
                 stop.set()
             await asyncio.sleep(0.1)
 
+    async def _on_link(self, stop: asyncio.Event, timeout: float) -> bool:
+        """Until both runners publish their state (they are up and on the link), as a team waits for
+        both Pis before `mission push`."""
+        deadline = time.monotonic() + timeout
+        while not stop.is_set() and time.monotonic() < deadline:
+            if all(self._states[r].latest is not None for r in (1, 2)):
+                return True
+            await asyncio.sleep(0.1)
+        return False
+
     async def _airborne(self, link, stop: asyncio.Event, timeout: float) -> bool:
         """Until both robots hover after their own take-off (state waiting_takeoff, HOLD, in the air)."""
         poses = {r: link.poses(r) for r in (1, 2)}
@@ -355,6 +384,7 @@ class RealtimeSimulation:
         cfg = ground.GroundConfig.load(run.paths["ground"])
         signer = ground.GroundSigner.from_settings(cfg.link)
         duration = float(self.plan.duration)
+        lead = cfg.start_lead_s if self.opt.start_lead is None else float(self.opt.start_lead)
         end = duration + self.sim.duration_margin if self.opt.stop_after is None else self.opt.stop_after
         async with Link(cfg.link, "ground") as link:
             self._states = {r: link.states(r) for r in (1, 2)}
@@ -372,11 +402,13 @@ class RealtimeSimulation:
                 raise _Stopped(what)
 
             try:
+                if not await until_stopped(self._on_link(stop, self.opt.connect_timeout + 30.0), "connect"):
+                    raise ground.RobotTimeout("the runners did not come up on the link in time", [1, 2])
                 await until_stopped(ground.push_plan(link, self.plan.to_dict(), signer, cfg.ack_timeout_s), "push")
                 if not await until_stopped(self._airborne(link, stop, self.opt.ready_timeout), "take-off"):
                     raise ground.RobotTimeout("the robots did not take off and hover in time", [1, 2])
                 self.t0 = await until_stopped(
-                    ground.start(link, signer, self.opt.start_lead, self.opt.ready_timeout,
+                    ground.start(link, signer, lead, cfg.ready_timeout_s,
                                  confirm_timeout=cfg.start_confirm_timeout_s), "start")
                 link.session.put(control_key(run.prefix), json.dumps({"t0": self.t0}).encode())
                 self.extra_events.append({"t": time.time(), "robot": None, "what": "start",
@@ -474,13 +506,16 @@ class RealtimeSimulation:
             for sig in handled:
                 loop.remove_signal_handler(sig)
 
-    def run(self) -> dict:
+    def run(self, on_replaced: Optional[Callable[[list[str]], None]] = None) -> dict:
+        """Fly; `on_replaced` is told, before anything starts, what was replaced in the team's configs."""
         if self.plan is None:
             from planner.shape import plan_scenario
             self.plan = plan_scenario(self.scenario)      # before anything is started: bad input fails here
         run: Optional[_Run] = None
         try:
             run = self.prepare()
+            if on_replaced is not None:
+                on_replaced(self.replaced)
             sup = Supervisor(run.dir / "processes", sigint_timeout=8.0, sigterm_timeout=3.0)
             exits: dict[str, Optional[int]] = {}
             try:
@@ -525,6 +560,9 @@ class RealtimeSimulation:
             logs[i] = recs
         processes = {name: describe_exit(code) for name, code in exits.items()}
         base = {"scenario": str(self.scenario_path), "mode": "realtime", "seed": self.sim.seed,
+                "configs": {**{f"robot{i}": str(p) for i, p in self.robot_sources.items()},
+                            "ground": str(self.ground_source)},
+                "replaced": list(self.replaced),
                 "processes": processes, "failures": self.failures, "interrupted": self.interrupted}
         truth, tmeta = load_truth(run.paths["truth"]) if run.paths["truth"].is_file() else ({"t": []}, {})
         if len(truth["t"]) < 2:
@@ -589,14 +627,15 @@ class _Stopped(Exception):
     """The run's stop event fired while the ground waited for something."""
 
 
-def run_realtime(scenario_path: str | Path, out_dir: str | Path, options: RealtimeOptions | None = None) -> dict:
+def run_realtime(scenario_path: str | Path, out_dir: str | Path, options: RealtimeOptions | None = None,
+                 on_replaced: Optional[Callable[[list[str]], None]] = None) -> dict:
     """Fly the scenario with the real stack as separate processes in real time; returns the summary
     (also written to ``out_dir/summary.json``). See the module docstring.
 
     Call it from synchronous code in the main thread (it runs its own asyncio loop, handles SIGINT /
     SIGTERM itself, and Linux ties the children's death signal to the thread that started them).
     Raises `planner.validate.InputError` for a bad scenario before anything is started."""
-    return RealtimeSimulation(scenario_path, out_dir, options).run()
+    return RealtimeSimulation(scenario_path, out_dir, options).run(on_replaced)
 
 
 def main(argv: Optional[list[str]] = None) -> int:

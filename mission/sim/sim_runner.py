@@ -57,6 +57,8 @@ def main(argv=None) -> int:
                         format="%(asctime)s %(levelname)s %(name)s: %(message)s")
     try:
         cfg = RobotConfig.load(args.config)
+        from mission.outputs import writable_dir
+        writable_dir(cfg.log_dir, "log_dir", source=cfg.source)
         perception = build_perception(cfg, args.scenario, args.truth_connect) if cfg.role == "leader" else None
     except InputError as exc:
         print(f"sim runner: {exc}", file=sys.stderr)

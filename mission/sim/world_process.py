@@ -4,7 +4,9 @@
 
 runs, in real time, until SIGINT/SIGTERM:
 
-- two `mission.sim.autopilot.MockAutopilot`s speaking MAVLink on the ports of the robot configs
+- two `mission.sim.autopilot.MockAutopilot`s speaking MAVLink on the ports of the robot configs,
+  reporting the GPS fix of the scenario's receiver (``simulation.gps.<robot>.kind``: rtk -> RTK
+  fixed, gps -> 3-D fix), so a field config's ``gps_fix_min: rtk_float`` is rehearsed
   (``autopilot_url: udpin://HOST:PORT`` of each), each with its OWN home = EKF origin: the geodetic
   point below its start pose (as a real PX4 sets home where it boots), so the runners' world <-> NED
   conversion through two different origins is exercised (DESIGN.md §2);
@@ -238,6 +240,7 @@ class WorldProcess:
         from mission.config import RobotConfig
         from mission.sim.autopilot import MockAutopilot
         from mission.sim.dynamics import VehicleParams
+        from mission.sim.fast import FIX_TYPE
         from planner.plan import Plan
         from planner.scenario import load_scenario
 
@@ -274,6 +277,8 @@ class WorldProcess:
             self.aps[r] = MockAutopilot(port, home, sysid=i, host=host, vehicle_params=params,
                                         yaw_ned=float(-yaw0), physics_rate_hz=self.settings.physics_rate_hz,
                                         seed=self.settings.seed + i, name=f"{r}-px4")
+            # the receiver the scenario simulates (simulation.gps.<robot>.kind): RTK reports RTK fixed
+            self.aps[r].gps_fix(FIX_TYPE[self.settings.gps[r].kind])
         self._forces_ned = {r: np.zeros(3) for r in ROBOTS}
         self.t0: Optional[float] = None
         self._control: list[dict] = []

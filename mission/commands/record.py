@@ -136,8 +136,8 @@ def _end_progress() -> None:
         sys.stderr.flush()
 
 
-def _synthetic(args, settings, n: int, length: float) -> list:
-    from perception.sources.synthetic import SyntheticCamera, attachments_for
+def _synthetic(args, settings, n: int, length: float):
+    from perception.sources.synthetic import SyntheticCamera
 
     d = check_number(args.separation, "--separation", min=0.05, max=length, min_exclusive=True)
     rate = check_number(args.rate, "--rate", min=0.1, max=1000.0)

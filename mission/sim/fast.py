@@ -47,8 +47,6 @@ from planner.frames import psi_from_attachments, wrap_angle
 
 log = logging.getLogger(__name__)
 
-#: GPS fix type the simulated receiver reports, by kind (MAVSDK FixType values)
-FIX_TYPE = {"rtk": 6, "gps": 3}
 FINAL = (State.ABORTED, State.PASSIVE)
 
 
@@ -238,7 +236,7 @@ class FastSimulation:
         from mission.sim.px4 import IN_AIR
         return Telemetry(position=w.estimated_position(name), velocity=w.velocity(name), yaw=w.yaw(name),
                          flight_mode=veh.mode, armed=veh.armed, in_air=veh.landed_state == IN_AIR,
-                         gps_fix_type=FIX_TYPE[self.settings.gps[name].kind],
+                         gps_fix_type=self.settings.gps[name].fix,
                          battery_percent=100.0 * veh.health.battery_fraction, connected=True,
                          ekf_origin_known=True, age=0.0)
 

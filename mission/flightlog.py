@@ -6,6 +6,9 @@
 - One channel per topic, message encoding ``json``, with a JSON Schema (``jsonschema`` encoding)
   inferred from the topic's first record (or given with `schema=`), so Foxglove's plots and
   message paths know the fields. ``t`` (s, wall clock) becomes the MCAP log/publish time in ns.
+- Foxglove's well-known schemas next to them (`log_message`, and a `mirror` that derives them from
+  the records: `mission.foxglove_scene`): frame transforms, geographic fixes, the rope and the plan
+  as scene entities, protobuf-encoded by Foxglove's SDK, so its 3D and Map panels show the flight.
 - Crash safety: the writer is chunked; every `flush_interval` s (default 0.5 s), and at once for
   the urgent topics (state changes, events/aborts), the open chunk is closed, written and the file
   flushed to the OS. A crash or SIGKILL of the process therefore loses at most the records of the
@@ -105,8 +108,11 @@ class FlightLog:
 
     def __init__(self, path: str | Path, *, prefix: str = "run", flush_interval: float = 0.5,
                  fsync_interval: Optional[float] = 5.0, metadata: Optional[dict] = None,
-                 monotonic: Callable[[], float] = time.monotonic, wall_time: Optional[float] = None):
-        """`path`: a directory (a timestamped file is created in it) or a ``.mcap`` file name."""
+                 monotonic: Callable[[], float] = time.monotonic, wall_time: Optional[float] = None,
+                 mirror: Any = None):
+        """`path`: a directory (a timestamped file is created in it) or a ``.mcap`` file name.
+        `mirror`: a `mission.foxglove_scene.FoxgloveMirror` (or anything with its ``on_record``) whose
+        Foxglove messages are written next to each JSON record."""
         path = Path(path)
         if path.suffix != ".mcap":
             path = run_log_path(path, prefix, time.time() if wall_time is None else wall_time)
@@ -114,6 +120,9 @@ class FlightLog:
         self._writer = Writer(self._file, chunk_size=256 * 1024, compression=CompressionType.ZSTD)
         self._writer.start(profile="", library="litter-rope flightlog")
         self._channels: dict[str, int] = {}
+        self._fox_channels: dict[str, int] = {}
+        self._fox_schemas: dict[str, int] = {}
+        self.mirror = mirror
         self._flush_interval = flush_interval
         self._fsync_interval = fsync_interval
         self._monotonic = monotonic
@@ -147,10 +156,33 @@ class FlightLog:
         self._writer.add_message(channel_id=cid, log_time=ns, publish_time=ns,
                                  data=json.dumps(data, separators=(",", ":")).encode())
         self._pending += 1
+        if self.mirror is not None:
+            for fox_topic, message in self.mirror.on_record(topic, t, data):
+                self.log_message(fox_topic, t, message)
         if topic in URGENT_TOPICS:
             self.flush()
         else:
             self.maybe_flush()
+
+    def log_message(self, topic: str, t: float, message: Any) -> None:
+        """Write a message of Foxglove's SDK (`foxglove.messages`, e.g. FrameTransform) on `topic` at
+        wall time `t` [s]: protobuf encoding, its schema (a FileDescriptorSet) taken from the SDK,
+        so Foxglove's 3D and Map panels decode it as their own."""
+        if self._closed:
+            raise ValueError("flight log is closed")
+        cid = self._fox_channels.get(topic)
+        if cid is None:
+            schema = message.get_schema()
+            sid = self._fox_schemas.get(schema.name)
+            if sid is None:
+                sid = self._writer.register_schema(name=schema.name, encoding=schema.encoding, data=bytes(schema.data))
+                self._fox_schemas[schema.name] = sid
+            cid = self._writer.register_channel(topic=topic, message_encoding=schema.encoding, schema_id=sid)
+            self._fox_channels[topic] = cid
+        ns = int(round(t * 1e9))
+        self._writer.add_message(channel_id=cid, log_time=ns, publish_time=ns, data=bytes(message.encode()))
+        self._pending += 1
+        self.maybe_flush()
 
     def log_many(self, t: float, records: Iterable[tuple[str, dict]]) -> None:
         """Write (topic, record) pairs, e.g. a runner `Decision.log`, all at time t."""
@@ -202,7 +234,8 @@ def read_records(path: str | Path) -> Iterable[tuple[str, float, dict]]:
     """(topic, t s, record) of a flight log in file order, also of one cut short by a crash.
 
     Uses mcap's linear reader (a truncated file has no summary to seek with) and stops at the end
-    of the last complete record.
+    of the last complete record. Only the JSON channels (our records); Foxglove's protobuf channels
+    (`log_message`) are for Foxglove.
     """
     from mcap.exceptions import EndOfFile
     from mcap.reader import NonSeekingReader
@@ -210,6 +243,8 @@ def read_records(path: str | Path) -> Iterable[tuple[str, float, dict]]:
     with open(path, "rb") as f:
         try:
             for _schema, channel, message in NonSeekingReader(f).iter_messages(log_time_order=False):
+                if channel.message_encoding != "json":
+                    continue
                 yield channel.topic, message.log_time * 1e-9, json.loads(message.data)
         except EndOfFile:
             return

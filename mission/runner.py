@@ -205,7 +205,12 @@ class Runner:
         vehicle = self._vehicle if self._vehicle is not None else _default_vehicle(cfg)
         own_vehicle = self._vehicle is None
         cancelled = False
-        with FlightLog(cfg.log_dir, prefix=f"robot{self.robot}",
+        from mission.foxglove_scene import FoxgloveMirror
+
+        mirror = FoxgloveMirror(self.robot, cfg.world_origin, plan=lambda: self.core.plan,   # 3D + Map panels
+                                T_body_camera=cfg.perception.T_body_camera if cfg.role == "leader" else None,
+                                attach_offset=DEFAULT_ATTACH_OFFSET)
+        with FlightLog(cfg.log_dir, prefix=f"robot{self.robot}", mirror=mirror,
                        metadata={"robot": self.robot, "role": cfg.role, "config": str(cfg.source),
                                  "autopilot_url": cfg.autopilot_url, "rate_hz": cfg.setpoint_rate_hz}) as flog:
             self.log = flog

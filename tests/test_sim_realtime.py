@@ -150,7 +150,7 @@ def test_killed_robot2_leaves_robot1_holding_with_the_reason(plan, tmp_path):
 
 def test_sigint_to_the_orchestrator_mid_flight_leaves_no_process(plan, tmp_path):
     with _orchestrator_in_flight(tmp_path) as (proc, out, log_path):
-        time.sleep(3.0)                                 # in flight: t0 + ~1 s
+        time.sleep(6.0)                                 # in flight: t0 + ~1 s (start_lead_s 5 s)
         descendants = psutil.Process(proc.pid).children(recursive=True)
         assert len(descendants) >= 3
         proc.send_signal(signal.SIGINT)
@@ -183,7 +183,8 @@ def test_a_crashed_world_process_stops_the_run_and_is_named(tmp_path):
     """One part dies on its own (the world, SIGKILLed from outside): the orchestrator aborts the
     robots, stops the rest, names the dead part and why, and leaves no process behind."""
     with _orchestrator_in_flight(tmp_path) as (proc, out, log_path):
-        time.sleep(5.0)                                 # t0 + ~3 s: a record checkpoint (every 2 s) after t0
+        time.sleep(8.0)                                 # t0 + ~3 s (start_lead_s 5 s of config/ground.yaml):
+                                                        # a record checkpoint (every 2 s) after t0
         descendants = psutil.Process(proc.pid).children(recursive=True)
         (world,) = [p for p in descendants if "mission.sim.world_process" in " ".join(p.cmdline())]
         world.kill()

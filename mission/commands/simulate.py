@@ -148,6 +148,8 @@ def run(args: argparse.Namespace) -> int:
         rec = run_fast(scenario, plan, settings, opts)
     finally:
         bar.close()
+    o = robot_cfgs[0].world_origin          # for the Map panel (sim.mcap's geographic fixes)
+    rec.meta["world_origin"] = [o.lat_deg, o.lon_deg, o.alt_m]
     out = args.out
     if out is not None:
         summary = write_all(rec, out, figures=not args.no_figures, robot_logs=rec.meta.get("robot_logs"))

@@ -171,7 +171,7 @@ class FastSimulation:
         self.recorder = Recorder({
             "scenario": getattr(scenario, "source", None), "mode": "fast", "seed": s.seed,
             "plan_duration": float(plan.duration), "camera": self.camera_on, "servo": self.opt.servo,
-            "w": float(scenario.weights.w), "litter_true": litter.tolist(),
+            "w": float(scenario.weights.w), "litter_true": litter.tolist(), "attach_offset": self.attach_offset,
         })
         self._camera = None
         self._pipeline = None

@@ -231,16 +231,17 @@ def field_config_paths(opt: "RealtimeOptions") -> tuple[dict[int, Path], Path]:
 
 def _check_configs(robots: dict[int, Path], ground_path: Path):
     """Every key of the team's configs checked before anything starts (InputError naming file and key);
-    robot i's config must say ``robot: i``. Returns the ground config."""
+    robot i's config must say ``robot: i``. Returns the robot configs and the ground config."""
     from mission.config import RobotConfig
     from mission.ground import GroundConfig
     from planner.validate import InputError
 
+    cfgs = {}
     for i, path in robots.items():
-        cfg = RobotConfig.load(path)
-        if cfg.robot != i:
-            raise InputError(f"is robot {cfg.robot}'s config, given as robot {i}'s", "robot", path)
-    return GroundConfig.load(ground_path)
+        cfgs[i] = RobotConfig.load(path)
+        if cfgs[i].robot != i:
+            raise InputError(f"is robot {cfgs[i].robot}'s config, given as robot {i}'s", "robot", path)
+    return cfgs, GroundConfig.load(ground_path)
 
 
 # -- the orchestrator -----------------------------------------------------------------------------
@@ -271,7 +272,7 @@ class RealtimeSimulation:
         self.killed: set[str] = set()
         self.replaced: list[str] = []
         self.robot_sources, self.ground_source = field_config_paths(self.opt)
-        self.ground_cfg = _check_configs(self.robot_sources, self.ground_source)
+        self.robot_cfgs, self.ground_cfg = _check_configs(self.robot_sources, self.ground_source)
 
     # -- set-up ------------------------------------------------------------------------------------
     def prepare(self) -> _Run:
@@ -568,12 +569,16 @@ class RealtimeSimulation:
         if len(truth["t"]) < 2:
             self.failures.append("the world process left no ground-truth record")
             return self._empty_summary(base, out)
-        truth, tmeta = load_truth(run.paths["truth"])
         if self.t0 is not None:                        # the report covers the mission: from t0 on
             keep = truth["t"] >= self.t0 - 0.5
             truth = {k: v[keep] for k, v in truth.items()}
+            if len(truth["t"]) < 2:
+                self.failures.append("the world process's ground-truth record ends before t0")
+                return self._empty_summary(base, out)
+        o = self.robot_cfgs[1].world_origin
         meta = dict(base, stop_wall=self.stop_wall, camera=self.sim.camera.enabled,
-                    w=float(self.scenario.weights.w))
+                    w=float(self.scenario.weights.w), world_origin=[o.lat_deg, o.lon_deg, o.alt_m],
+                    attach_offset=float(self.scenario.rope.attach_offset))
         rec = build_recording(truth, tmeta, self.plan, self.t0, logs, self.scenario.rope.length,
                               self.scenario.rope.attach_offset, meta, self.extra_events)
         rec.meta["outcome"] = self._outcome(rec)

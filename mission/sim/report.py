@@ -115,7 +115,10 @@ def write_mcap(rec: Recording, path: Path, robot_logs: dict | None = None, epoch
     Channels: sim/robot1, sim/robot2 (true, planned, commanded position, correction, roll, tension,
     GPS error), sim/rope (true and estimated shape, hook and its reference), sim/litter, sim/events,
     and, when given, each runner core's own records as ``robot1/<topic>`` (telemetry, setpoint,
-    correction, state, events — what the field's flight log holds). Times: `epoch` + plan time [s].
+    correction, state, events — what the field's flight log holds), and Foxglove's well-known
+    schemas for its 3D and Map panels (`mission.sim.foxglove_truth`: /tf, /robotN/fix, the true and
+    estimated rope, the plan, the litter). Times: `epoch` + plan time [s]; `epoch` defaults to t0 of
+    a real-time run (wall time: the same axis as the robots' flight logs), else to now.
     """
     import time as _time
 
@@ -125,7 +128,12 @@ def write_mcap(rec: Recording, path: Path, robot_logs: dict | None = None, epoch
     if path.exists():
         path.unlink()                       # our own output of an earlier run into the same folder
     t0 = rec.meta.get("t0") or 0.0
+    if epoch is None and rec.meta.get("mode") == "realtime" and rec.meta.get("t0"):
+        epoch = float(rec.meta["t0"])       # t0 is wall time: the robots' flight logs share this time axis
     epoch = _time.time() if epoch is None else epoch
+    from mission.sim.foxglove_truth import TruthScene
+
+    fox = TruthScene(rec)
     with FlightLog(path, flush_interval=1e9, fsync_interval=None,
                    metadata={k: v for k, v in rec.meta.items() if k != "robot_logs"}) as flog:
         for k in range(len(rec)):
@@ -144,6 +152,8 @@ def write_mcap(rec: Recording, path: Path, robot_logs: dict | None = None, epoch
                 "psi_ref": float(rec["psi_ref"][k]), "d_ref": float(rec["d_ref"][k]),
                 "hook": rec["hook"][k], "hook_ref": rec["hook_ref"][k]})
             flog.log("sim/litter", at, {"t": t, "position": rec["litter"][k], "captured": bool(rec["captured"][k])})
+            for topic, message in fox.sample(k, at):
+                flog.log_message(topic, at, message)
         for e in rec.events:
             flog.log("sim/events", epoch + float(e["t"]), dict(e))
         for robot, entries in (robot_logs or {}).items():

@@ -1,7 +1,7 @@
 # Test-only: a short water-channel sweep (as the paper's, 4 m instead of the full run).
 description: short water channel for the simulation tests
 rope:    {length: 2.8, mass: 0.25, hook_length: 0.30, attach_offset: 0.12}
-robots:  {mass: 2.0, min_separation: 0.8, min_height: 1.0, max_roll_deg: 15}
+robots:  {mass: 2.0, min_separation: 1.0, min_height: 1.0, max_roll_deg: 15}
 litter:  [-3.6, 5.0, 0.0]
 weights: {w: 1.0, k_gr: 1.0, k_pos: 1.0}
 hook_reference:

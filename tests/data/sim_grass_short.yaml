@@ -1,7 +1,7 @@
 # Test-only: a short version of the grass-field straight sweep (paper: litter at [-3.6, 7, 0]).
 description: short grass field sweep for the simulation tests
 rope:    {length: 2.8, mass: 0.25, hook_length: 0.30, attach_offset: 0.12}
-robots:  {mass: 2.0, min_separation: 0.8, min_height: 1.0, max_roll_deg: 15}
+robots:  {mass: 2.0, min_separation: 1.0, min_height: 1.0, max_roll_deg: 15}
 litter:  [-3.6, 5.5, 0.0]
 weights: {w: 1.5, k_gr: 1.0, k_pos: 1.0}
 hook_reference:

@@ -3,7 +3,7 @@
 # 7 s of plan, so that a whole real-time flight (take-off, transit, plan, hold) stays around 20 s.
 description: short water channel, real-time simulation tests
 rope:    {length: 2.8, mass: 0.25, hook_length: 0.30, attach_offset: 0.12}
-robots:  {mass: 2.0, min_separation: 0.8, min_height: 1.0, max_roll_deg: 15}
+robots:  {mass: 2.0, min_separation: 1.0, min_height: 1.0, max_roll_deg: 15}
 litter:  [-3.6, 5.0, 0.0]
 weights: {w: 1.0, k_gr: 1.0, k_pos: 1.0}
 hook_reference:

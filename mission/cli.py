@@ -39,6 +39,7 @@ COMMANDS: dict[str, str] = {
     "record": "record RGB-D frames with poses to a .npz file",
     "autopilot": "a PX4-free MAVLink mock autopilot on loopback (tests, simulation)",
     "simulate": "the whole mission in closed loop on this machine",
+    "rehearse": "two simulated PX4s at a plan's start poses, for a hand rehearsal of the field procedure",
     "log": "summarise and plot flight logs (.mcap) of mission run",
 }
 

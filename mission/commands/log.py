@@ -94,7 +94,26 @@ def read_log(path: Path) -> tuple[list, bool]:
         raise InputError(f"not a readable MCAP file: {exc}", source=path) from None
     except ValueError as exc:      # json / utf-8: an MCAP file, but not one of our JSON flight logs
         raise InputError(f"not a flight log of `mission run` (a message is not JSON: {exc})", source=path) from None
+    if not records and _foreign_only(path):
+        raise InputError("not a flight log of `mission run` (no JSON records, only other encodings)", source=path)
     return records, _has_summary(path)
+
+
+def _foreign_only(path: Path) -> bool:
+    """True when the file's channels are all non-JSON (our logs' Foxglove channels sit next to JSON ones)."""
+    from mcap.exceptions import McapError
+    from mcap.records import Channel
+    from mcap.stream_reader import StreamReader
+
+    encodings = set()
+    with open(path, "rb") as f:
+        try:
+            for record in StreamReader(f, skip_magic=False).records:
+                if isinstance(record, Channel):
+                    encodings.add(record.message_encoding)
+        except McapError:
+            pass
+    return bool(encodings) and "json" not in encodings
 
 
 def _has_summary(path: Path) -> bool:

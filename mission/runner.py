@@ -63,6 +63,7 @@ import numpy as np
 
 from mission import compat
 from mission.config import RobotConfig
+from mission.exitcodes import StopCause
 from mission.flightlog import FlightLog
 from mission.link.clock import ClockOffset
 from mission.link.messages import Correction as CorrectionMessage
@@ -139,7 +140,12 @@ class RunSummary:
     skipped: int                              # deadlines skipped (ticks later than one period)
     log_path: Optional[str]
     plan_digest: Optional[str]
-    stop_cause: str = ""
+    stop_cause: StopCause = StopCause.NONE
+    stop_detail: str = ""                     # e.g. the autopilot's error for StopCause.AUTOPILOT
+
+    @property
+    def stop_text(self) -> str:
+        return self.stop_cause.text(self.stop_detail)
 
 
 @dataclass
@@ -196,7 +202,13 @@ class Runner:
         self.scene: Optional[Scene] = None
         self.log: Optional[FlightLog] = None
         self.link = None
-        self.stop_cause = ""
+        # the link's receivers and subscriptions: made by run() and _run_linked, read by _observe and
+        # _clean_stop (None before)
+        self._plans: Optional[PlanReceiver] = None
+        self._commands: Optional[CommandReceiver] = None
+        self._cmd_sub = self._peer_pose = self._peer_state = self._corr_sub = None
+        self.stop_cause = StopCause.NONE
+        self.stop_detail = ""
         self.ticks = 0
         self.schedule: Optional[DeadlineSchedule] = None
         self.last_telemetry = None
@@ -209,6 +221,7 @@ class Runner:
         self._tick_counters: dict[str, int] = {}       # kind -> counter of the commands of this tick
         self._watchdog_seen: Optional[float] = None
         self._last_tick_mono: Optional[float] = None
+        self._echo: Optional[tuple[float, float]] = None   # (peer pose t, our wall clock at its arrival)
 
     # -- public ---------------------------------------------------------------------------------
     @property
@@ -226,7 +239,7 @@ class Runner:
         close, as a dying process's sockets do, so the autopilot stops receiving setpoints (PX4's
         offboard-loss failsafe acts) and the peer sees the liveliness token vanish."""
         self._killed = True
-        self.stop_cause = "killed"
+        self.stop_cause = StopCause.KILLED
         task.cancel()
 
     async def run(self, stop: Optional[asyncio.Event] = None) -> RunSummary:
@@ -245,10 +258,11 @@ class Runner:
         from pathlib import Path
 
         guard_dir = Path(cfg.log_dir)
-        plans = PlanReceiver(key, cfg.link.prefix, guard_file=guard_dir / f"robot{self.robot}-plan.guard",
-                             refusals=self.refusals)
-        commands = CommandReceiver(key, cfg.link.prefix, cfg.link.command_max_age_s, refusals=self.refusals,
-                                   guard_file=guard_dir / f"robot{self.robot}-command.guard")
+        self._plans = plans = PlanReceiver(key, cfg.link.prefix, guard_file=guard_dir / f"robot{self.robot}-plan.guard",
+                                           refusals=self.refusals)
+        self._commands = commands = CommandReceiver(key, cfg.link.prefix, cfg.link.command_max_age_s,
+                                                    refusals=self.refusals,
+                                                    guard_file=guard_dir / f"robot{self.robot}-command.guard")
         vehicle = self._vehicle if self._vehicle is not None else _default_vehicle(cfg)
         own_vehicle = self._vehicle is None
         cancelled = False
@@ -266,13 +280,14 @@ class Runner:
                 if own_vehicle:
                     await vehicle.__aenter__()
                 try:
-                    async with await _open_link(cfg, self.robot, key=key, refusals=self.refusals) as link:
+                    async with await _open_link(cfg, self.robot, key=key, refusals=self.refusals,
+                                                clock=self.wall_clock) as link:
                         self.link = link
                         try:
                             await self._run_linked(vehicle, link, plans, commands, stop)
                         except asyncio.CancelledError:
                             cancelled = True
-                            self.stop_cause = self.stop_cause or "cancelled"
+                            self.stop_cause = self.stop_cause or StopCause.CANCELLED
                         finally:
                             if not self._killed:
                                 await self._clean_stop(vehicle, link)
@@ -283,13 +298,13 @@ class Runner:
             finally:
                 if self._perception is not None:
                     self._perception.close()
-                flog.log("run", self.wall_clock(), {"stop": self.stop_cause, "jitter": self.jitter.summary(),
+                flog.log("run", self.wall_clock(), {"stop": self.stop_cause.text(self.stop_detail), "jitter": self.jitter.summary(),
                                                     "tick_time": self.tick_time.summary(),
                                                     "skipped": self.schedule.skipped if self.schedule else 0,
                                                     "state": self.core.state.value})
         summary = RunSummary(self.core.state.value, self._last_reason, self.ticks, self.jitter.summary(),
                              self.schedule.skipped if self.schedule else 0, str(flog.path), self.core.plan_digest,
-                             self.stop_cause)
+                             self.stop_cause, self.stop_detail)
         if cancelled:
             raise asyncio.CancelledError
         return summary
@@ -305,11 +320,9 @@ class Runner:
                           checking=lambda: self.core.state in PLAN_STATES)
         self._cmd_sub = link.commands_raw()
         self._peer_pose = link.poses(self.peer)
-        self._peer_pose.arrival_hooks.append(
-            lambda p, wall: self.clock_offset.add(p.t, p.echo_t, p.echo_hold, wall, p.offset))
+        self._peer_pose.arrival_hooks.append(self._peer_pose_arrived)
         self._peer_state = link.states(self.peer)
         self._corr_sub = link.corrections() if self.robot == 2 else None
-        self._plans, self._commands = plans, commands
         self._actions = asyncio.Queue()
         workers = [asyncio.create_task(self._action_worker(vehicle), name=f"robot{self.robot}:actions"),
                    asyncio.create_task(self._connect(vehicle, stop), name=f"robot{self.robot}:connect")]
@@ -336,7 +349,7 @@ class Runner:
                 self.tick_time.add(loop.time() - woke)
                 self.ticks += 1
                 sched.advance(loop.time())
-            self.stop_cause = self.stop_cause or "stop requested"
+            self.stop_cause = self.stop_cause or StopCause.STOP_REQUESTED
         finally:
             await self._end_workers(workers)
 
@@ -360,7 +373,7 @@ class Runner:
             await vehicle.connect(timeout_s=self.connect_timeout)
         except VehicleError as exc:
             log.error("robot%d: %s", self.robot, exc)
-            self.stop_cause = f"autopilot: {exc}"
+            self.stop_cause, self.stop_detail = StopCause.AUTOPILOT, str(exc)
             stop.set()
             return
         self._vehicle_ready = True
@@ -429,14 +442,20 @@ class Runner:
         return Abort(f"control loop stalled {gap if gap is not None else 0.0:.1f} s: the setpoint watchdog "
                      "commanded HOLD", origin="stall")
 
+    def _peer_pose_arrived(self, p: Pose, _wall: float) -> None:
+        """Zenoh's thread, at the arrival of an authenticated peer pose: one clock exchange, timed on
+        this runner's own clock (`wall_clock`), and the echo our next pose carries."""
+        t4 = self.wall_clock()
+        self._echo = (p.t, t4)
+        self.clock_offset.add(p.t, p.echo_t, p.echo_hold, t4, p.offset)
+
     def _pose(self, tel, wall: float) -> Pose:
         """This robot's pose, with the echo of the peer's newest pose for the clock exchange."""
-        p = self._peer_pose.latest
         echo_t = echo_hold = None
-        if p is not None and self._peer_pose.received_wall is not None:
-            hold = wall - self._peer_pose.received_wall
+        if self._echo is not None:
+            hold = wall - self._echo[1]
             if 0.0 <= hold <= ECHO_MAX_AGE:
-                echo_t, echo_hold = p.t, hold
+                echo_t, echo_hold = self._echo[0], hold
         return Pose(self.robot, wall, tuple(tel.position), tuple(tel.velocity), float(tel.yaw),
                     self.core.state.value, tel.flight_mode, echo_t=echo_t, echo_hold=echo_hold,
                     offset=self.clock_offset.measured())
@@ -621,14 +640,14 @@ class Runner:
         """One last tick with a local abort (the peer is told), then HOLD whenever PX4 still reports
         OFFBOARD: whoever put it there, nothing will stream setpoints once this process is gone."""
         core = self.core
-        why = f"runner stopped ({self.stop_cause or 'stop'})"
+        why = f"runner stopped ({self.stop_cause.text(self.stop_detail) or 'stop'})"
         try:
             now, now_mono = self.wall_clock(), time.monotonic()
             vs = vehicle.state() if self._vehicle_ready else None
             tel = telemetry_from_state(vs, self.frames.update(vs.ekf_origin), now_mono) if vs is not None else None
             if core.state in COMMANDING:
                 decision = core.tick(now, Observation(telemetry=tel, commands=(Abort(why, "local"),),
-                                                      plan=self._plans.plan if hasattr(self, "_plans") else None))
+                                                      plan=self._plans.plan if self._plans is not None else None))
                 self.log.log_many(now, decision.log)
                 if link.session is not None:
                     self._publish(link, decision, tel, now, now_mono)
@@ -659,13 +678,14 @@ class _OpenedLink:
 
 
 async def _open_link(cfg: RobotConfig, robot: int, attempts: int = 8, wait: float = 0.5, *,
-                     key: Optional[bytes] = None, refusals: Optional[Refusals] = None) -> _OpenedLink:
+                     key: Optional[bytes] = None, refusals: Optional[Refusals] = None,
+                     clock: Callable[[], float] = time.time) -> _OpenedLink:
     """Open this robot's Zenoh session; retried while the listen port is still held (a runner
     restarted at once after a stop or crash finds its port busy for a moment)."""
     from mission.link.session import Link, LinkError
 
     for i in range(attempts):
-        link = Link(cfg.link, node=f"robot{robot}", key=key, refusals=refusals)
+        link = Link(cfg.link, node=f"robot{robot}", key=key, refusals=refusals, clock=clock)
         try:
             await link.__aenter__()
             return _OpenedLink(link)

@@ -16,7 +16,7 @@ from mission.link.session import Link
 from planner.validate import InputError
 from tests.fixtures.zenoh import make_tiny_plan
 
-pytestmark = pytest.mark.usefixtures("no_thread_leak")
+pytestmark = [pytest.mark.slow, pytest.mark.usefixtures("no_thread_leak")]
 
 
 class Responder:
@@ -111,7 +111,7 @@ async def test_push_start_status_abort(link_net, ground_yaml, plan_file, capsys)
         assert await run_cli("status", "--config", ground_yaml, "--once", "--wait", "2") == cli.EXIT_OK
         table = capsys.readouterr().out
         for robot in ("robot1", "robot2"):
-            line = next(l for l in table.splitlines() if l.startswith(robot))
+            line = next(row for row in table.splitlines() if row.startswith(robot))
             assert "executing" in line and "rtk_fixed" in line and "76 %" in line
         assert f"plan {r1.plans.digest[:12]}" in table and "separation 1.00 m" in table
 
@@ -227,8 +227,8 @@ def test_ground_config_errors_name_the_key(link_net, tmp_path):
         load(prefix="litter/*")
     with pytest.raises(InputError, match="link.tls: tls/ or quic/ endpoints need a tls: section"):
         load(listen=["tls/127.0.0.1:7447"])
-    with pytest.raises(InputError, match="link.tls.root_ca: file not found"):
-        load(tls={"root_ca": "ca.pem"})
+    with pytest.raises(InputError, match="link.tls.root_ca: missing"):
+        load(tls={"cert": "g.pem", "key": "g-key.pem"})   # (the files themselves are checked at open)
     with pytest.raises(InputError, match="link.lease_ms: must be >= 100"):
         load(lease_ms=10)
     p = tmp_path / "rel.yaml"

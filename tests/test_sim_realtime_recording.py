@@ -115,6 +115,6 @@ def test_generated_robot_configs_are_the_field_configs_with_only_the_simulation_
         assert (rc.camera.source == "synthetic") == (robot == 1) and rc.camera.worker == field.camera.worker
         changed = {line.split(": ")[1] for line in replaced}
         assert changed <= {"autopilot_url", "link.prefix", "link.listen", "link.connect", "link.key_file",
-                           "log_dir", "auto_takeoff", "takeoff_altitude", "camera.source"}, changed
+                           "log_dir", "auto_takeoff", "takeoff_altitude", "camera.source", "link.tls"}, changed
         assert f"robot{robot}: autopilot_url: serial:///dev/ttyAMA0:921600 -> udpin://127.0.0.1:{15000 + robot}" \
             in replaced

@@ -27,7 +27,7 @@ import sys
 from pathlib import Path
 from typing import Any, Optional
 
-from mission.cli import EXIT_BAD_INPUT, EXIT_OK
+from mission.exitcodes import EXIT_BAD_INPUT, EXIT_OK
 from planner.validate import InputError
 
 log = logging.getLogger(__name__)
@@ -178,6 +178,9 @@ def format_summary(s: dict[str, Any]) -> str:
             continue
         lines.append(f"  {label}:")
         lines += [f"  {_plus(e['t'])}  {text(e)}" for e in s[key]]
+    from mission.link.refusals import describe
+
+    row("link", "refused: " + describe(s["link_refused"]) if s.get("link_refused") else "nothing refused")
     ex = s["executing"]
     if ex is None:
         row("executing", "never")

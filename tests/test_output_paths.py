@@ -3,8 +3,6 @@ and `mission record` streams frames to disk with bounded memory, all or nothing 
 
 The paths that cannot be written are the kernel's, not ours: /proc refuses to create anything even
 for root (these tests may run as root, for whom permission bits mean nothing)."""
-import json
-import os
 import signal
 import subprocess
 import sys

@@ -2,7 +2,6 @@
 (mission.sim.realtime.build_recording, pure), and the generated robot configs."""
 from __future__ import annotations
 
-import math
 from pathlib import Path
 
 import numpy as np

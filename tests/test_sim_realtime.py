@@ -104,7 +104,7 @@ def test_nominal_flight_captures_the_litter_and_writes_the_outputs(nominal):
     # What the robots flew: the hook followed p_hook and the robots kept apart (the MAVLink loop with
     # two EKF origins, the rope's pull and the runners' world<->NED conversions all in it).
     assert summary["hook_tracking"]["rms"] < 0.25, why
-    assert summary["min_separation"] > 0.6 * 0.8, why
+    assert summary["min_separation"] > 0.8, why         # config/robot*.yaml's limit, not a relaxed one
     assert summary["estimate_error"]["frames_with_estimate"] > 50, why  # robot 1 saw the rope all along
     for name in ("trajectories_3d.png", "shape.png", "hook.png", "sim.mcap"):
         assert (out / name).stat().st_size > 1000, name
@@ -115,6 +115,34 @@ def test_nominal_flight_captures_the_litter_and_writes_the_outputs(nominal):
     assert summary["processes"] == {"robot1": "exited with code 130", "robot2": "exited with code 130",
                                     "world": "exited with code 0"}, why
     assert _our_processes() - before == set()
+
+
+def test_flight_logs_and_sim_mcap_open_with_foxglove_schemas_on_one_time_axis(nominal):
+    """The real runners' flight logs and the orchestrator's sim.mcap: Foxglove's well-known schemas
+    (schema names read from the files, every message decoded from the schema in the file) and the
+    same time axis (sim.mcap's messages fall inside the robots' logs' time span)."""
+    from tests.test_foxglove_log import decoded
+
+    out, _, _ = nominal
+    spans = {}
+    for robot in (1, 2):
+        (path,) = (out / "logs").glob(f"robot{robot}-*.mcap")
+        got = decoded(path)
+        assert {s for _, s, _ in got["/tf"]} == {"foxglove.FrameTransform"}
+        assert {m.child_frame_id for _, _, m in got["/tf"]} == ({"robot1", "robot1_camera"} if robot == 1 else {"robot2"})
+        assert {s for _, s, _ in got[f"/robot{robot}/fix"]} == {"foxglove.LocationFix"}
+        assert {s for _, s, _ in got["/scene/plan"]} == {"foxglove.SceneUpdate"}
+        if robot == 1:
+            assert len(got["/scene/rope_estimate"]) > 50
+        times = [t for _, _, t in read_records(path)]
+        spans[robot] = (min(times), max(times))
+    sim = decoded(out / "sim.mcap")
+    for topic in ("/tf", "/robot1/fix", "/robot2/fix", "/scene/rope_true", "/scene/rope_estimate", "/scene/plan",
+                  "/scene/litter"):
+        assert topic in sim, topic
+    t_sim = [t for t, _, _ in sim["/tf"]]
+    lo, hi = max(s[0] for s in spans.values()), min(s[1] for s in spans.values())
+    assert lo <= min(t_sim) and max(t_sim) <= hi + 1.0, (min(t_sim), max(t_sim), spans)
 
 
 def test_fast_and_realtime_agree_on_the_nominal_flight(nominal, plan):

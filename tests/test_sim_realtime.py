@@ -134,7 +134,7 @@ def test_flight_logs_and_sim_mcap_open_with_foxglove_schemas_on_one_time_axis(no
         assert {s for _, s, _ in got["/scene/plan"]} == {"foxglove.SceneUpdate"}
         if robot == 1:
             assert len(got["/scene/rope_estimate"]) > 50
-        times = [t for _, _, t in read_records(path)]
+        times = [t for _, t, _ in read_records(path)]
         spans[robot] = (min(times), max(times))
     sim = decoded(out / "sim.mcap")
     for topic in ("/tf", "/robot1/fix", "/robot2/fix", "/scene/rope_true", "/scene/rope_estimate", "/scene/plan",

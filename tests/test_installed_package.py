@@ -1,6 +1,7 @@
 """An installed (non-editable) package works without the source tree: the wheel carries the shipped
 configs (pyproject.toml data-files -> <prefix>/share/litter-rope/config, found by mission/shipped.py)
-and `mission simulate --fast` flies a shipped scenario by name from a fresh venv.
+and `mission simulate --fast` flies from a fresh venv with the shipped field configs (a shipped
+scenario resolves by name there too).
 
 The wheel is built by pip with build isolation (as `pip install .` does) and installed with
 --no-deps into a new venv; the dependencies (numpy, casadi, open3d, ...) come from this test's own
@@ -40,13 +41,16 @@ def test_the_wheel_installed_in_a_fresh_venv_simulates_a_shipped_scenario(tmp_pa
 
     work = tmp_path / "elsewhere"                  # not the source tree
     work.mkdir()
-    where = _run([str(py), "-c", "import mission, mission.shipped as s; print(mission.__file__); print(s.config_dir())"],
-                 cwd=work)
+    where = _run([str(py), "-c", "import mission, mission.shipped as s; print(mission.__file__); print(s.config_dir()); "
+                              "print(s.resolve_scenario('water_channel'))"], cwd=work)
     assert where.returncode == 0, where.stderr
-    module, configs = where.stdout.split()
+    module, configs, scenario = where.stdout.split()
     assert Path(module).is_relative_to(venv) and Path(configs) == venv / "share" / "litter-rope" / "config"
+    assert Path(scenario) == Path(configs) / "scenarios" / "water_channel.yaml"
 
-    r = _run([str(venv / "bin" / "mission"), "simulate", "water_channel", "--fast", "--no-camera", "--no-figures",
+    short = work / "short.yaml"                   # a short flight (the shipped scenarios take a minute)
+    short.write_text((ROOT / "tests" / "data" / "sim_channel_short.yaml").read_text())
+    r = _run([str(venv / "bin" / "mission"), "simulate", str(short), "--fast", "--no-camera", "--no-figures",
               "--no-progress", "--out", str(work / "out")], cwd=work)
     assert r.returncode == 0, (r.stdout[-2000:], r.stderr[-3000:])
     summary = json.loads((work / "out" / "summary.json").read_text())

@@ -26,13 +26,13 @@ import re
 from dataclasses import dataclass
 from typing import Iterable, Mapping, Optional, Sequence
 
+from mission.exitcodes import EXIT_FAILED, EXIT_OK, EXIT_TIMEOUT
 from mission.observation import GPS_FIX_TYPES
 
 PASS, WARN, FAIL, SKIP = "PASS", "WARN", "FAIL", "SKIP"
 _ORDER = {PASS: 0, SKIP: 0, WARN: 1, FAIL: 2}
 
-#: exit codes (README "The commands"): 0 nothing failed, 1 a check failed, 3 an autopilot did not answer
-EXIT_OK, EXIT_FAILED, EXIT_TIMEOUT = 0, 1, 3
+#: exit codes (mission.exitcodes): 0 nothing failed, 1 a check failed, 3 an autopilot did not answer
 
 #: the parameters `check_params` reads (the shell asks the autopilot for exactly these)
 SAFETY_PARAMS = ("COM_OF_LOSS_T", "COM_OBL_RC_ACT", "COM_RC_OVERRIDE", "COM_RC_IN_MODE", "COM_RCL_EXCEPT",
@@ -321,7 +321,9 @@ def check_camera(robot: int, source: str, frames: Optional[int], seconds: float,
     if source == "none":
         return Check(name, SKIP, "no camera on this robot (camera.source: none)")
     if error:
-        return Check(name, FAIL, f"{source}: {error}", "plug the RealSense into a USB 3 port; check camera.source")
+        fix = ("install it: pip install 'litter-rope[realsense]' (on the Pi: librealsense with its Python wrapper)"
+               if "not installed" in error else "plug the RealSense into a USB 3 port; check camera.source")
+        return Check(name, FAIL, f"{source}: {error}", fix)
     if source == "synthetic":
         return Check(name, SKIP, "synthetic camera (simulation)")
     if not frames:
@@ -366,7 +368,9 @@ def check_link(who: str, missing: Iterable[str], error: str = "", waited_s: floa
     """The Zenoh link: which of the other nodes were seen within `waited_s`."""
     name = f"{who} link"
     if error:
-        return Check(name, FAIL, error, "check link.listen / link.connect (and that `mission run` is not running here)")
+        fix = ("see the key line above" if "key" in error.lower() else
+               "check link.listen / link.connect and the TLS files (and that `mission run` is not running here)")
+        return Check(name, FAIL, error, fix)
     missing = sorted(missing)
     if missing:
         return Check(name, WARN, f"{', '.join(missing)} not seen in {waited_s:.0f} s",
@@ -388,6 +392,21 @@ def check_clock(who: str, synced: Optional[bool], error_s: Optional[float], skew
         return Check(name, WARN, f"synchronised, estimated error {error_s * 1000:.0f} ms > half of clock_skew_max",
                      "use a closer NTP server or GPS time (chrony + PPS)")
     return Check(name, PASS, "synchronised" + (f", estimated error {error_s * 1000:.1f} ms" if error_s is not None else ""))
+
+
+def check_clock_offset(robot: int, offset_s: Optional[float], skew_max: float) -> Check:
+    """This computer's clock minus the autopilot's GPS time (SYSTEM_TIME), s (None: none received).
+    Each robot within skew_max/2 of GPS time keeps the two within limits.clock_skew_max."""
+    name = f"robot{robot} clock vs GPS"
+    if offset_s is None:
+        return Check(name, WARN, "no GPS time from the autopilot (SYSTEM_TIME) yet", "wait for a GPS fix, check again")
+    txt = f"this computer is {offset_s * 1000:+.0f} ms from the autopilot's GPS time"
+    if abs(offset_s) > skew_max:
+        return Check(name, FAIL, f"{txt}: start is refused beyond clock_skew_max {skew_max:g} s",
+                     "synchronise the Pi (chrony with the GPS / NTP) and check again")
+    if abs(offset_s) > skew_max / 2:
+        return Check(name, WARN, f"{txt}, more than half of clock_skew_max {skew_max:g} s", "synchronise the Pi (chrony)")
+    return Check(name, PASS, txt)
 
 
 def check_plan(robot: int, reasons: Sequence[str], error: str = "") -> Check:
@@ -439,4 +458,4 @@ def _wrap(head: str, text: str, indent: int, width: int) -> list[str]:
 
 __all__ = ["Check", "PASS", "WARN", "FAIL", "SKIP", "SAFETY_PARAMS", "check_params", "check_sysid", "check_telem",
            "check_gps", "check_origin", "check_battery", "check_camera", "check_log_dir", "check_key_file",
-           "check_link", "check_clock", "check_plan", "exit_code", "summary", "table"]
+           "check_link", "check_clock", "check_clock_offset", "check_plan", "exit_code", "summary", "table"]

@@ -67,6 +67,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="scripted fault at plan time AT s: rc_switch or kill, robot1 or robot2 (repeatable)")
     parser.add_argument("--no-figures", action="store_true", help="skip the PNG figures")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar on stderr")
+    parser.add_argument("--foxglove", type=int, default=None, metavar="PORT",
+                        help="real time: a live view for Foxglove (WebSocket on ws://127.0.0.1:PORT, e.g. 8765)")
 
 
 def _progress_enabled(args) -> bool:
@@ -90,6 +92,8 @@ def run(args: argparse.Namespace) -> int:
 
     if args.runs < 1:
         raise InputError(f"must be >= 1, got {args.runs}", "--runs")
+    if args.foxglove is not None and (args.fast or args.sweep or (args.servo and "," in args.servo)):
+        raise InputError("is an option of the real-time mode (a live view of the flying stack)", "--foxglove")
     if args.out is not None:
         writable_dir(args.out, "--out")          # before hours of flight, not after
     args.scenario = str(resolve_scenario(args.scenario))
@@ -168,6 +172,8 @@ def _run_realtime(args, scenario, settings, events) -> int:
     from mission.sim.realtime import RealtimeOptions, run_realtime
     from planner.validate import InputError
 
+    if args.foxglove is not None and not 0 <= args.foxglove <= 65535:
+        raise InputError(f"must be a port 0..65535, got {args.foxglove}", "--foxglove")
     if args.no_camera or args.seed is not None or args.servo:
         raise InputError("--no-camera, --seed and --servo are options of --fast; in real time the "
                          "scenario's simulation: section sets the camera and the seed", "--fast")
@@ -178,7 +184,8 @@ def _run_realtime(args, scenario, settings, events) -> int:
         out = Path(tmp.name)
     try:
         opts = RealtimeOptions(events=events, progress=_progress_enabled(args), figures=not args.no_figures,
-                               robot_configs=args.robot_paths, ground_config=args.ground_path)
+                               robot_configs=args.robot_paths, ground_config=args.ground_path,
+                               foxglove_port=args.foxglove)
         summary = run_realtime(args.scenario, out, opts, on_replaced=_print_replaced)
         _print_headline(summary, None, args.out)
         for why in summary.get("failures") or []:

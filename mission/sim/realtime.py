@@ -82,6 +82,7 @@ class RealtimeOptions:
     keep_run_dir: bool = False            # keep the temporary run directory (configs, key, raw logs)
     plan: Any = None                      # an already computed planner.plan.Plan of this scenario
     stop_after: Optional[float] = None    # s of plan time after which to stop (None: plan + margin)
+    foxglove_port: Optional[int] = None   # a live Foxglove view (WebSocket on 127.0.0.1:PORT; 0: any free port)
 
 
 # -- small pure helpers ---------------------------------------------------------------------------
@@ -389,6 +390,7 @@ class RealtimeSimulation:
         end = duration + self.sim.duration_margin if self.opt.stop_after is None else self.opt.stop_after
         async with Link(cfg.link, "ground") as link:
             self._states = {r: link.states(r) for r in (1, 2)}
+            live = self._live_view(link, run)
             progress = asyncio.ensure_future(self._progress(end, stop))
 
             async def until_stopped(coro, what: str):
@@ -436,6 +438,28 @@ class RealtimeSimulation:
                 await asyncio.gather(progress, return_exceptions=True)
                 for sub in self._states.values():
                     sub.close()
+                if live is not None:
+                    live[0].undeclare()
+                    live[1].close()
+
+    def _live_view(self, link, run: _Run):
+        """(truth subscriber, `mission.sim.foxglove_live.LiveView`) when a live view was asked for."""
+        if self.opt.foxglove_port is None:
+            return None
+        from mission.sim.foxglove_live import LiveView
+        from mission.sim.world_process import decode_truth, truth_key
+
+        view = LiveView(self.opt.foxglove_port, self.robot_cfgs[1].world_origin, self.plan)
+        self.foxglove_url = f"ws://127.0.0.1:{view.port}"
+        log.info("live view for Foxglove: open connection %s", self.foxglove_url)
+
+        def on_truth(sample) -> None:
+            try:
+                view.on_truth(decode_truth(bytes(sample.payload.to_bytes())))
+            except (ValueError, KeyError) as exc:        # a view must never stop the run
+                log.debug("live view: %s", exc)
+
+        return link.session.declare_subscriber(truth_key(run.prefix), on_truth), view
 
     def _state_of(self, r: int) -> str:
         if f"robot{r}" in self.killed:

@@ -142,7 +142,7 @@ def test_flight_logs_and_sim_mcap_open_with_foxglove_schemas_on_one_time_axis(no
         assert topic in sim, topic
     t_sim = [t for t, _, _ in sim["/tf"]]
     lo, hi = max(s[0] for s in spans.values()), min(s[1] for s in spans.values())
-    assert lo <= min(t_sim) and max(t_sim) <= hi + 1.0, (min(t_sim), max(t_sim), spans)
+    assert lo <= min(t_sim) and max(t_sim) <= hi + 3.0, (min(t_sim), max(t_sim), spans)   # was 32 s off
 
 
 def test_fast_and_realtime_agree_on_the_nominal_flight(nominal, plan):

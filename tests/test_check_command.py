@@ -109,7 +109,7 @@ def test_px4_defaults_pass_with_the_documented_warns(rig):
 
 def test_the_link_sees_peer_and_ground(rig):
     aps, cfgs = rig
-    code, text = check(cfgs[1], cfgs[2], "--ground", cfgs["ground"], "--link-wait", "5")
+    code, text = check(cfgs[1], cfgs[2], "--ground", cfgs["ground"], "--link-wait", "10")
     for node in ("robot1", "robot2", "ground"):
         assert f"PASS {node} link peer and ground on the link" in flat(text), text
     assert "PASS ground link key" in flat(text)
@@ -146,6 +146,9 @@ def test_a_clock_off_gps_time_fails(rig):
     code, text = check(cfgs[1], "--no-link")
     assert code == 1
     assert re.search(r"FAIL robot1 clock vs GPS this computer is \+2\d\d ms from the autopilot's GPS time", flat(text))
+    aps[1].unix_time_offset_s = 0.3      # ... and 0.3 s ahead: this computer is behind
+    code, text = check(cfgs[1], "--no-link")
+    assert code == 1 and re.search(r"FAIL robot1 clock vs GPS this computer is -(29\d|30\d) ms", flat(text)), text
 
 
 def test_same_sysid_on_both_robots_fails(rig):

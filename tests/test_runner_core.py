@@ -71,6 +71,14 @@ class Harness:
                 return d
         raise AssertionError(f"never reached {state}, stuck in {self.core.state}")
 
+    def to_offboard(self, max_s=3.0):
+        """Step through the warm-up until PX4 (this harness) is in OFFBOARD."""
+        for _ in range(int(max_s / DT)):
+            self.step()
+            if self.mode == "OFFBOARD":
+                return
+        raise AssertionError("offboard never engaged")
+
     def to_ready(self):
         self.step()
         self.step()
@@ -150,29 +158,54 @@ def test_state_changes_are_published_and_logged():
 # -- transit ------------------------------------------------------------------------------------
 
 @pytest.mark.slow
-def test_transit_profile_is_speed_limited_and_consistent():
+def test_transit_profile_is_jerk_limited_and_consistent():
     p0, p1 = np.array([0.0, 0, 2]), np.array([3.0, -4.0, 3.0])
     prof = TransitProfile(p0, p1, 0.0, 0.0, speed=0.5, accel=0.5, yaw_rate=1.0)
-    ts = np.arange(0.0, prof.duration + 1.0, 0.001)
-    P = np.array([prof.sample(t).position for t in ts])
-    V = np.array([prof.sample(t).velocity for t in ts])
+    dt = 0.001
+    ts = np.arange(0.0, prof.duration + 1.0, dt)
+    sps = [prof.sample(t) for t in ts]
+    P, V, A = (np.array([getattr(sp, k) for sp in sps]) for k in ("position", "velocity", "acceleration"))
     assert np.linalg.norm(V, axis=1).max() <= 0.5 + 1e-12
-    fd = np.diff(P, axis=0) / 0.001
-    assert np.linalg.norm(fd, axis=1).max() <= 0.5 + 1e-6
+    assert np.linalg.norm(A, axis=1).max() <= 0.5 + 1e-12
+    fd = np.diff(P, axis=0) / dt
     assert np.allclose(fd, 0.5 * (V[1:] + V[:-1]), atol=1e-3)        # velocity ff = dp/dt
+    assert np.allclose(np.diff(V, axis=0) / dt, 0.5 * (A[1:] + A[:-1]), atol=1e-3)   # acceleration ff = dv/dt
+    jerk = np.linalg.norm(np.diff(A, axis=0) / dt, axis=1)
+    assert jerk.max() < 2.0                                           # continuous acceleration: no steps
+    assert np.linalg.norm(A[0]) < 1e-9 and np.linalg.norm(A[-1]) < 1e-9 and np.linalg.norm(V[-1]) < 1e-12
     assert np.allclose(P[0], p0) and np.allclose(P[-1], p1)
+    # no overshoot: the distance along the line only grows, never past the goal
+    along = (P - p0) @ prof.u
+    assert np.all(np.diff(along) >= -1e-12) and along.max() <= prof.distance + 1e-12
     D = np.linalg.norm(p1 - p0)
-    assert prof.duration == pytest.approx(D / 0.5 + 0.5 / 0.5)        # trapezoid: D/v + v/a
+    assert prof.duration == pytest.approx(D / 0.5 + 1.875 * 0.5 / 0.5)   # D/v + t_a, t_a = 1.875 v/a
     short = TransitProfile(p0, p0 + [0.2, 0, 0], 0.0, 0.0, speed=0.5, accel=0.5, yaw_rate=1.0)
-    assert short.duration == pytest.approx(2 * math.sqrt(0.2 / 0.5))   # triangle: 2·sqrt(D/a)
+    v_p = math.sqrt(0.2 * 0.5 / 1.875)
+    assert short.duration == pytest.approx(2 * 1.875 * v_p / 0.5)       # no cruise
+    assert max(np.linalg.norm(short.sample(t).acceleration) for t in np.arange(0, short.duration, 0.01)) <= 0.5 + 1e-9
 
 
 def test_transit_yaw_turns_the_short_way_at_the_yaw_rate():
     prof = TransitProfile(np.zeros(3), np.zeros(3), math.radians(170), math.radians(-170),
                           speed=0.5, accel=0.5, yaw_rate=math.radians(10))
-    assert prof.duration == pytest.approx(2.0)                          # 20°, not 340°
-    yaws = np.unwrap([prof.sample(t).yaw for t in np.arange(0, 2.5, 0.01)])
+    assert prof.duration == pytest.approx(1.875 * 2.0)                  # 20°, not 340°, smoothstep
+    yaws = np.unwrap([prof.sample(t).yaw for t in np.arange(0, 4.0, 0.01)])
     assert np.all(np.diff(yaws) >= -1e-12) and np.max(np.diff(yaws)) <= math.radians(10) * 0.01 + 1e-9
+    assert yaws[-1] == pytest.approx(yaws[0] + math.radians(20))
+
+
+def test_side_by_side_hand_over_converging_keeps_the_separation_for_any_start_delay():
+    """Handed over side by side 1.8 m apart, converging onto start poses 0.9 m apart (min_separation
+    0.8): the transits never bring the robots closer than the start poses, whichever starts first."""
+    from mission.setpoints import transit_min_distance
+    a = TransitProfile([0.0, 0.9, 2.0], [2.0, 0.45, 2.0], 0.0, 0.0, speed=0.5, accel=0.5, yaw_rate=1.0)
+    b = TransitProfile([0.0, -0.9, 2.0], [2.0, -0.45, 2.0], 0.0, 0.0, speed=0.5, accel=0.5, yaw_rate=1.0)
+    assert transit_min_distance(a, b) == pytest.approx(0.9, abs=1e-6)
+    assert transit_min_distance(a, b, skew=1.5) == pytest.approx(0.9, abs=1e-6)
+    # crossing paths are caught at some delay even when the simultaneous start would pass
+    c = TransitProfile([0.0, 0.0, 2.0], [0.0, -3.0, 2.0], 0.0, 0.0, speed=0.5, accel=0.5, yaw_rate=1.0)
+    d = TransitProfile([-3.0, -1.5, 2.0], [0.0, -1.5, 2.0], 0.0, 0.0, speed=0.5, accel=0.5, yaw_rate=1.0)
+    assert transit_min_distance(c, d, skew=3.0) < 0.3 < transit_min_distance(c, d)
 
 
 def test_transit_in_the_core_respects_the_speed_and_reaches_the_start_pose():
@@ -262,7 +295,9 @@ def test_peer_silence_freezes_corrections_in_the_core_then_aborts():
 def test_rc_mode_switch_makes_the_runner_passive_for_good(when):
     h = Harness(plan=LinePlan(duration=2.0))
     if when is State.TRANSIT:
-        h.step(), h.step(), h.step([Prepare()]), h.step(), h.step()
+        h.step(), h.step(), h.step([Prepare()])
+        h.to_offboard()
+        h.step(), h.step()
     elif when is State.READY:
         h.to_ready()
     else:
@@ -296,24 +331,54 @@ def test_disarm_or_a_mode_change_while_offboard_engages_is_the_pilot():
     assert d.state is State.PASSIVE
 
 
-def test_offboard_that_never_engages_or_fails_aborts_without_a_mode_change():
+def test_offboard_is_asked_for_after_the_warm_up_and_retried_while_refused():
+    """PX4 enables offboard only after more than a second of setpoints (docs v1.16 flight_modes/offboard)
+    and refuses it before (TEMPORARILY_REJECTED): stream first, ask, retry, then abort with its reason."""
+    h = Harness()
+    h.step(), h.step()
+    d = h.step([Prepare()])
+    assert d.state is State.TRANSIT and Action.START_OFFBOARD not in d.actions and d.setpoint is not None
+    requests = []
+    for k in range(int(1.5 / DT)):
+        d = h.step()
+        if Action.START_OFFBOARD in d.actions:
+            requests.append(k * DT)
+            break
+        assert d.setpoint is not None and np.allclose(d.setpoint.position, h.pos)  # warm-up: hold here
+    assert requests and requests[0] >= 1.0                    # the warm-up (offboard_warmup 1.2 s)
+    # PX4 refuses; the core asks again every offboard_retry (0.5 s) while the refusal is reported
+    h.mode = "POSCTL"
+    asked = 1
+    reason = "UNKNOWN (autopilot: Switching to Offboard is currently not available: no offboard signal)"
+    core = h.core
+    for k in range(1, 400):
+        d = core.tick(h.t + k * DT, Observation(telemetry(h.pos, flight_mode="POSCTL"), peer(h.peer_start), True,
+                                                plan=h.plan,
+                                                failed_actions=(ActionFailure("start_offboard", reason),)
+                                                if k % 10 == 0 else ()))
+        asked += d.actions.count(Action.START_OFFBOARD)
+        if d.state is State.ABORTED:
+            break
+    assert d.state is State.ABORTED and d.actions == (Action.RELEASE,)  # the pilot flies it: no HOLD
+    (ab,) = published(d, "abort")
+    assert "OFFBOARD" in ab.reason and "no offboard signal" in ab.reason, ab.reason
+    assert k * DT == pytest.approx(3.0, abs=3 * DT)           # offboard_timeout after the first request
+    assert 4 <= asked <= 7
+
+
+def test_offboard_that_never_engages_aborts_without_a_mode_change():
     h = Harness()
     h.step(), h.step(), h.step([Prepare()])
     h.mode = "POSCTL"                                       # PX4 did not switch (vehicle model ignores it)
     core = h.core
-    for k in range(1, 200):
+    for k in range(1, 300):
         d = core.tick(h.t + k * DT, Observation(telemetry(h.pos, flight_mode="POSCTL"), peer(h.peer_start), True,
                                                 plan=h.plan))
         if d.state is State.ABORTED:
             break
     assert d.state is State.ABORTED and "OFFBOARD" in published(d, "abort")[0].reason
     assert d.actions == (Action.RELEASE,)                  # the pilot still flies it: no HOLD
-    assert k * DT == pytest.approx(3.0, abs=2 * DT)        # offboard_timeout
-    h = Harness()
-    h.step(), h.step(), h.step([Prepare()])
-    d = h.step(failed=[ActionFailure("start_offboard", "COMMAND_DENIED")])
-    assert d.state is State.ABORTED and Action.RELEASE in d.actions and Action.HOLD not in d.actions
-    assert "COMMAND_DENIED" in published(d, "abort")[0].reason
+    assert k * DT == pytest.approx(1.2 + 3.0, abs=2 * DT)  # warm-up + offboard_timeout
 
 
 # -- aborts -----------------------------------------------------------------------------------------
@@ -346,7 +411,16 @@ def test_each_safety_rule_aborts_the_run_holds_and_tells_the_peer(rule):
     d = h.run_until(State.ABORTED, max_s=3.0)
     (ab,) = published(d, "abort")
     assert ab.reason.startswith(rule) and ab.data["origin"] == "local"
-    assert Action.HOLD in d.actions and d.setpoint is None
+    assert d.setpoint is None
+    if rule == "autopilot":
+        # decided on telemetry from an autopilot that is not connected: no HOLD now (it would be
+        # delivered late); one as soon as fresh telemetry shows PX4 still in OFFBOARD
+        assert Action.HOLD not in d.actions and Action.RELEASE in d.actions   # the stream stops: PX4's failsafe
+        assert all(Action.HOLD not in h.step().actions for _ in range(10))
+        h.tel_kw = {}
+        assert Action.HOLD in h.step().actions
+    else:
+        assert Action.HOLD in d.actions
     for _ in range(5):
         assert h.step().setpoint is None
 
@@ -507,3 +581,46 @@ def test_a_prepare_in_the_tick_the_plan_arrives_is_refused_not_half_taken():
     assert d.state is State.WAITING_TAKEOFF and Action.START_OFFBOARD not in d.actions
     assert _refusals(d, "prepare") and d.setpoint is None
     assert h.step([Prepare()]).state is State.TRANSIT
+
+
+# -- commands on fresh telemetry only; failsafe named (issue 13) -----------------------------------
+
+def test_no_hold_is_decided_on_stale_telemetry_and_none_when_px4_has_left_offboard():
+    """A two-way link loss: telemetry goes stale, PX4's failsafe puts the vehicle in Position mode.
+    No HOLD may be decided while the telemetry is stale (it would be delivered when the link returns),
+    and none once fresh telemetry shows the failsafe's mode."""
+    h = Harness()
+    h.to_executing()
+    for age in (0.3, 0.7, 1.5, 3.0, 6.0):             # the telemetry ages: tracking rule, then timeout
+        h.tel_kw = {"age": age}
+        d = h.step()
+        assert Action.HOLD not in d.actions or age <= 0.5
+    assert h.core.state is State.ABORTED
+    holds = [h.step().actions.count(Action.HOLD) for _ in range(int(3.0 / DT))]
+    assert sum(holds) == 0                              # still stale: nothing queued behind the link
+    h.tel_kw, h.mode = {"age": 0.02}, "POSCTL"          # the link returns: PX4's failsafe has the vehicle
+    assert sum(h.step().actions.count(Action.HOLD) for _ in range(100)) == 0
+    h.mode = "OFFBOARD"                                 # (and confirmed: later telemetry changes nothing)
+    assert sum(h.step().actions.count(Action.HOLD) for _ in range(100)) == 0
+
+
+@pytest.mark.parametrize("failsafe, expected", [
+    ("Failsafe activated: no offboard signal, switching to POSCTL", "PX4 failsafe"),
+    (None, "left OFFBOARD for POSCTL (pilot or failsafe)")])
+def test_leaving_offboard_is_named_failsafe_only_when_px4_said_so(failsafe, expected):
+    h = Harness()
+    h.to_executing()
+    h.mode = "POSCTL"
+    h.tel_kw = {"failsafe": failsafe}
+    d = h.step()
+    assert d.state is State.PASSIVE and d.actions == (Action.RELEASE,)
+    assert expected in h.core.last_reason, h.core.last_reason
+
+
+def test_prepare_refused_naming_a_stream_that_arrives_too_slowly():
+    h = Harness()
+    h.step(), h.step()
+    h.tel_kw = {"stream_problems": ("LOCAL_POSITION_NED arrives at 1.0 Hz (needs >= 15 Hz; 30 Hz requested)",)}
+    d = h.step([Prepare()])
+    (r,) = [e for e in d.events if e.kind == "refused"]
+    assert "LOCAL_POSITION_NED arrives at 1.0 Hz" in r.reason and d.state is State.WAITING_TAKEOFF

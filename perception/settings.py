@@ -10,6 +10,7 @@ the file and the dotted key, e.g. ``robot1.yaml: perception.weights.w_d: must be
                      roi_margin_px: 64}  # segment the last frame's rope region grown by this; 0: whole image
       depth: {min: 0.2, max: 6.0}       # valid depth range [m]
       voxel_size: 0.01                  # [m], voxel grid in the camera frame
+      rope_diameter: 0.016              # [m] as the camera sees it: its points lie on the rope's near side
       gate: {ellipsoid_margin: 0.05, plane_tol: 0.03, fit_tol: 0.05, min_points: 8, plane_candidates: 48,
              max_roll_deg: 30.0, a2_sigmas: 2.0}   # margin widened by a2_sigmas·a2_sigma
       weights: {w_m: 100.0, w_d: 1.0, w_p: 100.0,      # parabola fit: A1, depth points, located A2
@@ -237,6 +238,11 @@ class PerceptionSettings:
                                            factory=SyntheticSettings)
     quality: QualitySettings = setting(doc="rope or not rope, and when an estimate is not to be trusted",
                                        factory=QualitySettings)
+    # The camera measures the rope's near surface; its axis lies π/4·radius farther along the ray on
+    # average over the rope's width (perception.cloud.to_axis). Not a constant of the plan (which
+    # carries length, mass, hook, attachment): only the camera's points depend on it
+    rope_diameter: float = setting(0.016, "the rope's thickness as the camera sees it (its points are moved "
+                                   "from the near surface onto the axis); 0: no correction", unit="m", min=0.0, max=0.2)
 
     @classmethod
     def _check(cls, v: dict, section: Section) -> None:

@@ -278,13 +278,20 @@ async def _latest_states(link: Link, subs: dict[int, "object"], timeout: float) 
     return {r: s.latest for r, s in subs.items()}
 
 
-async def _wait_states(subs: dict, want: str, timeout: float, phase: str, counter: int | None = None) -> None:
+async def _wait_states(subs: dict, want: str, timeout: float, phase: str, counter: int | None = None,
+                       halted_before: Iterable[int] = ()) -> None:
     """Until every robot's latest state is `want`; RobotFailed as soon as one is halted, or has
-    refused the command with `counter`."""
+    refused the command with `counter`. `halted_before`: robots that were aborted before the command
+    (a new run after an abort): their halted state counts only once they were seen leaving it."""
     deadline = time.monotonic() + timeout
+    old_halt = set(halted_before)
     while True:
         latest = {r: s.latest for r, s in subs.items()}
         for r, st in latest.items():
+            if r in old_halt and st is not None and st.state not in ("aborted", "passive"):
+                old_halt.discard(r)
+            if r in old_halt and not (st is not None and counter is not None and st.refused == counter):
+                continue
             if st is not None and counter is not None and st.refused == counter:
                 raise RobotFailed(f"robot{r} refused {phase}: {st.reason or 'no reason given'} "
                                   f"(it is {st.state})", r, st.state, st.reason)
@@ -336,7 +343,8 @@ async def start(link: Link, signer: GroundSigner, lead_s: float, timeout: float,
         link.send_command(signed)
         sent = True
         log.info("prepare sent (plan %s); waiting until %s are ready", digest[:12], _names(robots))
-        await _wait_states(subs, "ready", timeout, "prepare", cmd.counter)
+        await _wait_states(subs, "ready", timeout, "prepare", cmd.counter,
+                           halted_before=[r for r, st in states.items() if st.state == "aborted"])
         t0 = signer.clock() + lead_s
         cmd, signed = signer.command("start", t0=t0, plan_digest=digest, reason="mission start")
         link.send_command(signed)

@@ -511,6 +511,12 @@ class Runner:
         decision = self.core.tick(now, obs)
         if any(ev.kind == "start_accepted" for ev in decision.events):
             self.mission_clock.anchor(now, now_mono)   # plan time on the monotonic clock from here on
+        if any(ev.kind == "state" and ev.data.get("state") == CoreState.TRANSIT.value for ev in decision.events):
+            # a run begins (again, after a finished or aborted one): the vehicle's setpoint stream,
+            # closed for good when the last run left OFFBOARD, may stream again
+            reopen = getattr(vehicle, "reopen_stream", None)
+            if reopen is not None and self._vehicle_ready:
+                reopen()
         await self._execute(vehicle, decision)
         self._hold_if_released_in_offboard(decision, tel, now_mono)
         self._publish(link, decision, obs.telemetry, now, now_mono)

@@ -13,7 +13,8 @@ autopilot_url: udpin://127.0.0.1:14542   # MAVSDK 4 URL: listen for the mock aut
 world_origin:               # geodetic position of the RTK base = origin of the world frame W
   lat_deg: 37.4125          # latitude, degrees (WGS-84)  -- MEASURE AND SET FOR YOUR SITE
   lon_deg: -6.0011          # longitude, degrees
-  alt_m: 10.0               # ellipsoidal altitude, metres
+  alt_m: 10.0               # altitude AMSL (above mean sea level), metres: what PX4 reports for its EKF
+                            # origin, NOT the ellipsoidal height a GNSS survey gives (~50 m apart in Spain)
 
 link:                       # Zenoh link to the ground computer and to robot 2
   prefix: litter            # key prefix; each robot pair sharing a network needs its own
@@ -59,6 +60,8 @@ limits:
                             # (max_speed + correction.rate_max) x period + setpoint_tolerance)
   max_accel: 4.0            # m/s², largest acceleration between the plan's samples
   setpoint_tolerance: 0.02  # m added to the setpoint guard's step
+  datum_tolerance: 10.0     # m: prepare/start are refused when world_origin.alt_m and the vehicle's EKF
+                            # origin altitude (both AMSL) differ by more (a wrong datum puts every setpoint off)
   takeover_distance: 1.0    # m: the first setpoint when the runner takes control at most this far from the
                             # vehicle (else abort): a frame or origin error shows here, not as a dash
   plan:                     # a plan is refused (push fails naming the rule and the time) unless it keeps

@@ -253,6 +253,7 @@ def _limits(lim: Section) -> tuple[CorrectionLimits, SafetyLimits]:
         plan=plan_limits,
         takeover_distance=lim.number("takeover_distance", d.takeover_distance, min=0.05, max=50.0),
         setpoint_tolerance=lim.number("setpoint_tolerance", d.setpoint_tolerance, min=0.0, max=1.0),
+        datum_tolerance=lim.number("datum_tolerance", d.datum_tolerance, min=0.1, max=1000.0),
         min_separation=lim.number("min_separation", d.min_separation, min=0.1, max=10.0),
         tracking_error_max=tracking_max,
         tracking_error_time=tracking_time,

@@ -47,7 +47,8 @@ from planner.validate import InputError
 
 @dataclass(frozen=True)
 class GeoPoint:
-    """A geodetic position: latitude and longitude in degrees (WGS-84), altitude in metres."""
+    """A geodetic position: latitude and longitude in degrees (WGS-84), altitude in metres AMSL (above
+    mean sea level: PX4's datum for its EKF origin and altitudes, and so the world origin's too)."""
 
     lat_deg: float
     lon_deg: float

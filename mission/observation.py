@@ -60,6 +60,9 @@ class Telemetry:
     age: float = 0.0                     # s since the last position update
     failsafe: Optional[str] = None       # a recent PX4 STATUSTEXT naming a failsafe (None: none seen)
     stream_problems: tuple = ()          # telemetry streams arriving below what the runner needs (texts)
+    #: (world_origin.alt_m, the vehicle's EKF origin altitude), both m AMSL -- PX4's origin and
+    #: altitudes are AMSL, so the config's must be too; None when the origin is not known
+    datum: Optional[tuple] = None
 
 
 @dataclass(frozen=True)

@@ -72,7 +72,9 @@ def telemetry_from_state(vs: Any, transform: Optional[WorldNedTransform], now_mo
                      battery_percent=bat, connected=bool(vs.connected),
                      ekf_origin_known=transform is not None and bool(np.all(np.isfinite(p))), age=age,
                      failsafe=getattr(vs, "failsafe_text", None),
-                     stream_problems=tuple(getattr(vs, "stream_problems", ()) or ()))
+                     stream_problems=tuple(getattr(vs, "stream_problems", ()) or ()),
+                     datum=None if transform is None else (float(transform.base.alt_m),
+                                                           float(transform.ekf_origin.alt_m)))
 
 
 def setpoint_to_ned(sp: Setpoint, transform: WorldNedTransform) -> tuple[np.ndarray, np.ndarray, float]:

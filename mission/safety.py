@@ -178,6 +178,7 @@ class SafetyLimits:
     plan: PlanRuleLimits = PlanRuleLimits()   # the plan rules' margins and the vehicle's max speed/accel
     takeover_distance: float = 1.0       # m: the first setpoint when taking control at most this far away
     setpoint_tolerance: float = 0.02     # m added to the setpoint guard's (max_speed + correction rate) · Δt
+    datum_tolerance: float = 10.0        # m, |world_origin.alt_m - the vehicle's EKF origin altitude| (AMSL)
 
 
 class Response(str, enum.Enum):
@@ -202,6 +203,20 @@ def separation_violation(p_self: np.ndarray, p_peer: np.ndarray, min_separation:
     dist = float(np.linalg.norm(np.asarray(p_self, float) - np.asarray(p_peer, float)))
     if dist < min_separation:
         return f"separation {dist:.2f} m below limits.min_separation {min_separation:.2f} m"
+    return None
+
+
+def datum_violation(datum: Optional[tuple], tolerance: float) -> Optional[str]:
+    """The world origin's altitude and the vehicle's EKF origin altitude (both m AMSL, as PX4 reports
+    its origin) further apart than `tolerance`: a wrong datum (e.g. an ellipsoidal height, ~50 m off
+    the geoid in Spain) or a wrong world_origin -- every setpoint would be that far off in z."""
+    if datum is None:
+        return None
+    world, ekf = (float(x) for x in datum)
+    if not (math.isfinite(world) and math.isfinite(ekf)) or abs(world - ekf) > tolerance:
+        return (f"world_origin.alt_m is {world:.1f} m AMSL but the vehicle's EKF origin is at {ekf:.1f} m AMSL: "
+                f"{abs(world - ekf):.1f} m apart (limits.datum_tolerance {tolerance:g} m); set world_origin.alt_m "
+                "to the base's AMSL altitude (not its ellipsoidal height)")
     return None
 
 
@@ -372,6 +387,8 @@ class SafetySupervisor:
         elif why := battery_violation(tel.battery_percent, lim.battery_min_percent):
             out.append(why)
         if why := gps_violation(tel.gps_fix_type, lim.gps_fix_min):
+            out.append(why)
+        if why := datum_violation(tel.datum, lim.datum_tolerance):
             out.append(why)
         if not obs.peer_alive or obs.peer is None or obs.peer.age > lim.peer_freeze_after:
             out.append("peer not heard from" if obs.peer is None or not obs.peer_alive

@@ -108,7 +108,9 @@ servo:                      # shape visual-servoing controller (mission/servo.py
   dp_max: 0.5               # m, bound on each robot's accumulated correction
 
 perception:                 # rope estimator (perception/settings.py documents every key)
-  rope_length: 2.8          # m
+  rope_length: 2.8          # m, optional: the plan is the one source of the rope's constants (the estimator
+                            # and the servo take them from the held plan); stated here, a plan for another
+                            # rope is refused naming both values -- a check that this robot carries that rope
   weights:                  # trust in each source (the rope points locate A2; robot 2's GPS is a prior)
     depth_sigma: 0.01       # m, 1-σ of a rope point measured by robot 1's camera
     a2_sigma: 0.05          # m, 1-σ of A2 from robot 2's position: RTK float on robot 2 (gps_fix_min rtk_float); plain GPS: 0.5

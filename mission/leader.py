@@ -23,6 +23,8 @@ clock in the fast simulation). No I/O, no clock.
 """
 from __future__ import annotations
 
+import dataclasses
+
 from dataclasses import dataclass
 from typing import Any, Optional
 
@@ -76,6 +78,10 @@ class LeaderStep:
         self.last_estimate_t = estimate.t
         if self.servo is None or state is not State.EXECUTING or t0 is None or plan is None:
             return None
+        rope = getattr(plan, "rope_length", None)
+        if rope is not None and float(rope) != self.servo.rope_length:
+            # the plan is the one source of the rope's constants: a servo for this plan's rope (fresh)
+            self.servo = dataclasses.replace(self.servo, rope_length=float(rope))
         plan_time = min(max(now - t0, 0.0), float(plan.duration))
         s_ref = np.asarray(plan.servo_reference.sample(plan_time), float)
         peer_fresh = bool(peer_alive) and peer_age is not None and peer_age <= self.peer_freeze_after

@@ -549,12 +549,14 @@ class Runner:
             return None
         plan = self.core.plan
         z_att = float(getattr(plan, "attach_offset", DEFAULT_ATTACH_OFFSET)) if plan is not None else DEFAULT_ATTACH_OFFSET
+        # the plan is the one source of the rope's constants: the estimator takes its length from here
+        rope = float(getattr(plan, "rope_length", math.nan)) if plan is not None else math.nan
         peer_p = None if peer is None else peer.position
         if self.robot == 1:
-            return Scene(now, tel.position, float(tel.yaw), peer_p, z_att)
+            return Scene(now, tel.position, float(tel.yaw), peer_p, z_att, rope)
         if peer is None:
             return None
-        return Scene(now, peer.position, float(peer.yaw), tel.position, z_att)
+        return Scene(now, peer.position, float(peer.yaw), tel.position, z_att, rope)
 
     async def _execute(self, vehicle, decision: Decision) -> None:
         sp = decision.setpoint

@@ -50,6 +50,7 @@ from __future__ import annotations
 import dataclasses
 import functools
 import logging
+import math
 import multiprocessing
 import os
 import signal
@@ -80,8 +81,8 @@ PROCESS_SCHED_IDLE = True
 STOP_TIMEOUT = 1.0
 #: seconds the runner waits at start-up for the estimator process to open a RealSense
 REALSENSE_OPEN_TIMEOUT = 20.0
-#: the shared scene slot: [seq, t, p1 (3), yaw1, has_p2, p2 (3), z_att]
-_SCENE_LEN = 11
+#: the shared scene slot: [seq, t, p1 (3), yaw1, has_p2, p2 (3), z_att, rope_length]
+_SCENE_LEN = 12
 
 
 @dataclasses.dataclass(frozen=True)
@@ -93,6 +94,7 @@ class Scene:
     yaw1: float                # robot 1 yaw ψ, rad
     p2: Optional[np.ndarray]   # robot 2 position (its last pose), m; None before one arrived
     z_att: float               # m, robot CoM above its attachment point
+    rope_length: float = math.nan  # m, the held plan's rope (NaN before a plan: perception.rope_length is used)
 
 
 def pose_from_scene(scene: Optional[Scene]):
@@ -110,13 +112,15 @@ class PerceptionWorker:
 
     def __init__(self, read_frame: Callable[[], Any], settings, *, rate_hz: float = 30.0,
                  wall_clock: Callable[[], float] = time.time, on_close: Optional[Callable[[], None]] = None,
-                 name: str = "perception", nice: int = WORKER_NICE):
+                 name: str = "perception", nice: int = WORKER_NICE,
+                 scene: Optional[Callable[[], Optional[Scene]]] = None):
         from perception.pipeline import FilteredPipeline
 
         if not rate_hz > 0:
             raise ValueError(f"rate_hz must be > 0, got {rate_hz}")
         self.read_frame, self.rate_hz, self.wall_clock = read_frame, float(rate_hz), wall_clock
         self.pipeline = FilteredPipeline(settings)
+        self._rope_of = rope_of_scene(scene) if scene is not None else None   # the plan's rope
         self._on_close = on_close
         self._lock = threading.Lock()
         self._latest = None
@@ -165,7 +169,7 @@ class PerceptionWorker:
             except (AttributeError, OSError) as exc:
                 log.debug("%s: cannot lower the worker's priority: %s", self.name, exc)
         run_frames(self.read_frame, self.pipeline, self.rate_hz, self._stop, self.wall_clock, self._publish,
-                   self._count_error, self.name)
+                   self._count_error, self.name, rope_of=self._rope_of)
 
     def _publish(self, raw, filtered) -> None:
         with self._lock:
@@ -179,16 +183,34 @@ class PerceptionWorker:
         return self.errors
 
 
+def rope_of_scene(scene: Callable[[], Optional[Scene]]) -> Callable[[], Optional[float]]:
+    """The held plan's rope length from the runner's newest scene (None before a plan)."""
+    def rope() -> Optional[float]:
+        s = scene()
+        L = None if s is None else float(s.rope_length)
+        return L if L is not None and math.isfinite(L) and L > 0 else None
+    return rope
+
+
 def run_frames(read_frame: Callable[[], Any], pipeline, rate_hz: float, stop: threading.Event,
                wall_clock: Callable[[], float], publish: Callable[[Any, Any], None],
-               count_error: Callable[[], int], name: str) -> None:
+               count_error: Callable[[], int], name: str,
+               rope_of: Optional[Callable[[], Optional[float]]] = None) -> None:
     """The worker loop (thread or child process): at most `rate_hz` frames per second, each stamped
     with `wall_clock()` when grabbed, through `pipeline` (FilteredPipeline) -> publish(raw, filtered).
     A failing read or estimator is counted and logged; the loop goes on. Ends on `stop` or when the
-    source raises StopIteration."""
+    source raises StopIteration. `rope_of()`: the held plan's rope length (None before a plan): the
+    plan is the one source of the rope's constants, so the estimator is rebuilt with it when it
+    changes (before a plan, `perception.rope_length` serves)."""
+    from perception.pipeline import FilteredPipeline
+
     period = 1.0 / rate_hz
     next_t = time.monotonic()
     while not stop.is_set():
+        L = rope_of() if rope_of is not None else None
+        if L is not None and L != pipeline.pipeline.settings.rope_length:
+            log.info("%s: rope length %.3f m from the plan (was %.3f m)", name, L, pipeline.pipeline.settings.rope_length)
+            pipeline = FilteredPipeline(pipeline.pipeline.settings.replace(rope_length=L))
         t = wall_clock()
         try:
             frame = read_frame()
@@ -228,13 +250,14 @@ def synthetic_source(settings, scene: Callable[[], Optional[Scene]], background:
 
     camera = SyntheticCamera(settings)
     rng = np.random.default_rng()
+    rope = rope_of_scene(scene)
 
     def read():
         pose = pose_from_scene(scene())
         if pose is None:
             return None
         T_body, a1, a2 = pose
-        return camera.render(T_body @ camera.T_body_camera, a1, a2, settings.rope_length,
+        return camera.render(T_body @ camera.T_body_camera, a1, a2, rope() or settings.rope_length,
                              background=background, rng=rng)
     return read, None
 
@@ -293,6 +316,7 @@ class SceneSlot:
                 a[6] = 1.0
                 a[7], a[8], a[9] = (float(v) for v in p2)
             a[10] = scene.z_att
+            a[11] = scene.rope_length
             a[0] = self._seq
         finally:
             self.lock.release()
@@ -307,7 +331,7 @@ class SceneSlot:
             self.lock.release()
         if v[0] == 0:
             return None
-        return Scene(v[1], np.array(v[2:5]), v[5], np.array(v[7:10]) if v[6] else None, v[10])
+        return Scene(v[1], np.array(v[2:5]), v[5], np.array(v[7:10]) if v[6] else None, v[10], v[11])
 
 
 class PerceptionProcess:
@@ -563,7 +587,8 @@ def _child_main(factory, settings, rate_hz, name, priority, parent_pid, slot: Sc
         pipeline = FilteredPipeline(settings)
         out.send(("opened",))         # before the sender thread has anything to send
         _lower_priority(*priority)    # after the imports and the source's start-up, done at normal priority
-        run_frames(read, pipeline, rate_hz, stop, time.time, publish, count_error, name)
+        run_frames(read, pipeline, rate_hz, stop, time.time, publish, count_error, name,
+                   rope_of=rope_of_scene(slot.read))
     finally:
         if close is not None:
             try:
@@ -611,7 +636,7 @@ def perception_for_config(cfg, runner):
         raise
     except Exception as exc:      # RealSenseUnavailable: no device
         raise InputError(str(exc), "camera.source", cfg.source) from None
-    return PerceptionWorker(read, settings, on_close=close)
+    return PerceptionWorker(read, settings, on_close=close, scene=lambda: runner.scene)
 
 
 __all__ = ["PROCESS_SCHED_IDLE", "PerceptionWorker", "PerceptionProcess", "SceneSlot", "Scene", "pose_from_scene", "perception_for_config",

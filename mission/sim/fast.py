@@ -201,8 +201,9 @@ class FastSimulation:
 
         # The scenario's image size and depth noise, the same field of view (as in real time).
         ps = camera_perception_settings(self.opt.perception_settings or PerceptionSettings(), self.settings, self.L)
-        self._camera = SyntheticCamera(ps)
-        self._pipeline = RopePipeline(ps)
+        self._camera = SyntheticCamera(ps)               # the world's rope (the scenario's) is rendered
+        # the estimator takes the rope from the plan, as in the field (the plan is the one source)
+        self._pipeline = RopePipeline(ps.replace(rope_length=float(self.plan.rope_length)))
 
     def _estimate_shape(self, now: float) -> Optional[Any]:
         """Robot 1's filtered estimate of the rope at `now` (None: the frame was dropped)."""

@@ -728,7 +728,7 @@ class Runner:
         except Exception:
             log.exception("robot%d: the last tick of the clean stop failed; publishing the abort and holding",
                           self.robot)
-            self._last_reason = why
+            core.last_reason = why
             try:
                 if link.session is not None:
                     self._publish_state(link, CoreState.ABORTED.value, tel, now)

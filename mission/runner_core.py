@@ -244,7 +244,7 @@ class RunnerCore:
         setpoint = self._step(now, dt, obs)
         self._last_setpoint = setpoint if setpoint is not None else self._last_setpoint
         for ev in self._events:
-            if ev.kind in ("state", "abort", "refused", "plan_rejected") and ev.reason:
+            if ev.kind in ("state", "abort", "refused", "plan_rejected", "plan_dropped", "hold") and ev.reason:
                 self.last_reason = ev.reason
         return Decision(self.state, setpoint, tuple(self._actions), tuple(self._events),
                         self._log_records(now, obs, setpoint))

@@ -154,3 +154,58 @@ async def test_an_unexpected_exception_holds_first_then_ends_the_run_with_the_re
         finally:
             for rig in rigs.values():
                 await rig.finish()
+
+
+@pytest.mark.slow
+async def test_the_setpoint_guard_aborts_rather_than_send_a_jump(mock_vehicle_factory, link_net, tmp_path):
+    """A 5 m jump appears in robot 1's trajectory mid-flight, behind the plan check (a bug): seen from
+    the autopilot's side, no setpoint it received ever jumped; the runner aborted naming the guard."""
+    import numpy as np
+
+    from tests.runner_e2e_rig import fly_to_ready
+
+    plan = short_plan()
+    rigs = {r: make_robot(r, plan, mock_vehicle_factory, link_net, tmp_path) for r in (1, 2)}
+    signer = ground.GroundSigner.from_settings(link_net.settings("ground"))
+    received: list = []
+
+    async def watch_setpoints(ap):
+        last = None
+        while True:
+            sp = ap.last_setpoint
+            if sp is not None and sp is not last:
+                received.append(np.array(sp.position, float))
+                last = sp
+            await asyncio.sleep(0.002)
+
+    async with Link(link_net.settings("ground"), "ground") as glink:
+        for rig in rigs.values():
+            rig.start(connect_timeout=20.0)
+        watcher = None
+        try:
+            await fly_to_ready(rigs, glink, signer, plan)
+            await ground.start(glink, signer, lead_s=0.6, timeout=20.0, confirm_timeout=3.0)
+            watcher = asyncio.create_task(watch_setpoints(rigs[1].ap))
+            await asyncio.sleep(1.0)
+            core = rigs[1].runner.core
+            own = core._own
+            t_jump = time.time() - core.t0 + 0.3
+
+            class Jumping:                     # the trajectory jumps 5 m north 0.3 s from now
+                def sample(self, t):
+                    p, v, yaw = own.sample(t)
+                    return (np.asarray(p) + [5.0, 0.0, 0.0] if t >= t_jump else p), v, yaw
+
+            core._own = Jumping()
+            await wait_until(lambda: rigs[1].runner.state.value == "aborted", 3.0, "robot 1 aborted")
+            assert rigs[1].runner.reason.startswith("setpoint guard: setpoint moved 5.")
+            await wait_mode(rigs[1].ap, "HOLD", 3.0)
+            await wait_until(lambda: rigs[2].runner.state.value == "aborted", 3.0, "robot 2 told")
+            steps = np.linalg.norm(np.diff(np.array(received), axis=0), axis=1)
+            assert len(received) > 20 and steps.max() < 0.2, steps.max()   # NED, at the autopilot
+        finally:
+            if watcher is not None:
+                watcher.cancel()
+                await asyncio.gather(watcher, return_exceptions=True)
+            for rig in rigs.values():
+                await rig.finish()

@@ -301,7 +301,8 @@ def main() -> None:
         bc50, bc95 = pct(results["baseline"][3], 50), pct(results["baseline"][3], 95)
         print(f"  speed-up {name} vs baseline: wall p50 {b50 / p50:5.1f}x  p95 {b95 / p95:5.1f}x   "
               f"CPU p50 {bc50 / c50:5.1f}x  p95 {bc95 / c95:5.1f}x")
-    print("\naccuracy against the catenary truth (its least-squares parabola through both attachments)")
+    print("\naccuracy against the truth (the servo's shape of the true attachments: the parabola of length L); "
+          "the project's over its good estimates on frames with the rope")
     for name, (_, _, r, _) in results.items():
         accuracy(name, r)
     for name in variants:

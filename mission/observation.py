@@ -59,6 +59,7 @@ class Telemetry:
     ekf_origin_known: bool               # the vehicle's EKF origin is known (needed for W <-> NED)
     age: float = 0.0                     # s since the last position update
     failsafe: Optional[str] = None       # a recent PX4 STATUSTEXT naming a failsafe (None: none seen)
+    mode_fresh: bool = True              # flight_mode heard in a recent heartbeat after the last telemetry gap
     stream_problems: tuple = ()          # telemetry streams arriving below what the runner needs (texts)
 
 

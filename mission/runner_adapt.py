@@ -71,7 +71,7 @@ def telemetry_from_state(vs: Any, transform: Optional[WorldNedTransform], now_mo
                      armed=bool(vs.armed), in_air=bool(vs.in_air), gps_fix_type=int(vs.gps_fix_type),
                      battery_percent=bat, connected=bool(vs.connected),
                      ekf_origin_known=transform is not None and bool(np.all(np.isfinite(p))), age=age,
-                     failsafe=getattr(vs, "failsafe_text", None),
+                     failsafe=getattr(vs, "failsafe_text", None), mode_fresh=bool(getattr(vs, "mode_fresh", True)),
                      stream_problems=tuple(getattr(vs, "stream_problems", ()) or ()))
 
 

@@ -358,8 +358,9 @@ class RunnerCore:
             self._events.append(Event("info", f"action {action} failed: {message}", True, {"action": action}))
 
     def fresh(self, tel: Optional[Telemetry]) -> bool:
-        """Telemetry a mode command may be decided on: connected, position no older than command_max_age."""
-        return tel is not None and tel.connected and tel.age <= self.settings.command_max_age
+        """Telemetry a mode command may be decided on: connected, position no older than command_max_age,
+        and the flight mode heard again since any gap in the telemetry (a heartbeat after a link loss)."""
+        return tel is not None and tel.connected and tel.mode_fresh and tel.age <= self.settings.command_max_age
 
     def _keep_holding(self, now: float, tel: Optional[Telemetry]) -> None:
         """After an abort: HOLD while fresh telemetry shows PX4 still in OFFBOARD (repeated every

@@ -102,6 +102,12 @@ STREAM_RATES: tuple[StreamRate, ...] = (
 RATE_WINDOW_S = 2.0
 #: a mode/arming command decided longer ago than this (s), or on telemetry older than this, is dropped
 COMMAND_LIFETIME_S = 0.5
+#: the flight mode is known only from a heartbeat (PX4: 1 Hz) younger than this (s) that came after
+#: the last gap in the position stream: after a link loss the position returns before the first
+#: heartbeat, and until then the mode on record is the one from before the loss
+HEARTBEAT_FRESH_S = 1.5
+#: a pause of the position stream longer than this (s) is a gap (the mode must be heard again)
+TELEMETRY_GAP_S = 0.5
 #: status texts kept (with their time) for failsafe naming and refusal reasons
 STATUS_TEXTS_KEPT = 50
 #: a STATUSTEXT naming a failsafe counts for the mode change it explains this long (s)
@@ -139,6 +145,8 @@ def command_stale(basis: CommandBasis, now: "VehicleState") -> str | None:
         return "autopilot not connected"
     if now.position_age is None or now.position_age > life:
         return f"telemetry is {now.position_age if now.position_age is not None else math.inf:.2f} s old"
+    if basis.flight_mode is not None and not now.mode_fresh:
+        return "the flight mode has not been heard since the telemetry returned"
     if basis.flight_mode is not None and now.flight_mode != basis.flight_mode:
         return f"flight mode is {now.flight_mode} now, the decision saw {basis.flight_mode}"
     if basis.armed is not None and now.armed != basis.armed:
@@ -221,6 +229,8 @@ class VehicleState:
     health: Health = field(default_factory=Health)
     status_text: str | None = None  # the autopilot's last STATUSTEXT
     mode_time: float | None = None  # time.monotonic() of the last flight-mode change seen
+    heartbeat_time: float | None = None  # time.monotonic() of the last heartbeat (flight-mode report)
+    gap_end: float | None = None  # time.monotonic() the position stream resumed after its last gap
     stream_rates: dict = field(default_factory=dict)  # measured Hz by StreamRate.key (after RATE_WINDOW_S)
     stream_problems: tuple = ()  # rate_problems(stream_rates): streams below what the runner needs
     stream_closed: str | None = None  # why the setpoint stream is closed (None: open)
@@ -230,6 +240,13 @@ class VehicleState:
     def position_age(self) -> float | None:
         """Seconds since the last local-position update (None before the first)."""
         return None if self.position_time is None else self.time - self.position_time
+
+    @property
+    def mode_fresh(self) -> bool:
+        """The flight mode on record was reported by a recent heartbeat heard after the last telemetry gap."""
+        hb = self.heartbeat_time
+        return (hb is not None and self.time - hb <= HEARTBEAT_FRESH_S
+                and (self.gap_end is None or hb >= self.gap_end))
 
     @property
     def battery_percent(self) -> float | None:
@@ -424,6 +441,9 @@ class Vehicle:
                 self._v[key] = convert(x)
                 t = now()
                 if stamp:
+                    last = self._v.get(key + "_time")
+                    if last is not None and t - last > TELEMETRY_GAP_S:
+                        self._v["gap_end"] = t
                     self._v[key + "_time"] = t
                 if counted is not None:
                     counted.append(t)
@@ -450,8 +470,10 @@ class Vehicle:
 
     def _on_flight_mode(self, mode) -> None:
         name = mode.name
+        t = time.monotonic()
+        self._v["heartbeat_time"] = t  # MAVSDK reports the flight mode on every heartbeat
         if name != self._v.get("flight_mode"):
-            self._v["mode_time"] = time.monotonic()
+            self._v["mode_time"] = t
         self._v["flight_mode"] = name
         if name == "OFFBOARD":
             self._offboard_seen = self._stream_closed is None
@@ -555,7 +577,8 @@ class Vehicle:
             kw["health"] = Health(h.is_gyrometer_calibration_ok, h.is_accelerometer_calibration_ok,
                                   h.is_magnetometer_calibration_ok, h.is_local_position_ok, h.is_global_position_ok,
                                   h.is_home_position_ok, h.is_armable)
-        for key in ("flight_mode", "armed", "in_air", "landed_state", "ekf_origin", "status_text", "mode_time"):
+        for key in ("flight_mode", "armed", "in_air", "landed_state", "ekf_origin", "status_text", "mode_time",
+                    "heartbeat_time", "gap_end"):
             if key in v:
                 kw[key] = v[key]
         t = time.monotonic()

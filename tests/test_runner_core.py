@@ -598,7 +598,10 @@ def test_no_hold_is_decided_on_stale_telemetry_and_none_when_px4_has_left_offboa
     assert h.core.state is State.ABORTED
     holds = [h.step().actions.count(Action.HOLD) for _ in range(int(3.0 / DT))]
     assert sum(holds) == 0                              # still stale: nothing queued behind the link
-    h.tel_kw, h.mode = {"age": 0.02}, "POSCTL"          # the link returns: PX4's failsafe has the vehicle
+    # the position is back before PX4's next heartbeat: the mode on record (OFFBOARD) is from before
+    h.tel_kw = {"age": 0.02, "mode_fresh": False}
+    assert sum(h.step().actions.count(Action.HOLD) for _ in range(40)) == 0
+    h.tel_kw, h.mode = {"age": 0.02}, "POSCTL"          # the heartbeat: PX4's failsafe has the vehicle
     assert sum(h.step().actions.count(Action.HOLD) for _ in range(100)) == 0
     h.mode = "OFFBOARD"                                 # (and confirmed: later telemetry changes nothing)
     assert sum(h.step().actions.count(Action.HOLD) for _ in range(100)) == 0

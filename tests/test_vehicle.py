@@ -137,3 +137,113 @@ async def test_setpoint_watchdog_ends_offboard_when_the_runner_hangs_but_not_aft
                 await v.wait_for(lambda s: s.flight_mode == "POSCTL", 2.0, "POSCTL")
                 await asyncio.sleep(0.8)  # no more setpoints: the watchdog must not take over from the pilot
                 assert ap.mode == "POSCTL" and v.watchdog_tripped_at is None
+
+
+# -- issue 13: the stream ends with OFFBOARD, commands with a lifetime, stream rates ----------------
+
+async def _offboard_after_warmup(v, p, seconds: float = 1.2):
+    """Stream setpoints for `seconds` (PX4 wants more than a second), then ask for OFFBOARD."""
+    for _ in range(int(seconds / 0.05)):
+        await v.set_setpoint(p, [0.0, 0.0, 0.0], 0.0)
+        await asyncio.sleep(0.05)
+    await v.start_offboard()
+    await v.wait_for(lambda s: s.flight_mode == "OFFBOARD", 2.0, "OFFBOARD")
+
+
+async def test_rc_switch_early_in_offboard_ends_mavsdks_stream_within_one_heartbeat(mock_vehicle_factory):
+    """MAVSDK ignores non-OFFBOARD heartbeats for 3 s after offboard.start() (offboard_impl.cpp
+    process_heartbeat) and keeps re-sending; the Vehicle closes the stream itself, measured at the
+    autopilot, and refuses setpoints afterwards."""
+    from mission.vehicle import StreamClosed
+
+    ap = mock_vehicle_factory()
+    async with Vehicle(f"udpin://127.0.0.1:{ap.port}") as v:
+        await v.connect(10.0)
+        ap.pilot_takeoff(1.0)
+        s = await v.wait_for(lambda s: s.in_air and s.position_ned is not None, 5.0, "in the air")
+        await _offboard_after_warmup(v, s.position_ned.copy())
+        t_switch = time.monotonic()
+        ap.rc_mode_switch("POSCTL")                  # 0.0 s after start(): inside MAVSDK's 3 s grace
+        await v.wait_for(lambda s: s.flight_mode == "POSCTL", 1.0, "POSCTL")
+        with pytest.raises(StreamClosed, match="left OFFBOARD"):
+            await v.set_setpoint(s.position_ned, [0.0, 0.5, 0.0], 0.0)
+        await asyncio.sleep(3.5)
+        assert ap.last_setpoint_time - t_switch < 1.0   # one heartbeat period at most (measured: ms)
+        assert ap.mode == "POSCTL" and v.state().stream_closed
+
+
+async def test_a_hold_decided_before_a_link_loss_is_dropped_not_delivered(mock_vehicle_factory):
+    from mission.vehicle import CommandBasis, CommandDropped
+
+    ap = mock_vehicle_factory()
+    async with Vehicle(f"udpin://127.0.0.1:{ap.port}") as v:
+        await v.connect(10.0)
+        ap.pilot_takeoff(1.0)
+        s = await v.wait_for(lambda s: s.in_air and s.position_age is not None and s.position_age < 0.1,
+                             5.0, "in the air")
+        await _offboard_after_warmup(v, s.position_ned.copy())
+        basis = CommandBasis.of(v.state())          # decided now, on fresh telemetry showing OFFBOARD
+        ap.link_loss(2.0)                            # both ways
+        await asyncio.sleep(0.8)
+        with pytest.raises(CommandDropped, match="decided .* ago|telemetry is"):
+            await v.hold(basis)
+        n = len(ap.commands_received)
+        await v.wait_for(lambda s: s.position_age is not None and s.position_age < 0.1, 6.0, "telemetry back")
+        assert ap.mode == "POSCTL"                   # PX4's offboard-loss failsafe (COM_OBL_RC_ACT = 0)
+        # the position is back before PX4's next heartbeat: the mode on record is the one before the loss
+        stale_mode = v.state()
+        if stale_mode.flight_mode == "OFFBOARD":
+            assert not stale_mode.mode_fresh
+        with pytest.raises(CommandDropped, match="not been heard|POSCTL now"):
+            await v.hold(CommandBasis.of(v.state()))
+        await v.wait_for(lambda s: s.mode_fresh and s.flight_mode == "POSCTL", 2.0, "the mode heard")
+        with pytest.raises(CommandDropped, match="flight mode is POSCTL now"):
+            await v.hold(CommandBasis(basis.flight_mode, True, time.monotonic(), time.monotonic()))
+        await asyncio.sleep(1.0)
+        assert [c for c in list(ap.commands_received)[n:] if c == 176] == []   # no DO_SET_MODE arrived
+        assert ap.mode == "POSCTL"
+
+
+async def test_stream_rates_are_asked_for_measured_and_shortfalls_named(mock_vehicle_factory):
+    """A PX4 Normal-mode link streams LOCAL_POSITION_NED at 1 Hz (mavlink_main.cpp MAVLINK_MODE_NORMAL)
+    until asked; the Vehicle asks (MAV_CMD_SET_MESSAGE_INTERVAL) and measures what arrives."""
+    from mission.vehicle import RATE_WINDOW_S
+
+    ap = mock_vehicle_factory()
+    async with Vehicle(f"udpin://127.0.0.1:{ap.port}") as v:
+        await v.connect(10.0)
+        s = await v.wait_for(lambda s: "pv" in s.stream_rates, RATE_WINDOW_S + 6.0, "measured rates")
+        await asyncio.sleep(RATE_WINDOW_S)
+        s = v.state()
+        assert s.stream_rates["pv"] == pytest.approx(30.0, rel=0.25) and s.stream_problems == ()
+        assert v.rate_requests["pv"] == "SUCCESS"
+    # an autopilot that refuses SET_MESSAGE_INTERVAL keeps its Normal-mode rates: named, with the rate
+    ap2 = mock_vehicle_factory(sysid=2)
+    ap2.deny_commands(511)
+    async with Vehicle(f"udpin://127.0.0.1:{ap2.port}") as v:
+        await v.connect(10.0)
+        s = await v.wait_for(lambda s: s.stream_problems, RATE_WINDOW_S + 6.0, "a stream problem")
+        assert v.rate_requests["pv"] != "SUCCESS"
+        assert any(p.startswith("LOCAL_POSITION_NED arrives at ") and "needs >= 15 Hz" in p
+                   for p in s.stream_problems), s.stream_problems
+        assert s.stream_rates["pv"] <= 1.5
+
+
+def test_command_stale_names_why():
+    from mission.vehicle import CommandBasis, VehicleState, command_stale
+
+    now = VehicleState(time=100.0, connected=True, position_time=99.9, flight_mode="OFFBOARD", armed=True, heartbeat_time=99.5)
+    fresh = CommandBasis("OFFBOARD", True, decided_at=99.95, telemetry_time=99.9)
+    assert command_stale(fresh, now) is None
+    assert "ago" in command_stale(CommandBasis("OFFBOARD", True, 99.0, 98.9), now)
+    assert "stale telemetry" in command_stale(CommandBasis("OFFBOARD", True, 99.95, 98.0), now)
+    assert "POSCTL now" in command_stale(fresh, VehicleState(time=100.0, connected=True, position_time=99.9,
+                                                             flight_mode="POSCTL", armed=True, heartbeat_time=99.5))
+    assert "old" in command_stale(fresh, VehicleState(time=100.0, connected=True, position_time=98.0,
+                                                      flight_mode="OFFBOARD", armed=True, heartbeat_time=99.5))
+    assert "not connected" in command_stale(fresh, VehicleState(time=100.0, connected=False, position_time=99.9,
+                                                                flight_mode="OFFBOARD", armed=True, heartbeat_time=99.5))
+    # the position came back (gap_end) after the last heartbeat: the mode on record predates the gap
+    assert "not been heard" in command_stale(fresh, VehicleState(time=100.0, connected=True, position_time=99.9,
+                                                                 flight_mode="OFFBOARD", armed=True,
+                                                                 heartbeat_time=99.5, gap_end=99.7))

@@ -32,6 +32,7 @@ COMMANDS: dict[str, str] = {
     "check": "preflight of the rig: autopilot, PX4 parameters, GPS, battery, camera, disk, key, link, clock",
     "autopilot": "a PX4-free MAVLink mock autopilot on loopback (tests, simulation)",
     "simulate": "the whole mission in closed loop on this machine",
+    "rehearse": "two simulated PX4s at a plan's start poses, for a hand rehearsal of the field procedure",
     "log": "summarise and plot flight logs (.mcap) of mission run",
     "config": "the keys of robot, ground and scenario files: type, default, range, unit, meaning",
 }

@@ -55,6 +55,9 @@ def run_runner(cfg, prog: str, *, perception=None, connect_timeout: float = 60.0
     writable_dir(cfg.log_dir, "log_dir", source=cfg.source)   # before the autopilot: exit 2 naming it
 
     received: list[str] = []
+    # a file-size limit must end in an error the runner handles (HOLD, abort, reason), not in the
+    # default SIGXFSZ action, which kills the process without a word
+    signal.signal(signal.SIGXFSZ, signal.SIG_IGN)
 
     async def main():
         loop = asyncio.get_running_loop()

@@ -6,6 +6,9 @@
 - One channel per topic, message encoding ``json``, with a JSON Schema (``jsonschema`` encoding)
   inferred from the topic's first record (or given with `schema=`), so Foxglove's plots and
   message paths know the fields. ``t`` (s, wall clock) becomes the MCAP log/publish time in ns.
+- Foxglove's well-known schemas next to them (`log_message`, and a `mirror` that derives them from
+  the records: `mission.foxglove_scene`): frame transforms, geographic fixes, the rope and the plan
+  as scene entities, protobuf-encoded by Foxglove's SDK, so its 3D and Map panels show the flight.
 - Crash safety: the writer is chunked; every `flush_interval` s (default 0.5 s), and at once for
   the urgent topics (state changes, events/aborts), the open chunk is closed, written and the file
   flushed to the OS. A crash or SIGKILL of the process therefore loses at most the records of the
@@ -18,6 +21,10 @@
   O_EXCL, so two runners cannot share one).
 - The writer does not consult the clock for record times (those are arguments); the flush schedule
   uses `time.monotonic` (an I/O shell concern, not the core's).
+- A write error (disk full, file-size limit, read-only or vanished medium: any OSError) never
+  propagates: the log stops writing for good, `error` says why (naming the file), `on_error(error)`
+  is called once (the runner then holds and publishes the abort), and later `log` calls are dropped.
+  What was flushed before stays readable with `read_records`.
 
 Requires mcap >= 1.6 (``Writer.flush``).
 """
@@ -105,8 +112,11 @@ class FlightLog:
 
     def __init__(self, path: str | Path, *, prefix: str = "run", flush_interval: float = 0.5,
                  fsync_interval: Optional[float] = 5.0, metadata: Optional[dict] = None,
-                 monotonic: Callable[[], float] = time.monotonic, wall_time: Optional[float] = None):
-        """`path`: a directory (a timestamped file is created in it) or a ``.mcap`` file name."""
+                 monotonic: Callable[[], float] = time.monotonic, wall_time: Optional[float] = None,
+                 mirror: Any = None):
+        """`path`: a directory (a timestamped file is created in it) or a ``.mcap`` file name.
+        `mirror`: a `mission.foxglove_scene.FoxgloveMirror` (or anything with its ``on_record``) whose
+        Foxglove messages are written next to each JSON record."""
         path = Path(path)
         if path.suffix != ".mcap":
             path = run_log_path(path, prefix, time.time() if wall_time is None else wall_time)
@@ -114,12 +124,19 @@ class FlightLog:
         self._writer = Writer(self._file, chunk_size=256 * 1024, compression=CompressionType.ZSTD)
         self._writer.start(profile="", library="litter-rope flightlog")
         self._channels: dict[str, int] = {}
+        self._fox_channels: dict[str, int] = {}
+        self._fox_schemas: dict[str, int] = {}
+        self.mirror = mirror
         self._flush_interval = flush_interval
         self._fsync_interval = fsync_interval
         self._monotonic = monotonic
         self._last_flush = self._last_fsync = monotonic()
         self._pending = 0
         self._closed = False
+        #: why writing stopped (an OSError's message naming the file), None while it works
+        self.error: Optional[str] = None
+        #: called once with `error` when a write fails (set by the runner)
+        self.on_error: Optional[Callable[[str], None]] = None
         if metadata:
             self.metadata("run", metadata)
 
@@ -137,20 +154,63 @@ class FlightLog:
         self._channels[topic] = cid
         return cid
 
+    def _failed(self, exc: OSError) -> None:
+        """A write failed: stop writing for good, keep what is on disk, tell `on_error` once."""
+        if self.error is not None:
+            return
+        self.error = f"cannot write the flight log {self.path}: {exc.strerror or exc}"
+        self._closed = True
+        try:
+            self._file.close()
+        except OSError:
+            pass                  # the buffered tail that could not be written is lost, nothing more
+        if self.on_error is not None:
+            self.on_error(self.error)
+
     def log(self, topic: str, t: float, record: dict) -> None:
-        """Write one record on `topic` at wall time `t` (s since the unix epoch)."""
+        """Write one record on `topic` at wall time `t` (s since the unix epoch); dropped after a
+        write error (`error`)."""
+        if self.error is not None:
+            return
         if self._closed:
             raise ValueError("flight log is closed")
         data = _jsonable(record)
-        cid = self.channel(topic, example=data)
-        ns = int(round(t * 1e9))
-        self._writer.add_message(channel_id=cid, log_time=ns, publish_time=ns,
-                                 data=json.dumps(data, separators=(",", ":")).encode())
+        try:
+            cid = self.channel(topic, example=data)
+            ns = int(round(t * 1e9))
+            self._writer.add_message(channel_id=cid, log_time=ns, publish_time=ns,
+                                     data=json.dumps(data, separators=(",", ":")).encode())
+        except OSError as exc:    # the writer wrote a full chunk
+            self._failed(exc)
+            return
         self._pending += 1
+        if self.mirror is not None:
+            for fox_topic, message in self.mirror.on_record(topic, t, data):
+                self.log_message(fox_topic, t, message)
         if topic in URGENT_TOPICS:
             self.flush()
         else:
             self.maybe_flush()
+
+    def log_message(self, topic: str, t: float, message: Any) -> None:
+        """Write a message of Foxglove's SDK (`foxglove.messages`, e.g. FrameTransform) on `topic` at
+        wall time `t` [s]: protobuf encoding, its schema (a FileDescriptorSet) taken from the SDK,
+        so Foxglove's 3D and Map panels decode it as their own."""
+        if self._closed:
+            raise ValueError("flight log is closed")
+        cid = self._fox_channels.get(topic)
+        if cid is None:
+            schema = message.get_schema()
+            sid = self._fox_schemas.get(schema.name)
+            if sid is None:
+                sid = self._writer.register_schema(name=schema.name, encoding=schema.encoding, data=bytes(schema.data))
+                self._fox_schemas[schema.name] = sid
+            cid = self._writer.register_channel(topic=topic, message_encoding=schema.encoding, schema_id=sid)
+            self._fox_channels[topic] = cid
+        ns = int(round(t * 1e9))
+        self._writer.add_message(channel_id=cid, log_time=ns, publish_time=ns, data=bytes(message.encode()))
+        self._pending += 1
+        self.maybe_flush()
 
     def log_many(self, t: float, records: Iterable[tuple[str, dict]]) -> None:
         """Write (topic, record) pairs, e.g. a runner `Decision.log`, all at time t."""
@@ -159,7 +219,13 @@ class FlightLog:
 
     def metadata(self, name: str, data: dict) -> None:
         """A key/value metadata record (values become strings), e.g. the config and the plan digest."""
-        self._writer.add_metadata(name, {str(k): str(v) for k, v in data.items()})
+        if self.error is not None:
+            return
+        try:
+            self._writer.add_metadata(name, {str(k): str(v) for k, v in data.items()})
+        except OSError as exc:
+            self._failed(exc)
+            return
         self.flush()
 
     def maybe_flush(self) -> None:
@@ -171,13 +237,16 @@ class FlightLog:
         """Close the open chunk and hand everything to the OS (survives a kill of this process)."""
         if self._closed:
             return
-        self._writer.flush()
-        self._pending = 0
-        now = self._monotonic()
-        self._last_flush = now
-        if self._fsync_interval is not None and now - self._last_fsync >= self._fsync_interval:
-            os.fsync(self._file.fileno())
-            self._last_fsync = now
+        try:
+            self._writer.flush()
+            self._pending = 0
+            now = self._monotonic()
+            self._last_flush = now
+            if self._fsync_interval is not None and now - self._last_fsync >= self._fsync_interval:
+                os.fsync(self._file.fileno())
+                self._last_fsync = now
+        except OSError as exc:
+            self._failed(exc)
 
     def close(self) -> None:
         """Write the summary (index, statistics) and close the file."""
@@ -188,8 +257,12 @@ class FlightLog:
             self._writer.finish()
             self._file.flush()
             os.fsync(self._file.fileno())
+        except OSError as exc:
+            self._closed = False
+            self._failed(exc)
         finally:
-            self._file.close()
+            if not self._file.closed:
+                self._file.close()
 
     def __enter__(self) -> "FlightLog":
         return self
@@ -202,7 +275,8 @@ def read_records(path: str | Path) -> Iterable[tuple[str, float, dict]]:
     """(topic, t s, record) of a flight log in file order, also of one cut short by a crash.
 
     Uses mcap's linear reader (a truncated file has no summary to seek with) and stops at the end
-    of the last complete record.
+    of the last complete record. Only the JSON channels (our records); Foxglove's protobuf channels
+    (`log_message`) are for Foxglove.
     """
     from mcap.exceptions import EndOfFile
     from mcap.reader import NonSeekingReader
@@ -210,6 +284,8 @@ def read_records(path: str | Path) -> Iterable[tuple[str, float, dict]]:
     with open(path, "rb") as f:
         try:
             for _schema, channel, message in NonSeekingReader(f).iter_messages(log_time_order=False):
+                if channel.message_encoding != "json":
+                    continue
                 yield channel.topic, message.log_time * 1e-9, json.loads(message.data)
         except EndOfFile:
             return

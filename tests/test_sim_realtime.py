@@ -104,7 +104,7 @@ def test_nominal_flight_captures_the_litter_and_writes_the_outputs(nominal):
     # What the robots flew: the hook followed p_hook and the robots kept apart (the MAVLink loop with
     # two EKF origins, the rope's pull and the runners' world<->NED conversions all in it).
     assert summary["hook_tracking"]["rms"] < 0.25, why
-    assert summary["min_separation"] > 0.6 * 0.8, why
+    assert summary["min_separation"] > 0.8, why         # config/robot*.yaml's limit, not a relaxed one
     assert summary["estimate_error"]["frames_with_estimate"] > 50, why  # robot 1 saw the rope all along
     for name in ("trajectories_3d.png", "shape.png", "hook.png", "sim.mcap"):
         assert (out / name).stat().st_size > 1000, name
@@ -115,6 +115,34 @@ def test_nominal_flight_captures_the_litter_and_writes_the_outputs(nominal):
     assert summary["processes"] == {"robot1": "exited with code 130", "robot2": "exited with code 130",
                                     "world": "exited with code 0"}, why
     assert _our_processes() - before == set()
+
+
+def test_flight_logs_and_sim_mcap_open_with_foxglove_schemas_on_one_time_axis(nominal):
+    """The real runners' flight logs and the orchestrator's sim.mcap: Foxglove's well-known schemas
+    (schema names read from the files, every message decoded from the schema in the file) and the
+    same time axis (sim.mcap's messages fall inside the robots' logs' time span)."""
+    from tests.test_foxglove_log import decoded
+
+    out, _, _ = nominal
+    spans = {}
+    for robot in (1, 2):
+        (path,) = (out / "logs").glob(f"robot{robot}-*.mcap")
+        got = decoded(path)
+        assert {s for _, s, _ in got["/tf"]} == {"foxglove.FrameTransform"}
+        assert {m.child_frame_id for _, _, m in got["/tf"]} == ({"robot1", "robot1_camera"} if robot == 1 else {"robot2"})
+        assert {s for _, s, _ in got[f"/robot{robot}/fix"]} == {"foxglove.LocationFix"}
+        assert {s for _, s, _ in got["/scene/plan"]} == {"foxglove.SceneUpdate"}
+        if robot == 1:
+            assert len(got["/scene/rope_estimate"]) > 50
+        times = [t for _, t, _ in read_records(path)]
+        spans[robot] = (min(times), max(times))
+    sim = decoded(out / "sim.mcap")
+    for topic in ("/tf", "/robot1/fix", "/robot2/fix", "/scene/rope_true", "/scene/rope_estimate", "/scene/plan",
+                  "/scene/litter"):
+        assert topic in sim, topic
+    t_sim = [t for t, _, _ in sim["/tf"]]
+    lo, hi = max(s[0] for s in spans.values()), min(s[1] for s in spans.values())
+    assert lo <= min(t_sim) and max(t_sim) <= hi + 3.0, (min(t_sim), max(t_sim), spans)   # was 32 s off
 
 
 def test_fast_and_realtime_agree_on_the_nominal_flight(nominal, plan):
@@ -152,7 +180,7 @@ def test_killed_robot2_leaves_robot1_holding_with_the_reason(plan, tmp_path):
 
 def test_sigint_to_the_orchestrator_mid_flight_leaves_no_process(plan, tmp_path):
     with _orchestrator_in_flight(tmp_path) as (proc, out, log_path):
-        time.sleep(3.0)                                 # in flight: t0 + ~1 s
+        time.sleep(6.0)                                 # in flight: t0 + ~1 s (start_lead_s 5 s)
         descendants = psutil.Process(proc.pid).children(recursive=True)
         assert len(descendants) >= 3
         proc.send_signal(signal.SIGINT)
@@ -185,7 +213,8 @@ def test_a_crashed_world_process_stops_the_run_and_is_named(tmp_path):
     """One part dies on its own (the world, SIGKILLed from outside): the orchestrator aborts the
     robots, stops the rest, names the dead part and why, and leaves no process behind."""
     with _orchestrator_in_flight(tmp_path) as (proc, out, log_path):
-        time.sleep(5.0)                                 # t0 + ~3 s: a record checkpoint (every 2 s) after t0
+        time.sleep(8.0)                                 # t0 + ~3 s (start_lead_s 5 s of config/ground.yaml):
+                                                        # a record checkpoint (every 2 s) after t0
         descendants = psutil.Process(proc.pid).children(recursive=True)
         (world,) = [p for p in descendants if "mission.sim.world_process" in " ".join(p.cmdline())]
         world.kill()

@@ -14,7 +14,8 @@ record and the output says so. `--json` prints one JSON object per log per line 
 a, b, ψ with the servo reference, and the servo error) and <stem>-correction.png when logged.
 
 Exit codes: 0 every log summarised; 2 a path is missing, a directory or not an MCAP flight log (the
-message names it and the cause; the other logs are still summarised).
+message names it and the cause; the other logs are still summarised), or the --plots folder is a
+file, cannot be created or is not writable (checked before any log is read).
 """
 from __future__ import annotations
 
@@ -44,6 +45,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     from mission import logreport
 
+    from mission.outputs import writable_dir
+
+    if args.plots:
+        writable_dir(args.plots, "--plots")       # before reading any log: exit 2 naming the path
     rc = EXIT_OK
     for i, name in enumerate(args.logs):
         path = Path(name)
@@ -89,7 +94,26 @@ def read_log(path: Path) -> tuple[list, bool]:
         raise InputError(f"not a readable MCAP file: {exc}", source=path) from None
     except ValueError as exc:      # json / utf-8: an MCAP file, but not one of our JSON flight logs
         raise InputError(f"not a flight log of `mission run` (a message is not JSON: {exc})", source=path) from None
+    if not records and _foreign_only(path):
+        raise InputError("not a flight log of `mission run` (no JSON records, only other encodings)", source=path)
     return records, _has_summary(path)
+
+
+def _foreign_only(path: Path) -> bool:
+    """True when the file's channels are all non-JSON (our logs' Foxglove channels sit next to JSON ones)."""
+    from mcap.exceptions import McapError
+    from mcap.records import Channel
+    from mcap.stream_reader import StreamReader
+
+    encodings = set()
+    with open(path, "rb") as f:
+        try:
+            for record in StreamReader(f, skip_magic=False).records:
+                if isinstance(record, Channel):
+                    encodings.add(record.message_encoding)
+        except McapError:
+            pass
+    return bool(encodings) and "json" not in encodings
 
 
 def _has_summary(path: Path) -> bool:

@@ -48,10 +48,16 @@ def run_runner(cfg, prog: str, *, perception=None, connect_timeout: float = 60.0
     (``mission.sim.sim_runner``, which injects `perception`): run `mission.runner.Runner` until SIGINT,
     SIGTERM or `stop_after` s, print one summary line, return the exit code
     (`mission.exitcodes.runner_exit_code`; 1 when the runner raised, 2 bad input such as a key file)."""
+    from mission.outputs import writable_dir
     from mission.runner import Runner
     from planner.validate import InputError
 
+    writable_dir(cfg.log_dir, "log_dir", source=cfg.source)   # before the autopilot: exit 2 naming it
+
     received: list[str] = []
+    # a file-size limit must end in an error the runner handles (HOLD, abort, reason), not in the
+    # default SIGXFSZ action, which kills the process without a word
+    signal.signal(signal.SIGXFSZ, signal.SIG_IGN)
 
     async def main():
         loop = asyncio.get_running_loop()

@@ -4,7 +4,9 @@
 
 runs, in real time, until SIGINT/SIGTERM:
 
-- two `mission.sim.autopilot.MockAutopilot`s speaking MAVLink on the ports of the robot configs
+- two `mission.sim.autopilot.MockAutopilot`s speaking MAVLink on the ports of the robot configs,
+  reporting the GPS fix of the scenario's receiver (``simulation.gps.<robot>.fix``, RTK fixed for
+  kind rtk), so a field config's ``gps_fix_min: rtk_float`` is rehearsed
   (``autopilot_url: udpin://HOST:PORT`` of each), each with its OWN home = EKF origin: the geodetic
   point below its start pose (as a real PX4 sets home where it boots), so the runners' world <-> NED
   conversion through two different origins is exercised (DESIGN.md §2);

@@ -551,6 +551,9 @@ class Runner:
         return Scene(now, peer.position, float(peer.yaw), tel.position, z_att)
 
     async def _execute(self, vehicle, decision: Decision) -> None:
+        if any(ev.kind == "state" and ev.data.get("state") == CoreState.TRANSIT.value for ev in decision.events) \
+                and hasattr(vehicle, "reopen_stream"):
+            vehicle.reopen_stream()     # a new run's take-over: the last run's closed stream opens again
         sp = decision.setpoint
         tf = self.frames.transform
         if sp is not None and tf is not None and self._vehicle_ready:

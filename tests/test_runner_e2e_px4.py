@@ -25,7 +25,7 @@ pytestmark = [pytest.mark.slow, pytest.mark.timeout(120), pytest.mark.usefixture
 FAR_ORIGINS = {1: np.array([150.0, 0.0]), 2: np.array([-106.07, -106.07])}
 #: handed over side by side, 1.8 m apart (the plan's start poses are 0.86 m apart along x)
 SIDE_BY_SIDE = {1: np.array([-0.47, 0.0]), 2: np.array([0.47, 0.0])}
-MIN_SEPARATION = 0.75     # the plan's closest approach is 0.81 m
+MIN_SEPARATION = 0.65     # the plan's closest approach is 0.81 m (>= this + limits.plan.separation_margin)
 MESSAGE_REQUESTS = {511, 512, 520}
 
 
@@ -128,8 +128,11 @@ async def test_flies_the_plan_with_px4s_rules_far_origins_and_a_side_by_side_han
     assert dev.max() < 0.10, report[-1]
     # the transit from the side-by-side hand-over never came closer than the limit
     transit = (w >= t_prepare) & (w <= t0)
-    report.append(f"transit from 1.8 m side by side: closest {sep[transit].min():.3f} m (limit {MIN_SEPARATION} m)")
+    start_sep = float(np.linalg.norm(np.asarray(plan.robot(1).position[0]) - np.asarray(plan.robot(2).position[0])))
+    report.append(f"transit from 1.8 m side by side onto {start_sep:.3f} m: closest {sep[transit].min():.3f} m "
+                  f"(limit {MIN_SEPARATION} m)")
     assert sep[transit].min() >= MIN_SEPARATION, report[-1]
+    assert sep[transit].min() >= start_sep - 0.05, report[-1]    # no dip below the start poses' separation
     with capsys.disabled():
         print("\n  " + "\n  ".join(report))
 

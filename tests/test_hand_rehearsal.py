@@ -60,6 +60,7 @@ def test_the_readme_hand_rehearsal_flies_and_aborts(tmp_path):
         ground = str(cfg["ground-sim"])
         push = _mission("push", str(plan), "--config", ground, "--timeout", "60", cwd=tmp_path)
         assert push.returncode == 0, push.stdout + push.stderr
+        _until_both_hover(ground, tmp_path)       # as the README says: watch status, then start
         start = _mission("start", "--config", ground, cwd=tmp_path)
         assert start.returncode == 0, start.stdout + start.stderr + _tail(tmp_path)
         status = _mission("status", "--config", ground, "--once", cwd=tmp_path)
@@ -86,6 +87,22 @@ def test_the_readme_hand_rehearsal_flies_and_aborts(tmp_path):
         (log,) = (tmp_path / "out" / "logs").glob(f"robot{r}-*.mcap")
         states = [rec["state"] for topic, _, rec in read_records(log) if topic == "state"]
         assert "executing" in states and states[-1] == "aborted", states
+
+
+HOVERING = re.compile(r"^robot(\d)\s+up\s+waiting_takeoff\s+HOLD\s+\S+\s+\S+\s+(\S+)", re.M)
+
+
+def _until_both_hover(ground: str, cwd: Path, timeout: float = 60.0) -> None:
+    """`mission status --once` until both robots are up, in HOLD in the air (their own take-off)."""
+    import time
+
+    deadline = time.monotonic() + timeout
+    out = ""
+    while time.monotonic() < deadline:
+        out = _mission("status", "--config", ground, "--once", "--wait", "1", cwd=cwd).stdout
+        if {int(r) for r, z in HOVERING.findall(out) if float(z) > 1.0} == {1, 2}:
+            return
+    raise AssertionError("the robots did not take off:\n" + out + _tail(cwd))
 
 
 def _tail(tmp: Path) -> str:

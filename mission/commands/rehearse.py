@@ -115,8 +115,9 @@ def _announce(world, robots: dict[int, Path], plan: Path) -> None:
     print("now, each in its own terminal:")
     for i in (1, 2):
         print(f"  mission run {robots[i]}")
+    print(f"  mission status --config {ground}      # watch")
     print(f"  mission push {plan} --config {ground}")
-    print(f"  mission start --config {ground}      # and watch: mission status --config {ground}")
+    print(f"  mission start --config {ground}      # once status shows both in HOLD in the air")
     print("Ctrl-C here stops the simulated robots.")
     sys.stdout.flush()
 

@@ -423,7 +423,7 @@ def check_plan(robot: int, reasons: Sequence[str], error: str = "") -> Check:
         return Check(name, FAIL, error, "plan it again (mission plan) and pass that file")
     if reasons:
         return Check(name, FAIL, "; ".join(reasons), "fix the scenario or limits.geofence / min_separation, plan again")
-    return Check(name, PASS, "inside the geofence, separation kept")
+    return Check(name, PASS, "inside the geofence, separation kept (every plan rule the runner applies)")
 
 
 # -- the verdict ----------------------------------------------------------------------------------

@@ -232,13 +232,19 @@ def test_camera_recorded_opens_and_realsense_missing_fails(rig, tmp_path):
 def test_plan_outside_the_geofence_fails(rig, tmp_path, tiny_plan):
     import json
     aps, cfgs = rig
-    plan = dict(tiny_plan)
-    plan["robot1"] = {**plan["robot1"], "position": [[p[0] + 100.0, p[1], p[2]] for p in plan["robot1"]["position"]]}
+    good = tmp_path / "good.json"
+    good.write_text(json.dumps(tiny_plan))
+    code, text = check(cfgs[1], "--no-link", "--plan", good)
+    assert "PASS robot1 plan inside the geofence, separation kept" in flat(text), text
+    plan = dict(tiny_plan)          # the whole plan moved 100 m north: only the geofence is wrong
+    for robot in ("robot1", "robot2"):
+        plan[robot] = {**plan[robot], "position": [[p[0] + 100.0, p[1], p[2]] for p in plan[robot]["position"]]}
+    plan["hook"] = [[p[0] + 100.0, p[1], p[2]] for p in plan["hook"]]
     path = tmp_path / "plan.json"
     path.write_text(json.dumps(plan))
     code, text = check(cfgs[1], "--no-link", "--plan", path)
-    assert code == 1 and "FAIL robot1 plan planned trajectory at t = 0.00 s" in flat(text)
-    assert "outside the geofence" in flat(text)
+    assert code == 1 and "FAIL robot1 plan geofence at t = 0.00 s" in flat(text), text
+    assert "outside the geofence" in flat(text) and "slack" not in flat(text) and "hook at" not in flat(text)
 
 
 def test_bad_input_exits_2(tmp_path):

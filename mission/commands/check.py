@@ -300,17 +300,18 @@ def read_clock() -> tuple[Optional[bool], Optional[float]]:
 
 
 def plan_check(cfg, plan_path: str) -> pf.Check:
-    from mission.runner_core import _plan_samples, plan_trajectory   # the runner's own plan check
+    """The plan against this robot's limits with the runner's own rules (mission/plan_rules.py)."""
+    from mission.plan_rules import PlanArrays
     from mission.safety import SafetySupervisor
     from planner.plan import Plan
 
     try:
         plan = Plan.load(plan_path)
-    except InputError as exc:
+        arrays = PlanArrays.of(plan)
+    except (InputError, AttributeError, KeyError, TypeError, ValueError) as exc:
         return pf.check_plan(cfg.robot, [], str(exc))
-    own, peer = plan_trajectory(plan, cfg.robot), plan_trajectory(plan, 3 - cfg.robot)
-    times, p_own, p_peer = _plan_samples(own, peer, plan.duration)
-    return pf.check_plan(cfg.robot, SafetySupervisor(cfg.limits).check_plan(times, p_own, p_peer))
+    refusals = SafetySupervisor(cfg.limits).check_plan(arrays, cfg.robot, cfg.core_settings().rope_constants)
+    return pf.check_plan(cfg.robot, [str(r) for r in refusals])
 
 
 async def link_checks(nodes, wait_s: float) -> list[pf.Check]:

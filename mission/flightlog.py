@@ -195,20 +195,27 @@ class FlightLog:
     def log_message(self, topic: str, t: float, message: Any) -> None:
         """Write a message of Foxglove's SDK (`foxglove.messages`, e.g. FrameTransform) on `topic` at
         wall time `t` [s]: protobuf encoding, its schema (a FileDescriptorSet) taken from the SDK,
-        so Foxglove's 3D and Map panels decode it as their own."""
+        so Foxglove's 3D and Map panels decode it as their own. Dropped after a write error (`error`)."""
+        if self.error is not None:
+            return
         if self._closed:
             raise ValueError("flight log is closed")
-        cid = self._fox_channels.get(topic)
-        if cid is None:
-            schema = message.get_schema()
-            sid = self._fox_schemas.get(schema.name)
-            if sid is None:
-                sid = self._writer.register_schema(name=schema.name, encoding=schema.encoding, data=bytes(schema.data))
-                self._fox_schemas[schema.name] = sid
-            cid = self._writer.register_channel(topic=topic, message_encoding=schema.encoding, schema_id=sid)
-            self._fox_channels[topic] = cid
-        ns = int(round(t * 1e9))
-        self._writer.add_message(channel_id=cid, log_time=ns, publish_time=ns, data=bytes(message.encode()))
+        try:
+            cid = self._fox_channels.get(topic)
+            if cid is None:
+                schema = message.get_schema()
+                sid = self._fox_schemas.get(schema.name)
+                if sid is None:
+                    sid = self._writer.register_schema(name=schema.name, encoding=schema.encoding,
+                                                       data=bytes(schema.data))
+                    self._fox_schemas[schema.name] = sid
+                cid = self._writer.register_channel(topic=topic, message_encoding=schema.encoding, schema_id=sid)
+                self._fox_channels[topic] = cid
+            ns = int(round(t * 1e9))
+            self._writer.add_message(channel_id=cid, log_time=ns, publish_time=ns, data=bytes(message.encode()))
+        except OSError as exc:    # the writer wrote a full chunk
+            self._failed(exc)
+            return
         self._pending += 1
         self.maybe_flush()
 

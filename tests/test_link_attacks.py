@@ -88,6 +88,7 @@ async def test_a_dead_peer_is_detected_within_1_s_whatever_is_forged(duo, link_n
         finally:
             stop.set()
             replayer.join()
+    print(f"\n  robot 2 killed under forged liveliness + replayed poses: robot 1 in HOLD {elapsed:.2f} s later")
     assert elapsed < 1.0, f"robot 1 held only {elapsed:.2f} s after robot 2 was killed"
     assert duo[1].runner.state.value == "aborted" and "peer silent" in duo[1].runner.reason
     refused = duo[1].runner.refusals.totals

@@ -8,6 +8,7 @@ ground start (issue 11): no robot is ever left executing alone for more than 1 s
   (monotonic from t0) did not jump."""
 import asyncio
 import contextlib
+import re
 import time
 
 import numpy as np
@@ -82,7 +83,8 @@ async def test_80_ms_apart_both_refuse_the_start_and_the_ground_says_why(mock_ve
         await asyncio.sleep(1.5)
         stop.set()
         await tracker
-    assert "refused start" in str(err.value) and "disagree by 80 ms" in str(err.value), str(err.value)
+    # whichever robot answers first: robot 1 sees +80 ms, robot 2 -80 ms
+    assert re.search(r"robot[12] refused start: .*disagree by -?80 ms", str(err.value)), str(err.value)
     assert "abort sent to robot1 and robot2" in str(err.value)
     assert returned_s < 10.0
     assert not any("executing" in (a, b) for _, a, b in track)

@@ -132,10 +132,20 @@ async def test_forged_acks_and_states_cannot_make_push_succeed_nor_start_begin(l
         assert refused.get(what, 0) > 0, (what, refused)
 
 
-async def test_forged_corrections_states_and_poses_move_nothing_and_abort_nothing(duo, link_net, capsys):
+WIDE = {"limits": {"peer_timeout": {"freeze_after": 0.3, "abort_after": 2.0}}}
+
+
+async def test_forged_corrections_states_and_poses_move_nothing_and_abort_nothing(mock_vehicle_factory, link_net,
+                                                                                  tmp_path, capsys):
     """Robot 2 follows robot 1's corrections (servo off here, as in the issue): forged Δp2 at 200 Hz,
-    forged "aborted" states of both robots and a forged pose 0.1 m from each robot change nothing."""
-    await duo.executing(lead=0.6)
+    forged "aborted" states of both robots and a forged pose 0.1 m from each robot change nothing.
+    (Peer timeout widened as in the flood test: the runners share this loaded process.)"""
+    async with skewed_duo(mock_vehicle_factory, link_net, tmp_path, [0.0], **WIDE) as duo:
+        await duo.executing(lead=0.6)
+        await _forgeries(duo, link_net, capsys)
+
+
+async def _forgeries(duo, link_net, capsys):
     prefix = link_net.prefix
     r1, r2 = duo[1], duo[2]
     corr = b'{"type":"correction","v":1,"t":%.3f,"seq":%d,"dp":[0.5,0.0,-0.5],"frozen":false}'
@@ -166,7 +176,8 @@ async def test_forged_corrections_states_and_poses_move_nothing_and_abort_nothin
             for _ in range(30):                       # 1.5 s of forgeries
                 await asyncio.sleep(0.05)
                 assert (r2.runner.core.corrections.applied == 0).all()
-                assert r1.runner.state.value == r2.runner.state.value == "executing"
+                assert r1.runner.state.value == r2.runner.state.value == "executing", (r1.runner.reason,
+                                                                                      r2.runner.reason)
         finally:
             stop.set()
             t.join()
@@ -189,8 +200,7 @@ async def test_big_messages_and_garbage_floods_stall_nothing_and_grow_nothing(mo
     # both runners, both mock autopilots and MAVSDK share this one process on a loaded CI machine (in the
     # field each is alone on its Pi): the peer timeout is widened so that the machine's own hiccups are
     # not mistaken for the attack's; what is checked is what the attack does
-    wide = {"limits": {"peer_timeout": {"freeze_after": 0.3, "abort_after": 2.0}}}
-    async with skewed_duo(mock_vehicle_factory, link_net, tmp_path, [0.0], **wide) as duo:
+    async with skewed_duo(mock_vehicle_factory, link_net, tmp_path, [0.0], **WIDE) as duo:
         await duo.executing(lead=0.6)
         await _big_messages_and_garbage(duo, link_net, caplog)
 

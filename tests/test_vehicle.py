@@ -247,3 +247,19 @@ def test_command_stale_names_why():
     assert "not been heard" in command_stale(fresh, VehicleState(time=100.0, connected=True, position_time=99.9,
                                                                  flight_mode="OFFBOARD", armed=True,
                                                                  heartbeat_time=99.5, gap_end=99.7))
+
+
+async def test_px4s_failsafe_text_is_kept_to_name_the_mode_change(mock_vehicle_factory):
+    """Setpoints stop reaching PX4 (its receive side deaf): after COM_OF_LOSS_T it takes the
+    offboard-loss failsafe (Position mode by default) and says so; the state carries that text."""
+    ap = mock_vehicle_factory(px4_params=Px4Params(offboard_loss_timeout_s=0.5))
+    async with Vehicle(f"udpin://127.0.0.1:{ap.port}") as v:
+        await v.connect(10.0)
+        ap.pilot_takeoff(1.0)
+        s = await v.wait_for(lambda s: s.in_air and s.position_ned is not None, 5.0, "in the air")
+        await _offboard_after_warmup(v, s.position_ned.copy())
+        assert v.state().failsafe_text is None
+        ap.link_loss(1.5, send=False, receive=True)
+        s = await v.wait_for(lambda s: s.flight_mode == "POSCTL", 3.0, "the failsafe's Position mode")
+        s = await v.wait_for(lambda s: s.failsafe_text is not None, 1.0, "the failsafe's text")
+        assert "failsafe" in s.failsafe_text.lower() and s.stream_closed

@@ -3,7 +3,7 @@
 The scene is rendered with the TRUE catenary between the true A1 and A2; the pipeline is given A2 from a
 biased GPS (0.2 m along the rope, 0.2 m across it, 0.1 m vertically, signs varied per frame) or from an
 RTK-like unbiased one. The estimate's (a, b, ψ) is scored against the truth through the TRUE A2 (the
-catenary's least-squares parabola through both attachments, docs/decisions.md), with the targets of
+servo's shape: the parabola of length L through both attachments, docs/decisions.md), with the targets of
 issue 5: ψ error p95 ≤ 0.5°, a error p95 ≤ 5 %, no frame captured by litter."""
 import dataclasses
 import math
@@ -128,3 +128,39 @@ def test_plane_axes_span_the_rope_plane():
         np.testing.assert_allclose(h, tool_y_axis(psi), atol=1e-12)
         np.testing.assert_allclose([h @ n, v @ n, h @ v, h @ h, v @ v], [0, 0, 0, 1, 1], atol=1e-12)
         assert v[2] > 0
+
+
+# -- issue 14: no bias in a at the real-time simulation's camera ------------------------------------
+
+def _sim_camera_errors(rope_diameter: float, seed: int = 1) -> np.ndarray:
+    """a error [%] at the simulation's 320x240 camera (mission.sim.camera_feed: the scenario's camera
+    with robot 1's perception settings), slack ropes d = 0.8-1.0 m as in the water channel, robot 2's
+    A2 with an RTK-float error of 3 cm."""
+    from mission.sim.camera_feed import camera_perception_settings
+    from mission.sim.settings import SimSettings
+    from perception.sources.synthetic import SyntheticCamera, attachments_for, robot1_position
+
+    ps = camera_perception_settings(PerceptionSettings.from_yaml("config/robot1.yaml"), SimSettings(), L)
+    cam = SyntheticCamera(ps)
+    ps = ps.replace(rope_diameter=rope_diameter)
+    rng = np.random.default_rng(seed)
+    errors = []
+    for k, d in enumerate(np.repeat([0.8, 0.9, 1.0], 4)):
+        psi = rng.uniform(-math.pi, math.pi)
+        a1, a2 = attachments_for(np.array([rng.uniform(-3, 3), rng.uniform(-3, 3), 0.3]), d, psi, L)
+        frame = cam.render(cam.camera_pose(robot1_position(a1), psi), a1, a2, L, rng=rng, t=float(k))
+        frame.a2 = frame.a2 + rng.normal(0.0, 0.03, 3)
+        est = RopePipeline(ps).process(frame)
+        assert est.good, est
+        errors.append(100.0 * (est.a / true_shape(a1, a2, L)["a"] - 1.0))
+    return np.array(errors)
+
+
+@pytest.mark.slow
+def test_no_bias_in_a_at_the_simulation_camera():
+    """`make simulate` showed a 6 % bias in a (issue 14): the shape's definition (now the servo's model)
+    and the rope's thickness (its points are on its near surface, ~6 mm towards the camera)."""
+    fixed = _sim_camera_errors(PerceptionSettings().rope_diameter)
+    assert abs(fixed.mean()) < 0.6 and np.abs(fixed).max() < 1.5, fixed
+    surface = _sim_camera_errors(0.0)  # the points left on the surface: the sag reads high
+    assert surface.mean() > fixed.mean() + 0.7, (surface, fixed)

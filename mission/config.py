@@ -16,9 +16,8 @@ World frame W (x north, y west, z up; origin the RTK base given as ``world_origi
 """
 from __future__ import annotations
 
-import math
 import re
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Optional
 
@@ -31,6 +30,7 @@ from mission.runner_core import CoreSettings, CorrectionLimits, TransitSettings
 from mission.safety import Geofence, SafetyLimits
 from mission.servo import ServoSettings
 from perception.settings import PerceptionSettings
+from planner.declare import read_settings, setting
 from planner.validate import InputError, Section, check_vector
 
 ROLES = ("leader", "follower")
@@ -62,34 +62,100 @@ def check_autopilot_url(url: str, key: str, source: Any = None) -> str:
                      f"serial:///dev/DEVICE:BAUD, got {url!r}", key, source)
 
 
+def _base(section: Section) -> Path:
+    """The folder relative paths are resolved against: the config file's."""
+    return Path(section.source).resolve().parent if section.source else Path.cwd()
+
+
+def _resolve(base: Path, value: str) -> Path:
+    p = Path(value).expanduser()
+    return p if p.is_absolute() else base / p
+
+
+def _path(default: Optional[str]):
+    """A parse function: a path relative to the config file's folder (None when absent and no default)."""
+    def parse(section: Section, key: str) -> Optional[Path]:
+        value = section.string(key, default)
+        return None if value is None else _resolve(_base(section), value)
+    return parse
+
+
 @dataclass(frozen=True)
 class CameraSelection:
     """Robot 1's RGB-D source: a RealSense, a recorded .npz file, the synthetic renderer, or none."""
 
-    source: str = "none"
-    recording: Optional[Path] = None     # .npz for source "recorded"
-    loop: bool = False                   # replay the recording from the start when it ends
-    worker: str = "process"              # "process" (PerceptionProcess) or "thread" (PerceptionWorker)
+    source: str = setting("none", "robot 1's RGB-D source", choices=CAMERA_SOURCES)
+    recording: Optional[Path] = setting(None, ".npz file for source recorded (relative: to this file's folder)",
+                                        parse=_path(None), kind="path")
+    loop: bool = setting(False, "replay the recording from the start when it ends")
+    worker: str = setting("process", "where the estimator runs: a child process (PerceptionProcess) or a thread "
+                                     "(PerceptionWorker)", choices=CAMERA_WORKERS)
+
+    @classmethod
+    def _check(cls, v: dict, c: Section) -> None:
+        if v["source"] == "recorded":
+            if v["recording"] is None:
+                raise c.error("recording", "missing (required for source: recorded): the .npz file to replay")
+            if not v["recording"].is_file():
+                raise c.error("recording", f"file not found: {v['recording']}")
+        elif v["recording"] is not None:
+            raise c.error("recording", f"only used with source: recorded (source is {v['source']!r})")
+
+
+@dataclass(frozen=True)
+class _WorldOrigin:
+    lat_deg: float = setting(doc="latitude of the RTK base (WGS-84)", unit="deg", min=-90.0, max=90.0)
+    lon_deg: float = setting(doc="longitude of the RTK base", unit="deg", min=-180.0, max=180.0)
+    alt_m: float = setting(doc="altitude of the RTK base (WGS-84 ellipsoid)", unit="m", min=-1000.0, max=20000.0)
+
+
+def _world_origin(section: Section, key: str) -> GeoPoint:
+    o = read_settings(_WorldOrigin, section.section(key))
+    return GeoPoint(o.lat_deg, o.lon_deg, o.alt_m)
+
+
+def _autopilot_url(section: Section, key: str) -> str:
+    return check_autopilot_url(section.string(key), section.key_path(key), section.source)
+
+
+def _link(section: Section, key: str) -> LinkSettings:
+    return LinkSettings.from_section(section.section(key))
+
+
+def _limits(section: Section, key: str) -> tuple[CorrectionLimits, SafetyLimits]:
+    with section.section(key) as lim:
+        corrections = read_settings(CorrectionLimits, lim.section("correction", {}))
+        geofence = _geofence(lim.section("geofence"))
+        fix = GPS_FIX_TYPES[lim.string("gps_fix_min", "fix_3d", choices=tuple(GPS_FIX_TYPES)[2:])]
+        return corrections, read_settings(SafetyLimits, lim, geofence=geofence, gps_fix_min=fix)
 
 
 @dataclass(frozen=True)
 class RobotConfig:
-    robot: int                           # 1 (camera, +d/2 along y_T) or 2
-    role: str                            # "leader": runs perception + servo for both; "follower"
-    autopilot_url: str
-    world_origin: GeoPoint               # the RTK base = origin of the world frame W
-    link: LinkSettings
-    setpoint_rate_hz: float
-    auto_takeoff: bool                   # simulation only: the runner arms and takes off itself
-    takeoff_altitude: float              # m above the take-off point (auto_takeoff)
-    transit: TransitSettings
-    corrections: CorrectionLimits
-    limits: SafetyLimits
-    log_dir: Path
-    camera: CameraSelection
-    servo: ServoSettings
-    perception: PerceptionSettings
-    source: Path                         # the file it was read from
+    """One robot's config (config/robot1.yaml, robot2.yaml, *-sim.yaml)."""
+
+    robot: int = setting(doc="1 (the camera, +d/2 along y_T) or 2", min=1, max=2)
+    autopilot_url: str = setting(doc="MAVSDK 4 connection: udpin://IP:PORT, udpout://, tcpin://, tcpout:// or "
+                                     "serial:///dev/DEVICE:BAUD", parse=_autopilot_url, kind="URL")
+    world_origin: GeoPoint = setting(doc="the RTK base = origin of the world frame W", parse=_world_origin,
+                                     kind="mapping", expand=(("", _WorldOrigin),))
+    link: LinkSettings = setting(doc="the Zenoh link", parse=_link, kind="mapping", expand=(("", LinkSettings),))
+    limits: SafetyLimits = setting(doc="the supervisor's limits (and limits.correction)", parse=_limits,
+                                   kind="mapping", expand=(("correction", CorrectionLimits), ("", SafetyLimits)))
+    role: str = setting(None, "leader: runs perception + servo for both (default of robot 1); follower (of "
+                              "robot 2)", choices=ROLES)
+    setpoint_rate_hz: float = setting(50.0, "rate of the offboard setpoints and of the runner's loop", unit="Hz",
+                                      min=5.0, max=250.0)
+    auto_takeoff: bool = setting(False, "simulation only: the runner arms and takes off itself")
+    takeoff_altitude: float = setting(2.5, "above the take-off point (auto_takeoff)", unit="m", min=0.5, max=50.0)
+    transit: TransitSettings = setting(doc="the flight to the start pose", factory=TransitSettings)
+    log_dir: Path = setting(doc="flight logs (relative: to this file's folder)", parse=_path("logs"), kind="path",
+                            factory=lambda: Path("logs"))
+    camera: CameraSelection = setting(doc="robot 1's camera", factory=CameraSelection)
+    servo: ServoSettings = setting(doc="the shape servo (leader)", factory=ServoSettings)
+    perception: PerceptionSettings = setting(doc="the rope estimator (leader)", factory=PerceptionSettings)
+    corrections: CorrectionLimits = field(default_factory=CorrectionLimits)   # limits.correction, read with limits
+    source: Path = field(default_factory=Path)                              # the file it was read from
 
     @property
     def transit_speed(self) -> float:
@@ -104,83 +170,19 @@ class RobotConfig:
     def load(cls, path: str | Path) -> "RobotConfig":
         """Read and validate a robot config file (errors: `InputError` naming the file and key)."""
         path = Path(path)
-        with Section.from_yaml(path) as s:
-            return cls.from_section(s, path)
+        return cls.from_section(Section.from_yaml(path), path)
 
     @classmethod
     def from_section(cls, s: Section, path: Path) -> "RobotConfig":
-        base = path.resolve().parent
-        robot = s.number("robot", min=1, max=2, integer=True)
-        role = s.string("role", "leader" if robot == 1 else "follower", choices=ROLES)
-        autopilot_url = check_autopilot_url(s.string("autopilot_url"), s.key_path("autopilot_url"), s.source)
+        return read_settings(cls, s, source=path)
 
-        with s.section("world_origin") as o:
-            lat = o.number("lat_deg", min=-90.0, max=90.0)
-            lon = o.number("lon_deg", min=-180.0, max=180.0)
-            alt = o.number("alt_m", min=-1000.0, max=20000.0)
-        world_origin = GeoPoint(lat, lon, alt)
-
-        link = LinkSettings.from_section(s.section("link"))
-        rate = s.number("setpoint_rate_hz", 50.0, min=5.0, max=250.0)
-        auto_takeoff = s.boolean("auto_takeoff", False)
-        takeoff_altitude = s.number("takeoff_altitude", 2.5, min=0.5, max=50.0)
-
-        with s.section("transit", {}) as t:
-            d = TransitSettings()
-            transit = TransitSettings(
-                speed=t.number("speed", d.speed, min=0.0, max=5.0, min_exclusive=True),
-                accel=t.number("accel", d.accel, min=0.0, max=5.0, min_exclusive=True),
-                yaw_rate=math.radians(t.number("yaw_rate_deg", math.degrees(d.yaw_rate), min=0.0, max=180.0,
-                                               min_exclusive=True)),
-                arrive_radius=t.number("arrive_radius", d.arrive_radius, min=0.0, max=5.0, min_exclusive=True),
-                arrive_yaw=math.radians(t.number("arrive_yaw_deg", math.degrees(d.arrive_yaw), min=0.0, max=180.0,
-                                                 min_exclusive=True)),
-                timeout_margin=t.number("timeout_margin", d.timeout_margin, min=0.0, max=600.0),
-                offboard_timeout=t.number("offboard_timeout", d.offboard_timeout, min=0.1, max=30.0),
-                # PX4 enables offboard only after more than a second of setpoints (docs v1.16)
-                offboard_warmup=t.number("offboard_warmup", d.offboard_warmup, min=1.0, max=10.0,
-                                         min_exclusive=True),
-                offboard_retry=t.number("offboard_retry", d.offboard_retry, min=0.1, max=5.0),
-                start_skew=t.number("start_skew", d.start_skew, min=0.0, max=10.0),
-            )
-
-        with s.section("limits") as lim:
-            corrections, limits = _limits(lim)
-
-        log_dir = _resolve(base, s.string("log_dir", "logs"))
-        camera = _camera(s.section("camera", {}), base)
-        if role == "leader" and camera.source == "none":
+    @classmethod
+    def _check(cls, v: dict, s: Section) -> None:
+        v["corrections"], v["limits"] = v["limits"]
+        v["role"] = v["role"] or ("leader" if v["robot"] == 1 else "follower")
+        if v["role"] == "leader" and v["camera"].source == "none":
             raise s.error("camera.source", "the leader runs the rope perception and needs a camera "
                                            f"(one of {', '.join(CAMERA_SOURCES[:-1])})")
-        servo = ServoSettings.from_section(s.section("servo", {}))
-        perception = PerceptionSettings.from_section(s.section("perception", {}))
-        return cls(robot=robot, role=role, autopilot_url=autopilot_url, world_origin=world_origin, link=link,
-                   setpoint_rate_hz=rate, auto_takeoff=auto_takeoff, takeoff_altitude=takeoff_altitude,
-                   transit=transit, corrections=corrections, limits=limits, log_dir=log_dir, camera=camera,
-                   servo=servo, perception=perception, source=path)
-
-
-def _resolve(base: Path, value: str) -> Path:
-    p = Path(value).expanduser()
-    return p if p.is_absolute() else base / p
-
-
-def _camera(c: Section, base: Path) -> CameraSelection:
-    with c:
-        source = c.string("source", "none", choices=CAMERA_SOURCES)
-        recording = c.string("recording", None)
-        loop = c.boolean("loop", False)
-        worker = c.string("worker", "process", choices=CAMERA_WORKERS)
-        if source == "recorded":
-            if recording is None:
-                raise c.error("recording", "missing (required for source: recorded): the .npz file to replay")
-            path = _resolve(base, recording)
-            if not path.is_file():
-                raise c.error("recording", f"file not found: {path}")
-            return CameraSelection(source, path, loop, worker)
-        if recording is not None:
-            raise c.error("recording", f"only used with source: recorded (source is {source!r})")
-        return CameraSelection(source, None, loop, worker)
 
 
 def _geofence(g: Section) -> Geofence:
@@ -204,45 +206,6 @@ def _geofence(g: Section) -> Geofence:
             return Geofence(poly, z_min, z_max)
         except ValueError as exc:
             raise g.error("polygon", str(exc)) from None
-
-
-def _limits(lim: Section) -> tuple[CorrectionLimits, SafetyLimits]:
-    dc = CorrectionLimits()
-    with lim.section("correction", {}) as c:
-        corrections = CorrectionLimits(
-            max_norm=c.number("max", dc.max_norm, min=0.0, max=3.0),
-            rate_max=c.number("rate_max", dc.rate_max, min=0.0, max=3.0),
-            stale_after=c.number("stale_after", dc.stale_after, min=0.0, max=10.0, min_exclusive=True),
-        )
-    geofence = _geofence(lim.section("geofence"))
-    d = SafetyLimits(geofence=geofence)
-    with lim.section("tracking_error", {}) as te:
-        tracking_max = te.number("max", d.tracking_error_max, min=0.05, max=20.0)
-        tracking_time = te.number("duration", d.tracking_error_time, min=0.0, max=60.0)
-    with lim.section("peer_timeout", {}) as pt:
-        freeze = pt.number("freeze_after", d.peer_freeze_after, min=0.0, max=10.0, min_exclusive=True)
-        abort = pt.number("abort_after", d.peer_abort_after, min=0.0, max=60.0, min_exclusive=True)
-        if abort < freeze:
-            raise pt.error("abort_after", f"must be >= freeze_after ({freeze:g}), got {abort:g}")
-        lost_abort = pt.number("lost_abort_after", d.peer_lost_abort_after, min=0.0, max=60.0)
-        if lost_abort > abort:
-            raise pt.error("lost_abort_after", f"must be <= abort_after ({abort:g}), got {lost_abort:g}")
-    limits = SafetyLimits(
-        geofence=geofence,
-        min_separation=lim.number("min_separation", d.min_separation, min=0.1, max=10.0),
-        tracking_error_max=tracking_max,
-        tracking_error_time=tracking_time,
-        battery_min_percent=lim.number("battery_min_percent", d.battery_min_percent, min=0.0, max=100.0),
-        gps_fix_min=GPS_FIX_TYPES[lim.string("gps_fix_min", "fix_3d", choices=tuple(GPS_FIX_TYPES)[2:])],
-        peer_freeze_after=freeze,
-        peer_abort_after=abort,
-        peer_lost_abort_after=lost_abort,
-        clock_skew_max=lim.number("clock_skew_max", d.clock_skew_max, min=0.0, max=5.0, min_exclusive=True),
-        start_lead_max=lim.number("start_lead_max", d.start_lead_max, min=1.0, max=600.0),
-        start_commit_s=lim.number("start_commit_s", d.start_commit_s, min=0.05, max=5.0),
-        telemetry_timeout=lim.number("telemetry_timeout", d.telemetry_timeout, min=0.05, max=10.0),
-    )
-    return corrections, limits
 
 
 __all__ = ["RobotConfig", "CameraSelection", "check_autopilot_url", "ROLES", "CAMERA_SOURCES", "CAMERA_WORKERS"]

@@ -61,6 +61,7 @@ import numpy as np
 from mission.observation import (OFFBOARD, Abort, Observation, Prepare, Start, Telemetry, Trajectory)
 from mission.safety import Response, SafetyLimits, SafetySupervisor, clock_violation
 from mission.setpoints import CorrectionFilter, Setpoint, TransitProfile, transit_min_distance
+from planner.declare import setting
 from planner.frames import wrap_angle
 
 
@@ -119,23 +120,37 @@ class Decision:
 
 @dataclass(frozen=True)
 class TransitSettings:
-    speed: float = 0.5                  # m/s, cruise speed to the start pose
-    accel: float = 0.5                  # m/s²
-    yaw_rate: float = math.radians(30)  # rad/s
-    arrive_radius: float = 0.3          # m, position within this of the start pose = arrived
-    arrive_yaw: float = math.radians(10)  # rad
-    timeout_margin: float = 15.0        # s beyond the profile's duration before aborting
-    offboard_timeout: float = 3.0       # s for PX4 to report OFFBOARD after the first start_offboard
-    offboard_warmup: float = 1.2        # s of setpoint stream before OFFBOARD is asked for (PX4: > 1 s)
-    offboard_retry: float = 0.5         # s between offboard requests PX4 refused
-    start_skew: float = 1.5             # s: the two transits are checked for start delays up to this
+    """The flight to the start pose (robot config, section `transit`)."""
+
+    speed: float = setting(0.5, "cruise speed to the start pose", unit="m/s", min=0.0, min_exclusive=True, max=5.0)
+    accel: float = setting(0.5, "acceleration of the transit profile", unit="m/s²", min=0.0, min_exclusive=True,
+                           max=5.0)
+    yaw_rate: float = setting(math.radians(30), "yaw rate of the transit", unit="deg/s", key="yaw_rate_deg",
+                              deg=True, min=0.0, min_exclusive=True, max=180.0)
+    arrive_radius: float = setting(0.3, "position within this of the start pose = arrived", unit="m", min=0.0,
+                                   min_exclusive=True, max=5.0)
+    arrive_yaw: float = setting(math.radians(10), "yaw within this of the start yaw = arrived", unit="deg",
+                                key="arrive_yaw_deg", deg=True, min=0.0, min_exclusive=True, max=180.0)
+    timeout_margin: float = setting(15.0, "beyond the profile's duration before aborting", unit="s", min=0.0,
+                                    max=600.0)
+    offboard_timeout: float = setting(3.0, "for PX4 to report OFFBOARD after the first start_offboard", unit="s",
+                                      min=0.1, max=30.0)
+    # PX4 enables offboard only after more than a second of setpoints (docs v1.16)
+    offboard_warmup: float = setting(1.2, "setpoint stream before OFFBOARD is asked for (PX4: > 1 s)", unit="s",
+                                     min=1.0, min_exclusive=True, max=10.0)
+    offboard_retry: float = setting(0.5, "between offboard requests PX4 refused", unit="s", min=0.1, max=5.0)
+    start_skew: float = setting(1.5, "the two transits are checked for start delays up to this", unit="s",
+                                min=0.0, max=10.0)
 
 
 @dataclass(frozen=True)
 class CorrectionLimits:
-    max_norm: float = 0.5               # m, largest correction applied
-    rate_max: float = 0.3               # m/s, fastest change of the applied correction
-    stale_after: float = 0.5            # s, older corrections decay to zero
+    """Bounds on the servo's corrections as a robot applies them (robot config, `limits.correction`)."""
+
+    max_norm: float = setting(0.5, "largest correction applied", unit="m", key="max", min=0.0, max=3.0)
+    rate_max: float = setting(0.3, "fastest change of the applied correction", unit="m/s", min=0.0, max=3.0)
+    stale_after: float = setting(0.5, "older corrections decay to zero", unit="s", min=0.0, min_exclusive=True,
+                                 max=10.0)
 
 
 @dataclass(frozen=True)

@@ -46,6 +46,7 @@ from typing import Optional, Sequence
 import numpy as np
 
 from mission.observation import GPS_FIX_TYPES, Observation
+from planner.declare import setting
 
 # ---------------------------------------------------------------------------------------------
 # Geofence
@@ -157,22 +158,42 @@ class Geofence:
 
 @dataclass(frozen=True)
 class SafetyLimits:
-    """Thresholds of the supervisor (SI units). Parsed from the `limits:` section of a robot config."""
+    """Thresholds of the supervisor (SI units). Parsed from the `limits:` section of a robot config
+    (mission/config.py: the geofence and the gps_fix_min name are read there)."""
 
-    geofence: Geofence
-    min_separation: float = 0.8          # m, 3-D distance between the two robots
-    tracking_error_max: float = 1.0      # m
-    tracking_error_time: float = 2.0     # s the error may exceed the limit before an abort
-    battery_min_percent: float = 30.0    # %
-    gps_fix_min: int = GPS_FIX_TYPES["fix_3d"]
-    peer_freeze_after: float = 0.3       # s of peer silence before corrections freeze
-    peer_abort_after: float = 0.8        # s without an authenticated pose before an abort: the bound on
-                                         # detecting a dead peer whatever is forged on the link (issue 11)
-    peer_lost_abort_after: float = 0.3   # s after the peer's liveliness was lost before an abort
-    clock_skew_max: float = 0.05         # s, |peer clock - own clock| allowed at start and in flight
-    start_commit_s: float = 0.5          # s after t0 by which the peer must be seen executing
-    start_lead_max: float = 30.0         # s, t0 may be at most this far ahead of now
-    telemetry_timeout: float = 1.0       # s without a position update = autopilot lost
+    geofence: Geofence = setting(doc="where the robot may fly: z_min, z_max and a box or a polygon",
+                                 kind="mapping {z_min, z_max, box: {min, max} | polygon}")
+    min_separation: float = setting(0.8, "3-D distance between the two robots", unit="m", min=0.1, max=10.0)
+    tracking_error_max: float = setting(1.0, "distance from the commanded position", unit="m",
+                                        key="tracking_error.max", min=0.05, max=20.0)
+    tracking_error_time: float = setting(2.0, "the error may exceed the limit this long before an abort",
+                                         unit="s", key="tracking_error.duration", min=0.0, max=60.0)
+    battery_min_percent: float = setting(30.0, "abort below this charge", unit="%", min=0.0, max=100.0)
+    gps_fix_min: int = setting(GPS_FIX_TYPES["fix_3d"], "the worst GPS fix allowed (default fix_3d)",
+                               kind=" | ".join(tuple(GPS_FIX_TYPES)[2:]))
+    peer_freeze_after: float = setting(0.3, "peer silence before corrections freeze", unit="s",
+                                       key="peer_timeout.freeze_after", min=0.0, min_exclusive=True, max=10.0)
+    peer_abort_after: float = setting(0.8, "without an authenticated pose before an abort: the bound on "
+                                           "detecting a dead peer whatever is forged on the link", unit="s",
+                                      key="peer_timeout.abort_after", min=0.0, min_exclusive=True, max=60.0)
+    peer_lost_abort_after: float = setting(0.3, "after the peer's liveliness was lost before an abort", unit="s",
+                                           key="peer_timeout.lost_abort_after", min=0.0, max=60.0)
+    clock_skew_max: float = setting(0.05, "|peer clock - own clock| allowed at start and in flight", unit="s",
+                                    min=0.0, min_exclusive=True, max=5.0)
+    start_commit_s: float = setting(0.5, "after t0 by which the peer must be seen executing", unit="s",
+                                    min=0.05, max=5.0)
+    start_lead_max: float = setting(30.0, "t0 may be at most this far ahead of now", unit="s", min=1.0, max=600.0)
+    telemetry_timeout: float = setting(1.0, "without a position update = autopilot lost", unit="s", min=0.05,
+                                       max=10.0)
+
+    @classmethod
+    def _check(cls, v: dict, section) -> None:
+        if v["peer_abort_after"] < v["peer_freeze_after"]:
+            raise section.error("peer_timeout.abort_after", f"must be >= freeze_after ({v['peer_freeze_after']:g}),"
+                                                            f" got {v['peer_abort_after']:g}")
+        if v["peer_lost_abort_after"] > v["peer_abort_after"]:
+            raise section.error("peer_timeout.lost_abort_after", f"must be <= abort_after "
+                                f"({v['peer_abort_after']:g}), got {v['peer_lost_abort_after']:g}")
 
 
 class Response(str, enum.Enum):

@@ -66,18 +66,20 @@ class Spec:
     parse: Optional[Callable[[Section, str], Any]] = None   # custom reader: parse(section, key) -> value
     kind: str = ""                       # shown by explain for a custom `parse` ("list of endpoints")
     required: bool = False
+    expand: tuple = ()                   # (sub-key, declared class) pairs explain lists under a `parse` key
 
 
 def setting(default: Any = REQUIRED, doc: str = "", *, unit: str = "", min: Optional[float] = None,
             max: Optional[float] = None, min_exclusive: bool = False, choices=None, key: Optional[str] = None,
             deg: bool = False, n: Optional[int] = None, parse: Optional[Callable[[Section, str], Any]] = None,
-            kind: str = "", factory: Optional[Callable[[], Any]] = None, required: bool = False) -> Any:
+            kind: str = "", factory: Optional[Callable[[], Any]] = None, required: bool = False,
+            expand: tuple = ()) -> Any:
     """A dataclass field declared as a settings key. `default` REQUIRED: the key must be given (the
     field then has no default either); `required=True`: the file must give it although the
     dataclass has a default (for code that builds one directly); `factory`: a default made per
     instance (arrays, sections)."""
     spec = Spec(doc, unit, min, max, min_exclusive, tuple(choices) if choices is not None else None, key, deg, n,
-                parse, kind, required or (default is REQUIRED and factory is None))
+                parse, kind, required or (default is REQUIRED and factory is None), tuple(expand))
     meta = {_META: spec}
     if factory is not None:
         return dataclasses.field(default_factory=factory, metadata=meta)
@@ -132,7 +134,7 @@ def _kind(tp: Any, spec: Spec) -> tuple[str, bool, Optional[type]]:
         nullable = True
         rest = [a for a in args if a is not type(None)]
         tp = rest[0] if len(rest) == 1 else tp
-    if spec.parse is not None:
+    if spec.parse is not None or spec.kind:
         return "parse", nullable, None
     if tp is bool:
         return "bool", nullable, None
@@ -153,12 +155,16 @@ def _kind(tp: Any, spec: Spec) -> tuple[str, bool, Optional[type]]:
 # -- reading ----------------------------------------------------------------------------------------
 def read_settings(cls: type, section: Section, **given: Any):
     """An instance of `cls` from `section`, every declared key checked; `section.done()` is called
-    (unknown keys are errors). `given`: values of fields that are not read from the file."""
+    (unknown keys are errors). `given`: values of fields that are not read from the file, or that the
+    caller read itself (a declared key given is taken as read)."""
     keys = declared_keys(cls)
     section.declared = {k.path[0] for k in keys}
     subs: dict[str, Section] = {}
     values: dict[str, Any] = dict(given)
     for k in keys:
+        if k.field in given and len(k.path) == 1:   # read by the caller
+            section._read.add(k.path[0])
+            continue
         owner = section
         for part in k.path[:-1]:
             if part not in subs:
@@ -188,6 +194,8 @@ def _read_one(sec: Section, name: str, k: Key) -> Any:
             return default
         return read_settings(k.sub, sec.section(name, {}))
     if k.kind == "parse":
+        if spec.parse is None:
+            raise TypeError(f"{k.field}: declared without a parse function; the caller must give it")
         return spec.parse(sec, name)
     if k.nullable and sec.has(name) and sec.data[name] is None:
         sec.raw(name)
@@ -254,6 +262,8 @@ def explain(cls: type, prefix: str = "") -> list[KeyDoc]:
             out.extend(explain(k.sub, key))
             continue
         out.append(KeyDoc(key, _type_text(k), _default_text(k), _range_text(k.spec), k.spec.unit, k.spec.doc))
+        for sub, sub_cls in k.spec.expand:
+            out.extend(explain(sub_cls, ".".join(p for p in (key, sub) if p)))
     return out
 
 

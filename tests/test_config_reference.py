@@ -1,5 +1,6 @@
 """docs/config-reference.md is generated from the settings declarations and must be kept current;
 `mission config --explain` prints the same declarations."""
+import re
 from pathlib import Path
 
 from mission.cli import main
@@ -21,4 +22,5 @@ def test_explain_lists_every_declared_key_with_default_range_and_unit(capsys):
     out = capsys.readouterr().out
     for k in declared_keys(ServoSettings):
         assert f"servo.{k.field} " in out
-    assert "servo.k_c            number, default 0.5 1/s [> 0, <= 20]: " in out
+    assert re.search(r"servo\.k_c +number, default 0\.5 1/s \[> 0, <= 20\]: ", out)
+    assert re.search(r"limits\.peer_timeout\.freeze_after +number, default 0\.3 s ", out)

@@ -5,7 +5,7 @@ type, default, range, unit and meaning, generated from the settings dataclasses 
     mission config --explain robot            # a text table
     mission config --explain all --markdown   # the page docs/config-reference.md
 
-Sections not yet declared with `planner.declare` are listed by name with the module that reads them.
+A section not declared with `planner.declare` would be listed by name with the module that reads it.
 """
 from __future__ import annotations
 
@@ -15,11 +15,7 @@ import importlib
 #: file kind -> (key prefix, "module:Class" declared with planner.declare, or a note on its reader)
 SECTIONS: dict[str, list[tuple[str, str]]] = {
     "robot": [
-        ("servo", "mission.servo:ServoSettings"),
-        ("", "(robot, role, autopilot_url, world_origin, setpoint_rate_hz, transit, limits, camera: "
-             "mission/config.py)"),
-        ("link", "mission.link.settings:LinkSettings"),
-        ("perception", "perception.settings:PerceptionSettings"),
+        ("", "mission.config:RobotConfig"),
     ],
     "ground": [
         ("", "mission.ground:GroundConfig"),

@@ -10,7 +10,6 @@ With --once: listen for --wait seconds, print one table and exit 0 if both robot
 from __future__ import annotations
 
 import argparse
-import asyncio
 import sys
 import time
 
@@ -22,6 +21,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    import asyncio
+
     from mission import ground
     from mission.exitcodes import EXIT_OK, EXIT_TIMEOUT
 

@@ -27,6 +27,7 @@ from mission.frames import GeoPoint
 from mission.link.settings import LinkSettings
 from mission.observation import GPS_FIX_TYPES
 from mission.runner_core import CoreSettings, CorrectionLimits, TransitSettings
+from mission.plan_rules import PlanRuleLimits
 from mission.safety import Geofence, SafetyLimits
 from mission.servo import ServoSettings
 from perception.settings import PerceptionSettings
@@ -122,12 +123,26 @@ def _link(section: Section, key: str) -> LinkSettings:
     return LinkSettings.from_section(section.section(key))
 
 
+@dataclass(frozen=True)
+class _VehicleLimits:
+    """`limits.max_speed` and `limits.max_accel`: kept in `PlanRuleLimits` with the `limits.plan` keys."""
+
+    max_speed: float = setting(PlanRuleLimits.max_speed, "sample-to-sample speed and feed-forward, either robot",
+                               unit="m/s", min=0.0, min_exclusive=True, max=20.0)
+    max_accel: float = setting(PlanRuleLimits.max_accel, "second differences, either robot", unit="m/s²", min=0.0,
+                               min_exclusive=True, max=20.0)
+
+
 def _limits(section: Section, key: str) -> tuple[CorrectionLimits, SafetyLimits]:
     with section.section(key) as lim:
         corrections = read_settings(CorrectionLimits, lim.section("correction", {}))
         geofence = _geofence(lim.section("geofence"))
         fix = GPS_FIX_TYPES[lim.string("gps_fix_min", "fix_3d", choices=tuple(GPS_FIX_TYPES)[2:])]
-        return corrections, read_settings(SafetyLimits, lim, geofence=geofence, gps_fix_min=fix)
+        vehicle = read_settings(_VehicleLimits, Section({k: lim.raw(k) for k in ("max_speed", "max_accel")
+                                                         if lim.has(k)}, lim.path, lim.source))
+        plan = read_settings(PlanRuleLimits, lim.section("plan", {}), max_speed=vehicle.max_speed,
+                             max_accel=vehicle.max_accel)
+        return corrections, read_settings(SafetyLimits, lim, geofence=geofence, gps_fix_min=fix, plan=plan)
 
 
 @dataclass(frozen=True)
@@ -141,7 +156,8 @@ class RobotConfig:
                                      kind="mapping", expand=(("", _WorldOrigin),))
     link: LinkSettings = setting(doc="the Zenoh link", parse=_link, kind="mapping", expand=(("", LinkSettings),))
     limits: SafetyLimits = setting(doc="the supervisor's limits (and limits.correction)", parse=_limits,
-                                   kind="mapping", expand=(("correction", CorrectionLimits), ("", SafetyLimits)))
+                                   kind="mapping", expand=(("correction", CorrectionLimits), ("", _VehicleLimits), ("", SafetyLimits),
+                                           ("plan", PlanRuleLimits)))
     role: str = setting(None, "leader: runs perception + servo for both (default of robot 1); follower (of "
                               "robot 2)", choices=ROLES)
     setpoint_rate_hz: float = setting(50.0, "rate of the offboard setpoints and of the runner's loop", unit="Hz",
@@ -157,6 +173,8 @@ class RobotConfig:
     corrections: CorrectionLimits = field(default_factory=CorrectionLimits)   # limits.correction, read with limits
     source: Path = field(default_factory=Path)                              # the file it was read from
 
+    rope_constants: Any = None           # {"rope_length": m} the config states (a plan must agree), or {}
+
     @property
     def transit_speed(self) -> float:
         return self.transit.speed
@@ -164,7 +182,8 @@ class RobotConfig:
     def core_settings(self) -> CoreSettings:
         """The settings of the pure runner core (`mission.runner_core.RunnerCore`)."""
         return CoreSettings(robot=self.robot, limits=self.limits, transit=self.transit,
-                            corrections=self.corrections, auto_takeoff=self.auto_takeoff)
+                            corrections=self.corrections, auto_takeoff=self.auto_takeoff,
+                            rope_constants=dict(self.rope_constants or {}))
 
     @classmethod
     def load(cls, path: str | Path) -> "RobotConfig":
@@ -180,6 +199,12 @@ class RobotConfig:
     def _check(cls, v: dict, s: Section) -> None:
         v["corrections"], v["limits"] = v["limits"]
         v["role"] = v["role"] or ("leader" if v["robot"] == 1 else "follower")
+        max_speed = v["limits"].plan.max_speed
+        if v["transit"].speed > max_speed:
+            raise s.error("transit.speed", f"must be <= limits.max_speed ({max_speed:g} m/s), "
+                                           f"got {v['transit'].speed:g}")
+        stated = s.data.get("perception") if isinstance(s.data.get("perception"), dict) else {}
+        v["rope_constants"] = {"rope_length": v["perception"].rope_length} if "rope_length" in stated else {}
         if v["role"] == "leader" and v["camera"].source == "none":
             raise s.error("camera.source", "the leader runs the rope perception and needs a camera "
                                            f"(one of {', '.join(CAMERA_SOURCES[:-1])})")

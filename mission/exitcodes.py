@@ -40,6 +40,7 @@ class StopCause(str, enum.Enum):
     CANCELLED = "cancelled"          # the task running the runner was cancelled
     KILLED = "killed"                # fault injection: Runner.kill (no HOLD, no goodbye)
     AUTOPILOT = "autopilot"          # the autopilot did not answer within the connect timeout
+    INTERNAL_ERROR = "internal error"  # an unexpected exception: the vehicle was held, `run` raised it
 
     def text(self, detail: str = "") -> str:
         """`'autopilot: no heartbeat within 3 s'`, `'stop requested'`."""
@@ -51,6 +52,8 @@ def runner_exit_code(cause: StopCause, signal_name: Optional[str] = None) -> Exi
     received (`'SIGINT'`, `'SIGTERM'` or None): 3 the autopilot was silent, 130 Ctrl-C, else 0."""
     if cause is StopCause.AUTOPILOT:
         return ExitCode.TIMEOUT
+    if cause is StopCause.INTERNAL_ERROR:
+        return ExitCode.FAILED
     if signal_name == "SIGINT":
         return ExitCode.INTERRUPTED
     return ExitCode.OK

@@ -80,7 +80,8 @@ from mission.observation import Abort, ActionFailure, Command, Correction, Obser
 from mission.runner_adapt import (DeadlineSchedule, FrameCache, JitterStats, PeerHaltWatch, RateLimiter,
                                   command_from_message, gps_fix_name, setpoint_to_ned, telemetry_from_state)
 from mission.runner_perception import Scene
-from mission.runner_core import COMMANDING, PLAN_STATES, Action, Decision, RunnerCore, State as CoreState
+from mission.runner_core import (COMMANDING, MAX_VERDICTS, PLAN_STATES, Action, Decision, RunnerCore,
+                                 State as CoreState)
 
 log = logging.getLogger(__name__)
 
@@ -198,6 +199,9 @@ class Runner:
         self._last_state_pub = -math.inf
         self._published_state: Optional[str] = None
         self.plan_verdicts = PlanVerdicts(cfg.robot)   # the core's verdicts, answered to the ground
+        self._peer_votes: dict[str, bool] = {}         # the peer's verdicts, by digest
+        self._fault: Optional[str] = None              # a standing fault of this shell (the flight log)
+        self._last_vote_pub = -math.inf
         self._corr_limiter = RateLimiter(CORRECTION_INTERVAL)
         self._corr_seq = 0
         self._own_correction: Optional[tuple[np.ndarray, float]] = None   # robot 1: (Δp1, monotonic time)
@@ -270,10 +274,16 @@ class Runner:
         vehicle = self._vehicle if self._vehicle is not None else _default_vehicle(cfg)
         own_vehicle = self._vehicle is None
         cancelled = False
-        with FlightLog(cfg.log_dir, prefix=f"robot{self.robot}",
+        from mission.foxglove_scene import FoxgloveMirror
+
+        mirror = FoxgloveMirror(self.robot, cfg.world_origin, plan=lambda: self.core.plan,   # 3D + Map panels
+                                T_body_camera=cfg.perception.T_body_camera if cfg.role == "leader" else None,
+                                attach_offset=DEFAULT_ATTACH_OFFSET)
+        with FlightLog(cfg.log_dir, prefix=f"robot{self.robot}", mirror=mirror,
                        metadata={"robot": self.robot, "role": cfg.role, "config": str(cfg.source),
                                  "autopilot_url": cfg.autopilot_url, "rate_hz": cfg.setpoint_rate_hz}) as flog:
             self.log = flog
+            flog.on_error = self._on_log_error
             log.info("robot%d: flight log %s", self.robot, flog.path)
             try:
                 if own_vehicle:
@@ -287,6 +297,14 @@ class Runner:
                         except asyncio.CancelledError:
                             cancelled = True
                             self.stop_cause = self.stop_cause or StopCause.CANCELLED
+                        except Exception as exc:
+                            # a bug or an unexpected failure: HOLD first (the clean stop below), then
+                            # out with the reason (`mission run` exits 1)
+                            self.stop_cause = StopCause.INTERNAL_ERROR
+                            self.stop_detail = f"{type(exc).__name__}: {exc}"
+                            log.exception("robot%d: %s: holding and stopping", self.robot,
+                                          self.stop_cause.text(self.stop_detail))
+                            raise
                         finally:
                             if not self._killed:
                                 await self._clean_stop(vehicle, link)
@@ -308,6 +326,13 @@ class Runner:
             raise asyncio.CancelledError
         return summary
 
+    def _on_log_error(self, reason: str) -> None:
+        """The flight log cannot be written (disk full, read-only, removed): not fatal to safety, but
+        no flight without a record -- the core aborts (HOLD when commanding) and refuses prepare."""
+        self._fault = f"flight log: {reason}"
+        log.error("robot%d: %s: HOLD (abort published); what was written before stays readable",
+                  self.robot, reason)
+
     # -- the loop -------------------------------------------------------------------------------
     async def _run_linked(self, vehicle, link, plans: PlanReceiver, commands: CommandReceiver,
                           stop: asyncio.Event) -> None:
@@ -321,6 +346,7 @@ class Runner:
         self._peer_pose = link.poses(self.peer)
         self._peer_pose.arrival_hooks.append(self._peer_pose_arrived)
         self._peer_state = link.states(self.peer)
+        self._peer_acks = link.acks(self.peer)      # the peer's plan verdicts: a plan is held only when both pass
         self._corr_sub = link.corrections() if self.robot == 2 else None
         self._actions = asyncio.Queue()
         workers = [asyncio.create_task(self._action_worker(vehicle), name=f"robot{self.robot}:actions"),
@@ -426,7 +452,20 @@ class Runner:
         failures, self._failures = tuple(self._failures), []
         return Observation(telemetry=tel, peer=peer, peer_alive=alive,
                            peer_clock_offset=self.clock_offset.agreed(), correction=correction,
-                           commands=tuple(cmds), plan=self._plans.plan, failed_actions=failures)
+                           commands=tuple(cmds), plan=self._plans.plan, failed_actions=failures,
+                           peer_plan_votes=self._peer_votes_now(st), fault=self._fault)
+
+    def _peer_votes_now(self, st) -> dict[str, bool]:
+        """The peer's verdicts by digest: its PlanAcks (latest per digest) and the plan its State says
+        it holds (an acceptance)."""
+        for ack in self._peer_acks.drain():
+            self._peer_votes.pop(ack.digest, None)
+            self._peer_votes[ack.digest] = bool(ack.accepted)
+        while len(self._peer_votes) > MAX_VERDICTS:
+            self._peer_votes.pop(next(iter(self._peer_votes)))
+        if st is not None and st.plan_digest:
+            return {**self._peer_votes, st.plan_digest: True}
+        return self._peer_votes
 
     def _stall(self, vehicle, now_mono: float) -> Optional[Abort]:
         """An Abort naming the stall when the vehicle's setpoint watchdog tripped since the last tick."""
@@ -597,7 +636,7 @@ class Runner:
                 self._refused_counter = self._tick_counters.get(ev.data.get("command"))
             if ev.publish:
                 publish_now = True
-            if ev.kind in ("plan_accepted", "plan_rejected"):
+            if ev.kind in ("plan_checked", "plan_accepted", "plan_rejected"):
                 # the ground's push waits for this: acknowledge only what the core accepted
                 held = self._plans.message
                 counter = held.counter if held is not None and held.digest == ev.data.get("digest") else None
@@ -607,6 +646,13 @@ class Runner:
         if publish_now or now_mono - self._last_state_pub >= STATE_PERIOD:
             self._publish_state(link, state, tel, now)
             self._last_state_pub = now_mono
+        staged = self.core.staged_digest
+        if staged is not None and now_mono - self._last_vote_pub >= STATE_PERIOD:
+            # our vote again while we wait for the peer's: one lost ack must not leave the robots split
+            ack = self.plan_verdicts.answer(staged)
+            if ack is not None:
+                link.publish_ack(ack)
+            self._last_vote_pub = now_mono
 
     def _publish_state(self, link, state: str, tel, now: float) -> None:
         status = self.core.status()      # state, reason, plan digest and t0: the core's alone
@@ -653,11 +699,14 @@ class Runner:
     # -- stopping -------------------------------------------------------------------------------
     async def _clean_stop(self, vehicle, link) -> None:
         """One last tick with a local abort (the peer is told), then HOLD whenever PX4 still reports
-        OFFBOARD: whoever put it there, nothing will stream setpoints once this process is gone."""
+        OFFBOARD: whoever put it there, nothing will stream setpoints once this process is gone. The
+        HOLD does not depend on the tick: when the core itself fails (a bug), the abort is published
+        as this robot's state directly and the vehicle is held all the same."""
         core = self.core
         why = f"runner stopped ({self.stop_cause.text(self.stop_detail) or 'stop'})"
+        vs = tel = None
+        now, now_mono = self.wall_clock(), time.monotonic()
         try:
-            now, now_mono = self.wall_clock(), time.monotonic()
             vs = vehicle.state() if self._vehicle_ready else None
             tel = telemetry_from_state(vs, self.frames.update(vs.ekf_origin), now_mono) if vs is not None else None
             if core.state in COMMANDING:
@@ -668,17 +717,24 @@ class Runner:
                     self._publish(link, decision, tel, now, now_mono)
             elif link.session is not None:
                 self._publish_state(link, core.state.value, tel, now)
-            if vs is not None and vs.flight_mode == "OFFBOARD":
-                from mission.vehicle import CommandBasis
-                try:
-                    # on this telemetry only: dropped if it is stale (a dead link) or PX4 left OFFBOARD
-                    await bounded(vehicle.hold(basis=CommandBasis.of(vs)), STOP_HOLD_TIMEOUT)
-                    log.info("robot%d: stopped: vehicle in HOLD", self.robot)
-                except Exception as exc:  # TimeoutError: the autopilot is gone or does not answer
-                    log.error("robot%d: HOLD on stop failed (%s); PX4's offboard-loss failsafe takes over",
-                              self.robot, str(exc) or type(exc).__name__)
         except Exception:
-            log.exception("robot%d: clean stop failed", self.robot)
+            log.exception("robot%d: the last tick of the clean stop failed; publishing the abort and holding",
+                          self.robot)
+            self._last_reason = why
+            try:
+                if link.session is not None:
+                    self._publish_state(link, CoreState.ABORTED.value, tel, now)
+            except Exception:
+                log.exception("robot%d: could not publish the abort", self.robot)
+        if vs is not None and vs.flight_mode == "OFFBOARD":
+            from mission.vehicle import CommandBasis
+            try:
+                # on this telemetry only: dropped if it is stale (a dead link) or PX4 left OFFBOARD
+                await bounded(vehicle.hold(basis=CommandBasis.of(vs)), STOP_HOLD_TIMEOUT)
+                log.info("robot%d: stopped: vehicle in HOLD", self.robot)
+            except Exception as exc:  # TimeoutError: the autopilot is gone or does not answer
+                log.error("robot%d: HOLD on stop failed (%s); PX4's offboard-loss failsafe takes over",
+                          self.robot, str(exc) or type(exc).__name__)
 
 
 class _OpenedLink:

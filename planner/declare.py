@@ -284,6 +284,8 @@ def _default_text(k: Key) -> str:
     value = _file_value(k.default, k.spec)
     if value is None:
         return "null"
+    if dataclasses.is_dataclass(value):
+        return "{}"
     if isinstance(value, bool):
         return str(value).lower()
     if isinstance(value, float):

@@ -11,10 +11,11 @@ hand-written schemas, so what we write is exactly what Foxglove decodes.
 
 Topics (frame ids ``world``, ``robot1``, ``robot2``, ``robot1_camera``):
 
-    /tf                   foxglove.FrameTransform   world -> robotN (position, yaw from telemetry or
-                                                    truth); robot1 -> robot1_camera (the camera mount)
+    /tf                   foxglove.FrameTransform   world -> robotN (position, yaw from telemetry
+                                                    (<= 20 Hz) or truth); robot1 -> robot1_camera (the camera mount,
+                                                    static: once a second)
     /robotN/fix           foxglove.LocationFix      robot N's position as WGS-84 (Map panel)
-    /scene/rope_estimate  foxglove.SceneUpdate      robot 1's estimated parabola, in world
+    /scene/rope_estimate  foxglove.SceneUpdate      robot 1's estimated parabola, in world (<= 10 Hz)
     /scene/rope_true      foxglove.SceneUpdate      the true rope (simulation only)
     /scene/plan           foxglove.SceneUpdate      the planned paths of both robots and the hook
     /scene/litter         foxglove.SceneUpdate      the litter (simulation only)
@@ -35,6 +36,12 @@ COLORS = {"robot1": (0.12, 0.47, 0.71, 1.0), "robot2": (1.0, 0.5, 0.05, 1.0), "h
           "estimate": (0.84, 0.15, 0.16, 1.0), "true": (0.1, 0.1, 0.1, 1.0), "litter": (0.9, 0.1, 0.1, 1.0)}
 #: at most this many geographic fixes per second and robot (the Map panel needs no more)
 FIX_RATE_HZ = 5.0
+#: robot frames at most this often (Foxglove interpolates transforms; each message costs the loop ~0.1 ms)
+TF_RATE_HZ = 20.0
+#: the rope estimate drawn at most this often (the camera gives 30 Hz; a Pi's loop has better to do)
+ROPE_RATE_HZ = 10.0
+#: the camera mount (static) re-sent this often, so a log opened anywhere has it
+STATIC_RATE_HZ = 1.0
 
 
 def _m():
@@ -87,8 +94,8 @@ def _color(name: str):
 def line_entity(t: float, entity_id: str, points: np.ndarray, color: str, thickness: float = 0.03):
     """A SceneEntity in world: a line strip through `points` (N,3) [m]."""
     m = _m()
-    pts = [m.Point3(x=float(p[0]), y=float(p[1]), z=float(p[2])) for p in np.asarray(points, float)
-           if np.all(np.isfinite(p))]
+    arr = np.asarray(points, float).reshape(-1, 3)
+    pts = [m.Point3(x=x, y=y, z=z) for x, y, z in arr[np.isfinite(arr).all(axis=1)].tolist()]
     line = m.LinePrimitive(type=m.LinePrimitiveLineType.LineStrip, thickness=thickness, points=pts,
                            color=_color(color))
     return m.SceneEntity(timestamp=timestamp(t), frame_id=WORLD, id=entity_id, lines=[line])
@@ -106,9 +113,9 @@ def scene(entities: Iterable[Any]):
     return _m().SceneUpdate(entities=list(entities))
 
 
-def parabola_world(a: float, b: float, psi: float, a1_W, d: float, n: int = 40) -> np.ndarray:
+def parabola_world(a: float, b: float, psi: float, a1_W, d: float, n: int = 20) -> np.ndarray:
     """The rope z = a y² + b y in frame P (origin A1, `planner.frames`) from A1 (y = 0) to A2 (y = -d),
-    as (n,3) world points [m]."""
+    as (n,3) world points [m] (20 points: a smooth curve on screen)."""
     from planner.frames import parabola_to_world
 
     y = np.linspace(0.0, -float(d), n)
@@ -137,12 +144,15 @@ class FoxgloveMirror:
                  T_body_camera: Optional[np.ndarray] = None, attach_offset: float = 0.12):
         self.robot, self.origin, self._plan = int(robot), world_origin, plan
         self.frame = f"robot{self.robot}"
-        self.T_body_camera = None if T_body_camera is None else np.asarray(T_body_camera, float)
         self.attach_offset = float(attach_offset)
+        self._camera = None                      # (translation, quaternion) of the static mount
+        if T_body_camera is not None:
+            T = np.asarray(T_body_camera, float)
+            self._camera = (T[:3, 3].copy(), quat_matrix(T[:3, :3]))
         self._own: Optional[np.ndarray] = None
         self._peer: Optional[np.ndarray] = None
         self._plan_shown: Any = None
-        self._last_fix = -math.inf
+        self._last_fix = self._last_rope = self._last_static = self._last_tf = -math.inf
 
     def _z_att(self) -> float:
         plan = self._plan()
@@ -154,10 +164,12 @@ class FoxgloveMirror:
         if topic == "telemetry" and _finite(record.get("position")):
             p = np.asarray(record["position"], float)
             self._own = p
-            out.append(("/tf", frame_transform(t, WORLD, self.frame, p, quat_yaw(float(record.get("yaw") or 0.0)))))
-            if self.T_body_camera is not None:
-                out.append(("/tf", frame_transform(t, self.frame, f"{self.frame}_camera", self.T_body_camera[:3, 3],
-                                                   quat_matrix(self.T_body_camera[:3, :3]))))
+            if t - self._last_tf >= 1.0 / TF_RATE_HZ:
+                self._last_tf = t
+                out.append(("/tf", frame_transform(t, WORLD, self.frame, p, quat_yaw(float(record.get("yaw") or 0.0)))))
+            if self._camera is not None and t - self._last_static >= 1.0 / STATIC_RATE_HZ:
+                self._last_static = t
+                out.append(("/tf", frame_transform(t, self.frame, f"{self.frame}_camera", *self._camera)))
             if t - self._last_fix >= 1.0 / FIX_RATE_HZ:
                 self._last_fix = t
                 out.append((f"/{self.frame}/fix", location_fix(t, self.frame, p, self.origin, COLORS[self.frame])))
@@ -167,9 +179,11 @@ class FoxgloveMirror:
                 out.append(("/scene/plan", scene(plan_entities(t, plan))))
         elif topic == "peer" and _finite(record.get("position")):
             self._peer = np.asarray(record["position"], float)
-        elif topic == "estimate" and record.get("ok") and self._own is not None:
+        elif topic == "estimate" and record.get("ok") and self._own is not None \
+                and t - self._last_rope >= 1.0 / ROPE_RATE_HZ:
             a, b, psi = (record.get(k) for k in ("a", "b", "psi"))
             if None not in (a, b, psi):
+                self._last_rope = t
                 z = np.array([0.0, 0.0, self._z_att()])
                 a1 = self._own - z
                 d = float(np.hypot(*(a1 - (self._peer - z))[:2])) if self._peer is not None else (b / a if a else 0.0)

@@ -64,9 +64,12 @@ def test_a_flight_log_carries_foxglove_frames_fixes_rope_and_plan(tmp_path):
     tf = [m for _, _, m in got["/tf"]]
     body = [m for m in tf if m.child_frame_id == "robot1"]
     cam = [m for m in tf if m.child_frame_id == "robot1_camera"]
-    assert len(body) == 50 and len(cam) == 50 and all(m.parent_frame_id == "world" for m in body)
+    assert 16 <= len(body) <= 21 and all(m.parent_frame_id == "world" for m in body)   # <= 20 Hz
+    assert len(cam) == 1                                                               # the mount: 1 Hz
     last = body[-1]
-    assert (last.translation.x, last.translation.y, last.translation.z) == pytest.approx((0.49, 0.75, 2.0))
+    t_last = last.timestamp.seconds + last.timestamp.nanos * 1e-9
+    k_last = round((t_last - 1.8e9) / 0.02)
+    assert (last.translation.x, last.translation.y, last.translation.z) == pytest.approx((0.01 * k_last, 0.75, 2.0))
     assert 2 * math.atan2(last.rotation.z, last.rotation.w) == pytest.approx(math.pi / 2)   # the yaw
     assert cam[0].parent_frame_id == "robot1" and cam[0].rotation.w == pytest.approx(1.0)
     # the Map panel's fix is the telemetry position on WGS-84 (at most 5 Hz)
@@ -84,7 +87,9 @@ def test_a_flight_log_carries_foxglove_frames_fixes_rope_and_plan(tmp_path):
     # the estimated rope goes from A1 (robot 1 - z_att) to A2 (the peer - z_att)
     rope = got["/scene/rope_estimate"][-1][2].entities[0].lines[0].points
     ends = np.array([[rope[0].x, rope[0].y, rope[0].z], [rope[-1].x, rope[-1].y, rope[-1].z]])
-    np.testing.assert_allclose(ends, [[0.49, 0.75, 1.88], [0.49, -0.75, 1.88]], atol=1e-9)
+    np.testing.assert_allclose(ends[:, 1:], [[0.75, 1.88], [-0.75, 1.88]], atol=1e-9)
+    assert ends[0, 0] == pytest.approx(ends[1, 0])
+    assert 8 <= len(got["/scene/rope_estimate"]) <= 11                                 # <= 10 Hz
 
 
 def test_parabola_world_is_the_estimate_of_frame_P():

@@ -41,6 +41,7 @@ from typing import TYPE_CHECKING, Any, Mapping, Optional
 
 import numpy as np
 
+from planner.declare import setting
 from planner.rope import arc_length
 
 if TYPE_CHECKING:  # mission.safety holds these limits in SafetyLimits.plan
@@ -63,10 +64,15 @@ class PlanRuleLimits:
 
     max_speed: float = 2.0               # m/s, sample-to-sample speed and feed-forward, either robot
     max_accel: float = 4.0               # m/s², second differences, either robot
-    separation_margin: float = 0.15      # m kept above limits.min_separation by the planned separation
-    slack_margin: float = 0.10           # m kept below the rope length by the planned separation
-    velocity_tolerance: float = 0.10     # m/s (+10 % of ‖v‖): feed-forward vs the positions' differences
-    hook_tolerance: float = 0.03         # m: hook reference vs the robots and the rope model
+    # the `limits.plan` keys (max_speed, max_accel: mission/config.py reads them from `limits`)
+    separation_margin: float = setting(0.15, "kept above limits.min_separation by the planned separation",
+                                       unit="m", min=0.0, max=5.0)
+    slack_margin: float = setting(0.10, "kept below the rope length by the planned separation", unit="m",
+                                  min=0.0, max=5.0)
+    velocity_tolerance: float = setting(0.10, "(+10 % of ‖v‖): feed-forward vs the positions' differences",
+                                        unit="m/s", min=0.0, max=5.0)
+    hook_tolerance: float = setting(0.03, "hook reference vs the robots and the rope model", unit="m", min=0.0,
+                                    max=1.0)
 
 
 @dataclass(frozen=True)

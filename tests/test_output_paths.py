@@ -24,8 +24,16 @@ SCENARIO = ROOT / "tests" / "data" / "sim_channel_short.yaml"
 
 @pytest.fixture(scope="module")
 def frames_file(tmp_path_factory):
+    """Three small random RGB-D frames in the recorded layout (their content does not matter here)."""
+    from perception.sources import Frame
+
+    rng = np.random.default_rng(0)
+    frames = [Frame(rgb=rng.integers(0, 255, (48, 64, 3), dtype=np.uint8),
+                    depth=rng.integers(0, 3000, (48, 64), dtype=np.uint16), depth_scale=0.001,
+                    K=np.array([[50.0, 0, 32], [0, 50.0, 24], [0, 0, 1]]), T_world_camera=np.eye(4),
+                    a1=np.array([0.0, 0.7, 1.9]), a2=np.array([0.0, -0.7, 1.9]), t=k / 30) for k in range(3)]
     path = tmp_path_factory.mktemp("rec") / "frames.npz"
-    assert main(["record", "-o", str(path), "--frames", "3"]) == 0
+    write_npz(path, frames, 2.8)
     return path
 
 

@@ -76,16 +76,19 @@ def _progress_enabled(args) -> bool:
 
 
 def run(args: argparse.Namespace) -> int:
+    from mission.outputs import writable_dir
+    from planner.validate import InputError
+
+    if args.out is not None:
+        writable_dir(args.out, "--out")          # before hours of flight (and the imports), not after
     from mission.sim.ablation import format_table, parse_servo, parse_sweep, run_ablation, table, to_json
     from mission.sim.fast import FastOptions, run_fast
     from mission.sim.report import Progress, write_all
     from mission.sim.settings import parse_event_flag, parse_simulation
     from planner.scenario import load_scenario
     from planner.shape import plan_scenario
-    from planner.validate import InputError
 
     from mission.config import RobotConfig
-    from mission.outputs import writable_dir
     from mission.shipped import resolve_scenario
     from mission.sim.fast import field_options
     from mission.sim.realtime import RealtimeOptions, field_config_paths
@@ -94,8 +97,6 @@ def run(args: argparse.Namespace) -> int:
         raise InputError(f"must be >= 1, got {args.runs}", "--runs")
     if args.foxglove is not None and (args.fast or args.sweep or (args.servo and "," in args.servo)):
         raise InputError("is an option of the real-time mode (a live view of the flying stack)", "--foxglove")
-    if args.out is not None:
-        writable_dir(args.out, "--out")          # before hours of flight, not after
     args.scenario = str(resolve_scenario(args.scenario))
     robot_paths, ground_path = field_config_paths(RealtimeOptions(robot_configs={1: args.robot1, 2: args.robot2},
                                                                   ground_config=args.ground))

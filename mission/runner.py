@@ -93,6 +93,8 @@ STATE_PERIOD = 1.0
 STOP_HOLD_TIMEOUT = 3.0
 #: z_att (m) before a plan (which carries its own attach_offset) is held
 DEFAULT_ATTACH_OFFSET = 0.12
+#: How long (s) a refused offboard start waits for the autopilot's STATUSTEXT saying why.
+STATUS_TEXT_WAIT = 0.3
 #: Bound on one action (s): MAVSDK's own command timeout is ~2 s with retries.
 ACTION_TIMEOUT = 5.0
 #: Bound on ending the loop's worker tasks at stop (s); one that is still running then is logged and left.
@@ -591,9 +593,15 @@ class Runner:
                 raise
             except Exception as exc:
                 msg = str(exc) or type(exc).__name__
-                if action is Action.START_OFFBOARD and not isinstance(exc, CommandDropped):
-                    # the autopilot's own words (PX4: "Switching to Offboard is currently not available: ...")
-                    texts = getattr(vehicle, "status_texts_since", lambda t: [])(t_start - 0.2)
+                if action is Action.START_OFFBOARD and not isinstance(exc, CommandDropped) \
+                        and hasattr(vehicle, "status_texts_since"):
+                    # the autopilot's own words (the mock: "Offboard unavailable: no offboard signal"),
+                    # which may follow its COMMAND_ACK by a few tens of ms
+                    texts = vehicle.status_texts_since(t_start - 0.2)
+                    deadline = time.monotonic() + STATUS_TEXT_WAIT
+                    while not texts and time.monotonic() < deadline:
+                        await asyncio.sleep(0.02)
+                        texts = vehicle.status_texts_since(t_start - 0.2)
                     if texts:
                         msg = f"{msg} (autopilot: {texts[-1]})"
                 log.warning("robot%d: action %s failed: %s", self.robot, action.value, msg)

@@ -352,7 +352,7 @@ def test_offboard_is_asked_for_after_the_warm_up_and_retried_while_refused():
     # PX4 refuses; the core asks again every offboard_retry (0.5 s) while the refusal is reported
     h.mode = "POSCTL"
     asked = 1
-    reason = "UNKNOWN (autopilot: Switching to Offboard is currently not available: no offboard signal)"
+    reason = "COMMAND_DENIED (autopilot: Offboard unavailable: no offboard signal)"
     core = h.core
     for k in range(1, 400):
         d = core.tick(h.t + k * DT, Observation(telemetry(h.pos, flight_mode="POSCTL"), peer(h.peer_start), True,
@@ -611,7 +611,7 @@ def test_no_hold_is_decided_on_stale_telemetry_and_none_when_px4_has_left_offboa
 
 
 @pytest.mark.parametrize("failsafe, expected", [
-    ("Failsafe activated: no offboard signal, switching to POSCTL", "PX4 failsafe"),
+    ("Failsafe activated: no offboard, POSCTL", "PX4 failsafe"),
     (None, "left OFFBOARD for POSCTL (pilot or failsafe)")])
 def test_leaving_offboard_is_named_failsafe_only_when_px4_said_so(failsafe, expected):
     h = Harness()

@@ -184,3 +184,34 @@ async def test_after_an_rc_switch_no_setpoint_arrives_more_than_one_heartbeat_la
     assert r1.ap.mode == "POSCTL" and r1.runner.state.value == "passive"
     assert last - t_switch < 1.0, f"setpoints kept arriving {last - t_switch:.2f} s after the RC switch"
     assert "pilot or failsafe" in r1.runner.reason
+
+
+async def test_offboard_refused_until_prepares_time_is_up_reports_px4s_reason(mock_vehicle_factory, link_net,
+                                                                              tmp_path):
+    """An autopilot whose offboard signal never matures (here: a 30 s warm-up) answers every request
+    TEMPORARILY_REJECTED with PX4's text: the runner retries within offboard_timeout, then aborts
+    naming that text, and never commands a mode (the pilot still flies it)."""
+    from mission.sim import px4
+
+    plan = short_plan()
+    params = px4.Px4Params(offboard_warmup_s=30.0)
+    rigs = {r: make_robot(r, plan, mock_vehicle_factory, link_net, tmp_path, px4_params=params,
+                          limits={"min_separation": MIN_SEPARATION}) for r in (1, 2)}
+    signer = ground.GroundSigner.from_settings(link_net.settings("ground"))
+    async with Link(link_net.settings("ground"), "ground") as glink:
+        for rig in rigs.values():
+            rig.start(connect_timeout=20.0)
+        try:
+            await fly_to_ready(rigs, glink, signer, plan)
+            n0 = {r: len(rig.ap.commands_received) for r, rig in rigs.items()}
+            await prepare_both(rigs, glink, signer, plan)
+            await wait_until(lambda: all(r.runner.state.value == "aborted" for r in rigs.values()), 10.0,
+                             "both aborted")
+            for r, rig in rigs.items():
+                assert "no offboard signal" in rig.runner.reason, rig.runner.reason
+                sent = [c for c in list(rig.ap.commands_received)[n0[r]:] if c not in MESSAGE_REQUESTS]
+                assert 3 <= sent.count(176) <= 8 and set(sent) == {176}, sent   # retried, nothing else
+                assert rig.ap.mode == "POSCTL"
+        finally:
+            for rig in rigs.values():
+                await rig.finish()

@@ -363,11 +363,11 @@ class Px4Vehicle:
         if name == self.mode:
             return Outcome(ACCEPTED)
         if name in _POSITION_MODES and not self.position_valid:
-            reason = f"Switching to {name} is currently not available: no valid position"
+            reason = f"{name} unavailable: no valid position"
             self._say(SEV_CRITICAL, reason)
             return Outcome(TEMPORARILY_REJECTED, reason)
         if name == "OFFBOARD" and not self.offboard_available():
-            reason = "Switching to Offboard is currently not available: no offboard signal"
+            reason = "Offboard unavailable: no offboard signal"
             self._say(SEV_CRITICAL, reason)
             return Outcome(TEMPORARILY_REJECTED, reason)
         if name == "TAKEOFF" and not self.armed:
@@ -409,7 +409,7 @@ class Px4Vehicle:
         if name not in MODES:
             raise ValueError(f"unknown flight mode {name!r}; known: {', '.join(MODES)}")
         if name == "OFFBOARD" and not self.offboard_available():
-            reason = "Switching to Offboard is currently not available: no offboard signal"
+            reason = "Offboard unavailable: no offboard signal"
             self._say(SEV_CRITICAL, reason)
             return Outcome(TEMPORARILY_REJECTED, reason)
         self._enter(name)  # PX4 sends no text for a pilot's switch
@@ -451,7 +451,7 @@ class Px4Vehicle:
         self._check_battery()
         if self.mode == "OFFBOARD" and not self.offboard_signal():
             target = self.params.offboard_loss_mode
-            self._say(SEV_CRITICAL, f"Failsafe activated: no offboard signal, switching to {target}")
+            self._say(SEV_CRITICAL, f"Failsafe activated: no offboard, {target}")  # <= 50 chars (STATUSTEXT)
             self._enter(target if self.position_valid or target not in _POSITION_MODES else "LAND")
         self.model.set_setpoint(self._current_setpoint())
         state = self.model.step(dt, external_force_ned)

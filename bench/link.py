@@ -53,7 +53,7 @@ def auth_cost(n: int = 20000) -> tuple[float, float, float, int]:
     t = time.perf_counter()
     sealed = [sealer.seal(ke, body) for _ in range(n)]
     seal_us = (time.perf_counter() - t) / n * 1e6
-    opener = Opener(key, ke)
+    opener = Opener(key, ke, max_age_s=3600.0)   # the same checks; the batch takes longer than the window
     t = time.perf_counter()
     bodies = [opener.open(m)[0] for m in sealed]
     open_us = (time.perf_counter() - t) / n * 1e6

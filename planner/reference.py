@@ -600,32 +600,6 @@ def _build_smooth(start: np.ndarray, specs, litter: np.ndarray, tol: float, sour
     spec_of: list[SegmentSpec] = []  # the spec each segment came from (blends: the one they lead into)
     n = len(specs)
 
-    def join(build, spec: SegmentSpec, prev_full: Segment, prev_spec: SegmentSpec):
-        """(previous segment shortened, blend or None, next segment) for build(q) -> (segment, v1, a1) at q.
-
-        A fixed point over the previous segment's shortening and the point where the blend ends."""
-        trim, q = 0.0, None
-        for _ in range(100):
-            prev_now = _shortened(prev_full, trim, prev_spec, source, max_accel) if trim > 0 else prev_full
-            p0, v0, a0 = _state(prev_now, prev_now.duration)
-            q = p0 if q is None else q
-            for _ in range(100):
-                seg, v1, a1 = build(q)
-                T = _blend_duration(v0, a0, v1, a1, max_accel, spec.key, source)
-                blend = Blend(p0, v0, a0, v1, a1, T, spec.key) if T > 0 else None
-                q_new = _state(blend, T)[0] if blend is not None else p0
-                if np.linalg.norm(q_new - q) <= 1e-12:
-                    break
-                q = q_new
-            else:  # pragma: no cover - a contraction for any blend shorter than the arc's radius / speed
-                raise InputError("the blend into this arc does not settle: start it farther from its centre",
-                                 spec.key, source)
-            new_trim = 0.5 * T if _trimmable(prev_spec) else 0.0
-            if abs(new_trim - trim) <= 1e-12:
-                return prev_now, blend, seg
-            trim = new_trim
-        raise InputError("the blend into this segment does not settle", spec.key, source)  # pragma: no cover
-
     for i, spec in enumerate(specs):
         first = i == 0
         if first:
@@ -646,7 +620,7 @@ def _build_smooth(start: np.ndarray, specs, litter: np.ndarray, tol: float, sour
             if first:
                 seg = build(start)[0]
             else:
-                segments[-1], blend, seg = join(build, spec, segments[-1], spec_of[-1])
+                segments[-1], blend, seg = _join(build, spec, segments[-1], spec_of[-1], source, max_accel)
                 if blend is not None and _trimmable(spec):
                     seg = _shortened(seg, 0.5 * blend.duration, spec, source, max_accel)
         peak = _peak_accel(seg)
@@ -660,7 +634,42 @@ def _build_smooth(start: np.ndarray, specs, litter: np.ndarray, tol: float, sour
         spec_of.append(spec)
     _check_litter_after_blends(segments, spec_of, litter, source)
 
-    # start from rest and stop at rest along the first and last segments' own paths
+    _rest_at_ends(segments, spec_of, source, max_accel)
+    durations = np.array([s.duration for s in segments])
+    if durations.sum() <= 0.0:
+        raise InputError("the reference has zero duration", key, source)
+    return HookReference(tuple(segments), np.concatenate([[0.0], np.cumsum(durations)[:-1]]), ends_at_rest=True)
+
+
+def _join(build, spec: SegmentSpec, prev_full: Segment, prev_spec: SegmentSpec, source, max_accel: float):
+    """(previous segment shortened, blend or None, next segment) for build(q) -> (segment, v1, a1) at q.
+
+    A fixed point over the previous segment's shortening and the point where the blend ends."""
+    trim, q = 0.0, None
+    for _ in range(100):
+        prev_now = _shortened(prev_full, trim, prev_spec, source, max_accel) if trim > 0 else prev_full
+        p0, v0, a0 = _state(prev_now, prev_now.duration)
+        q = p0 if q is None else q
+        for _ in range(100):
+            seg, v1, a1 = build(q)
+            T = _blend_duration(v0, a0, v1, a1, max_accel, spec.key, source)
+            blend = Blend(p0, v0, a0, v1, a1, T, spec.key) if T > 0 else None
+            q_new = _state(blend, T)[0] if blend is not None else p0
+            if np.linalg.norm(q_new - q) <= 1e-12:
+                break
+            q = q_new
+        else:  # pragma: no cover - a contraction for any blend shorter than the arc's radius / speed
+            raise InputError("the blend into this arc does not settle: start it farther from its centre",
+                             spec.key, source)
+        new_trim = 0.5 * T if _trimmable(prev_spec) else 0.0
+        if abs(new_trim - trim) <= 1e-12:
+            return prev_now, blend, seg
+        trim = new_trim
+    raise InputError("the blend into this segment does not settle", spec.key, source)  # pragma: no cover
+
+
+def _rest_at_ends(segments: list[Segment], spec_of: list[SegmentSpec], source, max_accel: float) -> None:
+    """Start from rest and stop at rest along the first and last segments' own paths (in place)."""
     head = segments[0]
     if float(np.linalg.norm(_state(head, 0.0)[1])) > 1e-12:
         T = _warp_duration(head, False, max_accel, spec_of[0].key, source)
@@ -673,10 +682,6 @@ def _build_smooth(start: np.ndarray, specs, litter: np.ndarray, tol: float, sour
         kept = _shortened(tail, 0.5 * T, spec_of[-1], source, max_accel)
         segments[-1:] = [kept, Warp(tail, tail.duration - 0.5 * T, 1.0, 0.0, T, tail.key)]
         spec_of[-1:] = [spec_of[-1], spec_of[-1]]
-    durations = np.array([s.duration for s in segments])
-    if durations.sum() <= 0.0:
-        raise InputError("the reference has zero duration", key, source)
-    return HookReference(tuple(segments), np.concatenate([[0.0], np.cumsum(durations)[:-1]]), ends_at_rest=True)
 
 
 def _check_litter_after_blends(segments: list[Segment], spec_of: list[SegmentSpec], litter: np.ndarray,

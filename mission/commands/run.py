@@ -52,7 +52,11 @@ def run_runner(cfg, prog: str, *, perception=None, connect_timeout: float = 60.0
     from mission.runner import Runner
     from planner.validate import InputError
 
-    writable_dir(cfg.log_dir, "log_dir", source=cfg.source)   # before the autopilot: exit 2 naming it
+    try:
+        writable_dir(cfg.log_dir, "log_dir", source=cfg.source)   # before the autopilot: exit 2 naming it
+    except InputError as exc:
+        print(f"{prog}: {exc}", file=sys.stderr)
+        return ExitCode.BAD_INPUT
 
     received: list[str] = []
     # a file-size limit must end in an error the runner handles (HOLD, abort, reason), not in the

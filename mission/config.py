@@ -124,6 +124,53 @@ def _link(section: Section, key: str) -> LinkSettings:
 
 
 @dataclass(frozen=True)
+class _Box:
+    min: tuple[float, float] = setting(doc="the smallest x and y (world)", unit="m", n=2)
+    max: tuple[float, float] = setting(doc="the largest x and y (world)", unit="m", n=2)
+
+    @classmethod
+    def _check(cls, v: dict, b: Section) -> None:
+        lo, hi = np.asarray(v["min"]), np.asarray(v["max"])
+        if not (lo < hi).all():
+            raise b.error("max", f"must be above min in x and y, got min {lo.tolist()} max {hi.tolist()}")
+
+
+def _polygon(g: Section, key: str) -> Optional[np.ndarray]:
+    if not g.has(key):
+        return g.raw(key, None)
+    pts = g.sequence(key, min_len=3)
+    return np.array([check_vector(p, 2, f"{g.key_path(key)}[{i}]", g.source) for i, p in enumerate(pts)])
+
+
+@dataclass(frozen=True)
+class _GeofenceKeys:
+    """limits.geofence: an altitude band and exactly one of a box or a polygon (world frame W)."""
+
+    z_min: float = setting(doc="lowest allowed height (world z)", unit="m")
+    z_max: float = setting(doc="highest allowed height (world z)", unit="m")
+    box: Optional[_Box] = setting(None, "an axis-aligned box {min: [x, y], max: [x, y]}")
+    polygon: Optional[np.ndarray] = setting(None, "a simple polygon [[x, y], ...] of at least 3 vertices",
+                                            unit="m", parse=_polygon, kind="list of [x, y]")
+
+    @classmethod
+    def _check(cls, v: dict, g: Section) -> None:
+        if v["z_max"] <= v["z_min"]:
+            raise g.error("z_max", f"must be above z_min ({v['z_min']:g}), got {v['z_max']:g}")
+        if (v["box"] is None) == (v["polygon"] is None):
+            raise g.error(None, "needs exactly one of box: {min: [x, y], max: [x, y]} or polygon: [[x, y], ...]")
+
+
+def _geofence(g: Section) -> Geofence:
+    k = read_settings(_GeofenceKeys, g)
+    if k.box is not None:
+        return Geofence.box(np.asarray(k.box.min), np.asarray(k.box.max), k.z_min, k.z_max)
+    try:
+        return Geofence(k.polygon, k.z_min, k.z_max)
+    except ValueError as exc:
+        raise g.error("polygon", str(exc)) from None
+
+
+@dataclass(frozen=True)
 class _VehicleLimits:
     """`limits.max_speed` and `limits.max_accel`: kept in `PlanRuleLimits` with the `limits.plan` keys."""
 
@@ -156,8 +203,9 @@ class RobotConfig:
                                      kind="mapping", expand=(("", _WorldOrigin),))
     link: LinkSettings = setting(doc="the Zenoh link", parse=_link, kind="mapping", expand=(("", LinkSettings),))
     limits: SafetyLimits = setting(doc="the supervisor's limits (and limits.correction)", parse=_limits,
-                                   kind="mapping", expand=(("correction", CorrectionLimits), ("", _VehicleLimits), ("", SafetyLimits),
-                                           ("plan", PlanRuleLimits)))
+                                   kind="mapping", expand=(("correction", CorrectionLimits), ("", _VehicleLimits),
+                                                           ("", SafetyLimits), ("geofence", _GeofenceKeys),
+                                                           ("plan", PlanRuleLimits)))
     role: str = setting(None, "leader: runs perception + servo for both (default of robot 1); follower (of "
                               "robot 2)", choices=ROLES)
     setpoint_rate_hz: float = setting(50.0, "rate of the offboard setpoints and of the runner's loop", unit="Hz",
@@ -208,29 +256,6 @@ class RobotConfig:
         if v["role"] == "leader" and v["camera"].source == "none":
             raise s.error("camera.source", "the leader runs the rope perception and needs a camera "
                                            f"(one of {', '.join(CAMERA_SOURCES[:-1])})")
-
-
-def _geofence(g: Section) -> Geofence:
-    with g:
-        z_min = g.number("z_min")
-        z_max = g.number("z_max")
-        if z_max <= z_min:
-            raise g.error("z_max", f"must be above z_min ({z_min:g}), got {z_max:g}")
-        if g.has("box") == g.has("polygon"):
-            raise g.error(None, "needs exactly one of box: {min: [x, y], max: [x, y]} or polygon: [[x, y], ...]")
-        if g.has("box"):
-            with g.section("box") as b:
-                lo, hi = b.vector("min", 2), b.vector("max", 2)
-                if not (lo < hi).all():
-                    raise b.error("max", f"must be above min in x and y, got min {lo.tolist()} max {hi.tolist()}")
-            return Geofence.box(lo, hi, z_min, z_max)
-        pts = g.sequence("polygon", min_len=3)
-        key = g.key_path("polygon")
-        poly = np.array([check_vector(p, 2, f"{key}[{i}]", g.source) for i, p in enumerate(pts)])
-        try:
-            return Geofence(poly, z_min, z_max)
-        except ValueError as exc:
-            raise g.error("polygon", str(exc)) from None
 
 
 __all__ = ["RobotConfig", "CameraSelection", "check_autopilot_url", "ROLES", "CAMERA_SOURCES", "CAMERA_WORKERS"]

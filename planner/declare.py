@@ -258,7 +258,8 @@ def explain(cls: type, prefix: str = "") -> list[KeyDoc]:
         key = ".".join(p for p in (prefix, *k.path) if p)
         if k.kind == "section":
             if k.spec.doc:
-                out.append(KeyDoc(key, "section", "required" if k.default is REQUIRED else "{}", "", "", k.spec.doc))
+                default = "required" if k.default is REQUIRED else ("optional" if k.nullable else "{}")
+                out.append(KeyDoc(key, "section", default, "", "", k.spec.doc))
             out.extend(explain(k.sub, key))
             continue
         out.append(KeyDoc(key, _type_text(k), _default_text(k), _range_text(k.spec), k.spec.unit, k.spec.doc))
@@ -309,8 +310,9 @@ def markdown_table(rows: list[KeyDoc]) -> str:
     """The rows as a Markdown table (key, type, default, range, unit, meaning)."""
     lines = ["| key | type | default | range | unit | meaning |", "| --- | --- | --- | --- | --- | --- |"]
     for r in rows:
-        cells = [f"`{r.key}`", r.type, f"`{r.default}`" if r.default not in ("required", "") else r.default,
-                 r.range, r.unit, r.doc.replace("|", "\\|")]
+        cells = [f"`{r.key}`", r.type, f"`{r.default}`" if r.default not in ("required", "optional", "") else
+                 r.default, r.range, r.unit, r.doc]
+        cells = [c.replace("|", "\\|") for c in cells]
         lines.append("| " + " | ".join(cells) + " |")
     return "\n".join(lines)
 

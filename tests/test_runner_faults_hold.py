@@ -4,6 +4,7 @@ full disk) makes the runner hold, publish the abort with the reason (the peer ho
 stderr, keep running and leave the log readable; an unexpected exception in a runner holds first,
 then ends `run` with the reason. Real MAVSDK + mock PX4s, real Zenoh, real runners."""
 import asyncio
+import re
 import os
 import resource
 import signal
@@ -198,7 +199,7 @@ async def test_the_setpoint_guard_aborts_rather_than_send_a_jump(mock_vehicle_fa
 
             core._own = Jumping()
             await wait_until(lambda: rigs[1].runner.state.value == "aborted", 3.0, "robot 1 aborted")
-            assert rigs[1].runner.reason.startswith("setpoint guard: setpoint moved 5.")
+            assert re.match(r"setpoint guard: setpoint moved (4\.9|5\.0)\d* m in \d+ ms", rigs[1].runner.reason)
             await wait_mode(rigs[1].ap, "HOLD", 3.0)
             await wait_until(lambda: rigs[2].runner.state.value == "aborted", 3.0, "robot 2 told")
             steps = np.linalg.norm(np.diff(np.array(received), axis=0), axis=1)

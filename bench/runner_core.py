@@ -3,7 +3,7 @@
 1. `RunnerCore.tick` while executing a 60 s plan at 50 Hz (real `planner.plan.Plan`, corrections
    live, peer fresh): the per-tick cost of state logic + safety rules + setpoint + log records.
    Target on a Raspberry Pi 4: well below the 20 ms tick (p99 <= 2 ms).
-2. Plan acceptance (the one-off geofence/separation sweep over the whole plan, and `Plan.digest()`).
+2. Plan acceptance (the one-off plan rules, mission/plan_rules.py, over the whole plan, and `Plan.digest()`).
 3. `FlightLog.log_many` of one tick's records (telemetry, peer, setpoint, correction) with the
    default 0.5 s flush: mean and p99 per tick, and the bytes per second of flight.
 
@@ -24,7 +24,8 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 from mission.flightlog import FlightLog  # noqa: E402
 from mission.observation import Observation, Prepare, Start  # noqa: E402
-from mission.runner_core import RunnerCore, State, _plan_samples  # noqa: E402
+from mission.plan_rules import PlanArrays  # noqa: E402
+from mission.runner_core import RunnerCore, State  # noqa: E402
 from bench.timing import ms_summary  # noqa: E402
 from tests.runner_helpers import LinePlan, correction, peer, real_plan, settings, telemetry  # noqa: E402
 
@@ -36,6 +37,7 @@ def main() -> None:
     dt = 0.02
     line = LinePlan(start=(0, 0, 2), velocity=(0.1, 0, 0), duration=60.0)
     plan = real_plan(line)
+    votes = {plan.digest(): True}          # robot 2 passed the plan too: robot 1 holds it
     core = RunnerCore(settings())
     t = 1000.0
     pos = np.array([-1.0, 1.0, 2.0])
@@ -43,9 +45,9 @@ def main() -> None:
 
     def obs(commands=(), mode="OFFBOARD", p=None):
         p2 = plan.robot2.sample(max(t - (core.t0 or t), 0.0))[0]
-        return Observation(telemetry(pos if p is None else p, flight_mode=mode), peer(p2), True,
+        return Observation(telemetry(pos if p is None else p, flight_mode=mode), peer(p2, state=core.state.value), True,
                            peer_clock_offset=0.0, correction=correction([0.05, -0.02, 0.0]),
-                           commands=tuple(commands), plan=plan)
+                           commands=tuple(commands), plan=plan, peer_plan_votes=votes)
 
     t_plan = time.perf_counter()
     core.tick(t, obs(mode=mode))
@@ -55,7 +57,7 @@ def main() -> None:
     t_digest = (time.perf_counter() - t_digest) * 1e3
     assert core.state is State.WAITING_TAKEOFF
     t_check = time.perf_counter()
-    core.supervisor.check_plan(*_plan_samples(plan.robot1, plan.robot2, plan.duration))
+    core.supervisor.check_plan(PlanArrays.of(plan), 1)
     t_check = (time.perf_counter() - t_check) * 1e3
     t += dt
     d = core.tick(t, obs([Prepare()], mode=mode))
@@ -85,7 +87,7 @@ def main() -> None:
     assert core.state in (State.EXECUTING, State.FINISHED), core.state
     print(f"RunnerCore.tick (executing, 50 Hz plan of 60 s): {ms_summary(ticks)}")
     print(f"plan acceptance on the first tick: {t_plan:.1f} ms = Plan.digest() ({t_digest:.1f} ms) + "
-          f"geofence/separation sweep over {plan.n} samples ({t_check:.2f} ms) + the rest")
+          f"the plan rules over {plan.n} samples ({t_check:.2f} ms) + the rest")
     print(f"FlightLog.log_many per tick ({len(d.log)} records): {ms_summary(logs)}")
     print(f"flight log size: {size / 1e3:.0f} kB for {args.ticks * dt:.0f} s = {size / (args.ticks * dt) / 1e3:.1f} kB/s")
 

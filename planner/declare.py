@@ -264,7 +264,7 @@ def explain(cls: type, prefix: str = "") -> list[KeyDoc]:
             continue
         out.append(KeyDoc(key, _type_text(k), _default_text(k), _range_text(k.spec), k.spec.unit, k.spec.doc))
         for sub, sub_cls in k.spec.expand:
-            out.extend(explain(sub_cls, ".".join(p for p in (key, sub) if p)))
+            out.extend(explain(sub_cls, key + sub if sub.startswith("[") else ".".join(p for p in (key, sub) if p)))
     return out
 
 

@@ -90,6 +90,89 @@ class Weights:
 DEFAULT_MAX_ACCEL = 0.25
 
 
+def _center(section: Section, key: str) -> np.ndarray:
+    raw = section.raw(key)
+    n = len(raw) if isinstance(raw, (list, tuple)) and len(raw) in (2, 3) else 3
+    return check_vector(raw, n, section.key_path(key), section.source)[:2]
+
+
+def _points(section: Section, key: str) -> np.ndarray:
+    raw = section.sequence(key, min_len=1)
+    return np.array([check_vector(p, 3, f"{section.key_path(key)}[{i}]", section.source) for i, p in enumerate(raw)])
+
+
+_UNTIL = dict(choices=("litter",))
+
+
+def _one_of(v: dict, seg: Section, name: str) -> None:
+    until = v["until"] == "litter"
+    if until and v[name] is not None:
+        raise seg.error(name, "give either until: litter or " + name + ", not both")
+    if not until and v[name] is None:
+        raise seg.error(None, f"needs {name} or until: litter")
+
+
+@dataclass(frozen=True)
+class _Line:
+    """`{line: {...}}`: constant velocity for a duration, or until closest to the litter."""
+
+    velocity: np.ndarray = setting(doc="the hook's velocity (world)", unit="m/s", n=3)
+    until: str | None = setting(None, "litter: end where the hook passes closest to the litter", **_UNTIL)
+    duration: float | None = setting(None, "how long (or until: litter)", unit="s", min=0.0, min_exclusive=True)
+
+    @classmethod
+    def _check(cls, v: dict, seg: Section) -> None:
+        _one_of(v, seg, "duration")
+
+
+@dataclass(frozen=True)
+class _Arc:
+    """`{arc: {...}}`: a horizontal circle about a vertical axis."""
+
+    center: np.ndarray = setting(doc="the axis [x, y] (a z is ignored)", unit="m", parse=_center,
+                                 kind="list of 2 numbers")
+    speed: float = setting(doc="the hook's speed along the arc", unit="m/s", min=0.0, min_exclusive=True)
+    direction: str = setting("ccw", "seen from above", choices=("ccw", "cw"))
+    until: str | None = setting(None, "litter: end where the hook passes closest to the litter", **_UNTIL)
+    angle_deg: float | None = setting(None, "the angle swept (or until: litter)", unit="deg", min=0.0,
+                                      min_exclusive=True)
+
+    @classmethod
+    def _check(cls, v: dict, seg: Section) -> None:
+        _one_of(v, seg, "angle_deg")
+
+
+@dataclass(frozen=True)
+class _Waypoints:
+    """`{waypoints: {...}}`: a smooth path through points."""
+
+    points: np.ndarray = setting(doc="[[x, y, z], ...] (world), at least one", unit="m", parse=_points,
+                                 kind="list of [x, y, z]")
+    speed: float = setting(doc="the hook's speed", unit="m/s", min=0.0, min_exclusive=True)
+    until: str | None = setting(None, "litter: end where the hook passes closest to the litter", **_UNTIL)
+
+
+#: the segment kinds of hook_reference.segments and their keys (docs: mission config --explain scenario)
+SEGMENT_KINDS = {"line": _Line, "arc": _Arc, "waypoints": _Waypoints}
+
+
+def _segment(item: Any, key: str, source: str | None) -> SegmentSpec:
+    kinds = tuple(SEGMENT_KINDS)
+    if not isinstance(item, dict) or len(item) != 1 or next(iter(item)) not in kinds:
+        got = list(item) if isinstance(item, dict) else type(item).__name__
+        raise InputError(f"must be a mapping with exactly one of {', '.join(kinds)}, got {got}", key, source)
+    kind = next(iter(item))
+    seg = Section(item[kind], f"{key}.{kind}", source)
+    k = read_settings(SEGMENT_KINDS[kind], seg)
+    until = k.until == "litter"
+    if kind == "line":
+        return LineSpec(k.velocity, k.duration, until, seg.path)
+    if kind == "arc":
+        return ArcSpec(k.center, k.speed, math.radians(k.angle_deg) if k.angle_deg is not None else None,
+                       1 if k.direction == "ccw" else -1, until, seg.path)
+    return WaypointsSpec(k.points, k.speed, until, seg.path)
+
+
 def _segments(section: Section, key: str) -> tuple[SegmentSpec, ...]:
     raw = section.sequence(key, min_len=1)
     return tuple(_segment(item, f"{section.key_path(key)}[{i}]", section.source) for i, item in enumerate(raw))
@@ -100,7 +183,9 @@ class HookReferenceSpec:
     rate_hz: float = setting(doc="sample rate of the plan", unit="Hz", min=1.0, max=1000.0)
     start: np.ndarray = setting(doc="where the hook starts (world)", unit="m", n=3)
     segments: tuple[SegmentSpec, ...] = setting(doc="line / arc / waypoints segments, chained from start",
-                                                parse=_segments, kind="list of segments")
+                                                parse=_segments, kind="list of segments",
+                                                expand=(("[].line", _Line), ("[].arc", _Arc),
+                                                        ("[].waypoints", _Waypoints)))
     litter_tolerance: float = setting(0.5, "`until: litter` must pass this close", unit="m", min=0.0,
                                       min_exclusive=True)
     max_accel: float | None = setting(DEFAULT_MAX_ACCEL, "start and end at rest, blend velocity changes with "
@@ -155,49 +240,6 @@ def load_scenario(path: str | Path) -> Scenario:
 def _json_normalise(data: Any) -> dict:
     """A deep copy that survives JSON unchanged (YAML dates etc. become strings)."""
     return json.loads(json.dumps(data, default=str))
-
-
-def _until(seg: Section) -> bool:
-    value = seg.string("until", None, choices=("litter",))
-    return value == "litter"
-
-
-def _segment(item: Any, key: str, source: str | None) -> SegmentSpec:
-    kinds = ("line", "arc", "waypoints")
-    if not isinstance(item, dict) or len(item) != 1 or next(iter(item)) not in kinds:
-        got = list(item) if isinstance(item, dict) else type(item).__name__
-        raise InputError(f"must be a mapping with exactly one of {', '.join(kinds)}, got {got}", key, source)
-    kind = next(iter(item))
-    seg = Section(item[kind], f"{key}.{kind}", source)
-    with seg:
-        if kind == "line":
-            velocity = seg.vector("velocity", 3)
-            until = _until(seg)
-            duration = seg.number("duration", None, min=0.0, min_exclusive=True, allow_none=True)
-            _one_of(seg, until, duration, "duration")
-            return LineSpec(velocity, duration, until, seg.path)
-        if kind == "arc":
-            raw_c = seg.raw("center")
-            n = len(raw_c) if isinstance(raw_c, (list, tuple)) and len(raw_c) in (2, 3) else 3
-            center = check_vector(raw_c, n, seg.key_path("center"), source)[:2]
-            speed = seg.number("speed", min=0.0, min_exclusive=True)
-            direction = seg.string("direction", "ccw", choices=("ccw", "cw"))
-            until = _until(seg)
-            angle_deg = seg.number("angle_deg", None, min=0.0, min_exclusive=True, allow_none=True)
-            _one_of(seg, until, angle_deg, "angle_deg")
-            return ArcSpec(center, speed, math.radians(angle_deg) if angle_deg is not None else None,
-                           1 if direction == "ccw" else -1, until, seg.path)
-        points_raw = seg.sequence("points", min_len=1)
-        points = np.array([check_vector(p, 3, f"{seg.key_path('points')}[{i}]", source) for i, p in enumerate(points_raw)])
-        speed = seg.number("speed", min=0.0, min_exclusive=True)
-        return WaypointsSpec(points, speed, _until(seg), seg.path)
-
-
-def _one_of(seg: Section, until: bool, value: Any, name: str) -> None:
-    if until and value is not None:
-        raise seg.error(name, "give either until: litter or " + name + ", not both")
-    if not until and value is None:
-        raise seg.error(None, f"needs {name} or until: litter")
 
 
 __all__ = ["Scenario", "RopeParams", "RobotLimits", "Weights", "HookReferenceSpec", "load_scenario", "DEFAULT_MAX_ACCEL"]

@@ -61,6 +61,9 @@ class Telemetry:
     failsafe: Optional[str] = None       # a recent PX4 STATUSTEXT naming a failsafe (None: none seen)
     mode_fresh: bool = True              # flight_mode heard in a recent heartbeat after the last telemetry gap
     stream_problems: tuple = ()          # telemetry streams arriving below what the runner needs (texts)
+    #: (world_origin.alt_m, the vehicle's EKF origin altitude), both m AMSL -- PX4's origin and
+    #: altitudes are AMSL, so the config's must be too; None when the origin is not known
+    datum: Optional[tuple] = None
 
 
 @dataclass(frozen=True)

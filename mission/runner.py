@@ -513,6 +513,12 @@ class Runner:
         decision = self.core.tick(now, obs)
         if any(ev.kind == "start_accepted" for ev in decision.events):
             self.mission_clock.anchor(now, now_mono)   # plan time on the monotonic clock from here on
+        if any(ev.kind == "state" and ev.data.get("state") == CoreState.TRANSIT.value for ev in decision.events):
+            # a run begins (again, after a finished or aborted one): the vehicle's setpoint stream,
+            # closed for good when the last run left OFFBOARD, may stream again
+            reopen = getattr(vehicle, "reopen_stream", None)
+            if reopen is not None and self._vehicle_ready:
+                reopen()
         await self._execute(vehicle, decision)
         self._hold_if_released_in_offboard(decision, tel, now_mono)
         self._publish(link, decision, obs.telemetry, now, now_mono)
@@ -545,12 +551,14 @@ class Runner:
             return None
         plan = self.core.plan
         z_att = float(getattr(plan, "attach_offset", DEFAULT_ATTACH_OFFSET)) if plan is not None else DEFAULT_ATTACH_OFFSET
+        # the plan is the one source of the rope's constants: the estimator takes its length from here
+        rope = float(getattr(plan, "rope_length", math.nan)) if plan is not None else math.nan
         peer_p = None if peer is None else peer.position
         if self.robot == 1:
-            return Scene(now, tel.position, float(tel.yaw), peer_p, z_att)
+            return Scene(now, tel.position, float(tel.yaw), peer_p, z_att, rope)
         if peer is None:
             return None
-        return Scene(now, peer.position, float(peer.yaw), tel.position, z_att)
+        return Scene(now, peer.position, float(peer.yaw), tel.position, z_att, rope)
 
     async def _execute(self, vehicle, decision: Decision) -> None:
         if any(ev.kind == "state" and ev.data.get("state") == CoreState.TRANSIT.value for ev in decision.events) \
@@ -731,7 +739,7 @@ class Runner:
         except Exception:
             log.exception("robot%d: the last tick of the clean stop failed; publishing the abort and holding",
                           self.robot)
-            self._last_reason = why
+            core.last_reason = why
             try:
                 if link.session is not None:
                     self._publish_state(link, CoreState.ABORTED.value, tel, now)

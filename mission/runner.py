@@ -215,7 +215,7 @@ class Runner:
         # _clean_stop (None before)
         self._plans: Optional[PlanReceiver] = None
         self._commands: Optional[CommandReceiver] = None
-        self._cmd_sub = self._peer_pose = self._peer_state = self._corr_sub = None
+        self._cmd_sub = self._peer_pose = self._peer_state = self._corr_sub = self._peer_acks = None
         self.stop_cause = StopCause.NONE
         self.stop_detail = ""
         self.ticks = 0

@@ -355,6 +355,10 @@ class Runner:
                    asyncio.create_task(self._connect(vehicle, stop), name=f"robot{self.robot}:connect")]
         if self._perception is None and cfg.role == "leader" and cfg.camera.source != "none":
             self._perception = _default_perception(cfg, self)
+        if self._perception is not None and hasattr(self._perception, "use_scene"):
+            # an injected perception (the real-time simulation's) sees the runner's scene too: the
+            # held plan's rope reaches its estimator the way it reaches the field's
+            self._perception.use_scene(lambda: self.scene)
         if self._perception is not None:
             self._perception.start()
         period = 1.0 / cfg.setpoint_rate_hz

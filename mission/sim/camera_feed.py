@@ -202,6 +202,12 @@ class SimPerception:
         self._worker = None
         self._source: Optional[TruthCameraSource] = None
         self._exact: Optional[ExactEstimator] = None
+        self._scene = None           # the runner's newest Scene (`use_scene`): the held plan's rope
+
+    def use_scene(self, scene) -> None:
+        """The runner's scene provider: its estimator takes the held plan's rope length from it (the
+        truth camera renders the world's, the scenario's, rope)."""
+        self._scene = scene
 
     def start(self) -> None:
         if self.sim.camera.enabled and self.worker == "process":
@@ -216,7 +222,7 @@ class SimPerception:
             # not SCHED_IDLE: the simulation saturates the CPU (world, two PX4 mocks, runners) and the
             # simulated estimator must keep its rate to be a fair model of the real one
             self._worker = PerceptionProcess(factory, self.ps, rate_hz=self.sim.camera_rate_hz, name="sim-camera",
-                                             sched_idle=False)
+                                             sched_idle=False, scene_provider=self._scene)
             self._worker.start()
             log.info("robot1: simulated camera on the world's truth, in estimator process %d", self._worker.pid)
             return
@@ -226,7 +232,7 @@ class SimPerception:
 
             self._source = TruthCameraSource(self.follower, self.ps, self.sim, self.L, self.m, self.z_att, self.rng)
             self._worker = PerceptionWorker(self._source.read_frame, self.ps, rate_hz=self.sim.camera_rate_hz,
-                                            name="sim-camera")
+                                            name="sim-camera", scene=self._scene)
             self._worker.start()
         else:
             self._exact = ExactEstimator(self.follower, self.sim, self.L, self.rng)

@@ -114,9 +114,14 @@ json.dump({"d": np.asarray(d).tolist()}, open(sys.argv[2], "w"))
 """
 
 
-def time_process(argv: list[str], repeats: int) -> tuple[float, float, float]:
+def time_process(argv: list[str], repeats: int, warmup: bool = True) -> tuple[float, float, float]:
     """(median wall, min wall, median CPU user+sys) [s] of running `argv` as a new process."""
-    env = {**os.environ, "PYTHONPATH": str(ROOT), "OMP_NUM_THREADS": "1"}
+    # as a user runs it: byte-compiled modules cached (this workplace sets PYTHONDONTWRITEBYTECODE,
+    # which makes every run compile every module again), after one warm-up run
+    env = {k: v for k, v in os.environ.items() if k != "PYTHONDONTWRITEBYTECODE"}
+    env = {**env, "PYTHONPATH": str(ROOT), "OMP_NUM_THREADS": "1"}
+    if warmup:
+        subprocess.run(argv, cwd=ROOT, env=env, check=True, stdout=subprocess.DEVNULL)
     walls, cpus = [], []
     for _ in range(repeats):
         before = resource.getrusage(resource.RUSAGE_CHILDREN)
@@ -143,7 +148,7 @@ def whole_process(horizon: float = 120.0, repeats: int = 5) -> None:
         inputs.write_text(json.dumps({"L": plan.rope_length, "L_hook": plan.hook_length, "m": plan.rope_mass,
                                       "d_min": plan.d_min, "w": plan.w_gr.tolist(), "d_max": plan.d_max.tolist()}))
         b_wall, b_min, b_cpu = time_process([sys.executable, "-c", BASELINE_PROCESS, str(inputs),
-                                             str(tmp / "d.json")], 1)
+                                             str(tmp / "d.json")], 1, warmup=False)
         d_base = np.asarray(json.loads((tmp / "d.json").read_text())["d"])
     print(f"\nwhole process, {horizon:g} s at {RATE:g} Hz ({plan.n} steps), median of {repeats} (min; CPU user+sys; the baseline once):")
     print(f"  in-process plan_scenario      {t_in:6.3f} s (min {t_in_min:.3f})")

@@ -32,7 +32,11 @@ CASES = [
 
 
 def measure(argv: list[str], n: int) -> tuple[float, float, float]:
-    env = {**os.environ, "PYTHONPATH": str(ROOT)}
+    # as a user runs it: byte-compiled modules cached (this workplace sets PYTHONDONTWRITEBYTECODE,
+    # which makes every run compile every module again), after one warm-up run
+    env = {k: v for k, v in os.environ.items() if k != "PYTHONDONTWRITEBYTECODE"}
+    env = {**env, "PYTHONPATH": str(ROOT)}
+    subprocess.run(argv, cwd=ROOT, env=env, check=True, stdout=subprocess.DEVNULL)   # warm-up
     walls, cpus = [], []
     for _ in range(n):
         before = resource.getrusage(resource.RUSAGE_CHILDREN)

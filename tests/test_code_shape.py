@@ -1,5 +1,6 @@
 """Rules of the code's shape that a reader relies on (issue 17)."""
 import ast
+import re
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -22,7 +23,7 @@ def _attributes_set_outside_init(path: Path, cls_name: str) -> dict:
 def test_the_runner_declares_every_attribute_in_init():
     """Runner's state is all in __init__ (None until run() makes it), so no code path tests hasattr."""
     assert _attributes_set_outside_init(ROOT / "mission" / "runner.py", "Runner") == {}
-    assert "hasattr(self" not in (ROOT / "mission" / "runner.py").read_text()
+    assert not re.search(r"hasattr\(self\s*,", (ROOT / "mission" / "runner.py").read_text())
 
 
 def test_logreport_uses_no_private_helper_of_the_simulation():

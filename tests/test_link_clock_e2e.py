@@ -83,8 +83,9 @@ async def test_80_ms_apart_both_refuse_the_start_and_the_ground_says_why(mock_ve
         await asyncio.sleep(1.5)
         stop.set()
         await tracker
-    # whichever robot answers first: robot 1 sees +80 ms, robot 2 -80 ms
-    assert re.search(r"robot[12] refused start: .*disagree by -?80 ms", str(err.value)), str(err.value)
+    # whichever robot answers first: robot 1 sees +80 ms, robot 2 -80 ms (measured: within 10 ms, as above)
+    said = re.search(r"robot[12] refused start: .*disagree by (-?\d+) ms", str(err.value))
+    assert said and abs(abs(int(said.group(1))) - 80) <= 10, str(err.value)
     assert "abort sent to robot1 and robot2" in str(err.value)
     assert returned_s < 10.0
     assert not any("executing" in (a, b) for _, a, b in track)

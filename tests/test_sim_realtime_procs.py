@@ -146,3 +146,25 @@ def test_start_refuses_a_second_child_of_the_same_name(tmp_path):
         sup.start("world", [PY, "-c", "import time; time.sleep(30)"])
         with pytest.raises(RuntimeError, match="already running"):
             sup.start("world", [PY, "-c", "pass"])
+
+
+def test_a_child_already_sent_sigint_is_not_sent_it_again(tmp_path):
+    """The real-time run sends SIGINT to both runners, then stops them one by one. A runner that
+    finished its clean stop has its default SIGINT back: a second SIGINT would kill it mid-exit
+    ("killed by SIGINT" instead of its own exit code 130), as CI saw once."""
+    once = _script(tmp_path, "once", """
+        import signal, sys, time
+        def first(*a):
+            signal.signal(signal.SIGINT, signal.SIG_DFL)    # a second one would kill us
+            time.sleep(1.0)                                  # the clean stop takes a while
+            sys.exit(130)
+        signal.signal(signal.SIGINT, first)
+        print("ready", flush=True)
+        time.sleep(60)
+    """)
+    with Supervisor(tmp_path / "logs", sigint_timeout=5.0) as sup:
+        sup.start("robot2", once)
+        assert _wait_for(lambda: "ready" in tail(sup.children["robot2"].log_path))
+        sup.send("robot2", signal.SIGINT)
+        time.sleep(0.2)
+        assert sup.stop("robot2") == 130

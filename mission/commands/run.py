@@ -82,6 +82,8 @@ def run_runner(cfg, prog: str, *, perception=None, connect_timeout: float = 60.0
         finally:
             for sig in (signal.SIGINT, signal.SIGTERM):
                 loop.remove_signal_handler(sig)
+                # the clean stop is done: a late Ctrl-C must not turn the exit into a traceback
+                signal.signal(sig, lambda signum, frame: received.append(signal.Signals(signum).name))
 
     try:
         summary = asyncio.run(main())

@@ -76,6 +76,7 @@ class Child:
     started: float = field(default_factory=time.monotonic)
     stopping: bool = False            # a stop was asked for: its exit is expected
     reported: bool = False            # its unexpected death was already returned by watch()
+    sent: set = field(default_factory=set)   # signals already sent: a stop does not send one twice
 
     @property
     def pid(self) -> int:
@@ -147,6 +148,7 @@ class Supervisor:
         c = self.children[name]
         if c.returncode is not None:
             return
+        c.sent.add(sig)
         try:
             os.killpg(c.pid, sig)
         except ProcessLookupError:
@@ -167,7 +169,10 @@ class Supervisor:
                 steps.append((signal.SIGTERM, self.sigterm_timeout))
             steps.append((signal.SIGKILL, 5.0))
             for s, timeout in steps:
-                self.send(name, s)
+                # a second SIGINT would land after the child's clean stop removed its handler and
+                # kill it mid-exit (Python re-raises an uncaught KeyboardInterrupt as SIGINT)
+                if s not in c.sent or s == signal.SIGKILL:
+                    self.send(name, s)
                 try:
                     c.popen.wait(timeout)
                     break

@@ -440,11 +440,8 @@ class Runner:
                 self.core.note_refusal(f"{verdict.message.kind} refused: {verdict.reason}")
                 self._published_state = None
         st = self._peer_state.latest
-        peer_state, peer_reason = (st.state, st.reason) if st is not None else (p.state if p is not None else None, "")
-        if p is not None and p.state in ("aborted", "passive") and (st is None or st.state != p.state):
-            peer_state, peer_reason = p.state, ""
-        halt = self.peer_watch.update(peer_state or None, peer_reason,
-                                      self.core.state in COMMANDING)
+        halt = self.peer_watch.observe(None if st is None else (st.state, st.reason),
+                                       None if p is None else p.state, self.core.state in COMMANDING)
         if halt is not None:
             cmds.append(halt)
 

@@ -114,6 +114,18 @@ class PeerHaltWatch:
     seen_active: bool = False
     forwarded: bool = False
 
+    def observe(self, reported: Optional[tuple[str, str]], pose_state: Optional[str],
+                own_active: bool) -> Optional[Abort]:
+        """`update` on the peer's state as both link channels tell it: `reported` = (state, reason) of
+        its latest State message (None: none yet), `pose_state` = the state its latest pose carries
+        (None: no pose). The State message wins, except when the pose already shows a halt the State
+        message does not (a lost or late State: the halt must not wait for it). Every shell (the
+        field runner, both simulations) calls this, so the peer's halt is one decision."""
+        state, reason = reported if reported is not None else (pose_state, "")
+        if pose_state in PEER_HALTED and (reported is None or reported[0] != pose_state):
+            state, reason = pose_state, ""
+        return self.update(state or None, reason, own_active)
+
     def update(self, peer_state: Optional[str], peer_reason: str, own_active: bool) -> Optional[Abort]:
         if peer_state is None or self.forwarded:
             return None

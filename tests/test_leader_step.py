@@ -1,8 +1,10 @@
 """Robot 1's servo step (mission.leader): its rules, and one decision for the field runner and the
-fast simulation — both shells fed the same observations decide the same corrections."""
+fast simulation — both shells fed the same observations decide the same corrections; and the peer's
+halt (mission.runner_adapt.PeerHaltWatch on the peer's State and pose) is one decision too."""
 import dataclasses
 import json
 from pathlib import Path
+from types import SimpleNamespace
 
 import numpy as np
 import pytest
@@ -11,7 +13,9 @@ import yaml
 from mission.config import RobotConfig
 from mission.flightlog import FlightLog
 from mission.leader import LeaderStep
-from mission.observation import Observation, PeerPose
+from mission.link.messages import Pose
+from mission.link.messages import State as StateMessage
+from mission.observation import Abort, Observation, PeerPose
 from mission.runner import Runner
 from mission.runner_core import State
 from mission.servo import ServoSettings, ShapeSample, ShapeServo
@@ -128,10 +132,8 @@ class Shadowed(FastSimulation):
                                self.runner._own_correction, self.link.sent[-1] if self.link.sent else None))
 
 
-@pytest.mark.slow
-def test_runner_and_fast_simulation_decide_the_same_corrections(channel, tmp_path):
-    """A whole fast flight with robot 2 killed mid-run (the peer goes silent: both must freeze)."""
-    sc, plan = channel
+def _robot1_config(tmp_path):
+    """robot1-sim.yaml with a short peer freeze (0.12 s) and the short scenario's separation; both cores."""
     cfg_path = tmp_path / "robot1.yaml"
     raw = yaml.safe_load((REPO / "config/robot1-sim.yaml").read_text())
     raw["limits"].setdefault("peer_timeout", {})["freeze_after"] = 0.12
@@ -139,7 +141,14 @@ def test_runner_and_fast_simulation_decide_the_same_corrections(channel, tmp_pat
     raw["servo"] = {"k_c": 0.8, "window": 12}
     cfg_path.write_text(json.dumps(raw))
     cfg = RobotConfig.load(cfg_path)
-    cores = {1: cfg.core_settings(), 2: dataclasses.replace(cfg.core_settings(), robot=2)}
+    return cfg, {1: cfg.core_settings(), 2: dataclasses.replace(cfg.core_settings(), robot=2)}
+
+
+@pytest.mark.slow
+def test_runner_and_fast_simulation_decide_the_same_corrections(channel, tmp_path):
+    """A whole fast flight with robot 2 killed mid-run (the peer goes silent: both must freeze)."""
+    sc, plan = channel
+    cfg, cores = _robot1_config(tmp_path)
     opts = FastOptions(camera=False, robot_core=cores, servo_settings=cfg.servo,
                        extra_events=(Event(4.0, "kill", "robot2"),))
     runner = Runner(cfg)
@@ -158,3 +167,67 @@ def test_runner_and_fast_simulation_decide_the_same_corrections(channel, tmp_pat
             np.testing.assert_array_equal(r2_corr[0], np.asarray(sent.dp))
         frozen_peer += sent is not None and sent.t == now and sent.frozen
     assert frozen_peer > 0          # after the kill both shells froze on the silent peer
+
+
+class _Drained:
+    def drain(self):
+        return []
+
+
+class HaltShadowed(FastSimulation):
+    """The fast simulation with a field Runner (robot 1) shadowing robot 1's observation: before each
+    of robot 1's ticks the runner's own `_observe` gets robot 2's last State message and pose as the
+    link would hold them; robot 2's published abort is lost on the link, so only the peer's State and
+    pose can stop robot 1."""
+
+    def __init__(self, *args, runner, **kw):
+        super().__init__(*args, **kw)
+        self.runner = runner
+        self.halts = []          # (now, the fast shell's halt, the runner's halt)
+
+    def _on_event(self, r, ev):
+        r1 = self.robots["robot1"]
+        kept = list(r1.inbox)
+        super()._on_event(r, ev)
+        if r.name == "robot2" and ev.kind == "abort":
+            r1.inbox = kept                  # the link loses robot 2's abort message
+
+    def _observation(self, r):
+        obs = super()._observation(r)
+        if r.name != "robot1":
+            return obs
+        r2, run = self.robots["robot2"], self.runner
+        run.core = r.core                    # the flight's core: its state decides whether a halt is news
+        state = None if r2.reported is None else StateMessage(2, self.now, *r2.reported)
+        pose = None if r2.pose is None else Pose(2, self.now, tuple(r2.pose[0]), (0.0, 0.0, 0.0), r2.pose[1],
+                                                 r2.state.value)
+        run._peer_state = SimpleNamespace(latest=state)
+        run._peer_pose = SimpleNamespace(latest=pose, age=lambda now: self.now - r2.last_pose_t)
+        run._cmd_sub = run._peer_acks = _Drained()
+        run._plans = SimpleNamespace(plan=None)
+        field = run._observe(None, SimpleNamespace(alive={"robot2"} if r2.alive else set()), self.now, self.now)
+        fast_halt = [c for c in obs.commands if isinstance(c, Abort)]
+        field_halt = [c for c in field.commands if isinstance(c, Abort)]
+        assert fast_halt == field_halt, (self.now, fast_halt, field_halt)
+        if fast_halt:
+            self.halts.append((self.now, fast_halt))
+        return obs
+
+
+@pytest.mark.slow
+def test_runner_and_fast_simulation_take_the_same_peer_halt(channel, tmp_path):
+    """Robot 2's pilot takes it over mid-run and its abort message is lost: robot 1 stops on robot 2's
+    State ("robot 2 is passive: <why>"), decided alike by the field runner's observation and the fast
+    simulation's, once."""
+    sc, plan = channel
+    cfg, cores = _robot1_config(tmp_path)
+    opts = FastOptions(camera=False, robot_core=cores, servo_settings=cfg.servo, hold_after_stop=0.5,
+                       extra_events=(Event(3.0, "rc_switch", "robot2"),))
+    sim = HaltShadowed(sc, plan, options=opts, runner=Runner(cfg))
+    rec = sim.run()
+    assert len(sim.halts) == 1, sim.halts
+    (_, [halt]), = sim.halts
+    assert halt.origin == "peer" and halt.reason.startswith("robot 2 is passive: left OFFBOARD for POSCTL"), halt
+    r1_aborts = [e for e in rec.events if e["robot"] == "robot1" and e["what"] == "abort"]
+    assert [e["reason"] for e in r1_aborts] == [halt.reason], rec.events
+    assert sim.robots["robot1"].state is State.ABORTED and sim.robots["robot2"].state is State.PASSIVE

@@ -107,6 +107,17 @@ def test_peer_halt_forwards_news_once():
     assert flying.update("aborted", "geofence", own_active=True) is not None
 
 
+def test_peer_halt_merges_the_state_message_and_the_pose():
+    """The State message (state, reason) wins; a pose that already shows a halt the State does not
+    (lost or late) halts at once, without a reason; with neither there is nothing to decide."""
+    assert PeerHaltWatch(peer=2).observe(None, None, own_active=True) is None
+    assert PeerHaltWatch(peer=2).observe(("executing", ""), "executing", own_active=True) is None
+    a = PeerHaltWatch(peer=2).observe(("aborted", "geofence"), "aborted", own_active=True)
+    assert a.reason == "robot 2 is aborted: geofence"
+    assert PeerHaltWatch(peer=2).observe(("executing", ""), "passive", own_active=True).reason == "robot 2 is passive"
+    assert PeerHaltWatch(peer=2).observe(None, "aborted", own_active=True).reason == "robot 2 is aborted"
+
+
 def test_correction_rate_limit_at_50_hz_ticks():
     rl = RateLimiter(1 / 30)
     ticks = np.arange(0, 10, 0.02)

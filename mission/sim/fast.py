@@ -15,6 +15,9 @@ calls, exactly where the field's async shells sit:
                      when both are ready (as `mission start`)
     leader           at the camera rate: estimate -> mission.leader.LeaderStep (the field runner's servo
                      step) -> corrections for both robots
+    peer halt        each robot's `mission.runner_adapt.PeerHaltWatch` (the field runner's) turns the
+                     peer's State (state + reason, latched as the link's last message) and pose state
+                     into an abort
 
 Time: `now` = seconds since the simulation started (both robots share it: no clock skew); the plan's
 time is t = now - t0. Each robot ticks at its setpoint rate (50 Hz), the world at `physics_rate_hz`.
@@ -38,7 +41,8 @@ import numpy as np
 from mission.leader import LeaderStep
 from mission.observation import (Abort, ActionFailure, Correction, Observation, PeerPose, Prepare, Start,
                                  Telemetry)
-from mission.runner_core import Action, CoreSettings, RunnerCore, State
+from mission.runner_adapt import PeerHaltWatch
+from mission.runner_core import COMMANDING, Action, CoreSettings, RunnerCore, State
 from mission.servo import ServoSettings, ShapeSample, ShapeServo
 from mission.servo_model import shape_from_attachments
 from mission.sim.dynamics import Setpoint as VehicleSetpoint
@@ -124,6 +128,8 @@ class _Robot:
     last_pose_t: Optional[float] = None
     pose: Optional[tuple[np.ndarray, float]] = None
     correction: Optional[tuple[np.ndarray, float]] = None    # (Δp, time computed)
+    reported: Optional[tuple[str, str]] = None    # its last State message (state, reason), as the peer holds it
+    peer_watch: Optional[PeerHaltWatch] = None
     logs: list = field(default_factory=list)
 
 
@@ -165,7 +171,8 @@ class FastSimulation:
         if self.opt.robot_core is None:       # the shipped field configs: the same limits as in the field
             self.opt = dataclasses.replace(self.opt, **field_options())
         cores = self.opt.robot_core
-        self.robots = {name: _Robot(name, i, RunnerCore(dataclasses.replace(cores[i], auto_takeoff=True)))
+        self.robots = {name: _Robot(name, i, RunnerCore(dataclasses.replace(cores[i], auto_takeoff=True)),
+                                    peer_watch=PeerHaltWatch(3 - i))
                        for i, name in enumerate(ROBOTS, 1)}
         servo = ShapeServo(self.opt.servo_settings or ServoSettings(), self.L) if self.opt.servo else None
         self.leader = LeaderStep(servo, self.robots["robot1"].core.settings.limits.peer_freeze_after)
@@ -251,8 +258,13 @@ class FastSimulation:
         corr = None
         if r.correction is not None:
             corr = Correction(r.correction[0], self.now - r.correction[1])
+        commands = list(r.inbox)          # as the field runner: the link's commands, then the peer's halt
+        halt = r.peer_watch.observe(peer.reported, peer.state.value if peer.pose is not None else None,
+                                    r.core.state in COMMANDING)
+        if halt is not None:
+            commands.append(halt)
         obs = Observation(telemetry=self._telemetry(r.name), peer=pose, peer_alive=peer.alive,
-                          peer_clock_offset=0.0, correction=corr, commands=tuple(r.inbox),
+                          peer_clock_offset=0.0, correction=corr, commands=tuple(commands),
                           # The link delivers the plan once; Plan.digest() costs ~10 ms, so do not
                           # hand it over again on every tick once the core holds it.
                           plan=self.plan if r.core.plan is None else None,
@@ -363,6 +375,7 @@ class FastSimulation:
                         continue
                     d = r.core.tick(self.now, self._observation(r))
                     r.state = d.state
+                    r.reported = (d.state.value, r.core.status()["reason"])
                     self._apply(r, d)
                 for r in self.robots.values():        # publish poses (in-memory link)
                     if r.alive:

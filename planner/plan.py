@@ -9,6 +9,9 @@ A plan is sampled at `rate_hz` on t_k = k / rate_hz, k = 0 … N-1 (t_0 = 0). Wo
     robot1, robot2                   RobotTrajectory: CoM position, velocity, yaw (and yaw rate)
     servo_reference                  (a, b = +a·d, ψ) in frame P (planner.frames.planned_parabola_in_P)
     scenario                         the scenario it came from, echoed verbatim
+    litter_priors                    optional: where each piece of litter was believed to be when planned,
+                                     [{xy: [x, y] m, sigma: m (1-σ, the stated uncertainty)}]: the
+                                     litter tracker's seeds (mission/litter_tracker.py)
 
 The file is JSON with `format: "litter-plan/1"`. It is written in canonical form (sorted keys, no
 whitespace), so `sha256sum plan.json` equals `Plan.digest()`, and atomically (temporary file in the
@@ -110,6 +113,20 @@ _OPTIONAL_SERIES = ("separation_rate", "psi_rate", "sag", "hook_width", "d_max_h
 _OPTIONAL_NUMBERS = ("d_min", "d_max_roll", "rope_mass", "hook_length")
 
 
+def _litter_priors(raw: Any, source) -> list[dict]:
+    """Validate `litter_priors`: a list of {xy: [x, y], sigma >= 0}."""
+    if not isinstance(raw, list):
+        raise InputError("must be a list of {xy, sigma}", "litter_priors", source)
+    out = []
+    for i, item in enumerate(raw):
+        key = f"litter_priors[{i}]"
+        if not isinstance(item, dict) or set(item) != {"xy", "sigma"}:
+            raise InputError("must be {xy: [x, y], sigma: m}", key, source)
+        xy = check_array(item["xy"], (2,), key + ".xy", source)
+        out.append({"xy": xy.tolist(), "sigma": check_number(item["sigma"], key + ".sigma", source, min=0.0)})
+    return out
+
+
 @dataclass
 class Plan:
     rate_hz: float
@@ -140,6 +157,7 @@ class Plan:
     rope_mass: float | None = None  # [kg]
     hook_length: float | None = None  # [m]
     solver: dict = field(default_factory=dict)
+    litter_priors: list[dict] | None = None  # [{"xy": [x, y] m, "sigma": m}]
 
     # -- access -----------------------------------------------------------------------------------
     def robot(self, i: int) -> RobotTrajectory:
@@ -180,7 +198,14 @@ class Plan:
                 out[name] = float(value)
         if self.solver:
             out["solver"] = self.solver
+        if self.litter_priors is not None:
+            out["litter_priors"] = [{"xy": [float(v) for v in p["xy"]], "sigma": float(p["sigma"])}
+                                    for p in self.litter_priors]
         return out
+
+    def litter_prior_arrays(self) -> list[tuple[np.ndarray, float]]:
+        """The priors as (xy (2,) m, sigma m) pairs, the form `LitterTracker(priors, ...)` takes."""
+        return [(np.asarray(p["xy"], float), float(p["sigma"])) for p in self.litter_priors or []]
 
     def canonical_json(self) -> bytes:
         """The canonical JSON bytes (sorted keys, no whitespace, no NaN) that `save` writes and `digest` hashes."""
@@ -231,7 +256,7 @@ class Plan:
         if not isinstance(d, dict):
             raise InputError(f"a plan must be a JSON object, got {type(d).__name__}", source=source)
         known = {"format", "rate_hz", "t", "robot1", "robot2", "servo_reference", "scenario", "rope_length",
-                 "attach_offset", "solver", *_SERIES, *_OPTIONAL_SERIES, *_OPTIONAL_NUMBERS}
+                 "attach_offset", "solver", "litter_priors", *_SERIES, *_OPTIONAL_SERIES, *_OPTIONAL_NUMBERS}
         for key in d:
             if key not in known:
                 raise InputError("unknown key in a litter-plan/1 file", str(key), source)
@@ -302,6 +327,8 @@ class Plan:
         solver = d.get("solver", {})
         if not isinstance(solver, dict):
             raise InputError("must be an object", "solver", source)
+        if "litter_priors" in d:
+            extras["litter_priors"] = _litter_priors(d["litter_priors"], source)
         return cls(rate_hz=rate, t=t, **arrays, robot1=r1, robot2=r2, servo_reference=servo, scenario=scenario,
                    rope_length=check_number(need("rope_length"), "rope_length", source, min=0.0, min_exclusive=True),
                    attach_offset=check_number(need("attach_offset"), "attach_offset", source, min=0.0),

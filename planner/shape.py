@@ -507,8 +507,17 @@ def plan_scenario(scenario: Scenario) -> Plan:
         servo_reference=ServoReference(sa, sb, psi.copy(), t), scenario=scenario.raw, rope_length=L,
         attach_offset=rope.attach_offset, d_min=d_min, separation_rate=d_rate, psi_rate=psi_rate,
         sag=u * d / 4.0, hook_width=rp.hook_width_from_u(u, L, Lh)[0], d_max_height=d_h, d_max_roll=float(d_t),
-        rope_mass=m, hook_length=Lh, solver=info,
+        rope_mass=m, hook_length=Lh, solver=info, litter_priors=litter_priors(scenario),
     )
+
+
+#: 1-σ [m] of the litter's prior position when the scenario states none (a position given by hand)
+DEFAULT_PRIOR_SIGMA = 0.5
+
+
+def litter_priors(scenario: Scenario) -> list[dict]:
+    """The plan's litter priors [{xy, sigma}] from the scenario (the litter tracker's seeds)."""
+    return [{"xy": [float(v) for v in np.asarray(scenario.litter, float)[:2]], "sigma": DEFAULT_PRIOR_SIGMA}]
 
 
 def _check_limits(d, d_min, d_max, z_low, roll_deg, scenario: Scenario) -> None:

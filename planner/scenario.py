@@ -32,7 +32,7 @@ import json
 import math
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, ClassVar
 
 import numpy as np
 
@@ -101,45 +101,47 @@ def _points(section: Section, key: str) -> np.ndarray:
     return np.array([check_vector(p, 3, f"{section.key_path(key)}[{i}]", section.source) for i, p in enumerate(raw)])
 
 
-_UNTIL = dict(choices=("litter",))
+def _until():
+    return setting(None, "litter: end where the hook passes closest to the litter", choices=("litter",))
 
 
-def _one_of(v: dict, seg: Section, name: str) -> None:
-    until = v["until"] == "litter"
-    if until and v[name] is not None:
-        raise seg.error(name, "give either until: litter or " + name + ", not both")
-    if not until and v[name] is None:
-        raise seg.error(None, f"needs {name} or until: litter")
+class _EndsAtLitterOr:
+    """A segment that ends after its own length (the key `_length` names) or, with `until: litter`,
+    where the hook passes closest to the litter: one of the two, never both."""
 
-
-@dataclass(frozen=True)
-class _Line:
-    """`{line: {...}}`: constant velocity for a duration, or until closest to the litter."""
-
-    velocity: np.ndarray = setting(doc="the hook's velocity (world)", unit="m/s", n=3)
-    until: str | None = setting(None, "litter: end where the hook passes closest to the litter", **_UNTIL)
-    duration: float | None = setting(None, "how long (or until: litter)", unit="s", min=0.0, min_exclusive=True)
+    _length: ClassVar[str]
 
     @classmethod
     def _check(cls, v: dict, seg: Section) -> None:
-        _one_of(v, seg, "duration")
+        until, name = v["until"] == "litter", cls._length
+        if until and v[name] is not None:
+            raise seg.error(name, "give either until: litter or " + name + ", not both")
+        if not until and v[name] is None:
+            raise seg.error(None, f"needs {name} or until: litter")
 
 
 @dataclass(frozen=True)
-class _Arc:
+class _Line(_EndsAtLitterOr):
+    """`{line: {...}}`: constant velocity for a duration, or until closest to the litter."""
+
+    _length: ClassVar[str] = "duration"
+    velocity: np.ndarray = setting(doc="the hook's velocity (world)", unit="m/s", n=3)
+    until: str | None = _until()
+    duration: float | None = setting(None, "how long (or until: litter)", unit="s", min=0.0, min_exclusive=True)
+
+
+@dataclass(frozen=True)
+class _Arc(_EndsAtLitterOr):
     """`{arc: {...}}`: a horizontal circle about a vertical axis."""
 
+    _length: ClassVar[str] = "angle_deg"
     center: np.ndarray = setting(doc="the axis [x, y] (a z is ignored)", unit="m", parse=_center,
                                  kind="list of 2 numbers")
     speed: float = setting(doc="the hook's speed along the arc", unit="m/s", min=0.0, min_exclusive=True)
     direction: str = setting("ccw", "seen from above", choices=("ccw", "cw"))
-    until: str | None = setting(None, "litter: end where the hook passes closest to the litter", **_UNTIL)
+    until: str | None = _until()
     angle_deg: float | None = setting(None, "the angle swept (or until: litter)", unit="deg", min=0.0,
                                       min_exclusive=True)
-
-    @classmethod
-    def _check(cls, v: dict, seg: Section) -> None:
-        _one_of(v, seg, "angle_deg")
 
 
 @dataclass(frozen=True)
@@ -149,7 +151,7 @@ class _Waypoints:
     points: np.ndarray = setting(doc="[[x, y, z], ...] (world), at least one", unit="m", parse=_points,
                                  kind="list of [x, y, z]")
     speed: float = setting(doc="the hook's speed", unit="m/s", min=0.0, min_exclusive=True)
-    until: str | None = setting(None, "litter: end where the hook passes closest to the litter", **_UNTIL)
+    until: str | None = _until()
 
 
 #: the segment kinds of hook_reference.segments and their keys (docs: mission config --explain scenario)

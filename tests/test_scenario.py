@@ -85,6 +85,9 @@ def test_rope_shorter_than_the_minimum_separation():
 @pytest.mark.parametrize("segment,key", [
     ({"line": {"velocity": [0, 1, 0], "duration": 2, "until": "litter"}}, "hook_reference.segments[0].line.duration"),
     ({"line": {"velocity": [0, 1, 0]}}, "hook_reference.segments[0].line"),
+    ({"arc": {"center": [0, 0], "speed": 0.5, "angle_deg": 90, "until": "litter"}},
+     "hook_reference.segments[0].arc.angle_deg"),
+    ({"arc": {"center": [0, 0], "speed": 0.5}}, "hook_reference.segments[0].arc"),
     ({"line": {"velocity": [0, 1, 0], "until": "bottle"}}, "hook_reference.segments[0].line.until"),
     ({"circle": {"center": [0, 0]}}, "hook_reference.segments[0]"),
     ({"line": {"velocity": [0, 1], "duration": 1}}, "hook_reference.segments[0].line.velocity"),

@@ -136,3 +136,9 @@ class Observation:
     #: a standing fault of this robot's own shell (e.g. the flight log cannot be written): the core
     #: aborts once (HOLD when commanding) and refuses prepare while it lasts
     fault: Optional[str] = None
+    #: a plan amendment received in flight, already composed and checked by the shell's worker
+    #: (mission/amendments.py `VettedAmendment`); None: none new
+    amendment: Optional[Any] = None
+    #: the digest of the plan the peer says it flies (its State), None when not known: after an
+    #: amendment's switch both must fly the same one (mission/runner_core.py)
+    peer_plan_digest: Optional[str] = None

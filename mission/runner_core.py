@@ -34,6 +34,18 @@ peer's verdict on it (`Observation.peer_plan_votes`) is an acceptance, and dropp
 refused it, so both robots switch or neither does. Last, every setpoint passes the setpoint guard
 (mission/setpoints.py `SetpointGuard`) or the run aborts.
 
+Amendments in flight (planner/replan.py, mission/amendments.py): while executing, an amendment the
+shell's worker composed and checked with every plan rule (`Observation.amendment`) gets this robot's
+vote (its verdict by the amendment's digest, published like a plan's) when it passed, amends the
+plan flown and came in before its vote deadline, switch time - `limits.amend_vote_margin`. It is
+committed once the peer's acceptance is in before that deadline and flown from its switch time on
+(same t0: the amended plan equals the flown one before the switch, continuous in position, velocity
+and acceleration at it). It is dropped, and this robot's vote withdrawn, when the peer refuses or
+withdraws it before the switch or its vote is not in by the deadline: the current plan keeps
+flying. The start's commitment covers what no deadline can (votes lost both ways after one got
+through): once this run voted for an amendment, a peer whose State names another plan than ours for
+longer than `limits.start_commit_s` is an abort, so a robot never flies an amendment alone.
+
 PX4's offboard entry (issue 13): "PX4 enables offboard control only after receiving the signal for
 more than a second" (docs.px4.io v1.16, flight_modes/offboard), so OFFBOARD is requested only after
 the warm-up, and a refusal (TEMPORARILY_REJECTED while the signal is young) is retried within the
@@ -248,6 +260,13 @@ class RunnerCore:
         self._fault_seen: Optional[str] = None    # the shell's standing fault already acted on
         self._last_setpoint: Optional[Setpoint] = None
         self._peer_committed = False           # the peer was seen executing after our t0
+        # amendments in flight (mission/amendments.py): the one passed and waiting for the peer's vote,
+        # whether both votes were in before its deadline, digests seen, and the both-fly-one-plan watch
+        self._amend: Optional[Any] = None
+        self._amend_committed = False
+        self._amend_seen: set[str] = set()
+        self._amend_voted = False              # this run voted for an amendment: watch the peer's plan
+        self._plan_mismatch_since: Optional[float] = None
         # per-tick outputs
         self._actions: list[Action] = []
         self._events: list[Event] = []
@@ -261,7 +280,8 @@ class RunnerCore:
         setpoint = self._step(now, dt, obs)
         self._last_setpoint = setpoint if setpoint is not None else self._last_setpoint
         for ev in self._events:
-            if ev.kind in ("state", "abort", "refused", "plan_rejected", "plan_dropped", "hold") and ev.reason:
+            if ev.kind in ("state", "abort", "refused", "plan_rejected", "plan_dropped", "hold",
+                           "amendment_rejected", "amendment_dropped") and ev.reason:
                 self.last_reason = ev.reason
         return Decision(self.state, setpoint, tuple(self._actions), tuple(self._events),
                         self._log_records(now, obs, setpoint))
@@ -390,6 +410,9 @@ class RunnerCore:
             self._fault_seen = obs.fault
             if self.state is not State.ABORTED:
                 self._abort(now, obs.fault)
+
+        if obs.amendment is not None and obs.amendment.digest not in self._amend_seen:
+            self._consider_amendment(now, obs.amendment)
 
         if self.state is State.ABORTED or (self.state is State.FINISHED and self._run_over):
             self._keep_holding(now, tel)
@@ -669,6 +692,8 @@ class RunnerCore:
         self._run_count += 1
         self.t0, self._run_over, self._ready_since = None, False, None
         self._peer_committed = False
+        self._amend, self._amend_committed, self._amend_voted = None, False, False
+        self._plan_mismatch_since = None
         self._hold_requested, self._hold_confirmed = None, False
         self._new_run_since = now if new_run else None
         self.corrections.reset()
@@ -787,7 +812,7 @@ class RunnerCore:
         return None
 
     def _execute(self, now: float, dt: float, obs: Observation) -> Setpoint:
-        if why := self._commit_violation(now, obs):
+        if why := self._commit_violation(now, obs) or self._amendment_step(now, obs):
             self._abort(now, why)
             return None
         t = now - self.t0
@@ -801,6 +826,91 @@ class RunnerCore:
             self._set_state(State.FINISHED, "plan completed")
             return Setpoint(np.asarray(p, float) + applied, np.zeros(3), float(yaw))
         return Setpoint(np.asarray(p, float) + applied, np.asarray(v, float), float(yaw))
+
+    # -- amendments in flight --------------------------------------------------------------------
+    def _consider_amendment(self, now: float, v: Any) -> None:
+        """Vote on a vetted amendment (mission/amendments.py): for it only when it passed every rule,
+        amends the plan flown, and came in before its vote deadline (switch - limits.amend_vote_margin)."""
+        self._amend_seen.add(v.digest)
+        reasons = list(v.refusals)
+        if self.state is not State.EXECUTING or self.t0 is None:
+            reasons.append(f"state is {self.state.value}, not executing")
+        elif v.plan is not None and v.base != self.plan_digest:
+            reasons.append(f"it amends plan {v.base[:12]}, this robot flies plan {(self.plan_digest or 'none')[:12]}")
+        elif not reasons:
+            deadline = v.switch_time - self.settings.limits.amend_vote_margin
+            if now - self.t0 > deadline:
+                reasons.append(f"late: received at plan time {now - self.t0:.2f} s, after its vote deadline "
+                               f"{deadline:.2f} s (switch at {v.switch_time:.2f} s less limits.amend_vote_margin)")
+        if reasons:
+            self._verdict(v.digest, False)
+            self._events.append(Event("amendment_rejected", f"amendment {v.digest[:12]}: " + "; ".join(reasons),
+                                      True, {"digest": v.digest, "reasons": reasons}))
+            return
+        if self._amend is not None and not self._amend_committed:
+            self._drop_amendment(f"superseded by amendment {v.digest[:12]}")
+        elif self._amend is not None:
+            # committed to the earlier one: the newer one amends a plan we will have left
+            self._verdict(v.digest, False)
+            self._events.append(Event("amendment_rejected", f"amendment {v.digest[:12]}: amendment "
+                                      f"{self._amend.digest[:12]} is committed first", True,
+                                      {"digest": v.digest, "reasons": ["another amendment is committed"]}))
+            return
+        self._verdict(v.digest, True)
+        self._amend, self._amend_committed, self._amend_voted = v, False, True
+        self._events.append(Event("amendment_checked", f"amendment {v.digest[:12]} (switch at {v.switch_time:.2f} s) "
+                                  f"passed; waiting for robot {self.peer_robot}'s verdict", True,
+                                  {"digest": v.digest, "switch_time": v.switch_time, "base": v.base}))
+
+    def _drop_amendment(self, why: str) -> None:
+        """Forget the staged amendment and withdraw this robot's vote for it (the plan flown stays)."""
+        v, self._amend, self._amend_committed = self._amend, None, False
+        self._verdict(v.digest, False)
+        self._events.append(Event("amendment_dropped", f"amendment {v.digest[:12]}: {why}; keeping plan "
+                                  f"{(self.plan_digest or 'none')[:12]}", True,
+                                  {"digest": v.digest, "reasons": [why]}))
+
+    def _amendment_step(self, now: float, obs: Observation) -> Optional[str]:
+        """Executing: commit the staged amendment once the peer's acceptance is in before the deadline,
+        switch at its switch time; why to abort when the peer flies another plan than ours for longer
+        than limits.start_commit_s after voting for an amendment (a robot never flies one alone)."""
+        lim = self.settings.limits
+        tau = now - self.t0
+        v = self._amend
+        if v is not None:
+            vote = obs.peer_plan_votes.get(v.digest)
+            deadline = v.switch_time - lim.amend_vote_margin
+            if vote is False:
+                self._drop_amendment(f"robot {self.peer_robot} refused it")
+            elif not self._amend_committed and tau > deadline:
+                self._drop_amendment(f"late: robot {self.peer_robot}'s verdict was not in by plan time "
+                                     f"{deadline:.2f} s")
+            elif vote and not self._amend_committed:
+                self._amend_committed = True
+                self._events.append(Event("amendment_committed", f"amendment {v.digest[:12]}: both passed it; "
+                                          f"switching at {v.switch_time:.2f} s", False, {"digest": v.digest}))
+            if self._amend is not None and self._amend_committed and tau >= v.switch_time:
+                self._amend = None
+                self._amend_committed = False
+                old = self.plan_digest
+                self.plan, self.plan_digest = v.plan, v.digest
+                self._own = self.trajectory_of(v.plan, self.robot)
+                self._peer_traj = self.trajectory_of(v.plan, self.peer_robot)
+                self._events.append(Event("amendment_switched", f"amendment {v.digest[:12]} flown from "
+                                          f"{v.switch_time:.2f} s (amends plan {old[:12]})", True,
+                                          {"digest": v.digest, "base": old, "switch_time": v.switch_time,
+                                           "plan_time": tau, "amendment": v.summary}))
+        peer_digest = obs.peer_plan_digest
+        if not self._amend_voted or peer_digest is None or peer_digest == self.plan_digest:
+            self._plan_mismatch_since = None
+            return None
+        if self._plan_mismatch_since is None:
+            self._plan_mismatch_since = now
+        elif now - self._plan_mismatch_since > lim.start_commit_s:
+            return (f"robot {self.peer_robot} flies plan {peer_digest[:12]}, this robot plan "
+                    f"{(self.plan_digest or 'none')[:12]}, for more than limits.start_commit_s "
+                    f"{lim.start_commit_s:g} s after an amendment: a robot never flies an amendment alone")
+        return None
 
     # -- log -----------------------------------------------------------------------------------
     def _log_records(self, now: float, obs: Observation, sp: Optional[Setpoint]) -> tuple:

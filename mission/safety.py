@@ -184,6 +184,9 @@ class SafetyLimits:
                                     min=0.0, min_exclusive=True, max=5.0)
     start_commit_s: float = setting(0.5, "after t0 by which the peer must be seen executing", unit="s",
                                     min=0.05, max=5.0)
+    amend_vote_margin: float = setting(0.3, "both robots' verdicts on a plan amendment must be in this long before "
+                                            "its switch, else it is dropped as late (the plan flown stays)",
+                                       unit="s", min=0.0, max=10.0)
     start_lead_max: float = setting(30.0, "t0 may be at most this far ahead of now", unit="s", min=1.0, max=600.0)
     telemetry_timeout: float = setting(1.0, "without a position update = autopilot lost", unit="s", min=0.05,
                                        max=10.0)

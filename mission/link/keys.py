@@ -62,6 +62,11 @@ def command(prefix: str) -> str:
     return f"{prefix}/ground/command"
 
 
+def amendment(prefix: str) -> str:
+    """Plan amendments in flight (planner/replan.py), sealed by the ground."""
+    return f"{prefix}/ground/amendment"
+
+
 def alive(prefix: str, node: str) -> str:
     """Liveliness token of `node` ("ground", "robot1", "robot2")."""
     return f"{prefix}/alive/{node}"

@@ -354,6 +354,23 @@ class PlanMessage(_Message):
 
 
 @dataclass(frozen=True)
+class AmendmentMessage(_Message):
+    """A plan amendment in flight (planner/replan.py `Amendment.to_dict`, format
+    "litter-amendment/1"), sealed by the ground (`mission.link.envelope`: signature, freshness,
+    sequence); `digest` is `Amendment.digest()`, checked against the content by the robot. Both
+    robots vote on it with a PlanAck by that digest (mission/amendments.py)."""
+
+    TYPE: ClassVar[str] = "amendment"
+    digest: str
+    amendment: dict = field(default_factory=dict)
+
+    def _check(self) -> None:
+        self._set("digest", _digest(self.digest, "digest"))
+        if not isinstance(self.amendment, dict):
+            raise MessageError(f"must be a JSON object, got {type(self.amendment).__name__}", "amendment")
+
+
+@dataclass(frozen=True)
 class PlanAck(_Message):
     """A robot's verdict on a plan, by digest (and the counter it came with), sent once its runner
     has checked the plan (geofence, separation, validity: mission.runner_core).

@@ -46,7 +46,7 @@ from mission import compat
 from . import keys
 from .auth import AuthError, verify
 from .envelope import Opener, Refused, Sealer, auth_kind
-from .messages import Correction, MessageError, Pose, PlanAck, State
+from .messages import AmendmentMessage, Correction, MessageError, Pose, PlanAck, State
 from .refusals import Refusals
 from .settings import LinkSettings
 
@@ -380,6 +380,10 @@ class Link:
     def publish_ack(self, ack: PlanAck) -> None:
         self._put_sealed(keys.ack(self.prefix, ack.robot), ack.to_bytes(), realtime=False)
 
+    def publish_amendment(self, msg: AmendmentMessage) -> None:
+        """The ground: a plan amendment to both robots (sealed; mission/amendments.py)."""
+        self._put_sealed(keys.amendment(self.prefix), msg.to_bytes(), realtime=False)
+
     def put_signed(self, key_expr: str, data: bytes) -> None:
         """Publish signed bytes reliably (blocks rather than drops under congestion)."""
         self._require().put(key_expr, data, congestion_control=zenoh.CongestionControl.BLOCK,
@@ -455,6 +459,10 @@ class Link:
     def acks(self, robot: int) -> Subscription[PlanAck]:
         return self.subscribe_sealed(keys.ack(self.prefix, robot), PlanAck.from_bytes, check=_robot_is(robot),
                                      max_bytes=ACK_MAX_BYTES)
+
+    def amendments(self) -> Subscription[AmendmentMessage]:
+        """The ground's plan amendments, sealed (signature, freshness, sequence checked)."""
+        return self.subscribe_sealed(keys.amendment(self.prefix), AmendmentMessage.from_bytes, maxsize=16)
 
     def corrections(self) -> Subscription[Correction]:
         return self.subscribe_sealed(keys.correction(self.prefix), Correction.from_bytes)

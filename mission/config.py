@@ -29,6 +29,7 @@ from mission.observation import GPS_FIX_TYPES
 from mission.runner_core import CoreSettings, CorrectionLimits, TransitSettings
 from mission.plan_rules import PlanRuleLimits
 from mission.safety import Geofence, SafetyLimits
+from mission.litter_tracker import LitterTrackerSettings
 from mission.servo import ServoSettings
 from perception.settings import PerceptionSettings
 from planner.declare import read_settings, setting
@@ -218,6 +219,8 @@ class RobotConfig:
     camera: CameraSelection = setting(doc="robot 1's camera", factory=CameraSelection)
     servo: ServoSettings = setting(doc="the shape servo (leader)", factory=ServoSettings)
     perception: PerceptionSettings = setting(doc="the rope estimator (leader)", factory=PerceptionSettings)
+    litter_tracker: LitterTrackerSettings = setting(doc="the floating litter's tracks (leader; mission.litter_tracker)",
+                                                    factory=LitterTrackerSettings)
     corrections: CorrectionLimits = field(default_factory=CorrectionLimits)   # limits.correction, read with limits
     source: Path = field(default_factory=Path)                              # the file it was read from
 

@@ -64,8 +64,19 @@ def _draw_roi(ax, roi) -> None:
     ax.plot([u0, u1, u1, u0, u0], [v0, v0, v1, v1, v0], "--", color="yellow", lw=1.0, label="region segmented")
 
 
-def save_overlay(path: str | Path, frame: Frame, est: RopeEstimate, debug: Debug) -> Path:
-    """Write the three-panel PNG of one frame; returns the path."""
+def _draw_litter(ax, litter) -> None:
+    """Litter detections (perception.litter.LitterDetection): their boxes, and where each was put on the
+    water (x, y [m]) ± its 1-σ [cm] and how (depth or the camera ray)."""
+    for k, d in enumerate(litter):
+        u0, v0, u1, v1 = d.box
+        ax.plot([u0, u1, u1, u0, u0], [v0, v0, v1, v1, v0], "-", color="lime", lw=1.2,
+                label="litter" if k == 0 else None)
+        ax.text(u0, v0 - 3, f"({d.xy[0]:.2f}, {d.xy[1]:.2f}) m ±{100 * d.sigma:.0f} cm {d.method}", color="lime",
+                fontsize=7, va="bottom")
+
+
+def save_overlay(path: str | Path, frame: Frame, est: RopeEstimate, debug: Debug, litter=()) -> Path:
+    """Write the three-panel PNG of one frame (with `litter`: its LitterDetections); returns the path."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -88,7 +99,8 @@ def save_overlay(path: str | Path, frame: Frame, est: RopeEstimate, debug: Debug
         uv = project(parabola_points_world(est, frame.a1, frame.a2), frame)
         ax.plot(uv[:, 0], uv[:, 1], "-", color="cyan", lw=1.5, label="fitted parabola")
     _draw_roi(ax, debug.roi)
-    if ok or debug.roi is not None:
+    _draw_litter(ax, litter)
+    if ok or debug.roi is not None or len(litter):
         ax.legend(loc="lower right", fontsize=8)
     h, w = frame.rgb.shape[:2]
     ax.set_xlim(0, w)

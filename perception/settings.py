@@ -40,6 +40,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from perception.litter import LitterDetectorSettings
 from planner.declare import read_settings, setting
 from planner.validate import InputError, Section, check_array
 
@@ -238,6 +239,8 @@ class PerceptionSettings:
                                            factory=SyntheticSettings)
     quality: QualitySettings = setting(doc="rope or not rope, and when an estimate is not to be trusted",
                                        factory=QualitySettings)
+    litter: LitterDetectorSettings = setting(doc="floating litter in the frames, located on the water (perception.litter)",
+                                             factory=LitterDetectorSettings)
     # The camera measures the rope's near surface; its axis lies π/4·radius farther along the ray on
     # average over the rope's width (perception.cloud.to_axis). Not a constant of the plan (which
     # carries length, mass, hook, attachment): only the camera's points depend on it

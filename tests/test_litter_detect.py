@@ -169,3 +169,31 @@ def test_detection_record_is_json():
                         (1, 2, 3, 4), 50, "depth")
     rec = json.loads(json.dumps(d.to_json()))
     assert rec["xy"] == [1.0, 2.0] and rec["method"] == "depth" and len(rec["cov"]) == 3
+
+
+def test_mission_estimate_reports_the_litter_per_frame_and_the_overlay_boxes_it(scene, tmp_path, capsys):
+    import json
+
+    import cv2
+
+    from mission.cli import main
+    from perception.sources.recorded import write_npz
+
+    ps, cam, a1, a2, T = scene
+    truths = [HOOK[:2] + (0.1 * k) * X_T - 0.2 * Y_T for k in range(3)]
+    frames = [cam.render(T, a1, a2, 2.8, litter=[sphere(g)], rng=k, t=k / 30) for k, g in enumerate(truths)]
+    frames.append(cam.render(T, a1, a2, 2.8, rng=3, t=0.1))                   # no litter in the last one
+    path = tmp_path / "frames.npz"
+    write_npz(path, frames, 2.8)
+    assert main(["estimate", str(path), "--overlay", str(tmp_path / "ov"), "--select", "0,3"]) == 0
+    lines = [json.loads(line) for line in capsys.readouterr().out.strip().splitlines()]
+    assert len(lines) == 4
+    for rec, truth in zip(lines, truths):
+        (piece,) = rec["litter"]
+        assert np.linalg.norm(np.array(piece["xy"]) - truth) < 0.03
+        assert piece["method"] == "depth" and len(piece["cov"]) == 3
+    assert lines[3]["litter"] == []
+    # the overlay draws the box (lime) in the camera panel of frame 0, not in that of frame 3
+    lime = [np.count_nonzero((img[..., 1] > 200) & (img[..., 0] < 80) & (img[..., 2] < 80))
+            for img in (cv2.imread(str(tmp_path / "ov" / f"frame_{i:05d}.png")) for i in (0, 3))]
+    assert lime[0] > 100 and lime[1] < lime[0] / 10

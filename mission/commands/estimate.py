@@ -1,9 +1,12 @@
 """`mission estimate FRAMES.npz`: the rope parabola of every recorded frame, one JSON object per line.
 
 Each line (DESIGN.md §8): {"t", "a", "b", "c", "psi", "roll", "n_points", "ok", "ms"} in frame P
-(radians, metres), plus "endpoints_only", "reason" and "filtered" {"a", "b", "psi"} (Kalman filter).
-`--overlay DIR` writes the paper's three panels for the chosen frames as PNG; `--ply DIR` the rope
-point clouds (open3d). The rope length is the file's `rope_length`; `--config robot1.yaml` reads the
+(radians, metres), plus "endpoints_only", "reason" and "filtered" {"a", "b", "psi"} (Kalman filter),
+and "litter": the floating litter detected in the frame (perception.litter), one object per piece:
+{"t", "xy" [m, world], "cov" [m², the upper triangle xx, xy, yy], "z", "uv" [px], "box", "pixels",
+"method" ("depth" or "ray": the camera ray meeting the water), "score"}.
+`--overlay DIR` writes the paper's three panels for the chosen frames as PNG (litter boxed, with
+where each piece was put on the water); `--ply DIR` the rope point clouds (open3d). The rope length is the file's `rope_length`; `--config robot1.yaml` reads the
 robot config's `perception:` settings.
 
 Exit codes: 0 every frame processed (each line says whether its estimate is ok), 1 no frame gave an
@@ -56,6 +59,7 @@ def _parse_select(text: str | None, n: int) -> list[int]:
 
 def run(args: argparse.Namespace) -> int:
     from perception.kalman import ShapeKalman
+    from perception.litter import ColourLitterDetector
     from perception.pipeline import RopePipeline
     from perception.settings import PerceptionSettings
     from perception.sources.recorded import RecordedSource
@@ -70,17 +74,20 @@ def run(args: argparse.Namespace) -> int:
         settings = settings.replace(rope_length=source.rope_length)
         pipeline = RopePipeline(settings)
         kalman = ShapeKalman(settings.kalman)
+        detector = ColourLitterDetector(settings.litter)
         chosen = set(_parse_select(args.select, len(source)))
         n_ok = 0
         for i, frame in enumerate(source):
             est = pipeline.process(frame)
             filt = kalman.update(est)
+            litter = detector.detect(frame, pipeline.debug)
             record = est.to_json()
             record["filtered"] = {k: record_value(getattr(filt, k)) for k in ("a", "b", "psi")}
+            record["litter"] = [d.to_json() for d in litter]
             print(json.dumps(record), flush=True)
             n_ok += bool(est.ok)
             if i in chosen and (args.overlay or args.ply):
-                _write_figures(args, i, frame, est, pipeline.debug)
+                _write_figures(args, i, frame, est, pipeline.debug, litter)
     if len(source) and n_ok == 0:
         print(f"mission estimate: no frame of {args.frames} gave an estimate", file=sys.stderr)
         return EXIT_FAILED
@@ -93,11 +100,11 @@ def record_value(v: float):
     return None if not math.isfinite(v) else float(v)
 
 
-def _write_figures(args, i, frame, est, debug) -> None:
+def _write_figures(args, i, frame, est, debug, litter=()) -> None:
     from perception.overlay import save_overlay, save_ply
 
     if args.overlay:
-        path = save_overlay(Path(args.overlay) / f"frame_{i:05d}.png", frame, est, debug)
+        path = save_overlay(Path(args.overlay) / f"frame_{i:05d}.png", frame, est, debug, litter)
         log.info("wrote %s", path)
     if args.ply and len(debug.rope_points):
         path = save_ply(Path(args.ply) / f"frame_{i:05d}.ply", debug.rope_points)

@@ -8,7 +8,11 @@ angles are degrees in the file (keys ending in `_deg`) and radians in code.
     robots:  {mass: 2.0, min_separation: 0.8, min_height: 1.0, max_roll_deg: 15,
               max_separation_rate: null,   # m/s; null = the paper's per-step problem
               max_yaw_rate_deg: 30}        # deg/s, optional: sharper turns of the travel direction are errors
-    litter:  [-3.6, 7.0, 0.0]
+    litter:  [-3.6, 7.0, 0.0]              # one piece: its prior position (believed = true, sigma 0.5 m)
+    litter:                                # or several pieces, each
+      - {prior: [-3.6, 7.0, 0.0],          #   where it is believed to float when the plan starts (m)
+         sigma: 0.5,                       #   that belief's stated 1-σ per horizontal axis (m)
+         true: [-3.1, 7.4, 0.0]}           #   simulation only: where it really is (absent: the prior)
     weights: {w: 1.0, k_gr: 1.0, k_pos: 1.0}
     hook_reference:
       rate_hz: 50
@@ -77,6 +81,41 @@ class RobotLimits:
     def max_yaw_rate(self) -> float:
         """[rad/s]."""
         return math.radians(self.max_yaw_rate_deg)
+
+
+#: the stated 1-σ [m] of a litter position given without one (a position given by hand)
+DEFAULT_PRIOR_SIGMA = 0.5
+
+
+@dataclass(frozen=True)
+class LitterPiece:
+    """One piece of floating litter, at the plan's start (t = 0): the planner's belief and the truth."""
+
+    prior: np.ndarray = setting(doc="where it is believed to float when the plan starts (world; the planner's "
+                                    "litter, the litter tracker's seed)", unit="m", n=3)
+    sigma: float = setting(DEFAULT_PRIOR_SIGMA, "the prior's stated uncertainty, 1-σ per horizontal axis",
+                           unit="m", min=0.0, max=100.0)
+    true: np.ndarray | None = setting(None, "simulation only: where it really floats when the plan starts; "
+                                            "absent: at the prior (sweeps draw it around the prior)", unit="m", n=3)
+
+    @property
+    def truth(self) -> np.ndarray:
+        """The true position at t = 0 [m, W] (the prior when none is given)."""
+        return np.asarray(self.prior if self.true is None else self.true, float)
+
+
+def _litter(section: Section, key: str) -> tuple[LitterPiece, ...]:
+    """`litter: [x, y, z]` (one piece at its prior, as before) or a list of LitterPiece mappings."""
+    raw = section.raw(key)
+    path = section.key_path(key)
+    if isinstance(raw, (list, tuple)) and raw and not isinstance(raw[0], dict):
+        return (LitterPiece(prior=check_vector(raw, 3, path, section.source)),)
+    if isinstance(raw, dict):
+        raw = [raw]
+    if not isinstance(raw, (list, tuple)) or not raw:
+        raise InputError("must be [x, y, z] or a list of {prior, sigma, true}", path, section.source)
+    return tuple(read_settings(LitterPiece, Section(item, f"{path}[{i}]", section.source))
+                 for i, item in enumerate(raw))
 
 
 @dataclass(frozen=True)
@@ -207,7 +246,9 @@ def _simulation(section: Section, key: str) -> dict:
 class Scenario:
     rope: RopeParams = setting(doc="the rope")
     robots: RobotLimits = setting(doc="limits of both robots")
-    litter: np.ndarray = setting(doc="where the litter floats (world)", unit="m", n=3)
+    litter: tuple[LitterPiece, ...] = setting(doc="the litter: [x, y, z] (one piece at its prior) or a list of "
+                                                  "{prior, sigma, true}", parse=_litter,
+                                              kind="[x, y, z] or list of pieces", expand=(("[]", LitterPiece),))
     weights: Weights = setting(doc="the planner's weights")
     hook_reference: HookReferenceSpec = setting(doc="the hook's planned path")
     simulation: dict = setting(doc="the simulated world (validated by mission simulate; see simulation.*)",
@@ -223,6 +264,21 @@ class Scenario:
             raise InputError(
                 f"the rope ({rope.length:g} m) is not longer than robots.min_separation "
                 f"({robots.min_separation:g} m): the robots cannot keep that distance", "rope.length", section.source)
+
+    @property
+    def litter_prior(self) -> np.ndarray:
+        """The first piece's prior position [m, W]: what `until: litter` aims at."""
+        return np.asarray(self.litter[0].prior, float)
+
+    @property
+    def litter_priors(self) -> np.ndarray:
+        """Every piece's prior position (K,3) [m, W]."""
+        return np.array([p.prior for p in self.litter], float)
+
+    @property
+    def litter_true(self) -> np.ndarray:
+        """Every piece's true position at the plan's start (K,3) [m, W] (the simulator's litter)."""
+        return np.array([p.truth for p in self.litter], float)
 
     @classmethod
     def from_dict(cls, data: Any, source: str | Path | None = None) -> "Scenario":
@@ -242,4 +298,4 @@ def _json_normalise(data: Any) -> dict:
     return json.loads(json.dumps(data, default=str))
 
 
-__all__ = ["Scenario", "RopeParams", "RobotLimits", "Weights", "HookReferenceSpec", "load_scenario", "DEFAULT_MAX_ACCEL"]
+__all__ = ["Scenario", "LitterPiece", "DEFAULT_PRIOR_SIGMA", "RopeParams", "RobotLimits", "Weights", "HookReferenceSpec", "load_scenario", "DEFAULT_MAX_ACCEL"]

@@ -384,7 +384,7 @@ class PerStepIpopt:
 def hook_reference(scenario: Scenario) -> HookReference:
     """The scenario's hook reference as a continuous-time trajectory."""
     spec = scenario.hook_reference
-    return build_reference(spec.start, spec.segments, scenario.litter, spec.litter_tolerance, scenario.source,
+    return build_reference(spec.start, spec.segments, scenario.litter_prior, spec.litter_tolerance, scenario.source,
                            max_accel=spec.max_accel)
 
 
@@ -471,7 +471,10 @@ def plan_scenario(scenario: Scenario) -> Plan:
     psi, psi_rate = reference.travel_yaw(t, v_hook, acc_hook)
     _check_yaw(psi, psi_rate, t, reference, scenario)
 
-    rel = p_hook - scenario.litter
+    # the separation opens near every piece the plan believes in (the nearest prior's distance)
+    priors = scenario.litter_priors
+    nearest = np.argmin(np.linalg.norm(p_hook[:, None, :] - priors[None, :, :], axis=2), axis=1)
+    rel = p_hook - priors[nearest]
     dist = np.linalg.norm(rel, axis=1)
     w_gr = sigmoid_weight(dist, weights.w, weights.k_gr, weights.k_pos)
     d_max, d_h, d_t = separation_limits(scenario, p_hook[:, 2])

@@ -26,21 +26,22 @@ def test_paper_scenarios_load(name):
     assert (sc.weights.w, sc.weights.k_gr, sc.weights.k_pos) == (1.0, 1.0, 1.0)
     assert sc.hook_reference.start[2] == 0.0  # the hook touches the water
     assert sc.source.endswith(f"{name}.yaml")
-    assert sc.raw["litter"] == sc.litter.tolist()
+    assert sc.raw["litter"] == sc.litter_prior.tolist()
+    assert len(sc.litter) == 1 and sc.litter[0].sigma == 0.5 and sc.litter_true.tolist() == [sc.raw["litter"]]
 
 
 def test_paper_scenario_contents():
     straight = load_scenario(SCENARIOS / "grass_straight.yaml")
-    assert straight.litter.tolist() == [-3.6, 7.0, 0.0] and straight.hook_reference.start.tolist() == [-3.6, 3.0, 0.0]
+    assert straight.litter_prior.tolist() == [-3.6, 7.0, 0.0] and straight.hook_reference.start.tolist() == [-3.6, 3.0, 0.0]
     first, second = straight.hook_reference.segments
     assert isinstance(first, LineSpec) and first.until_litter and first.velocity.tolist() == [0.0, 0.5, 0.0]
     assert second.velocity[2] == 0.1
     semi = load_scenario(SCENARIOS / "grass_semicircle.yaml")
     arc = semi.hook_reference.segments[0]
     assert isinstance(arc, ArcSpec) and arc.until_litter and arc.speed == 0.5 and arc.direction == 1
-    assert semi.litter.tolist() == [0.0, 4.0, 0.0] and semi.hook_reference.start.tolist() == [4.0, 0.0, 0.0]
+    assert semi.litter_prior.tolist() == [0.0, 4.0, 0.0] and semi.hook_reference.start.tolist() == [4.0, 0.0, 0.0]
     channel = load_scenario(SCENARIOS / "water_channel.yaml")
-    assert channel.litter.tolist() == [0.0, 0.0, 0.0]
+    assert channel.litter_prior.tolist() == [0.0, 0.0, 0.0]
     assert channel.hook_reference.segments[0].velocity.tolist() == [0.24, 0.0, 0.0]
     assert channel.hook_reference.segments[1].velocity[2] == 0.1
 
@@ -137,7 +138,36 @@ def test_missing_file_and_bad_yaml(tmp_path):
 
 def test_arrays_are_numpy():
     sc = Scenario.from_dict(base())
-    assert isinstance(sc.litter, np.ndarray) and sc.litter.shape == (3,)
+    assert isinstance(sc.litter_prior, np.ndarray) and sc.litter_prior.shape == (3,)
+    assert sc.litter_priors.shape == (1, 3) and sc.litter_true.shape == (1, 3)
+
+
+def test_several_pieces_of_litter_each_with_prior_sigma_and_truth():
+    d = base()
+    d["litter"] = [{"prior": [1.0, 2.0, 0.0], "sigma": 0.3, "true": [1.5, 2.2, 0.0]}, {"prior": [3.0, 2.0, 0.0]}]
+    sc = Scenario.from_dict(d)
+    assert [p.sigma for p in sc.litter] == [0.3, 0.5]          # the default stated uncertainty
+    assert sc.litter_priors.tolist() == [[1.0, 2.0, 0.0], [3.0, 2.0, 0.0]]
+    assert sc.litter_true.tolist() == [[1.5, 2.2, 0.0], [3.0, 2.0, 0.0]]     # absent truth: the prior
+    assert sc.litter_prior.tolist() == [1.0, 2.0, 0.0]           # `until: litter` aims at the first
+    one = base()
+    one["litter"] = {"prior": [1.0, 2.0, 0.0]}                   # a single mapping is one piece
+    assert len(Scenario.from_dict(one).litter) == 1
+
+
+@pytest.mark.parametrize("litter, key, match", [
+    ([{"prior": [1, 2]}], "litter[0].prior", "3"),
+    ([{"prior": [1, 2, 0], "sigma": -1}], "litter[0].sigma", ">= 0"),
+    ([{"prior": [1, 2, 0], "sigmma": 1}], "litter[0].sigmma", "did you mean 'sigma'"),
+    ([{"sigma": 1}], "litter[0].prior", "missing"),
+    ([], "litter", "list of"),
+    ("here", "litter", "list of"),
+])
+def test_bad_litter_pieces_name_the_key(litter, key, match):
+    d = base()
+    d["litter"] = litter
+    err = _error(d)
+    assert err.key == key and match in str(err), str(err)
 
 
 def test_max_accel_default_null_and_bad_values():

@@ -35,7 +35,7 @@ def test_nominal_mission_catches_and_lifts_the_litter(path):
     assert rec.meta["states"] == {"robot1": "finished", "robot2": "finished"}
     # Caught near the place the plan said (the litter's position), then lifted with the rope.
     k = int(np.searchsorted(rec["t"], rec.meta["captured_at"]))
-    assert np.linalg.norm(rec["hook_ref"][k, :2] - np.asarray(sc.litter)[:2]) < 0.6
+    assert np.linalg.norm(rec["hook_ref"][k, :2] - sc.litter_prior[:2]) < 0.6
     assert rec["litter"][-1, 2] > 0.2
     np.testing.assert_allclose(rec["litter"][-1], rec["hook"][-1], atol=1e-9)
     # The hook followed p_hook(t) (the PX4 lag makes it trail by a few tens of cm at most).

@@ -106,7 +106,9 @@ def parse_servo(text: str) -> list[bool]:
 def randomised(settings: SimSettings, seed: int) -> tuple[SimSettings, np.ndarray]:
     """The settings of one randomised run and the litter's displacement [m, W] (see the module doc)."""
     rng = np.random.default_rng([seed, 0xAB1A7])
-    radius = settings.litter.randomize_radius or DEFAULT_LITTER_RADIUS
+    radius = settings.litter.sweep_radius
+    if radius is None:
+        radius = settings.litter.randomize_radius or DEFAULT_LITTER_RADIUS
     r, ang = radius * math.sqrt(rng.uniform()), rng.uniform(0.0, 2.0 * math.pi)
     offset = np.array([r * math.cos(ang), r * math.sin(ang), 0.0])
     w = settings.wind

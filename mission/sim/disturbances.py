@@ -87,3 +87,61 @@ class Gps:
     def measure(self, p_true: np.ndarray) -> np.ndarray:
         """The position [m, W] the robot believes it is at."""
         return np.asarray(p_true, float) + self.error
+
+
+class Current:
+    """The water's surface velocity c(p, t) [m/s, W]: a river's flow with a profile across the channel,
+    plus eddies (a Gauss-Markov process shared by the whole surface).
+
+    The channel runs along the unit vector e = velocity / |velocity| through the point `centerline`; a
+    point p is n = e⊥ · (p - centerline) across it (e⊥ = e turned +90° about z). The along-channel speed
+    is, with c0 = |velocity| the speed on the centreline and W the channel's width:
+
+        uniform     c(n) = c0
+        parabolic   c(n) = c0 · max(0, 1 - (2 n / W)²)      (no-slip at the banks, fastest mid-channel)
+        linear      c(n) = c0 · clip(1 + 2 n / W, 0, 2)      (a shear: c0 mid-channel, 0 and 2 c0 at the banks)
+
+    and the velocity is c(n) e + eddy(t).
+    """
+
+    def __init__(self, settings, rng: np.random.Generator | None = None):
+        self.settings = settings
+        v = np.asarray(settings.velocity, float)
+        self.v0 = np.array([v[0], v[1], 0.0])
+        c0 = float(np.hypot(v[0], v[1]))
+        self.c0 = c0
+        self.e = self.v0 / c0 if c0 > 0 else np.array([1.0, 0.0, 0.0])
+        self.e_perp = np.array([-self.e[1], self.e[0], 0.0])
+        self.centerline = np.array([settings.centerline[0], settings.centerline[1], 0.0], float)
+        self.eddy = (GaussMarkov(settings.eddy_std * np.array([1.0, 1.0, 0.0]), settings.eddy_time_constant,
+                                 rng if rng is not None else np.random.default_rng(0))
+                     if settings.eddy_std > 0 else None)
+
+    @property
+    def uniform(self) -> bool:
+        return self.settings.profile == "uniform" and self.eddy is None
+
+    def step(self, dt: float) -> None:
+        if self.eddy is not None:
+            self.eddy.step(dt)
+
+    def speed_across(self, n: float | np.ndarray) -> np.ndarray:
+        """c(n) [m/s] along the channel at n [m] across it (see the class doc)."""
+        n = np.asarray(n, float)
+        half = 0.5 * float(self.settings.width)
+        if self.settings.profile == "parabolic":
+            return self.c0 * np.maximum(0.0, 1.0 - (n / half) ** 2)
+        if self.settings.profile == "linear":
+            return self.c0 * np.clip(1.0 + n / half, 0.0, 2.0)
+        return self.c0 * np.ones_like(n)
+
+    def velocity(self, p: np.ndarray) -> np.ndarray:
+        """c(p, t) [m/s, W] at the surface point p (x, y used); z = 0."""
+        if self.settings.profile == "uniform":
+            out = self.v0.copy()
+        else:
+            n = float(self.e_perp @ (np.array([p[0], p[1], 0.0]) - self.centerline))
+            out = float(self.speed_across(n)) * self.e
+        if self.eddy is not None:
+            out = out + self.eddy.value
+        return out

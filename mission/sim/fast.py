@@ -73,6 +73,11 @@ class FastOptions:
     perception_settings: Any = None
 
 
+def scenario_litter_true(scenario: Any) -> np.ndarray:
+    """The true litter positions (K,3) [m, W] at the plan's start (planner.scenario.Scenario.litter_true)."""
+    return np.array(scenario.litter_true, float).reshape(-1, 3)
+
+
 # -- plan access (planner.plan.Plan) ------------------------------------------------------------------
 def plan_robot(plan: Any, robot: int):
     return getattr(plan, f"robot{robot}")
@@ -142,14 +147,16 @@ class FastSimulation:
         rope = scenario.rope
         self.L = float(rope.length)
         self.attach_offset = float(rope.attach_offset)
-        # The true litter: the scenario's position (known to the planner), displaced per run.
-        litter = np.asarray(scenario.litter, float).copy()
+        # The true litter: each piece's true position (the prior when none is given), displaced per
+        # run: `litter_offset` (3,) or (K,3), or drawn in a disc of simulation.litter.randomize_radius.
+        litter = scenario_litter_true(scenario)
         if litter_offset is not None:
             litter = litter + np.asarray(litter_offset, float)
         elif s.litter.randomize_radius > 0:
-            r = s.litter.randomize_radius * math.sqrt(self.rng.uniform())
-            ang = self.rng.uniform(0, 2 * math.pi)
-            litter[:2] += r * np.array([math.cos(ang), math.sin(ang)])
+            for piece in litter:
+                r = s.litter.randomize_radius * math.sqrt(self.rng.uniform())
+                ang = self.rng.uniform(0, 2 * math.pi)
+                piece[:2] += r * np.array([math.cos(ang), math.sin(ang)])
         # Vehicles rest on the ground below their start poses, each `start_spread` further out to its
         # side (as the pilots place them): the transit then closes in, never across the peer.
         p_start = {i: np.asarray(plan_robot(plan, i).sample(0.0)[0], float) for i in (1, 2)}
@@ -173,7 +180,8 @@ class FastSimulation:
         self.recorder = Recorder({
             "scenario": getattr(scenario, "source", None), "mode": "fast", "seed": s.seed,
             "plan_duration": float(plan.duration), "camera": self.camera_on, "servo": self.opt.servo,
-            "w": float(scenario.weights.w), "litter_true": litter.tolist(), "attach_offset": self.attach_offset,
+            "w": float(scenario.weights.w), "litter_true": litter[0].tolist(),
+            "pieces_true": litter.tolist(), "pieces": len(litter), "attach_offset": self.attach_offset,
         })
         self._camera = None
         self._pipeline = None
@@ -190,6 +198,7 @@ class FastSimulation:
         self._taut_reported = False
         self._stop_at: Optional[float] = None
         self._refused: Optional[str] = None       # the first refusal before the start (robot: reason)
+        self._released = False                    # the litter released at t0 (simulation.litter.release)
 
     # -- perception --------------------------------------------------------------------------------
     def _init_camera(self) -> None:
@@ -223,7 +232,7 @@ class FastSimulation:
                                float(wrap_angle(psi + npsi * self.rng.standard_normal())))
         # The camera sees the true scene; the pipeline is given the poses the robots believe (GPS).
         T_true = self._camera.camera_pose(w.position("robot1"), w.yaw("robot1"))
-        litter = [] if w.litter.state.captured else [w.litter.state.position]
+        litter = [p.state.position for p in w.pieces if not p.state.captured]
         frame = self._camera.render(T_true, a1_true, a2_true, self.L, self.scenario.rope.mass, litter=litter,
                                     background=self.settings.surface, t=now, rng=self.rng)
         p1_hat = w.estimated_position("robot1")
@@ -371,13 +380,20 @@ class FastSimulation:
             if self.now + 1e-9 >= next_cam:
                 next_cam += cam_period
                 self._leader_step(t_plan)
+            if self.t0 is not None and not self._released and self.now + 1e-9 >= self.t0:
+                self._released = True
+                self.world.release_litter()          # simulation.litter.release: start
             caught = self.world.step(dt)
             self.now += dt
             k += 1
             t_plan = self.now - self.t0 if self.t0 is not None else -math.inf
             if caught:
-                self.recorder.meta["captured_at"] = round(t_plan, 3)
-                self.recorder.event(self.now, None, "captured", "litter on the hooks")
+                self.recorder.meta.setdefault("captured_at", round(t_plan, 3))
+                self.recorder.meta.setdefault("pieces_captured_at", {})
+                for i in self.world.caught_now:
+                    self.recorder.meta["pieces_captured_at"][str(i)] = round(t_plan, 3)
+                    which = "litter" if len(self.world.pieces) == 1 else f"piece {i}"
+                    self.recorder.event(self.now, None, "captured", f"{which} on the hooks")
             if self.world.rope.taut and not self._taut_reported:
                 self._taut_reported = True
                 self.recorder.event(self.now, None, "rope_taut", f"rope stretched by {self.world.rope.stretch:.3f} m")
@@ -419,11 +435,13 @@ class FastSimulation:
         self.recorder.meta["wall_time"] = time.perf_counter() - wall0
         self.recorder.meta["sim_time"] = self.now
         self.recorder.meta["litter_min_distance"] = float(self.world.litter.min_distance)
+        self.recorder.meta["caught"] = self.world.caught_count
+        self.recorder.meta["pieces_min_distance"] = [float(p.min_distance) for p in self.world.pieces]
         self.recorder.meta["states"] = {r.name: r.state.value for r in self.robots.values()}
         out = self.recorder.meta.get("outcome")
         if out is None:
             aborted = [r for r in self.robots.values() if r.state in FINAL or not r.alive]
-            captured = self.world.litter.state.captured
+            captured = self.world.caught_count == len(self.world.pieces)     # every piece
             self.recorder.meta["outcome"] = "captured" if captured and not aborted else (
                 "aborted" if aborted else "missed")
         if self.opt.keep_logs:
@@ -431,7 +449,8 @@ class FastSimulation:
         return self.recorder.finish()
 
     def _note(self) -> str:
-        cap = "captured" if self.world.litter.state.captured else ""
+        n, k = self.world.caught_count, len(self.world.pieces)
+        cap = ("captured" if n else "") if k == 1 else f"{n}/{k} caught"
         return f"{self.robots['robot1'].state.value}/{self.robots['robot2'].state.value} {cap}"
 
     def _state_text(self) -> str:
@@ -481,6 +500,7 @@ class FastSimulation:
             est_a1=w.estimated_position("robot1") - np.array([0, 0, self.attach_offset]),
             tension1=w.rope.tension[0], tension2=w.rope.tension[1], roll1=w.roll("robot1"), roll2=w.roll("robot2"),
             separation=w.separation, litter=w.litter.state.position, captured=float(w.litter.state.captured),
+            pieces=np.array([p.state.position for p in w.pieces]), caught=float(w.caught_count),
             rope=w.rope.points, gps_err1=w.gps["robot1"].error, gps_err2=w.gps["robot2"].error,
         )
 

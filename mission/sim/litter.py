@@ -17,8 +17,13 @@ Downwash (one robot at horizontal position q_i and height h_i above the water)
 Drift (first-order, the litter's own inertia and water drag lumped into one relaxation time τ)
     dv/dt = (v_target - v) / τ,     v_target = c + k_dw Σ_i u_i(p) + k_w w_xy
 
-    with c the surface current, w the wind (its horizontal part) and k_dw, k_w the fractions of the
-    air speed that a floating object takes on (a leeway factor of a few percent).
+    with c = c(p, t) the surface current where the item floats (`mission.sim.disturbances.Current`:
+    uniform, or a river's profile across the channel, plus eddies), w the wind (its horizontal part)
+    and k_dw, k_w the fractions of the air speed that a floating object takes on (a leeway factor of
+    a few percent).
+
+Release: an item not yet `released` stays where it is (`simulation.litter.release: start` holds it
+until the plan starts, so that the scenario's position is where it floats at t = 0).
 
 On grass (`floating` false) the item does not drift.
 
@@ -34,7 +39,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from mission.sim.settings import CaptureSettings, DownwashSettings, LitterSettings
+from mission.sim.disturbances import Current
+from mission.sim.settings import CaptureSettings, CurrentSettings, DownwashSettings, LitterSettings
 
 
 def downwash_velocity(p: np.ndarray, robot_positions: np.ndarray, s: DownwashSettings) -> np.ndarray:
@@ -112,19 +118,25 @@ class Litter:
     """One floating litter item: `step` it with the robots, the wind and the rope shape."""
 
     def __init__(self, position: np.ndarray, litter: LitterSettings, downwash: DownwashSettings,
-                 capture: CaptureSettings, current: np.ndarray, hook_length: float, floating: bool = True):
+                 capture: CaptureSettings, current: Current | CurrentSettings | np.ndarray, hook_length: float,
+                 floating: bool = True, released: bool = True):
         p = np.asarray(position, float).copy()
         p[2] = 0.0                                   # floating
         self.state = LitterState(p, np.zeros(3))
         self.litter, self.downwash, self.capture = litter, downwash, capture
-        self.current = np.array([current[0], current[1], 0.0], float)
+        if isinstance(current, CurrentSettings):
+            current = Current(current)
+        elif not isinstance(current, Current):       # a vector: a uniform current
+            current = Current(CurrentSettings(velocity=np.array([current[0], current[1], 0.0], float)))
+        self.current = current                       # shared by every item of a world (one water)
+        self.released = bool(released)
         self.hook_length = float(hook_length)
         self.floating = bool(floating)               # False: on grass, it does not drift
         self.min_distance = np.inf                   # closest approach of the wet hook [m]
 
     def target_velocity(self, robot_positions: np.ndarray, wind: np.ndarray) -> np.ndarray:
         w = np.asarray(wind, float)
-        v = self.current + self.downwash.drift_factor * downwash_velocity(self.state.position, robot_positions, self.downwash)
+        v = self.current.velocity(self.state.position) + self.downwash.drift_factor * downwash_velocity(self.state.position, robot_positions, self.downwash)
         v[:2] += self.litter.wind_factor * w[:2]
         return v
 
@@ -142,7 +154,8 @@ class Litter:
             st.velocity = np.zeros(3)
             return False
         # Exact update of the first-order drift for a forcing held over the step.
-        target = self.target_velocity(robot_positions, wind) if self.floating else np.zeros(3)
+        target = (self.target_velocity(robot_positions, wind) if self.floating and self.released
+                  else np.zeros(3))
         alpha = np.exp(-dt / self.litter.relaxation_time)
         v_new = target + (st.velocity - target) * alpha
         # Position: integral of v over the step (exact for the held target).

@@ -16,7 +16,9 @@ frame W (x north, y west, z up), angles nowhere. Example with every key::
         gust_std: 0.5            # m/s, standard deviation of each gust component (Gauss-Markov)
         gust_time_constant: 2.0  # s, correlation time of the gusts
         drag: 0.35               # N/(m/s), linear aerodynamic drag of one vehicle
-      current: [0.0, 0.0, 0.0]   # water current at the surface, m/s (z ignored)
+      current: [0.0, 0.0, 0.0]   # water current at the surface, m/s (z ignored): uniform; or a river
+      # current: {velocity: [-0.3, 0.0], profile: parabolic, centerline: [0, 0], width: 12,
+      #           eddy_std: 0.03, eddy_time_constant: 5.0}   (mission/sim/disturbances.py: Current)
       gps:                       # per robot; kind sets defaults, explicit keys override them
         robot1: {kind: rtk}      # rtk: 0.02 m noise, no bias, fix rtk_fixed; gps: 0.5 m noise, 1.0 m
                                  # random bias, fix fix_3d
@@ -41,7 +43,11 @@ frame W (x north, y west, z up), angles nowhere. Example with every key::
         radius: 0.10             # m, horizontal radius of the litter item
         relaxation_time: 1.5     # s, time for the litter's drift to follow a change of forcing
         randomize_radius: 0.0    # m, litter placed uniformly in a disc of this radius (per run)
+        sweep_radius: null       # m, the same for the runs of a sweep only (null: randomize_radius or 0.25)
         wind_factor: 0.02        # leeway: litter drift speed per unit wind speed
+        release: takeoff         # takeoff: it drifts from the simulation's start; start: it is at its true
+                                 # position when the plan starts (t = 0) and drifts from then on (a river:
+                                 # the scenario's litter is a sighting at the start)
       capture:
         contact_height: 0.08     # m, rope points at or below this height have their hooks in the water
                                  # (the hooks hang ~5 cm below the rope; +3 cm: the planned parabola
@@ -185,6 +191,44 @@ class LitterSettings:
     randomize_radius: float = setting(0.0, "litter placed uniformly in a disc of this radius (per run)", unit="m",
                                       min=0.0, max=50.0)
     wind_factor: float = setting(0.02, "leeway: litter drift speed per unit wind speed", min=0.0, max=1.0)
+    sweep_radius: float | None = setting(None, "sweeps (--runs N) draw each piece's true position uniformly in a "
+                                               "disc of this radius around it; null: randomize_radius, or 0.25 m",
+                                         unit="m", min=0.0, max=50.0)
+    release: str = setting("takeoff", "takeoff: it drifts from the simulation's start; start: it is at its true "
+                                      "position when the plan starts (t = 0), then drifts", choices=("takeoff", "start"))
+
+
+@dataclass(frozen=True)
+class CurrentSettings:
+    """The water's surface current (mission.sim.disturbances.Current)."""
+    velocity: np.ndarray = setting(doc="the current on the channel's centreline (its direction is the channel's)",
+                                   unit="m/s", factory=_zeros3)
+    profile: str = setting("uniform", "across the channel: uniform, parabolic (0 at the banks), linear (a shear)",
+                           choices=("uniform", "parabolic", "linear"))
+    centerline: np.ndarray = setting(doc="a point [x, y] on the channel's centreline", unit="m", n=2,
+                                     factory=lambda: np.zeros(2))
+    width: float = setting(10.0, "the channel's width, bank to bank (profiles other than uniform)", unit="m",
+                           min=0.0, min_exclusive=True, max=1e4)
+    eddy_std: float = setting(0.0, "std of each horizontal eddy component (Gauss-Markov, the whole surface)",
+                              unit="m/s", min=0.0, max=5.0)
+    eddy_time_constant: float = setting(5.0, "correlation time of the eddies", unit="s", min=0.0,
+                                        min_exclusive=True, max=1e4)
+
+    @classmethod
+    def _check(cls, v: dict, section: Section) -> None:
+        vel = np.asarray(v["velocity"], float)
+        v["velocity"] = np.array([vel[0], vel[1], 0.0])
+
+
+def _current(section: Section, key: str) -> CurrentSettings:
+    """`current: [x, y, z]` (uniform, as before) or a mapping of CurrentSettings keys."""
+    raw = section.raw(key, None)
+    if raw is None:
+        return CurrentSettings()
+    if isinstance(raw, (list, tuple)):
+        v = section.vector(key, 3)
+        return CurrentSettings(velocity=np.array([v[0], v[1], 0.0]))
+    return read_settings(CurrentSettings, section.section(key))
 
 
 @dataclass(frozen=True)
@@ -224,7 +268,10 @@ class SimSettings:
                                      min=50.0, max=2000.0)
     camera_rate_hz: float = setting(30.0, "robot 1's RGB-D frame rate", unit="Hz", min=1.0, max=120.0)
     wind: WindSettings = setting(doc="wind", factory=WindSettings)
-    current: np.ndarray = setting(doc="water current at the surface (z ignored)", unit="m/s", factory=_zeros3)
+    current: CurrentSettings = setting(doc="water current at the surface: [x, y, z] (uniform; z ignored) or a "
+                                           "mapping (a river's profile, eddies)", parse=_current,
+                                       kind="[x, y, z] or mapping", factory=CurrentSettings,
+                                       expand=(("", CurrentSettings),))
     gps: dict[str, GpsSettings] = setting(
         doc="per robot (robot1, robot2): the GpsSettings keys; kind sets the defaults", parse=_gps_pair,
         kind="mapping robot1/robot2 -> {kind, noise_std, bias, bias_std, time_constant, fix}",
@@ -242,7 +289,6 @@ class SimSettings:
         if v["camera_rate_hz"] > v["physics_rate_hz"]:
             raise section.error("camera_rate_hz", f"must be <= physics_rate_hz ({v['physics_rate_hz']:g}), "
                                                   f"got {v['camera_rate_hz']:g}")
-        v["current"] = np.array([v["current"][0], v["current"][1], 0.0])
 
     def with_(self, **changes: Any) -> "SimSettings":
         """A copy with some fields replaced (command-line overrides, sweeps)."""

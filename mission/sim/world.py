@@ -12,13 +12,18 @@ Per step, in this order:
   2. the rope (catenary through the current attachment points, `rope_coupling`) gives the end forces;
   3. each vehicle steps its PX4 mode logic + point-mass dynamics under rope force + wind drag;
   4. the rope is re-solved at the new attachments (for the camera, the litter and the record);
-  5. the litter drifts (downwash of both vehicles, wind, current) and may be caught by the hooks.
+  5. the current's eddies advance; every piece of litter drifts (downwash of both vehicles, wind, the
+     current where it floats) and may be caught by the hooks.
+
+Several pieces of litter float in one world (`litter_position` (K,3)); `litter` is the first (one
+piece, as before), `pieces` all of them. With `simulation.litter.release: start` they are held until
+`release_litter()` (the fast simulation calls it at the plan's start).
 """
 from __future__ import annotations
 
 import numpy as np
 
-from mission.sim.disturbances import Gps, Wind
+from mission.sim.disturbances import Current, Gps, Wind
 from mission.sim.dynamics import VehicleModel, VehicleParams
 from mission.sim.litter import Litter
 from mission.sim.px4 import Px4Vehicle
@@ -56,8 +61,14 @@ class World:
         self.wind = Wind(settings.wind, rng)
         self.gps = {robot: Gps(settings.gps[robot], rng) for robot in ROBOTS}
         self._cache: dict = {}
-        self.litter = Litter(litter_position, settings.litter, settings.downwash, settings.capture, settings.current,
-                             hook_length, floating=settings.surface == "water")
+        # the eddies draw from the world's generator only when there are any (other runs' draws unchanged)
+        self.current = Current(settings.current, rng)
+        release = settings.litter.release == "takeoff"
+        self.pieces = [Litter(p, settings.litter, settings.downwash, settings.capture, self.current, hook_length,
+                              floating=settings.surface == "water", released=release)
+                       for p in np.atleast_2d(np.asarray(litter_position, float))]
+        self.litter = self.pieces[0]
+        self.caught_now: list[int] = []
         self._apply_estimates()
         self.rope: RopeState = self._solve_rope()
 
@@ -107,8 +118,17 @@ class World:
         return rope_state(self.attachment("robot1"), self.attachment("robot2"), self.rope_length, self.rope_mass,
                           self.settings.rope)
 
+    def release_litter(self) -> None:
+        """Let every piece drift from now on (`simulation.litter.release: start`, at the plan's start)."""
+        for piece in self.pieces:
+            piece.released = True
+
+    @property
+    def caught_count(self) -> int:
+        return sum(p.state.captured for p in self.pieces)
+
     def step(self, dt: float) -> bool:
-        """Advance by dt [s]; True at the step where the litter is caught."""
+        """Advance by dt [s]; True at the step where a piece of litter is caught (`caught_now`: which)."""
         self.wind.step(dt)
         for g in self.gps.values():
             g.step(dt)
@@ -120,9 +140,11 @@ class World:
         self._cache = {}
         self.rope = self._solve_rope()
         robots = np.stack([self.position(r) for r in ROBOTS])
-        caught = self.litter.step(self.t, dt, robots, self.wind.velocity, self.rope.points, self.rope.middle)
+        self.current.step(dt)
+        self.caught_now = [i for i, piece in enumerate(self.pieces)
+                           if piece.step(self.t, dt, robots, self.wind.velocity, self.rope.points, self.rope.middle)]
         self.t += dt
-        return caught
+        return bool(self.caught_now)
 
     @property
     def separation(self) -> float:

@@ -58,7 +58,7 @@ from typing import Any, Optional
 import numpy as np
 
 from mission.frames import GeoPoint, WorldNedTransform, world_to_geodetic
-from mission.sim.disturbances import Gps, Wind
+from mission.sim.disturbances import Current, Gps, Wind
 from mission.sim.litter import Litter
 from mission.sim.rope_coupling import RopeState, attachment_point, rope_state
 from mission.sim.settings import ROBOTS, Event, SimSettings, parse_event_flag, parse_simulation
@@ -119,9 +119,12 @@ class CoupledWorld:
         self.L, self.m, self.z_att = float(rope_length), float(rope_mass), float(attach_offset)
         self.wind_model = Wind(settings.wind, rng)
         self.gps = {r: Gps(settings.gps[r], rng) for r in ROBOTS}
-        self.litter = Litter(np.asarray(litter_position, float), settings.litter, settings.downwash,
-                             settings.capture, settings.current, hook_length,
-                             floating=settings.surface == "water")
+        self.current = Current(settings.current, rng)
+        # several pieces as in mission.sim.world.World; `litter` is the first (the truth message's)
+        self.pieces = [Litter(p, settings.litter, settings.downwash, settings.capture, self.current, hook_length,
+                              floating=settings.surface == "water", released=settings.litter.release == "takeoff")
+                       for p in np.atleast_2d(np.asarray(litter_position, float))]
+        self.litter = self.pieces[0]
         self.t = 0.0
         self.rope: Optional[RopeState] = None
         self.forces = {r: np.zeros(3) for r in ROBOTS}
@@ -152,7 +155,8 @@ class CoupledWorld:
             g.step(dt)
         rope = self.solve_rope(vehicles)
         robots = np.stack([vehicles[r].position for r in ROBOTS])
-        caught = self.litter.step(self.t, dt, robots, self.wind, rope.points)
+        self.current.step(dt)
+        caught = any([p.step(self.t, dt, robots, self.wind, rope.points) for p in self.pieces])
         self.t += dt
         if caught and self.captured_at is None:
             self.captured_at = self.t
@@ -253,12 +257,14 @@ class WorldProcess:
             raise InputError("robot1 and robot2 configs name different world_origin", "world_origin",
                              cfg.robot_configs["robot2"])
         rng = np.random.default_rng(self.settings.seed)
-        litter = np.asarray(self.scenario.litter, float).copy()
+        pieces = np.array(self.scenario.litter_true, float).reshape(-1, 3)
         if self.settings.litter.randomize_radius > 0:   # as the fast simulation does
-            rad = self.settings.litter.randomize_radius * math.sqrt(rng.uniform())
-            ang = rng.uniform(0, 2 * math.pi)
-            litter[:2] += rad * np.array([math.cos(ang), math.sin(ang)])
-        self.litter_true = litter
+            for litter in pieces:
+                rad = self.settings.litter.randomize_radius * math.sqrt(rng.uniform())
+                ang = rng.uniform(0, 2 * math.pi)
+                litter[:2] += rad * np.array([math.cos(ang), math.sin(ang)])
+        self.litter_true = pieces[0]
+        litter = pieces
         rope = self.scenario.rope
         self.world = CoupledWorld(self.settings, litter, rope.length, rope.mass, rope.hook_length,
                                   rope.attach_offset, rng)
@@ -331,6 +337,9 @@ class WorldProcess:
             if isinstance(msg, dict) and isinstance(msg.get("t0"), (int, float)):
                 self.t0 = float(msg["t0"])
                 log.info("t0 announced: plan starts in %.2f s", self.t0 - now)
+        if self.t0 is not None and now >= self.t0 and not self.world.litter.released:
+            for piece in self.world.pieces:         # simulation.litter.release: start
+                piece.released = True
             robot = msg.get("rc_switch") if isinstance(msg, dict) else None
             if robot in ROBOTS:
                 self.rc_switch(robot, now)

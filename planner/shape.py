@@ -514,13 +514,11 @@ def plan_scenario(scenario: Scenario) -> Plan:
     )
 
 
-#: 1-σ [m] of the litter's prior position when the scenario states none (a position given by hand)
-DEFAULT_PRIOR_SIGMA = 0.5
-
-
 def litter_priors(scenario: Scenario) -> list[dict]:
-    """The plan's litter priors [{xy, sigma}] from the scenario (the litter tracker's seeds)."""
-    return [{"xy": [float(v) for v in np.asarray(scenario.litter, float)[:2]], "sigma": DEFAULT_PRIOR_SIGMA}]
+    """The plan's litter priors [{xy, sigma}] from the scenario's pieces (the litter tracker's seeds);
+    a piece given without one states planner.scenario.DEFAULT_PRIOR_SIGMA."""
+    return [{"xy": [float(v) for v in np.asarray(p.prior, float)[:2]], "sigma": float(p.sigma)}
+            for p in scenario.litter]
 
 
 def _check_limits(d, d_min, d_max, z_low, roll_deg, scenario: Scenario) -> None:

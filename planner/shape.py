@@ -384,7 +384,7 @@ class PerStepIpopt:
 def hook_reference(scenario: Scenario) -> HookReference:
     """The scenario's hook reference as a continuous-time trajectory."""
     spec = scenario.hook_reference
-    return build_reference(spec.start, spec.segments, scenario.litter, spec.litter_tolerance, scenario.source,
+    return build_reference(spec.start, spec.segments, scenario.litter_prior, spec.litter_tolerance, scenario.source,
                            max_accel=spec.max_accel)
 
 
@@ -471,7 +471,10 @@ def plan_scenario(scenario: Scenario) -> Plan:
     psi, psi_rate = reference.travel_yaw(t, v_hook, acc_hook)
     _check_yaw(psi, psi_rate, t, reference, scenario)
 
-    rel = p_hook - scenario.litter
+    # the separation opens near every piece the plan believes in (the nearest prior's distance)
+    priors = scenario.litter_priors
+    nearest = np.argmin(np.linalg.norm(p_hook[:, None, :] - priors[None, :, :], axis=2), axis=1)
+    rel = p_hook - priors[nearest]
     dist = np.linalg.norm(rel, axis=1)
     w_gr = sigmoid_weight(dist, weights.w, weights.k_gr, weights.k_pos)
     d_max, d_h, d_t = separation_limits(scenario, p_hook[:, 2])
@@ -511,13 +514,11 @@ def plan_scenario(scenario: Scenario) -> Plan:
     )
 
 
-#: 1-σ [m] of the litter's prior position when the scenario states none (a position given by hand)
-DEFAULT_PRIOR_SIGMA = 0.5
-
-
 def litter_priors(scenario: Scenario) -> list[dict]:
-    """The plan's litter priors [{xy, sigma}] from the scenario (the litter tracker's seeds)."""
-    return [{"xy": [float(v) for v in np.asarray(scenario.litter, float)[:2]], "sigma": DEFAULT_PRIOR_SIGMA}]
+    """The plan's litter priors [{xy, sigma}] from the scenario's pieces (the litter tracker's seeds);
+    a piece given without one states planner.scenario.DEFAULT_PRIOR_SIGMA."""
+    return [{"xy": [float(v) for v in np.asarray(p.prior, float)[:2]], "sigma": float(p.sigma)}
+            for p in scenario.litter]
 
 
 def _check_limits(d, d_min, d_max, z_low, roll_deg, scenario: Scenario) -> None:

@@ -16,7 +16,7 @@ $(STAMP): pyproject.toml scripts/install-system-deps.sh
 	@$(PYTHON) -c 'import sys; assert sys.version_info >= (3, 10), "Python >= 3.10 is needed, found " + sys.version.split()[0]'
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
 	$(BIN)/python -m pip install --quiet --upgrade pip
-	$(BIN)/python -m pip install --quiet -e '.[dev]'
+	$(BIN)/python -m pip install --quiet -e '.[dev,campaign]'
 	touch $(STAMP)
 
 # `make test`: lint, then both tiers; `make test-fast`: the unit tier alone (no processes, no flights).

@@ -12,7 +12,9 @@ angles are degrees in the file (keys ending in `_deg`) and radians in code.
     litter:                                # or several pieces, each
       - {prior: [-3.6, 7.0, 0.0],          #   where it is believed to float when the plan starts (m)
          sigma: 0.5,                       #   that belief's stated 1-σ per horizontal axis (m)
-         true: [-3.1, 7.4, 0.0]}           #   simulation only: where it really is (absent: the prior)
+         true: [-3.1, 7.4, 0.0],           #   simulation only: where it really is (absent: the prior)
+         drift: [-0.3, 0.0],               #   optional: its believed drift (m/s; a river's measured current)
+         drift_sigma: 0.1}                 #   and that belief's 1-σ (m/s)
     weights: {w: 1.0, k_gr: 1.0, k_pos: 1.0}
     hook_reference:
       rate_hz: 50
@@ -94,9 +96,13 @@ class LitterPiece:
     prior: np.ndarray = setting(doc="where it is believed to float when the plan starts (world; the planner's "
                                     "litter, the litter tracker's seed)", unit="m", n=3)
     sigma: float = setting(DEFAULT_PRIOR_SIGMA, "the prior's stated uncertainty, 1-σ per horizontal axis",
-                           unit="m", min=0.0, max=100.0)
+                           unit="m", min=0.0, min_exclusive=True, max=100.0)
     true: np.ndarray | None = setting(None, "simulation only: where it really floats when the plan starts; "
                                             "absent: at the prior (sweeps draw it around the prior)", unit="m", n=3)
+    drift: np.ndarray | None = setting(None, "its believed drift velocity [vx, vy] (e.g. the river's measured "
+                                             "current); absent: the litter tracker's prior current", unit="m/s", n=2)
+    drift_sigma: float | None = setting(None, "1-σ of that drift, per axis; absent: the tracker's sigma_current",
+                                        unit="m/s", min=0.0, min_exclusive=True, max=10.0)
 
     @property
     def truth(self) -> np.ndarray:

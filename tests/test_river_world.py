@@ -117,3 +117,49 @@ def test_the_shipped_river_has_a_current_a_stated_prior_and_a_sweep_radius():
     assert np.hypot(*s.current.velocity[:2]) == pytest.approx(0.3)
     assert s.litter.release == "start" and s.litter.sweep_radius == 1.0
     assert [p.sigma for p in sc.litter] == [0.5]
+
+
+# -- re-planning in the fast simulation -------------------------------------------------------------
+ASIDE = ROOT / "tests" / "data" / "sim_river_aside.yaml"
+
+
+@pytest.mark.slow
+def test_replanned_in_flight_the_hooks_catch_what_the_offline_plan_misses():
+    from mission.sim.fast import FastOptions, run_fast
+    from planner.shape import plan_scenario
+
+    sc = load_scenario(ASIDE)                    # the offline path passes 0.4 m beside the drifting litter
+    plan = plan_scenario(sc)
+    off = run_fast(sc, plan, options=FastOptions(replan=False))
+    assert off.meta["outcome"] == "missed" and off.meta["litter_min_distance"] > 0.25
+    on = run_fast(sc, plan, options=FastOptions(replan=True))
+    assert on.meta["outcome"] == "captured", on.events
+    (sent,) = on.meta["amendments"][:1]
+    assert abs(sent["shift"][1] + 0.4) < 0.05                  # re-aimed across, onto the litter's track
+    # both robots vetted it, committed with the peer's vote, and switched at the same plan time
+    switched = [e for e in on.events if e["what"] == "amendment_switched"]
+    assert sorted(e["robot"] for e in switched) == ["robot1", "robot2"]
+    assert len({e["t"] for e in switched}) == 1
+    assert on.meta["states"] == {"robot1": "finished", "robot2": "finished"}
+    # the recording shows the tracked litter and the plan as pushed next to the amended one
+    assert np.isfinite(on["litter_est"][on["t"] > 0.1]).all() and on["hook_ref_offline"].shape == on["hook_ref"].shape
+    k = -1
+    assert abs(on["hook_ref"][k, 1] - on["hook_ref_offline"][k, 1] + 0.4) < 0.05
+
+
+@pytest.mark.slow
+def test_several_pieces_in_one_sortie_are_counted():
+    from mission.sim.fast import FastOptions, run_fast
+    from planner.scenario import Scenario
+    from planner.shape import plan_scenario
+
+    d = load_scenario(ROOT / "tests" / "data" / "sim_channel_short.yaml").raw
+    # two pieces on the sweep's line (y = 3 -> 5 at x = -3.6): the second one is where it ends
+    d["litter"] = [{"prior": [-3.6, 5.0, 0.0]}, {"prior": [-3.6, 4.0, 0.0]}, {"prior": [0.0, 9.0, 0.0]}]
+    sc = Scenario.from_dict(d, "three.yaml")
+    rec = run_fast(sc, plan_scenario(sc), options=FastOptions())
+    assert rec.meta["pieces"] == 3 and rec.meta["caught"] == 2          # the third floats far off the path
+    assert rec.meta["outcome"] == "missed"                              # a sortie succeeds with every piece
+    assert sorted(rec.meta["pieces_captured_at"]) == ["0", "1"]
+    assert rec.meta["pieces_captured_at"]["1"] < rec.meta["pieces_captured_at"]["0"]   # met first on the way
+    assert rec["pieces"].shape[1:] == (3, 3) and rec["caught"][-1] == 2

@@ -160,7 +160,7 @@ def test_several_pieces_of_litter_each_with_prior_sigma_and_truth():
 
 @pytest.mark.parametrize("litter, key, match", [
     ([{"prior": [1, 2]}], "litter[0].prior", "3"),
-    ([{"prior": [1, 2, 0], "sigma": -1}], "litter[0].sigma", ">= 0"),
+    ([{"prior": [1, 2, 0], "sigma": -1}], "litter[0].sigma", "> 0"),
     ([{"prior": [1, 2, 0], "sigmma": 1}], "litter[0].sigmma", "did you mean 'sigma'"),
     ([{"sigma": 1}], "litter[0].prior", "missing"),
     ([], "litter", "list of"),

@@ -20,7 +20,8 @@ robots:
   max_separation_rate: null
   max_yaw_rate_deg: 30
 litter:
-  - {prior: [0.0, 0.0, 0.0], sigma: 0.5}      # true: the prior in one flight; sweeps draw it within 1 m
+  - {prior: [0.0, 0.0, 0.0], sigma: 0.5,       # true: the prior in one flight; sweeps draw it within 1 m
+     drift: [-0.3, 0.0], drift_sigma: 0.1}     # the current the team measured at the site (m/s)
 weights: {w: 1.0, k_gr: 1.0, k_pos: 1.0}
 hook_reference:
   rate_hz: 50

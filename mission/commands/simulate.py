@@ -5,13 +5,19 @@
     mission simulate SCENARIO --fast --no-camera                                # fastest single flight
     mission simulate SCENARIO --fast --sweep w=0,1.0,1.5 --runs 6 --seed 1      # the ablation table
     mission simulate SCENARIO --fast --servo on,off --runs 6                    # what the servo buys
+    mission simulate river --fast --replan on,off --runs 50 --workers 2         # what re-planning buys
+    mission simulate river --fast --replan on,off --runs 50 --workers 2 --backend dask   # on Dask
     mission simulate SCENARIO --fast --event 6:rc_switch:robot1                 # the pilot takes over
 
 One flight writes to ``--out DIR``: summary.json, sim.mcap (world truth + both runner cores' logs)
 and the figures (trajectories_3d.png, trajectories_top.png, shape.png, hook.png); it prints the
 summary's headline and exits 0 when the litter was caught, 1 otherwise (missed, aborted, or the
-robots never got ready; the reason is printed). A sweep prints the table of successes, failures
-and success rates (and writes ablation.json to ``--out`` when given); it exits 0.
+robots never got ready; the reason is printed). A sweep (``--sweep``, or two values of ``--servo`` or
+``--replan``) prints the table of successes, failures and success rates with their Wilson 95 %
+intervals (and writes ablation.json and the figure campaign.png to ``--out`` when given); it exits 0.
+``--workers K`` flies a sweep's runs on K processes (``--backend dask``: on Dask's local cluster, or
+on a running Dask scheduler with ``--dask-scheduler ADDRESS``); the results are the same for a seed
+whatever K and the backend are (mission/sim/campaign.py).
 
 Without ``--fast`` the field stack runs as separate processes on loopback in real time
 (`mission.sim.realtime`: world with two MAVLink mock PX4s, both `mission run` runners over Zenoh, the
@@ -58,7 +64,18 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="ablation: randomised runs for each planner weight w (implies --fast)")
     parser.add_argument("--servo", default=None, metavar="on,off",
                         help="shape servo on, off, or both (a comparison table); default on")
+    parser.add_argument("--replan", default=None, metavar="on,off",
+                        help="fast: track the litter from robot 1's view and re-aim the hook in flight; on, off, "
+                             "or both (a comparison table); default off")
     parser.add_argument("--runs", type=int, default=6, help="randomised runs per configuration (default 6)")
+    parser.add_argument("--workers", type=int, default=1, metavar="K",
+                        help="a sweep's runs on K worker processes (default 1); results do not depend on K")
+    parser.add_argument("--backend", choices=("process", "dask"), default="process",
+                        help="where a sweep's runs fly: process (this machine's cores) or dask (Dask's "
+                             "distributed scheduler: the campaign extra)")
+    parser.add_argument("--dask-scheduler", default=None, metavar="ADDRESS",
+                        help="with --backend dask: a running scheduler (e.g. tcp://10.0.0.5:8786) instead of a "
+                             "local cluster of --workers processes")
     parser.add_argument("--seed", type=int, default=None, help="random seed (default: the scenario's simulation.seed)")
     parser.add_argument("--no-camera", action="store_true",
                         help="exact-model rope estimate with noise instead of rendering + perception (fast)")
@@ -81,7 +98,8 @@ def run(args: argparse.Namespace) -> int:
 
     if args.out is not None:
         writable_dir(args.out, "--out")          # before hours of flight (and the imports), not after
-    from mission.sim.ablation import format_table, parse_servo, parse_sweep, run_ablation, table, to_json
+    from mission.sim.ablation import (DEFAULT_LITTER_RADIUS, format_table, parse_servo, parse_sweep, run_ablation,
+                                      table, to_json)
     from mission.sim.fast import FastOptions, run_fast
     from mission.sim.report import Progress, write_all
     from mission.sim.settings import parse_event_flag, parse_simulation
@@ -95,7 +113,16 @@ def run(args: argparse.Namespace) -> int:
 
     if args.runs < 1:
         raise InputError(f"must be >= 1, got {args.runs}", "--runs")
-    if args.foxglove is not None and (args.fast or args.sweep or (args.servo and "," in args.servo)):
+    if args.workers < 1:
+        raise InputError(f"must be >= 1, got {args.workers}", "--workers")
+    if args.dask_scheduler is not None and args.backend != "dask":
+        raise InputError("needs --backend dask", "--dask-scheduler")
+    if args.backend == "dask":
+        from mission.sim.campaign import dask_available
+        if not dask_available():
+            raise InputError("needs Dask's distributed scheduler: pip install 'litter-rope[campaign]'", "--backend")
+    comparing = bool(args.sweep or (args.servo and "," in args.servo) or (args.replan and "," in args.replan))
+    if args.foxglove is not None and (args.fast or comparing):
         raise InputError("is an option of the real-time mode (a live view of the flying stack)", "--foxglove")
     args.scenario = str(resolve_scenario(args.scenario))
     robot_paths, ground_path = field_config_paths(RealtimeOptions(robot_configs={1: args.robot1, 2: args.robot2},
@@ -104,7 +131,7 @@ def run(args: argparse.Namespace) -> int:
     field = field_options(robot_cfgs)
     args.robot_paths, args.ground_path = robot_paths, ground_path
     print(f"rehearsing with the team's configs: robot1 {robot_paths[1]}, robot2 {robot_paths[2]}"
-          + ("" if args.fast or args.sweep or (args.servo and "," in args.servo) else f", ground {ground_path}"))
+          + ("" if args.fast or comparing else f", ground {ground_path}"))
     scenario = load_scenario(args.scenario)
     settings = parse_simulation(scenario.simulation, scenario.source)       # errors name simulation.* keys
     if args.seed is not None:
@@ -113,13 +140,14 @@ def run(args: argparse.Namespace) -> int:
         settings = settings.with_(seed=args.seed)
     events = tuple(parse_event_flag(e) for e in args.event)
     servo = parse_servo(args.servo) if args.servo else [True]
+    replan = parse_servo(args.replan, "--replan") if args.replan else [False]
     sweep = parse_sweep(args.sweep)[1] if args.sweep else None
 
     # -- ablation ----------------------------------------------------------------------------------
-    if sweep is not None or len(servo) > 1:
+    if sweep is not None or len(servo) > 1 or len(replan) > 1:
         weights = sweep if sweep is not None else [scenario.weights.w]
         camera = bool(args.camera) and not args.no_camera
-        total = len(weights) * len(servo) * args.runs
+        total = len(weights) * len(servo) * len(replan) * args.runs
         bar = Progress(total, "ablation", enabled=_progress_enabled(args))
 
         def progress(done, _total, note):
@@ -128,17 +156,30 @@ def run(args: argparse.Namespace) -> int:
         try:
             results = run_ablation(scenario, plan_scenario, weights, servo, args.runs, settings.seed,
                                    camera=camera, progress=progress,
-                                   base_options=FastOptions(extra_events=events, **field))
+                                   base_options=FastOptions(extra_events=events, **field), replan=replan,
+                                   workers=args.workers, backend=args.backend, scheduler=args.dask_scheduler)
         finally:
             bar.close()
         rows = table(results)
+        radius = settings.litter.sweep_radius if settings.litter.sweep_radius is not None else (
+            settings.litter.randomize_radius or DEFAULT_LITTER_RADIUS)
+        wall = sum(r.wall_time for r in results)
+        sim = sum(r.sim_time for r in results)
         print(f"{scenario.source}: {args.runs} randomised runs per configuration, seeds {settings.seed}.."
-              f"{settings.seed + args.runs - 1}, camera {'on' if camera else 'off'}")
-        print(format_table(rows, show_servo=len(servo) > 1 or not servo[0]))
+              f"{settings.seed + args.runs - 1}, litter within {radius:g} m of its prior, camera "
+              f"{'on' if camera else 'off'}; {len(results)} flights, {sim / max(wall, 1e-9):.0f}x real time each "
+              f"on average, {args.workers} {args.backend} worker{'s' if args.workers > 1 else ''}")
+        print(format_table(rows, show_servo=len(servo) > 1 or not servo[0],
+                           show_replan=len(replan) > 1 or replan[0]))
         if args.out is not None:
+            from mission.sim.campaign import summarize as summarize_campaign
+            from mission.sim.campaign import write_figure
+
             args.out.mkdir(parents=True, exist_ok=True)
             (args.out / "ablation.json").write_text(json.dumps(to_json(results, rows), indent=2) + "\n")
-            print(f"wrote {args.out / 'ablation.json'}")
+            fig = write_figure(summarize_campaign(results), args.out / "campaign.png",
+                               f"{Path(str(scenario.source)).stem}: {args.runs} runs per setting")
+            print(f"wrote {args.out / 'ablation.json'} and {fig}")
         return EXIT_OK
 
     # -- one flight ----------------------------------------------------------------------------------
@@ -147,7 +188,8 @@ def run(args: argparse.Namespace) -> int:
     camera = None if not args.no_camera else False
     plan = plan_scenario(scenario)
     bar = Progress(plan.duration + settings.duration_margin, "simulate", enabled=_progress_enabled(args))
-    opts = FastOptions(camera=camera, servo=servo[0], extra_events=events, keep_logs=args.out is not None,
+    opts = FastOptions(camera=camera, servo=servo[0], replan=replan[0], extra_events=events,
+                       keep_logs=args.out is not None,
                        progress=lambda done, total, note: bar.update(done, note), **field)
     try:
         rec = run_fast(scenario, plan, settings, opts)
@@ -175,8 +217,8 @@ def _run_realtime(args, scenario, settings, events) -> int:
 
     if args.foxglove is not None and not 0 <= args.foxglove <= 65535:
         raise InputError(f"must be a port 0..65535, got {args.foxglove}", "--foxglove")
-    if args.no_camera or args.seed is not None or args.servo:
-        raise InputError("--no-camera, --seed and --servo are options of --fast; in real time the "
+    if args.no_camera or args.seed is not None or args.servo or args.replan or args.workers != 1:
+        raise InputError("--no-camera, --seed, --servo, --replan and --workers are options of --fast; in real time the "
                          "scenario's simulation: section sets the camera and the seed", "--fast")
     out = args.out
     tmp = None

@@ -23,7 +23,7 @@ from typing import Any, Callable, Optional, Sequence
 
 import numpy as np
 
-from mission.sim.fast import FastOptions, run_fast
+from mission.sim.fast import FastOptions
 from mission.sim.settings import SimSettings, parse_simulation
 
 #: litter displacement radius [m] used by sweeps when the scenario sets none
@@ -44,6 +44,12 @@ class RunResult:
     d_rms: Optional[float] = None              # true separation vs plan [m]
     psi_rms_deg: Optional[float] = None        # true rope yaw vs plan [deg]
     reasons: tuple[str, ...] = ()
+    replan: bool = False                       # re-planning in flight (mission.sim.fast_replan)
+    caught: int = 0                            # pieces caught
+    pieces: int = 1                            # pieces in the water
+    amendments: int = 0                        # amendments sent
+    sim_time: float = 0.0                      # s simulated
+    wall_time: float = 0.0                     # s it took
 
     @property
     def success(self) -> bool:
@@ -59,6 +65,11 @@ class Row:
     hook_rms: float = math.nan                 # mean over the runs [m]
     d_rms: float = math.nan                    # [m]
     psi_rms_deg: float = math.nan              # [deg]
+    replan: bool = False
+    ci_low: float = math.nan                   # Wilson 95 % interval of the success rate
+    ci_high: float = math.nan
+    caught_mean: float = math.nan              # pieces caught per run
+    pieces: int = 1
 
     @property
     def failures(self) -> int:
@@ -90,27 +101,29 @@ def parse_sweep(text: str) -> tuple[str, list[float]]:
     return "w", out
 
 
-def parse_servo(text: str) -> list[bool]:
-    """``on,off`` -> [True, False]."""
+def parse_servo(text: str, flag: str = "--servo") -> list[bool]:
+    """``on,off`` -> [True, False] (`flag` names the option in errors)."""
     from planner.validate import InputError
 
     out = []
     for v in text.split(","):
         v = v.strip().lower()
         if v not in ("on", "off"):
-            raise InputError(f"values must be on or off, got {v!r}", "--servo")
+            raise InputError(f"values must be on or off, got {v!r}", flag)
         out.append(v == "on")
     return out
 
 
-def randomised(settings: SimSettings, seed: int) -> tuple[SimSettings, np.ndarray]:
-    """The settings of one randomised run and the litter's displacement [m, W] (see the module doc)."""
+def randomised(settings: SimSettings, seed: int, pieces: int = 1) -> tuple[SimSettings, np.ndarray]:
+    """The settings of one randomised run and each piece's displacement (pieces, 3) [m, W] (module doc)."""
     rng = np.random.default_rng([seed, 0xAB1A7])
     radius = settings.litter.sweep_radius
     if radius is None:
         radius = settings.litter.randomize_radius or DEFAULT_LITTER_RADIUS
-    r, ang = radius * math.sqrt(rng.uniform()), rng.uniform(0.0, 2.0 * math.pi)
-    offset = np.array([r * math.cos(ang), r * math.sin(ang), 0.0])
+    offset = np.zeros((pieces, 3))
+    for k in range(pieces):
+        r, ang = radius * math.sqrt(rng.uniform()), rng.uniform(0.0, 2.0 * math.pi)
+        offset[k, :2] = r * math.cos(ang), r * math.sin(ang)
     w = settings.wind
     speed = float(np.hypot(*w.velocity[:2]))
     heading = rng.uniform(0.0, 2.0 * math.pi)
@@ -123,58 +136,59 @@ def randomised(settings: SimSettings, seed: int) -> tuple[SimSettings, np.ndarra
 def run_ablation(scenario: Any, plan_for: Callable[[Any], Any], weights: Sequence[float], servo: Sequence[bool],
                  runs: int, seed: int, camera: bool = False,
                  progress: Optional[Callable[[int, int, str], None]] = None,
-                 base_options: FastOptions | None = None) -> list[RunResult]:
-    """Fly `runs` randomised missions for every (w, servo); `plan_for(scenario)` plans one scenario."""
+                 base_options: FastOptions | None = None, replan: Sequence[bool] = (False,), workers: int = 1,
+                 backend: str = "process", scheduler: Optional[str] = None) -> list[RunResult]:
+    """Fly `runs` randomised missions for every (w, servo, replan); `plan_for(scenario)` plans one
+    scenario. `workers`, `backend`, `scheduler`: how (mission.sim.campaign.run_jobs); the results are
+    the same whatever they are."""
+    from mission.sim.campaign import Context, Setting, campaign_jobs, run_jobs
+
     base = parse_simulation(scenario.simulation, scenario.source)
-    results: list[RunResult] = []
-    total = len(weights) * len(servo) * runs
-    done = 0
-    for w in weights:
-        sc = dataclasses.replace(scenario, weights=dataclasses.replace(scenario.weights, w=float(w)))
-        plan = plan_for(sc)
-        for srv in servo:
-            for i in range(runs):
-                run_seed = seed + i
-                settings, offset = randomised(base, run_seed)
-                opts = dataclasses.replace(base_options or FastOptions(), camera=camera, servo=srv, progress=None)
-                rec = run_fast(sc, plan, settings, opts, litter_offset=offset)
-                hook = np.linalg.norm(rec["hook"] - rec["hook_ref"], axis=1)
-                active = (rec["t"] >= 0) & (rec["t"] <= rec.meta["plan_duration"])
-                rms = lambda x: float(np.sqrt(np.mean(x[active] ** 2))) if active.any() else None
-                dpsi = np.degrees(np.angle(np.exp(1j * (rec["psi_true"] - rec["psi_ref"]))))
-                reasons = tuple(e["reason"] for e in rec.events if e["what"] in ("abort", "hold", "pilot"))
-                results.append(RunResult(
-                    w=float(w), servo=srv, run=i, seed=run_seed, captured=bool(rec["captured"][-1] > 0.5),
-                    outcome=rec.meta["outcome"], captured_at=rec.meta.get("captured_at"),
-                    litter_offset=(float(offset[0]), float(offset[1])),
-                    hook_rms=rms(hook), d_rms=rms(rec["d_true"] - rec["d_ref"]), psi_rms_deg=rms(dpsi),
-                    reasons=reasons))
-                done += 1
-                if progress is not None:
-                    progress(done, total, f"w={w:g} servo={'on' if srv else 'off'} run {i + 1}/{runs}")
-    return results
+    plans = {float(w): plan_for(dataclasses.replace(scenario, weights=dataclasses.replace(scenario.weights, w=float(w))))
+             for w in weights}
+    options = dataclasses.replace(base_options or FastOptions(), progress=None)
+    ctx = Context(scenario, plans, base, options, camera)
+    settings = [Setting(float(w), bool(srv), bool(rp)) for w in weights for srv in servo for rp in replan]
+    return run_jobs(ctx, campaign_jobs(settings, runs, seed), workers, backend, scheduler, progress)
 
 
 def table(results: Sequence[RunResult]) -> list[Row]:
-    rows: dict[tuple[float, bool], list[RunResult]] = {}
+    """One row per (w, servo, replan), in the order they first appear."""
+    from mission.sim.campaign import wilson
+
+    rows: dict[tuple[float, bool, bool], list[RunResult]] = {}
     for r in results:
-        rows.setdefault((r.w, r.servo), []).append(r)
+        rows.setdefault((r.w, r.servo, r.replan), []).append(r)
+
     def mean(values):
         v = [x for x in values if x is not None and math.isfinite(x)]
         return float(np.mean(v)) if v else math.nan
 
-    return [Row(w, s, len(rs), sum(r.success for r in rs), mean(r.hook_rms for r in rs),
-                mean(r.d_rms for r in rs), mean(r.psi_rms_deg for r in rs)) for (w, s), rs in rows.items()]
+    out = []
+    for (w, s, rp), rs in rows.items():
+        k = sum(r.success for r in rs)
+        low, high = wilson(k, len(rs))
+        out.append(Row(w, s, len(rs), k, mean(r.hook_rms for r in rs), mean(r.d_rms for r in rs),
+                       mean(r.psi_rms_deg for r in rs), rp, low, high, mean(r.caught for r in rs),
+                       max(r.pieces for r in rs)))
+    return out
 
 
-def format_table(rows: Sequence[Row], show_servo: bool = True) -> str:
-    head = ["w"] + (["servo"] if show_servo else []) + ["runs", "successes", "failures", "success rate",
-                                                      "hook rms", "d rms", "psi rms"]
+def format_table(rows: Sequence[Row], show_servo: bool = True, show_replan: bool = False) -> str:
+    """The summary table: successes, failures, the success rate with its Wilson 95 % interval, the
+    pieces caught per run (several pieces), and the mean RMS errors."""
+    several = any(r.pieces > 1 for r in rows)
+    head = (["w"] + (["servo"] if show_servo else []) + (["replan"] if show_replan else [])
+            + ["runs", "successes", "failures", "success rate", "95 % CI"]
+            + (["caught/run"] if several else []) + ["hook rms", "d rms", "psi rms"])
     body = []
     for r in rows:
-        cells = [f"{r.w:g}"] + (["on" if r.servo else "off"] if show_servo else []) + \
-                [str(r.runs), str(r.successes), str(r.failures), f"{100 * r.rate:.1f} %",
-                 f"{r.hook_rms:.3f} m", f"{r.d_rms:.3f} m", f"{r.psi_rms_deg:.1f} deg"]
+        cells = ([f"{r.w:g}"] + (["on" if r.servo else "off"] if show_servo else [])
+                 + (["on" if r.replan else "off"] if show_replan else [])
+                 + [str(r.runs), str(r.successes), str(r.failures), f"{100 * r.rate:.1f} %",
+                    f"{100 * r.ci_low:.0f}-{100 * r.ci_high:.0f} %"]
+                 + ([f"{r.caught_mean:.2f} of {r.pieces}"] if several else [])
+                 + [f"{r.hook_rms:.3f} m", f"{r.d_rms:.3f} m", f"{r.psi_rms_deg:.1f} deg"])
         body.append(cells)
     widths = [max(len(h), *(len(b[i]) for b in body)) for i, h in enumerate(head)]
     line = lambda cells: "  ".join(c.rjust(wd) for c, wd in zip(cells, widths))
@@ -183,8 +197,10 @@ def format_table(rows: Sequence[Row], show_servo: bool = True) -> str:
 
 def to_json(results: Sequence[RunResult], rows: Sequence[Row]) -> dict:
     return {
-        "table": [{"w": r.w, "servo": r.servo, "runs": r.runs, "successes": r.successes, "failures": r.failures,
-                   "success_rate": r.rate, "hook_rms": r.hook_rms, "d_rms": r.d_rms, "psi_rms_deg": r.psi_rms_deg}
+        "table": [{"w": r.w, "servo": r.servo, "replan": r.replan, "runs": r.runs, "successes": r.successes,
+                   "failures": r.failures, "success_rate": r.rate, "ci95": [r.ci_low, r.ci_high],
+                   "caught_mean": r.caught_mean, "pieces": r.pieces, "hook_rms": r.hook_rms, "d_rms": r.d_rms,
+                   "psi_rms_deg": r.psi_rms_deg}
                   for r in rows],
         "runs": [dataclasses.asdict(r) for r in results],
     }

@@ -75,6 +75,11 @@ class FastOptions:
                                                              # None: the shipped field configs (all three)
     servo_settings: Optional[ServoSettings] = None
     perception_settings: Any = None
+    tracker_settings: Any = None           # robot 1's litter_tracker (mission.litter_tracker.LitterTrackerSettings)
+    replan: bool = False                   # track the litter from robot 1's view and re-aim the hook in flight
+    replan_settings: Any = None            # planner.replan.ReplanSettings (None: its defaults)
+    replan_period: float = 0.5             # s between re-planning attempts
+    amendment_delay: float = 0.2           # s from the decision until both robots hold the vetted amendment
 
 
 def scenario_litter_true(scenario: Any) -> np.ndarray:
@@ -114,7 +119,7 @@ def field_options(robot_configs: Any = None) -> dict[str, Any]:
         robot_configs = [RobotConfig.load(shipped(f"robot{i}.yaml")) for i in (1, 2)]
     cfgs = {c.robot: c for c in robot_configs}
     return {"robot_core": {i: cfgs[i].core_settings() for i in (1, 2)}, "servo_settings": cfgs[1].servo,
-            "perception_settings": cfgs[1].perception}
+            "perception_settings": cfgs[1].perception, "tracker_settings": cfgs[1].litter_tracker}
 
 
 # -- the simulation -------------------------------------------------------------------------------------
@@ -131,6 +136,7 @@ class _Robot:
     inbox: list = field(default_factory=list)
     failures: list = field(default_factory=list)
     last_pose_t: Optional[float] = None
+    amendment: Optional[Any] = None      # a vetted amendment for the next observation (mission.amendments)
     pose: Optional[tuple[np.ndarray, float]] = None
     correction: Optional[tuple[np.ndarray, float]] = None    # (Δp, time computed)
     reported: Optional[tuple[str, str]] = None    # its last State message (state, reason), as the peer holds it
@@ -150,6 +156,7 @@ class FastSimulation:
         self.rng = np.random.default_rng(s.seed)
         self.camera_on = s.camera.enabled if self.opt.camera is None else bool(self.opt.camera)
         self.refs = PlanRefs(plan)
+        self._offline_refs = self.refs            # the plan as pushed (before any amendment)
         rope = scenario.rope
         self.L = float(rope.length)
         self.attach_offset = float(rope.attach_offset)
@@ -187,7 +194,7 @@ class FastSimulation:
         self.recorder = Recorder({
             "scenario": getattr(scenario, "source", None), "mode": "fast", "seed": s.seed,
             "plan_duration": float(plan.duration), "camera": self.camera_on, "servo": self.opt.servo,
-            "w": float(scenario.weights.w), "litter_true": litter[0].tolist(),
+            "w": float(scenario.weights.w), "litter_true": litter[0].tolist(), "replan": bool(self.opt.replan),
             "pieces_true": litter.tolist(), "pieces": len(litter), "attach_offset": self.attach_offset,
         })
         self._camera = None
@@ -206,6 +213,8 @@ class FastSimulation:
         self._stop_at: Optional[float] = None
         self._refused: Optional[str] = None       # the first refusal before the start (robot: reason)
         self._released = False                    # the litter released at t0 (simulation.litter.release)
+        self.replanner = self._init_replan() if self.opt.replan else None
+        self._flown_digest: Optional[str] = None  # the plan robot 1 flies (an amendment changes it)
 
     # -- perception --------------------------------------------------------------------------------
     def _init_camera(self) -> None:
@@ -248,6 +257,55 @@ class FastSimulation:
         frame.a2 = w.estimated_position("robot2") - np.array([0, 0, self.attach_offset])
         return self._pipeline.process(frame)
 
+    # -- litter tracking and re-planning in flight (mission.sim.fast_replan) ---------------------------
+    def _init_replan(self):
+        from mission.litter_tracker import LitterPrior, LitterTrackerSettings
+        from mission.sim.camera_feed import camera_perception_settings
+        from mission.sim.fast_replan import FlightReplanner
+        from mission.sim.litter_view import LitterView
+        from perception.settings import PerceptionSettings
+        from planner.replan import ReplanSettings
+
+        ps = camera_perception_settings(self.opt.perception_settings or PerceptionSettings(), self.settings, self.L)
+        view = LitterView(self.settings.litter_view, ps.T_body_camera, ps.synthetic.K, ps.synthetic.width,
+                          ps.synthetic.height, self.settings.litter.radius)
+        # the scenario's pieces as the plan states them (its priors), with the drift believed (LitterPiece.drift)
+        priors = [LitterPrior(tuple(p.prior[:2]), float(p.sigma), None if p.drift is None else tuple(p.drift),
+                              p.drift_sigma) for p in self.scenario.litter]
+        return FlightReplanner(priors, view, self.opt.tracker_settings or LitterTrackerSettings(),
+                               self.opt.replan_settings or ReplanSettings(), self.opt.replan_period,
+                               self.opt.amendment_delay)
+
+    def _replan_step(self) -> None:
+        """Robot 1 sees the litter (the observation model), tracks it, and the replanner re-aims."""
+        rp, w = self.replanner, self.world
+        r1 = self.robots["robot1"]
+        if not r1.alive:
+            return
+        T = rp.view.camera_pose(w.position("robot1"), w.yaw("robot1"))
+        gps = self.settings.gps["robot1"]
+        sig = rp.view.sightings(T, [p.state.position for p in w.pieces], [p.state.captured for p in w.pieces],
+                                w.rope.points, w.gps["robot1"].error, float(np.hypot(gps.noise_std, gps.bias_std)),
+                                self.rng)
+        rp.observe(self.now, sig)
+        if r1.state is State.EXECUTING and r1.core.plan is not None:
+            rp.replan(self.now, self.t0, r1.core.plan, r1.core.plan_digest)
+        for a in rp.due(self.now):
+            self._deliver(a)
+
+    def _deliver(self, a: Any) -> None:
+        """An amendment reaches both robots: each shell's worker vets it (mission.amendments.vet)."""
+        from mission.amendments import vet
+
+        wire, digest = a.to_dict(), a.digest()
+        for r in self.robots.values():
+            if r.alive and r.core.plan is not None:
+                c = r.core.settings
+                r.amendment = vet(wire, digest, r.core.plan, r.core.plan_digest, r.index, c.limits, c.rope_constants)
+        self.recorder.event(self.now, None, "amendment", f"amendment {digest[:12]}: switch at {a.switch_time:.2f} s, "
+                            f"hook shifted by ({a.shift[0]:+.2f}, {a.shift[1]:+.2f}) m for the catch at "
+                            f"{a.catch_time:.2f} s")
+
     # -- one robot's shell ---------------------------------------------------------------------------
     def _telemetry(self, name: str) -> Telemetry:
         w = self.world
@@ -277,8 +335,9 @@ class FastSimulation:
                           # The link delivers the plan once; Plan.digest() costs ~10 ms, so do not
                           # hand it over again on every tick once the core holds it.
                           plan=self.plan if r.core.plan is None else None,
-                          failed_actions=tuple(r.failures), peer_plan_votes=peer.core.plan_votes())
-        r.inbox, r.failures = [], []
+                          failed_actions=tuple(r.failures), peer_plan_votes=peer.core.plan_votes(),
+                          amendment=r.amendment, peer_plan_digest=peer.core.plan_digest)
+        r.inbox, r.failures, r.amendment = [], [], None
         return obs
 
     def _apply(self, r: _Robot, decision) -> None:
@@ -328,6 +387,8 @@ class FastSimulation:
             if ev.publish:
                 peer = self.robots[ROBOTS[2 - r.index]]
                 peer.inbox.append(Abort(ev.reason, "peer"))
+        elif ev.kind.startswith("amendment_"):          # checked, committed, switched, rejected, dropped
+            self.recorder.event(t, r.name, ev.kind, ev.reason)
         elif ev.kind in ("refused", "plan_rejected"):
             self.recorder.event(t, r.name, ev.kind, ev.reason)
             if self.t0 is None and self._refused is None:     # as `mission start`: a refusal ends it
@@ -371,6 +432,8 @@ class FastSimulation:
         cam_period = 1.0 / s.camera_rate_hz
         record_every = max(1, int(round(s.physics_rate_hz / self.opt.record_rate_hz)))
         next_cam = 0.0
+        view_period = 1.0 / s.litter_view.rate_hz
+        next_view = 0.0
         duration = float(self.plan.duration)
         k = 0
         wall0 = time.perf_counter()
@@ -396,6 +459,11 @@ class FastSimulation:
             if self.t0 is not None and not self._released and self.now + 1e-9 >= self.t0:
                 self._released = True
                 self.world.release_litter()          # simulation.litter.release: start
+                if self.replanner is not None:
+                    self.replanner.start(self.t0)
+            if self.replanner is not None and self._released and self.now + 1e-9 >= next_view:
+                next_view += view_period
+                self._replan_step()
             caught = self.world.step(dt)
             self.now += dt
             k += 1
@@ -449,6 +517,12 @@ class FastSimulation:
         self.recorder.meta["sim_time"] = self.now
         self.recorder.meta["litter_min_distance"] = float(self.world.litter.min_distance)
         self.recorder.meta["caught"] = self.world.caught_count
+        self.recorder.meta["replan"] = self.replanner is not None
+        if self.replanner is not None:
+            lg = self.replanner.log
+            self.recorder.meta["amendments"] = lg.decided
+            self.recorder.meta["replan_refusals"] = lg.refusals
+            self.recorder.meta["sightings"] = lg.sightings
         self.recorder.meta["pieces_min_distance"] = [float(p.min_distance) for p in self.world.pieces]
         self.recorder.meta["states"] = {r.name: r.state.value for r in self.robots.values()}
         out = self.recorder.meta.get("outcome")
@@ -489,6 +563,9 @@ class FastSimulation:
 
     def _record(self, t_plan: float) -> None:
         w = self.world
+        flown = self.robots["robot1"].core.plan or self.plan       # an amendment switched changes it
+        if flown is not self.refs.plan:
+            self.refs = PlanRefs(flown)
         ref = self.refs.sample(t_plan)
         a1, a2 = w.attachment("robot1"), w.attachment("robot2")
         try:
@@ -497,9 +574,15 @@ class FastSimulation:
             a_true, b_true, psi_true = math.nan, math.nan, float(psi_from_attachments(a1, a2))
         est = self._estimate
         fresh = est is not None and getattr(est, "ok", True) and self.now - est.t < 0.2
-        tc = min(max(t_plan, 0.0), float(self.plan.duration))
-        p1_plan = np.asarray(plan_robot(self.plan, 1).sample(tc)[0], float)
-        p2_plan = np.asarray(plan_robot(self.plan, 2).sample(tc)[0], float)
+        tc = min(max(t_plan, 0.0), float(flown.duration))
+        p1_plan = np.asarray(plan_robot(flown, 1).sample(tc)[0], float)
+        p2_plan = np.asarray(plan_robot(flown, 2).sample(tc)[0], float)
+        if self.replanner is not None:
+            lit = self.replanner.estimate(self.now)
+            extra = {"litter_est": lit[0] if len(lit) else np.full(2, np.nan),
+                     "hook_ref_offline": self._offline_refs.sample(t_plan)["hook"]}
+        else:
+            extra = {}
         dp1 = self.robots["robot1"].core.corrections.applied
         dp2 = self.robots["robot2"].core.corrections.applied
         self.recorder.add(
@@ -513,7 +596,7 @@ class FastSimulation:
             est_a1=w.estimated_position("robot1") - np.array([0, 0, self.attach_offset]),
             tension1=w.rope.tension[0], tension2=w.rope.tension[1], roll1=w.roll("robot1"), roll2=w.roll("robot2"),
             separation=w.separation, litter=w.litter.state.position, captured=float(w.litter.state.captured),
-            pieces=np.array([p.state.position for p in w.pieces]), caught=float(w.caught_count),
+            pieces=np.array([p.state.position for p in w.pieces]), caught=float(w.caught_count), **extra,
             rope=w.rope.points, gps_err1=w.gps["robot1"].error, gps_err2=w.gps["robot2"].error,
         )
 

@@ -31,6 +31,8 @@ CHANNELS = {
     "roll1": "robot 1 roll [rad] ()", "roll2": "robot 2 roll [rad] ()",
     "separation": "distance between the robots' centres [m] ()",
     "litter": "litter position [m] (3)", "captured": "litter on the hooks (0/1) ()",
+    "litter_est": "re-planning: the first litter track's position now [m] (2)",
+    "hook_ref_offline": "re-planning: the hook of the plan as pushed, before amendments [m] (3)",
     "pieces": "every piece of litter's position [m] (K,3)", "caught": "pieces on the hooks ()",
     "rope": "rope points A1 -> A2 [m] (n,3)",
     "gps_err1": "robot 1 GPS error [m] (3)", "gps_err2": "robot 2 GPS error [m] (3)",

@@ -48,6 +48,12 @@ frame W (x north, y west, z up), angles nowhere. Example with every key::
         release: takeoff         # takeoff: it drifts from the simulation's start; start: it is at its true
                                  # position when the plan starts (t = 0) and drifts from then on (a river:
                                  # the scenario's litter is a sighting at the start)
+      litter_view:               # the fast simulation's litter detector without the camera (litter_view.py)
+        rate_hz: 10              # detections per second
+        max_range: 6.0           # m from robot 1's camera
+        detect_prob: 0.9         # per frame, of a piece in view and not under the rope
+        sigma_base: 0.03         # m, 1-σ of the located piece, + sigma_per_m per metre of range
+        sigma_per_m: 0.02
       capture:
         contact_height: 0.08     # m, rope points at or below this height have their hooks in the water
                                  # (the hooks hang ~5 cm below the rope; +3 cm: the planned parabola
@@ -75,6 +81,7 @@ from typing import Any
 import numpy as np
 
 from mission.observation import GPS_FIX_TYPES
+from mission.sim.litter_view import LitterViewSettings
 from planner.declare import read_settings, setting
 from planner.validate import InputError, Section
 
@@ -280,6 +287,8 @@ class SimSettings:
     downwash: DownwashSettings = setting(doc="the rotors' downwash on the water", factory=DownwashSettings)
     litter: LitterSettings = setting(doc="the floating litter", factory=LitterSettings)
     capture: CaptureSettings = setting(doc="when the hooks catch the litter", factory=CaptureSettings)
+    litter_view: LitterViewSettings = setting(doc="fast simulation without the camera: robot 1's litter detector "
+                                                  "(mission/sim/litter_view.py)", factory=LitterViewSettings)
     rope: RopeSimSettings = setting(doc="the simulated rope", factory=RopeSimSettings)
     events: tuple[Event, ...] = setting((), "scripted faults: {at: s, rc_switch: ROBOT} or {at: s, kill: ROBOT}",
                                         parse=_events, kind="list of events")

@@ -34,28 +34,36 @@ def test_wilson_interval_against_known_values():
     assert low != low and high != high                       # NaN: no runs, no rate
 
 
-@pytest.mark.slow
-def test_a_sweep_gives_the_same_results_on_one_or_two_worker_processes():
+@pytest.fixture(scope="module")
+def one_worker():
+    """Two re-planned runs of the short river on one worker (the reference the engines must match)."""
     sc = load_scenario(RIVER)
-    one = run_ablation(sc, plan_scenario, [1.0], [True], runs=2, seed=3, replan=[True], workers=1)
+    return sc, run_ablation(sc, plan_scenario, [1.0], [True], runs=2, seed=3, replan=[True], workers=1)
+
+
+@pytest.mark.slow
+@pytest.mark.timeout(600)
+def test_a_sweep_gives_the_same_results_on_one_or_two_worker_processes(one_worker):
+    sc, one = one_worker
     two = run_ablation(sc, plan_scenario, [1.0], [True], runs=2, seed=3, replan=[True], workers=2)
     assert _same(one) == _same(two)
     assert [r.seed for r in one] == [3, 4] and len({r.litter_offset for r in one}) == 2   # the seed varies it
 
 
 @pytest.mark.slow
-def test_the_same_sweep_on_dask_local_cluster_gives_the_same_results():
+@pytest.mark.timeout(600)
+def test_the_same_sweep_on_dask_local_cluster_gives_the_same_results(one_worker):
     if not dask_available():
         if os.environ.get("CI"):          # CI installs the campaign extra (Makefile setup): absent is a failure
             pytest.fail("Dask's distributed scheduler (the campaign extra) is not installed in CI")
         pytest.skip("the campaign extra (dask[distributed]) is not installed")
-    sc = load_scenario(RIVER)
-    local = run_ablation(sc, plan_scenario, [1.0], [True], runs=2, seed=5, workers=1)
-    dask = run_ablation(sc, plan_scenario, [1.0], [True], runs=2, seed=5, workers=2, backend="dask")
-    assert _same(local) == _same(dask)
+    sc, one = one_worker
+    dask = run_ablation(sc, plan_scenario, [1.0], [True], runs=2, seed=3, replan=[True], workers=2, backend="dask")
+    assert _same(one) == _same(dask)
 
 
 @pytest.mark.slow
+@pytest.mark.timeout(300)
 def test_replan_on_off_prints_the_table_with_intervals_and_writes_the_figure(tmp_path, capsys):
     code = main(["simulate", str(RIVER), "--fast", "--replan", "on,off", "--runs", "1", "--no-progress",
                  "--out", str(tmp_path)])

@@ -126,6 +126,9 @@ class Observation:
     peer: Optional[PeerPose] = None
     peer_alive: bool = False             # the peer's liveliness token is present
     peer_clock_offset: Optional[float] = None   # s, peer clock minus ours, measured by the link
+    #: s, the peer's clock minus ours as shown by its authentic poses that the link refused for their
+    #: time (stale or from the future: a stepped clock), lately; None when none were
+    peer_refused_skew: Optional[float] = None
     correction: Optional[Correction] = None
     commands: Sequence[Command] = ()
     plan: Optional[Any] = None           # a PlanLike with robot trajectories, or None

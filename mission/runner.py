@@ -458,6 +458,7 @@ class Runner:
         failures, self._failures = tuple(self._failures), []
         return Observation(telemetry=tel, peer=peer, peer_alive=alive,
                            peer_clock_offset=self.clock_offset.agreed(), correction=correction,
+                           peer_refused_skew=self._peer_pose.clock_skew(1.0, now_mono),
                            commands=tuple(cmds), plan=self._plans.plan, failed_actions=failures,
                            peer_plan_votes=self._peer_votes_now(st), fault=self._fault)
 

@@ -328,7 +328,10 @@ class PeerWatchdog:
     def reset(self) -> None:
         self._since = None
 
-    def check(self, now: float, alive: bool, pose_age: Optional[float]) -> Optional[Violation]:
+    def check(self, now: float, alive: bool, pose_age: Optional[float],
+              refused_skew: Optional[float] = None) -> Optional[Violation]:
+        """`refused_skew` (s): the peer's clock minus ours shown by its authentic poses refused for
+        their time; named in the reason, since then the clocks, not the peer, stopped its poses."""
         silent = (not alive) or pose_age is None or pose_age > self.freeze_after
         if not silent:
             self._since = None
@@ -337,6 +340,9 @@ class PeerWatchdog:
             self._since = now
         silence = max(now - self._since, pose_age if pose_age is not None else 0.0)
         what = "liveliness lost" if not alive else ("no pose received" if pose_age is None else "pose stale")
+        if alive and refused_skew is not None:
+            what += (f": its authentic poses are refused for their time, the clocks of the two robots disagree "
+                     f"by {refused_skew:+.1f} s")
         limit, key = ((self.lost_abort_after, "lost_abort_after") if not alive else (self.abort_after, "abort_after"))
         if silence > limit:
             return Violation("peer_silent", Response.ABORT,
@@ -364,7 +370,8 @@ class SafetySupervisor:
 
     def freeze_corrections(self, now: float, obs: Observation) -> bool:
         """Peer silent (any duration): hold the applied correction. Same timer as `check`."""
-        return self.peer.check(now, obs.peer_alive, obs.peer.age if obs.peer is not None else None) is not None
+        return self.peer.check(now, obs.peer_alive, obs.peer.age if obs.peer is not None else None,
+                               obs.peer_refused_skew) is not None
 
     def check(self, now: float, obs: Observation, setpoint: Optional[np.ndarray]) -> list[Violation]:
         """Flight rules while commanding. `setpoint`: the world position last sent to the vehicle."""
@@ -375,7 +382,8 @@ class SafetySupervisor:
             why = "no telemetry" if tel is None else ("autopilot link lost" if not tel.connected
                                                        else f"no position update for {tel.age:.1f} s")
             out.append(Violation("autopilot", Response.ABORT, why))
-        peer = self.peer.check(now, obs.peer_alive, obs.peer.age if obs.peer is not None else None)
+        peer = self.peer.check(now, obs.peer_alive, obs.peer.age if obs.peer is not None else None,
+                               obs.peer_refused_skew)
         if peer is not None:
             out.append(peer)
         if tel is None:

@@ -11,19 +11,20 @@ the key (tests/fixtures/attacker.py). Each ends safely:
 - the loop stalling until the setpoint watchdog holds is named a stall, never "pilot switched".
 """
 import asyncio
-import logging
 import threading
 import time
 
+import numpy as np
 import pytest
 
 from mission import ground
+from mission.cli import EXIT_INTERRUPTED
 from mission.link import keys
 from mission.link.messages import PlanAck, Pose, State
 from mission.link.session import Link
 from tests.fixtures.attacker import Attacker, spawn
+from tests.fixtures.runner_procs import refusal_line, runner_processes
 from tests.runner_e2e_rig import wait_mode, wait_until
-from tests.test_link_clock_e2e import skewed_duo
 from tests.test_runner_e2e_faults import duo  # noqa: F401  (the two-runner fixture)
 
 pytestmark = [pytest.mark.slow, pytest.mark.timeout(90), pytest.mark.usefixtures("no_python_thread_leak")]
@@ -40,188 +41,98 @@ def _in_thread(fn, *args):
     return t
 
 
-def _rss_mb() -> float:
-    with open("/proc/self/status") as f:
-        for line in f:
-            if line.startswith("VmRSS:"):
-                return int(line.split()[1]) / 1024
-    raise AssertionError("no VmRSS")
+async def test_forged_acks_and_states_cannot_make_push_succeed_nor_start_robot_1_alone(tmp_path, link_net):
+    """Robot 2's runner holds another key (its every message is refused, as the issue's was); an
+    attacker session forges robot 2's acknowledgements and a "ready" state with RTK fix and 99 %
+    battery, unsigned and with a wrong MAC. The real `mission push` and `mission start` (their own
+    processes) fail naming robot 2, and robot 1 never executes."""
+    import os
+    import subprocess
+    import sys
 
+    from mission.link.auth import generate_key_file
+    from mission.link.messages import plan_digest
+    from tests.fixtures.runner_procs import ROOT
 
-async def _gap_watch(rig, stop: asyncio.Event, gaps: list, ages: list) -> None:
-    """The largest interval between setpoints arriving at the mock autopilot (s), and the largest
-    age of the peer's pose the runner saw (s)."""
-    ap = rig.ap
-    last = ap.last_setpoint_time
-    worst = worst_age = 0.0
-    while not stop.is_set():
-        await asyncio.sleep(0.005)
-        t = ap.last_setpoint_time
-        if t is not None and last is not None and t != last:
-            worst = max(worst, t - last)
-        last = t if t is not None else last
-        worst_age = max(worst_age, rig.runner._peer_pose.age() or 0.0)
-    gaps.append(worst)
-    ages.append(worst_age)
-
-
-async def test_a_dead_peer_is_detected_within_1_s_whatever_is_forged(duo, link_net):
-    await duo.executing()
+    other_key = tmp_path / "other.key"
+    generate_key_file(other_key)
+    links = {2: {**link_net.link_section("robot2"), "key_file": str(other_key)}}
+    ground_cfg = link_net.write_ground_config(tmp_path / "ground.yaml", ack_timeout_s=3.0, ready_timeout_s=3.0)
     prefix = link_net.prefix
-    pose2 = keys.pose(prefix, 2)
-    with Attacker([link_net.endpoint("robot1"), link_net.endpoint("robot2")]) as att:
-        att.record(pose2)
-        att.token(keys.alive(prefix, "robot2"))   # a second token: robot 2's own vanishing proves nothing now
-        await asyncio.sleep(1.0)
-        copies = att.copies(pose2)
-        assert len(copies) > 20
-        stop = threading.Event()
-        replayer = _in_thread(att.flood, pose2, copies + [copies[-1]] * 50, 50.0, 4.0, stop)
-        try:
-            r2 = duo[2]
-            t_kill = time.monotonic()
-            r2.runner.kill(r2.task)
-            await asyncio.gather(r2.task, return_exceptions=True)
-            r2.task = None
-            await wait_mode(duo[1].ap, "HOLD", 2.0)
-            elapsed = time.monotonic() - t_kill
-        finally:
-            stop.set()
-            replayer.join()
-    print(f"\n  robot 2 killed under forged liveliness + replayed poses: robot 1 in HOLD {elapsed:.2f} s later")
-    assert elapsed < 1.0, f"robot 1 held only {elapsed:.2f} s after robot 2 was killed"
-    assert duo[1].runner.state.value == "aborted" and "peer silent" in duo[1].runner.reason
-    refused = duo[1].runner.refusals.totals
-    assert refused.get("replayed poses", 0) + refused.get("stale poses", 0) > 10, refused
+    env = {**os.environ, "PYTHONPATH": str(ROOT)}
 
+    async def ground_cli(*args: str) -> subprocess.CompletedProcess:
+        argv = [sys.executable, "-m", "mission", *args, "--config", str(ground_cfg)]
+        return await asyncio.get_running_loop().run_in_executor(None, lambda: subprocess.run(
+            argv, cwd=ROOT, env=env, capture_output=True, text=True, timeout=60))
 
-async def test_forged_acks_and_states_cannot_make_push_succeed_nor_start_begin(link_net, tiny_plan):
-    prefix = link_net.prefix
-    digest = __import__("mission.link.messages", fromlist=["plan_digest"]).plan_digest(tiny_plan)
-    signer = ground.GroundSigner.from_settings(link_net.settings("ground"))
-    async with Link(link_net.settings("ground"), "ground") as glink:
-        with Attacker([link_net.endpoint("ground")]) as att:
-            await wait_until(lambda: True, 0.3, "")
+    async with runner_processes(tmp_path, link_net, links=links) as duo:
+        plan_file = tmp_path / "plan.json"
+        duo.plan.save(plan_file)
+        digest = plan_digest(duo.plan.to_dict())
+        await wait_until(lambda: duo.state(1) is not None and "robot2" in duo.glink.alive, 30.0,
+                         "robot 1 on the link and robot 2's session up")
+        for rig in duo.rigs.values():
+            rig.ap.pilot_takeoff(1.6)
+        with Attacker([link_net.endpoint("ground"), link_net.endpoint("robot1")]) as att:
             forged = []
-            for r in (1, 2):
-                ack = PlanAck(r, digest).to_bytes()
-                ready = State(robot=r, t=time.time(), state="ready", plan_digest=digest, gps_fix="rtk_fixed",
+            ack = PlanAck(2, digest).to_bytes()
+            for st in ("waiting_takeoff", "ready", "executing"):
+                state = State(robot=2, t=time.time(), state=st, plan_digest=digest, gps_fix="rtk_fixed",
                               battery_percent=99.0).to_bytes()
-                forged += [(keys.ack(prefix, r), ack), (keys.ack(prefix, r), _forged_sig(ack)),
-                           (keys.state(prefix, r), ready), (keys.state(prefix, r), _forged_sig(ready))]
+                forged += [(keys.state(prefix, 2), state), (keys.state(prefix, 2), _forged_sig(state))]
+            forged += [(keys.ack(prefix, 2), ack), (keys.ack(prefix, 2), _forged_sig(ack))]
             stop = threading.Event()
+            executing = []
 
             def forge():
                 while not stop.is_set():
                     for key, data in forged:
                         att.put(key, data)
+                    executing.append(duo.state(1) == "executing" or duo.ap(1).mode == "OFFBOARD")
                     time.sleep(0.02)
             t = _in_thread(forge)
             try:
-                with pytest.raises(ground.RobotTimeout) as push_err:
-                    await ground.push_plan(glink, tiny_plan, signer, timeout=1.5)
-                with pytest.raises(ground.RobotTimeout) as start_err:
-                    await ground.start(glink, signer, lead_s=1.0, timeout=2.0, state_timeout=1.0)
+                push = await ground_cli("push", str(plan_file))
+                start = await ground_cli("start", "--lead", "0.6")
             finally:
                 stop.set()
                 t.join()
-    assert "robot1 and robot2" in str(push_err.value)
-    assert "no state from robot1 and robot2" in str(start_err.value)   # no prepare was sent
-    refused = glink.refusals.totals
-    for what in ("unsigned plan acks", "forged plan acks", "unsigned states", "forged states"):
-        assert refused.get(what, 0) > 0, (what, refused)
+    print(f"\n  push exit {push.returncode}: {push.stderr.strip()[-200:]}\n  start exit {start.returncode}: "
+          f"{start.stderr.strip()[-200:]}")
+    assert push.returncode != 0 and "robot2" in push.stderr, push.stderr
+    assert start.returncode != 0 and "robot2" in start.stderr, start.stderr
+    assert executing and not any(executing)
+    assert duo.state(1) != "executing"
+    line = refusal_line(duo.flight_log(1))
+    assert "forged states" in line or "forged plan acks" in line, line
 
 
-WIDE = {"limits": {"peer_timeout": {"freeze_after": 0.3, "abort_after": 2.0}}}
-
-
-async def test_forged_corrections_states_and_poses_move_nothing_and_abort_nothing(mock_vehicle_factory, link_net,
-                                                                                  tmp_path, capsys):
-    """Robot 2 follows robot 1's corrections (servo off here, as in the issue): forged Δp2 at 200 Hz,
-    forged "aborted" states of both robots and a forged pose 0.1 m from each robot change nothing.
-    (Peer timeout widened as in the flood test: the runners share this loaded process.)"""
-    async with skewed_duo(mock_vehicle_factory, link_net, tmp_path, [0.0], **WIDE) as duo:
-        await duo.executing(lead=0.6)
-        await _forgeries(duo, link_net, capsys)
-
-
-async def _forgeries(duo, link_net, capsys):
+async def test_runner_processes_ride_out_floods_forgeries_and_a_masked_death(tmp_path, link_net):
+    """Both runners as their own processes with the shipped peer timeouts (abort_after 0.8 s), as
+    in the field. An attacker process puts a 50 MB message and a 5 MB one on every key, 100 MB of
+    garbage plans and 3000 garbage commands: at the mock PX4s no setpoint gap exceeds 100 ms, no
+    robot aborts or goes passive, no runner grows by 100 MB, no log floods. Then an attacker session
+    forges corrections (200 Hz), "aborted" states and poses 0.1 m away: robot 2's setpoints stay on
+    the plan and nobody aborts. Last, robot 2's runner is SIGKILLed while a forged liveliness token
+    and replayed copies of its own poses mask its death: robot 1 holds within 1 s."""
     prefix = link_net.prefix
-    r1, r2 = duo[1], duo[2]
-    corr = b'{"type":"correction","v":1,"t":%.3f,"seq":%d,"dp":[0.5,0.0,-0.5],"frozen":false}'
-    forged = []
-    for r, rig in ((1, r1), (2, r2)):
-        p = rig.true_world()
-        close = Pose(robot=r, t=time.time(), position=list(p + [0.0, 0.1, 0.0]), velocity=[0, 0, 0],
-                     yaw=0.0, state="aborted").to_bytes()
-        st = State(robot=r, t=time.time(), state="aborted", reason="forged").to_bytes()
-        forged += [(keys.pose(prefix, 3 - r), close), (keys.state(prefix, r), st),
-                   (keys.state(prefix, r), _forged_sig(st))]
-    with Attacker([link_net.endpoint("robot1"), link_net.endpoint("robot2")]) as att:
-        stop = threading.Event()
+    endpoints = [link_net.endpoint("robot1"), link_net.endpoint("robot2")]
+    async with runner_processes(tmp_path, link_net) as duo:
+        t0 = await duo.executing()
+        await asyncio.sleep(0.3)
+        rss0 = {r: duo.rss_mb(r) for r in (1, 2)}
 
-        def forge():
-            i = 0
-            while not stop.is_set():
-                c = corr % (time.time(), 10 ** 6 + i)
-                att.put(keys.correction(prefix), c)
-                att.put(keys.correction(prefix), _forged_sig(c))
-                if i % 4 == 0:
-                    for key, data in forged:
-                        att.put(key, data)
-                i += 1
-                time.sleep(0.005)                     # 200 Hz
-        t = _in_thread(forge)
-        try:
-            for _ in range(30):                       # 1.5 s of forgeries
-                await asyncio.sleep(0.05)
-                assert (r2.runner.core.corrections.applied == 0).all()
-                assert r1.runner.state.value == r2.runner.state.value == "executing", (r1.runner.reason,
-                                                                                      r2.runner.reason)
-        finally:
-            stop.set()
-            t.join()
-    assert r1.ap.mode == r2.ap.mode == "OFFBOARD"
-    assert r2.runner.refusals.totals.get("unsigned corrections", 0) > 50
-    assert r2.runner.refusals.totals.get("forged corrections", 0) > 50
-    assert r1.runner.refusals.totals.get("forged states", 0) > 0
-    # the flight log says what was refused: `mission log` shows it
-    summary = await r2.finish()
-    from mission import cli
-
-    assert cli.main(["log", summary.log_path]) == cli.EXIT_OK
-    out = capsys.readouterr().out
-    line = next(row for row in out.splitlines() if row.strip().startswith("link"))
-    assert "refused: " in line and "unsigned corrections" in line and "forged corrections" in line, line
-
-
-async def test_big_messages_and_garbage_floods_stall_nothing_and_grow_nothing(mock_vehicle_factory, link_net,
-                                                                             tmp_path, caplog):
-    # both runners, both mock autopilots and MAVSDK share this one process on a loaded CI machine (in the
-    # field each is alone on its Pi): the peer timeout is widened so that the machine's own hiccups are
-    # not mistaken for the attack's; what is checked is what the attack does
-    async with skewed_duo(mock_vehicle_factory, link_net, tmp_path, [0.0], **WIDE) as duo:
-        await duo.executing(lead=0.6)
-        await _big_messages_and_garbage(duo, link_net, caplog)
-
-
-async def _big_messages_and_garbage(duo, link_net, caplog):
-    prefix = link_net.prefix
-    r1, r2 = duo[1], duo[2]
-    stop_watch = asyncio.Event()
-    gaps: list = []
-    ages: list = []
-    watchers = [asyncio.create_task(_gap_watch(r, stop_watch, gaps, ages)) for r in (r1, r2)]
-    rss0 = _rss_mb()
-    targets = [keys.pose(prefix, 1), keys.pose(prefix, 2), keys.state(prefix, 1), keys.state(prefix, 2),
-               keys.correction(prefix), keys.command(prefix), keys.plan(prefix), keys.ack(prefix, 1)]
-    steps = ([{"key": k, "size": 5_000_000} for k in targets]
-             + [{"key": k, "size": 50_000_000, "fill": "{"} for k in (keys.pose(prefix, 2), keys.plan(prefix))]
-             + [{"key": keys.plan(prefix), "size": 5_000_000, "count": 20}]      # 100 MB of garbage plans
-             + [{"key": keys.command(prefix), "garbage": 3000}])                 # a flood of garbage commands
-    with caplog.at_level(logging.WARNING, logger="mission"):
-        t0 = time.monotonic()
-        proc = spawn([link_net.endpoint("robot1"), link_net.endpoint("robot2")], steps)
+        # 1. a 50 MB and a 5 MB message on every key, garbage plans and commands (another process)
+        targets = [keys.pose(prefix, 1), keys.pose(prefix, 2), keys.state(prefix, 1), keys.state(prefix, 2),
+                   keys.ack(prefix, 1), keys.ack(prefix, 2), keys.correction(prefix), keys.command(prefix),
+                   keys.plan(prefix)]
+        steps = ([{"key": k, "size": 50_000_000, "fill": "{"} for k in targets]
+                 + [{"key": k, "size": 5_000_000} for k in targets]
+                 + [{"key": keys.plan(prefix), "size": 5_000_000, "count": 20}]      # 100 MB of garbage plans
+                 + [{"key": keys.command(prefix), "garbage": 3000}])                 # a flood of garbage commands
+        t_attack = time.monotonic()
+        proc = spawn(endpoints, steps)
         try:
             while proc.poll() is None:
                 await asyncio.sleep(0.05)
@@ -229,28 +140,96 @@ async def _big_messages_and_garbage(duo, link_net, caplog):
             if proc.poll() is None:
                 proc.kill()
             proc.wait()
-        attack_s = time.monotonic() - t0
-        await asyncio.sleep(0.5)
-    assert proc.returncode == 0
-    stop_watch.set()
-    await asyncio.gather(*watchers)
-    rss1 = _rss_mb()
-    print(f"\n  largest setpoint gap {1e3 * max(gaps):.0f} ms, largest peer pose age {1e3 * max(ages):.0f} ms; "
-          f"loop lateness robot1 {r1.runner.jitter.summary()['max_ms']:.0f} ms max")
-    for r in (r1, r2):
-        assert r.runner.state.value == "executing", r.runner.reason
-        assert r.ap.mode == "OFFBOARD"
-    refusal_lines = [rec for rec in caplog.records if "refused" in rec.getMessage()]
-    print(f"\n  attack {attack_s:.1f} s; largest setpoint gap {1e3 * max(gaps):.0f} ms; "
-          f"RSS {rss0:.0f} -> {rss1:.0f} MB; {len(refusal_lines)} refusal log lines; "
-          f"robot1 refused {r1.runner.refusals.totals}")
-    assert rss1 - rss0 < 100, f"memory grew {rss1 - rss0:.0f} MB"
-    assert len(refusal_lines) < 40                   # one line per key and interval, not 3000
-    assert r1.runner.refusals.totals.get("unsigned commands", 0) >= 1000
-    assert r1.runner.refusals.totals.get("oversize poses", 0) >= 1
-    # no false stall: the setpoint watchdog never had to act (no gap reached 0.5 s)
-    for r in (r1, r2):
-        assert r.runner._watchdog_seen is None
+        assert proc.returncode == 0
+        await asyncio.sleep(0.3)
+        t_end = time.monotonic()
+        gaps = {r: duo.ap(r).largest_gap(t_attack, t_end) for r in (1, 2)}
+        quiet = {r: duo.ap(r).largest_gap(t_attack - 1.5, t_attack) for r in (1, 2)}   # the machine's own
+        rss1 = {r: duo.rss_mb(r) for r in (1, 2)}
+        print(f"\n  flood {t_end - t_attack - 0.3:.1f} s: largest setpoint gap at PX4 "
+              f"{1e3 * gaps[1]:.0f} / {1e3 * gaps[2]:.0f} ms (1.5 s before: {1e3 * quiet[1]:.0f} / "
+              f"{1e3 * quiet[2]:.0f} ms); RSS robot1 {rss0[1]:.0f} -> {rss1[1]:.0f} MB, "
+              f"robot2 {rss0[2]:.0f} -> {rss1[2]:.0f} MB")
+        for r in (1, 2):
+            assert duo.state(r) == "executing" and duo.ap(r).mode == "OFFBOARD", (r, duo.state(r), duo.reason(r))
+            assert gaps[r] < 0.100, f"robot{r}: a {1e3 * gaps[r]:.0f} ms gap in the setpoints PX4 received"
+            assert rss1[r] - rss0[r] < 100, f"robot{r} grew {rss1[r] - rss0[r]:.0f} MB"
+
+        # 2. forged corrections, "aborted" states and close poses from a raw Zenoh session
+        with Attacker(endpoints) as att:
+            att.record(keys.pose(prefix, 2))
+            deviation = await _forge(duo, att, prefix, t0)
+            print(f"  forgeries: robot 2's setpoints within {100 * max(deviation):.1f} cm of the plan")
+            assert max(deviation) < 0.10                     # a forged 0.5 m correction would show (0.3 m/s)
+            for r in (1, 2):
+                assert duo.state(r) == "executing" and duo.ap(r).mode == "OFFBOARD", (r, duo.reason(r))
+
+            # 3. robot 2 killed while a forged token and its own replayed poses say it lives
+            copies = att.copies(keys.pose(prefix, 2))
+            assert len(copies) > 20
+            att.token(keys.alive(prefix, "robot2"))
+            stop = threading.Event()
+            replayer = _in_thread(att.flood, keys.pose(prefix, 2), copies + [copies[-1]] * 50, 50.0, 3.0, stop)
+            try:
+                t_kill = time.monotonic()
+                duo.kill(2)
+                await wait_mode(duo.ap(1), "HOLD", 2.0)
+                held_s = time.monotonic() - t_kill
+            finally:
+                stop.set()
+                replayer.join()
+        await wait_until(lambda: duo.state(1) == "aborted", 2.0, "robot 1 aborted")
+        print(f"  robot 2 killed under a forged token + replayed poses: robot 1 in HOLD {held_s:.2f} s later "
+              f"({duo.reason(1)})")
+        assert held_s < 1.0 and "peer silent" in duo.reason(1)
+        out1 = duo.output(1)
+    refusal_lines = [row for row in out1.splitlines() if "refused" in row]
+    assert len(refusal_lines) < 40, f"{len(refusal_lines)} refusal lines in robot 1's output"
+    line = refusal_line(duo.flight_log(1))
+    print(f"  robot 1's flight log: {line}")
+    for what in ("unsigned commands", "oversize poses", "forged states", "unsigned corrections", "forged corrections"):
+        assert what in line, (what, line)
+    assert "replayed poses" in line or "stale poses" in line, line
+    assert duo.exit_codes["robot1"] == EXIT_INTERRUPTED
+
+
+async def _forge(duo, att, prefix: str, t0: float) -> list[float]:
+    """1 s of forgeries at 200 Hz; returns robot 2's setpoint distances from its plan (m, world)."""
+    corr = b'{"type":"correction","v":1,"t":%.3f,"seq":%d,"dp":[0.5,0.0,-0.5],"frozen":false}'
+    forged = []
+    for r in (1, 2):
+        p = duo.rigs[r].true_world()
+        close = Pose(robot=r, t=time.time(), position=list(p + [0.0, 0.1, 0.0]), velocity=[0, 0, 0],
+                     yaw=0.0, state="aborted").to_bytes()
+        st = State(robot=r, t=time.time(), state="aborted", reason="forged").to_bytes()
+        forged += [(keys.pose(prefix, 3 - r), close), (keys.state(prefix, r), st),
+                   (keys.state(prefix, r), _forged_sig(st))]
+    stop = threading.Event()
+
+    def forge():
+        i = 0
+        while not stop.is_set():
+            c = corr % (time.time(), 10 ** 6 + i)
+            att.put(keys.correction(prefix), c)
+            att.put(keys.correction(prefix), _forged_sig(c))
+            if i % 4 == 0:
+                for key, data in forged:
+                    att.put(key, data)
+            i += 1
+            time.sleep(0.005)
+    rig2, traj2 = duo.rigs[2], duo.plan.robot(2)
+    deviation = []
+    t = _in_thread(forge)
+    try:
+        for _ in range(25):
+            await asyncio.sleep(0.04)
+            sp = rig2.ap.last_setpoint
+            planned = traj2.sample(min(time.time() - t0, duo.plan.duration))[0]
+            deviation.append(float(np.linalg.norm(rig2.transform.ned_to_world(np.asarray(sp.position)) - planned)))
+    finally:
+        stop.set()
+        t.join()
+    return deviation
 
 
 async def test_a_stalled_loop_is_named_a_stall_not_a_pilot_switch(duo):

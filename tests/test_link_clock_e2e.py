@@ -4,8 +4,8 @@ ground start (issue 11): no robot is ever left executing alone for more than 1 s
 - robot 2's clock 80 ms ahead: both robots measure the same offset (symmetric exchange) and both
   refuse the start; the ground returns at once with the reason and sends abort;
 - 50 ms ahead (at the limit): whatever each robot decides, the commit window ends a lone start;
-- a +2 s step of robot 2's clock in flight: both hold within a second, and robot 2's plan time
-  (monotonic from t0) did not jump."""
+- a +2 s step of robot 2's clock in flight: both hold within a second, each naming the clock offset
+  (their poses are refused for their time), and robot 2's plan time (monotonic from t0) did not jump."""
 import asyncio
 import contextlib
 import re
@@ -128,4 +128,9 @@ async def test_a_2_s_clock_step_in_flight_holds_both_within_1_s(mock_vehicle_fac
           f"robot 2: {r2.runner.reason}; robot 2 moved {moved:.2f} m")
     assert held_s < 1.0
     assert duo[1].runner.state.value == r2.runner.state.value == "aborted"
+    # the reason names the clocks (robot 2's poses arrive 2 s ahead of robot 1's clock, robot 1's
+    # 2 s behind robot 2's), not a silent peer alone
+    for r, sign in ((1, 1.0), (2, -1.0)):
+        said = re.search(r"clocks of the two robots disagree by ([-+]\d+\.\d) s", duo[r].runner.reason)
+        assert said and float(said.group(1)) == pytest.approx(2.0 * sign, abs=0.15), duo[r].runner.reason
     assert float(np.linalg.norm(r2.true_world() - expected)) < 1.0

@@ -65,6 +65,36 @@ def test_a_sender_restarted_with_its_clock_set_back_is_heard_again_after_the_win
     assert opener.open(restarted.seal(KE, b"{}"))[0] == b"{}"
 
 
+def test_a_stepped_clock_is_told_from_a_replayed_recording():
+    """An authentic message refused for its time carries the sender's apparent clock offset only when
+    its sequence is new (the sender's clock stepped); an old copy replayed later carries none."""
+    wall, mono = Clock(), Clock(100.0)
+    sender_clock = Clock(wall.t)
+    sealer = Sealer(KEY, clock=sender_clock)
+    opener = Opener(KEY, KE, max_age_s=1.0, max_future_s=1.0, clock=wall, mono=mono)
+    recorded = sealer.seal(KE, b"{}")
+    opener.open(recorded)
+    sender_clock.t += 2.0                                   # the sender's clock steps 2 s ahead
+    with pytest.raises(Refused) as e:
+        opener.open(sealer.seal(KE, b"{}"))
+    assert e.value.kind == "future" and e.value.skew == pytest.approx(2.0)
+    wall.t += 3.0
+    mono.t += 3.0
+    with pytest.raises(Refused) as e:
+        opener.open(recorded)                               # the recording, 3 s later: no clock to blame
+    assert e.value.kind == "stale" and e.value.skew is None
+
+
+def test_peer_silence_names_the_clocks_when_the_peers_poses_are_refused_for_their_time():
+    from mission.safety import PeerWatchdog
+
+    watch = PeerWatchdog(0.3, 0.8)
+    assert "clocks" not in watch.check(0.0, True, 0.9).reason
+    why = watch.check(0.1, True, 1.0, refused_skew=2.04).reason
+    assert "pose stale: its authentic poses are refused for their time" in why and "disagree by +2.0 s" in why
+    assert "clocks" not in watch.check(0.2, False, 1.1, refused_skew=2.0).reason   # liveliness lost: a death
+
+
 def test_sequence_is_monotonic_across_keys_and_restarts():
     wall = Clock()
     s = Sealer(KEY, clock=wall)

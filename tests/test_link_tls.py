@@ -1,5 +1,6 @@
 """TLS endpoints with mutual authentication over real Zenoh (certificates made with openssl)."""
 import asyncio
+import contextlib
 import json
 import time
 
@@ -140,3 +141,70 @@ def test_missing_tls_files_are_named_when_the_link_opens(tmp_path, link_net):
 
     with pytest.raises(LinkError, match=r"link.tls.root_ca: file not found: .*ca.pem.*make-link-certs.sh"):
         asyncio.run(open_it())
+
+
+def _tls_link(link_net, pki, node: str) -> dict:
+    """`node`'s link section on tls/ endpoints with its certificate from `pki` (access control on)."""
+    section = link_net.link_section(node)
+    for k in ("listen", "connect"):
+        section[k] = [e.replace("tcp/", "tls/") for e in section[k]]
+    section["tls"] = {"root_ca": str(pki / "ca.pem"), "cert": str(pki / f"{node}.pem"),
+                      "key": str(pki / f"{node}-key.pem"), "access_control": True}
+    return section
+
+
+@pytest.mark.timeout(120)
+async def test_the_runners_push_start_and_fly_over_mutual_tls_and_refuse_who_has_no_valid_certificate(
+        tmp_path, link_net):
+    """The field default with the real runners as processes: certificates from
+    scripts/make-link-certs.sh, tls/ endpoints, mutual TLS and Zenoh's access control. Push, start and
+    the flight go over TLS. Intruders, each its own raw Zenoh session, trying to reach both robots
+    during the flight: a certificate of another CA, robot 1's certificate with another private key,
+    and no certificate at all are refused in the handshake; robot 2's stolen certificate (with its
+    key) connects, but what it puts on robot 1's keys is dropped by the access control and what it
+    puts on its own keys meets the HMAC. Both robots fly the plan to its end."""
+    from mission.cli import EXIT_INTERRUPTED
+    from tests.fixtures.attacker import Attacker
+    from tests.fixtures.runner_procs import refusal_line, runner_processes
+    from tests.runner_e2e_rig import wait_until
+
+    pki = _script_certs(tmp_path / "pki")
+    rogue = make_tls_certs(tmp_path / "rogue", names=("robot1",), ca="rogue-ca")
+    links = {r: _tls_link(link_net, pki, f"robot{r}") for r in (1, 2)}
+    g = _tls_link(link_net, pki, "ground")
+    gsettings = LinkSettings(prefix=g["prefix"], listen=tuple(g["listen"]), connect=tuple(g["connect"]),
+                             key_file=link_net.key_file, open_delay_ms=100,
+                             tls=TlsSettings(pki / "ca.pem", pki / "ground.pem", pki / "ground-key.pem"))
+    robots = [links[1]["listen"][0], links[2]["listen"][0]]
+    ca = pki / "ca.pem"
+    refused = {"a certificate of another CA": {"root_ca": ca, "cert": rogue["robot1"], "key": rogue["robot1-key"]},
+               "robot 1's certificate with another key": {"root_ca": ca, "cert": pki / "robot1.pem",
+                                                          "key": rogue["robot1-key"]},
+               "no certificate": {"root_ca": ca}}
+    forged = b'{"type":"state","v":1,"robot":%d,"t":%.3f,"state":"aborted","reason":"forged"}'
+    prefix = link_net.prefix
+    async with runner_processes(tmp_path, link_net, links=links, ground_link=gsettings) as duo:
+        await duo.executing()
+        assert duo.glink.session.info.links() and all(lk.src.startswith("tls/") for lk in duo.glink.session.info.links())
+        with contextlib.ExitStack() as stack:
+            intruders = {what: stack.enter_context(Attacker(robots, tls=tls)) for what, tls in refused.items()}
+            stolen = stack.enter_context(Attacker(robots, tls={"root_ca": ca, "cert": pki / "robot2.pem",
+                                                               "key": pki / "robot2-key.pem"}))
+            for _ in range(20):
+                await asyncio.sleep(0.05)
+                for att in (*intruders.values(), stolen):
+                    for r in (1, 2):
+                        att.put(f"{prefix}/robot{r}/state", forged % (r, time.time()))
+            for what, att in intruders.items():
+                assert not att.peers(), f"{what}: connected to {att.peers()}"
+            assert stolen.peers()                                     # a valid certificate connects
+        for r in (1, 2):
+            assert duo.state(r) == "executing" and duo.ap(r).mode == "OFFBOARD", (r, duo.reason(r))
+        await wait_until(lambda: all(duo.state(r) == "finished" for r in (1, 2)), duo.plan.duration + 5.0,
+                         "both robots at the plan's end")
+    assert duo.exit_codes == {"robot1": EXIT_INTERRUPTED, "robot2": EXIT_INTERRUPTED}
+    # robot 1 met the stolen certificate's puts on robot 2's key (refused by the HMAC); robot 2 never
+    # saw the puts on robot 1's key (dropped by the access control before the link code)
+    line1, line2 = refusal_line(duo.flight_log(1)), refusal_line(duo.flight_log(2))
+    assert "unsigned states" in line1, line1
+    assert "states" not in line2, line2

@@ -39,10 +39,14 @@ KINDS = ("oversize", "unsigned", "forged", "malformed", "stale", "future", "repl
 
 
 class Refused(ValueError):
-    """A message refused before its content was used; `kind` (one of KINDS) and `detail`."""
+    """A message refused before its content was used; `kind` (one of KINDS) and `detail`.
 
-    def __init__(self, kind: str, detail: str):
-        self.kind, self.detail = kind, detail
+    `skew` (s, the sender's clock minus ours as the message shows it) is set only on a stale or
+    future message that is authentic AND new (its sequence is after every one accepted on its key):
+    the sender's clock, not a replayed recording, is what is off."""
+
+    def __init__(self, kind: str, detail: str, skew: float | None = None):
+        self.kind, self.detail, self.skew = kind, detail, skew
         super().__init__(f"{kind}: {detail}")
 
 
@@ -82,6 +86,7 @@ class Opener:
         self.max_bytes, self.max_age_s, self.max_future_s = max_bytes, max_age_s, max_future_s
         self.clock, self.mono = clock, mono
         self.last_seq: int | None = None
+        self._newest_seq: int | None = None     # never forgotten: tells a stepped clock from a replay
         self._last_accepted = -float("inf")
         self._lock = threading.Lock()
 
@@ -98,11 +103,13 @@ class Opener:
         except ValueError:
             raise Refused("malformed", "no sequence header") from None
         now = self.clock()
-        if now - t > self.max_age_s:
-            raise Refused("stale", f"sent {now - t:.2f} s ago (limit {self.max_age_s:g} s; clocks disagree?)")
-        if t - now > self.max_future_s:
+        if now - t > self.max_age_s or t - now > self.max_future_s:
+            newest = self._newest_seq
+            skew = t - now if newest is None or seq > newest else None
+            if now - t > self.max_age_s:
+                raise Refused("stale", f"sent {now - t:.2f} s ago (limit {self.max_age_s:g} s; clocks disagree?)", skew)
             raise Refused("future", f"sent {t - now:.2f} s in the future (limit {self.max_future_s:g} s; "
-                                    "clocks disagree?)")
+                                    "clocks disagree?)", skew)
         with self._lock:
             mono = self.mono()
             if self.last_seq is not None and mono - self._last_accepted > self.max_age_s:
@@ -110,4 +117,5 @@ class Opener:
             if self.last_seq is not None and seq <= self.last_seq:
                 raise Refused("replayed", f"sequence {seq} not after {self.last_seq}")
             self.last_seq, self._last_accepted = seq, mono
+            self._newest_seq = seq if self._newest_seq is None else max(self._newest_seq, seq)
         return body, t

@@ -97,7 +97,8 @@ class Subscription(Generic[T]):
 
     - `latest`, `received_at` (time.monotonic() of arrival), `age()`: updated the moment a message
       arrives, from Zenoh's thread (a runner tick reading them never waits for the loop to wake);
-    - `count`, `rejected`, the queue and the `on_message` listeners: loop thread only;
+    - `rejected`: counted in Zenoh's thread (a refusal costs the loop nothing);
+    - `count`, the queue and the `on_message` listeners: loop thread only;
     - ``async for msg in sub`` / ``await sub.next(timeout)`` yield every message, oldest first; when
       the consumer lags by more than `maxsize` messages the oldest are dropped (`dropped`);
     - ``await sub.wait_for(pred, timeout)`` returns the first queued message satisfying `pred`."""
@@ -109,6 +110,9 @@ class Subscription(Generic[T]):
         #: (message, monotonic arrival, wall-clock arrival) of the newest message, replaced as one
         #: reference straight from Zenoh's thread, so readers never wait for the loop to wake up
         self._last: tuple[T, float, float] | None = None
+        #: (time.monotonic(), skew s) of the newest authentic, new message refused as stale or from the
+        #: future (`Refused.skew`: the sender's clock is off by about skew), from Zenoh's thread
+        self.refused_skew: tuple[float, float] | None = None
         self.count = 0
         self.rejected = 0
         self.dropped = 0
@@ -169,6 +173,14 @@ class Subscription(Generic[T]):
     def on_message(self, fn: Callable[[T], None]) -> None:
         """Also call `fn(msg)` in the loop thread for each message."""
         self._listeners.append(fn)
+
+    def clock_skew(self, within_s: float, now: float | None = None) -> float | None:
+        """The sender's clock minus ours (s) shown by an authentic, new message refused for its time
+        in the last `within_s` seconds (None when there was none): why its messages stopped counting."""
+        last = self.refused_skew
+        if last is None or (time.monotonic() if now is None else now) - last[0] > within_s:
+            return None
+        return last[1]
 
     def age(self, now: float | None = None) -> float | None:
         """Seconds since the last message arrived (None before the first)."""
@@ -412,11 +424,15 @@ class Link:
                 kind = "invalid"
             except Refused as exc:
                 reason, kind = exc.detail, exc.kind
+                if exc.skew is not None:
+                    sub.refused_skew = (time.monotonic(), exc.skew)
             except (MessageError, ValueError) as exc:
                 reason, kind = str(exc), "malformed"
             if reason is not None:
+                # counted here, in Zenoh's thread: a flood must cost the loop thread nothing, not one
+                # wake-up and one callback per refused message
                 refusals.add(key, kind, reason)
-                self._to_loop(self._count_rejected, sub)
+                sub.rejected += 1
                 return
             sub._arrived(msg)
             self._to_loop(sub._deliver, msg)
@@ -425,10 +441,6 @@ class Link:
         sub._undeclare = zsub.undeclare
         self._subscriptions.append(sub)
         return sub
-
-    @staticmethod
-    def _count_rejected(sub: Subscription) -> None:
-        sub.rejected += 1
 
     def opener(self, key_expr: str, max_bytes: int = TELEMETRY_MAX_BYTES) -> Opener:
         """The receiver-side check of sealed messages on `key_expr` (see mission.link.envelope)."""

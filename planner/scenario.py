@@ -8,7 +8,11 @@ angles are degrees in the file (keys ending in `_deg`) and radians in code.
     robots:  {mass: 2.0, min_separation: 0.8, min_height: 1.0, max_roll_deg: 15,
               max_separation_rate: null,   # m/s; null = the paper's per-step problem
               max_yaw_rate_deg: 30}        # deg/s, optional: sharper turns of the travel direction are errors
-    litter:  [-3.6, 7.0, 0.0]
+    litter:  [-3.6, 7.0, 0.0]              # one piece: its prior position (believed = true, sigma 0.5 m)
+    litter:                                # or several pieces, each
+      - {prior: [-3.6, 7.0, 0.0],          #   where it is believed to float when the plan starts (m)
+         sigma: 0.5,                       #   that belief's stated 1-σ per horizontal axis (m)
+         true: [-3.1, 7.4, 0.0]}           #   simulation only: where it really is (absent: the prior)
     weights: {w: 1.0, k_gr: 1.0, k_pos: 1.0}
     hook_reference:
       rate_hz: 50
@@ -32,7 +36,7 @@ import json
 import math
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, ClassVar
 
 import numpy as np
 
@@ -79,6 +83,41 @@ class RobotLimits:
         return math.radians(self.max_yaw_rate_deg)
 
 
+#: the stated 1-σ [m] of a litter position given without one (a position given by hand)
+DEFAULT_PRIOR_SIGMA = 0.5
+
+
+@dataclass(frozen=True)
+class LitterPiece:
+    """One piece of floating litter, at the plan's start (t = 0): the planner's belief and the truth."""
+
+    prior: np.ndarray = setting(doc="where it is believed to float when the plan starts (world; the planner's "
+                                    "litter, the litter tracker's seed)", unit="m", n=3)
+    sigma: float = setting(DEFAULT_PRIOR_SIGMA, "the prior's stated uncertainty, 1-σ per horizontal axis",
+                           unit="m", min=0.0, max=100.0)
+    true: np.ndarray | None = setting(None, "simulation only: where it really floats when the plan starts; "
+                                            "absent: at the prior (sweeps draw it around the prior)", unit="m", n=3)
+
+    @property
+    def truth(self) -> np.ndarray:
+        """The true position at t = 0 [m, W] (the prior when none is given)."""
+        return np.asarray(self.prior if self.true is None else self.true, float)
+
+
+def _litter(section: Section, key: str) -> tuple[LitterPiece, ...]:
+    """`litter: [x, y, z]` (one piece at its prior, as before) or a list of LitterPiece mappings."""
+    raw = section.raw(key)
+    path = section.key_path(key)
+    if isinstance(raw, (list, tuple)) and raw and not isinstance(raw[0], dict):
+        return (LitterPiece(prior=check_vector(raw, 3, path, section.source)),)
+    if isinstance(raw, dict):
+        raw = [raw]
+    if not isinstance(raw, (list, tuple)) or not raw:
+        raise InputError("must be [x, y, z] or a list of {prior, sigma, true}", path, section.source)
+    return tuple(read_settings(LitterPiece, Section(item, f"{path}[{i}]", section.source))
+                 for i, item in enumerate(raw))
+
+
 @dataclass(frozen=True)
 class Weights:
     w: float = setting(doc="weight of the unused hook width", unit="N/m", min=0.0)
@@ -101,45 +140,47 @@ def _points(section: Section, key: str) -> np.ndarray:
     return np.array([check_vector(p, 3, f"{section.key_path(key)}[{i}]", section.source) for i, p in enumerate(raw)])
 
 
-_UNTIL = dict(choices=("litter",))
+def _until():
+    return setting(None, "litter: end where the hook passes closest to the litter", choices=("litter",))
 
 
-def _one_of(v: dict, seg: Section, name: str) -> None:
-    until = v["until"] == "litter"
-    if until and v[name] is not None:
-        raise seg.error(name, "give either until: litter or " + name + ", not both")
-    if not until and v[name] is None:
-        raise seg.error(None, f"needs {name} or until: litter")
+class _EndsAtLitterOr:
+    """A segment that ends after its own length (the key `_length` names) or, with `until: litter`,
+    where the hook passes closest to the litter: one of the two, never both."""
 
-
-@dataclass(frozen=True)
-class _Line:
-    """`{line: {...}}`: constant velocity for a duration, or until closest to the litter."""
-
-    velocity: np.ndarray = setting(doc="the hook's velocity (world)", unit="m/s", n=3)
-    until: str | None = setting(None, "litter: end where the hook passes closest to the litter", **_UNTIL)
-    duration: float | None = setting(None, "how long (or until: litter)", unit="s", min=0.0, min_exclusive=True)
+    _length: ClassVar[str]
 
     @classmethod
     def _check(cls, v: dict, seg: Section) -> None:
-        _one_of(v, seg, "duration")
+        until, name = v["until"] == "litter", cls._length
+        if until and v[name] is not None:
+            raise seg.error(name, "give either until: litter or " + name + ", not both")
+        if not until and v[name] is None:
+            raise seg.error(None, f"needs {name} or until: litter")
 
 
 @dataclass(frozen=True)
-class _Arc:
+class _Line(_EndsAtLitterOr):
+    """`{line: {...}}`: constant velocity for a duration, or until closest to the litter."""
+
+    _length: ClassVar[str] = "duration"
+    velocity: np.ndarray = setting(doc="the hook's velocity (world)", unit="m/s", n=3)
+    until: str | None = _until()
+    duration: float | None = setting(None, "how long (or until: litter)", unit="s", min=0.0, min_exclusive=True)
+
+
+@dataclass(frozen=True)
+class _Arc(_EndsAtLitterOr):
     """`{arc: {...}}`: a horizontal circle about a vertical axis."""
 
+    _length: ClassVar[str] = "angle_deg"
     center: np.ndarray = setting(doc="the axis [x, y] (a z is ignored)", unit="m", parse=_center,
                                  kind="list of 2 numbers")
     speed: float = setting(doc="the hook's speed along the arc", unit="m/s", min=0.0, min_exclusive=True)
     direction: str = setting("ccw", "seen from above", choices=("ccw", "cw"))
-    until: str | None = setting(None, "litter: end where the hook passes closest to the litter", **_UNTIL)
+    until: str | None = _until()
     angle_deg: float | None = setting(None, "the angle swept (or until: litter)", unit="deg", min=0.0,
                                       min_exclusive=True)
-
-    @classmethod
-    def _check(cls, v: dict, seg: Section) -> None:
-        _one_of(v, seg, "angle_deg")
 
 
 @dataclass(frozen=True)
@@ -149,7 +190,7 @@ class _Waypoints:
     points: np.ndarray = setting(doc="[[x, y, z], ...] (world), at least one", unit="m", parse=_points,
                                  kind="list of [x, y, z]")
     speed: float = setting(doc="the hook's speed", unit="m/s", min=0.0, min_exclusive=True)
-    until: str | None = setting(None, "litter: end where the hook passes closest to the litter", **_UNTIL)
+    until: str | None = _until()
 
 
 #: the segment kinds of hook_reference.segments and their keys (docs: mission config --explain scenario)
@@ -207,7 +248,9 @@ def _simulation(section: Section, key: str) -> dict:
 class Scenario:
     rope: RopeParams = setting(doc="the rope")
     robots: RobotLimits = setting(doc="limits of both robots")
-    litter: np.ndarray = setting(doc="where the litter floats (world)", unit="m", n=3)
+    litter: tuple[LitterPiece, ...] = setting(doc="the litter: [x, y, z] (one piece at its prior) or a list of "
+                                                  "{prior, sigma, true}", parse=_litter,
+                                              kind="[x, y, z] or list of pieces", expand=(("[]", LitterPiece),))
     weights: Weights = setting(doc="the planner's weights")
     hook_reference: HookReferenceSpec = setting(doc="the hook's planned path")
     simulation: dict = setting(doc="the simulated world (validated by mission simulate; see simulation.*)",
@@ -223,6 +266,21 @@ class Scenario:
             raise InputError(
                 f"the rope ({rope.length:g} m) is not longer than robots.min_separation "
                 f"({robots.min_separation:g} m): the robots cannot keep that distance", "rope.length", section.source)
+
+    @property
+    def litter_prior(self) -> np.ndarray:
+        """The first piece's prior position [m, W]: what `until: litter` aims at."""
+        return np.asarray(self.litter[0].prior, float)
+
+    @property
+    def litter_priors(self) -> np.ndarray:
+        """Every piece's prior position (K,3) [m, W]."""
+        return np.array([p.prior for p in self.litter], float)
+
+    @property
+    def litter_true(self) -> np.ndarray:
+        """Every piece's true position at the plan's start (K,3) [m, W] (the simulator's litter)."""
+        return np.array([p.truth for p in self.litter], float)
 
     @classmethod
     def from_dict(cls, data: Any, source: str | Path | None = None) -> "Scenario":
@@ -242,4 +300,4 @@ def _json_normalise(data: Any) -> dict:
     return json.loads(json.dumps(data, default=str))
 
 
-__all__ = ["Scenario", "RopeParams", "RobotLimits", "Weights", "HookReferenceSpec", "load_scenario", "DEFAULT_MAX_ACCEL"]
+__all__ = ["Scenario", "LitterPiece", "DEFAULT_PRIOR_SIGMA", "RopeParams", "RobotLimits", "Weights", "HookReferenceSpec", "load_scenario", "DEFAULT_MAX_ACCEL"]

@@ -12,6 +12,11 @@
    subscriptions, as a runner holds them) and a 50 Hz loop like its setpoint loop, while another
    process without the key puts 5 MB messages on every key, 50 MB ones on a pose and the plan key,
    100 MB of garbage plans and 3000 garbage commands: the loop's lateness and the peer pose's age.
+5. The real runners under the same flood (issue 11's target): both `mission run` processes flying a
+   plan on their mock PX4s (real MAVSDK) with the shipped peer timeouts, an attacker process (nice 19:
+   on the radio it is another computer) putting a 50 MB and a 5 MB message on every key, 100 MB of
+   garbage plans and 3000 garbage commands: the largest gap between setpoints arriving at each mock
+   PX4 (kernel arrival stamps), against the 1.5 s before the attack. Target: no gap over 100 ms.
 3. Plan delivery to a late joiner: the ground serves a signed plan of 60 s at 50 Hz; a robot opens
    its link afterwards; time from starting to open until the PlanReceiver accepted the plan.
 
@@ -211,9 +216,35 @@ async def under_attack(net: LinkNet) -> tuple[list[float], list[float], dict, fl
         return lat, ages, r1.refusals.totals, time.perf_counter() - t0
 
 
+async def runners_under_flood(net: LinkNet, tmp: Path) -> dict:
+    """Part 5: {robot: (gap during the attack s, gap in the 1.5 s before s)}, attack seconds, states."""
+    from tests.fixtures.attacker import flood_steps, spawn
+    from tests.fixtures.runner_procs import long_plan, runner_processes
+
+    async with runner_processes(tmp, net, plan=long_plan()) as duo:
+        await duo.executing()
+        await asyncio.sleep(1.5)
+        t_attack = time.monotonic()
+        proc = spawn([net.endpoint("robot1"), net.endpoint("robot2")], flood_steps(net.prefix), nice=19)
+        try:
+            while proc.poll() is None:
+                await asyncio.sleep(0.05)
+        finally:
+            if proc.poll() is None:
+                proc.kill()
+            proc.wait()
+        await asyncio.sleep(0.3)
+        t_end = time.monotonic()
+        gaps = {r: (duo.ap(r).largest_gap(t_attack, t_end), duo.ap(r).largest_gap(t_attack - 1.5, t_attack))
+                for r in (1, 2)}
+        states = {r: (duo.state(r), duo.ap(r).mode) for r in (1, 2)}
+    return {"gaps": gaps, "attack_s": t_end - 0.3 - t_attack, "states": states}
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--samples", type=int, default=500)
+    ap.add_argument("--no-runners", action="store_true", help="skip part 5 (the real runners under a flood, ~30 s)")
     args = ap.parse_args()
     with tempfile.TemporaryDirectory() as tmp:
         key_file = Path(tmp) / "bench.key"
@@ -245,6 +276,14 @@ def main() -> None:
         print(f"   lateness of a 50 Hz loop tick: {ms_summary(lat)}   (target: no gap over 100 ms)")
         print(f"   age of the peer's newest pose:  {ms_summary(ages)}")
         print(f"   refused: {', '.join(f'{n} {what}' for what, n in sorted(refused.items(), key=lambda x: -x[1]))}")
+        if not args.no_runners:
+            out = asyncio.run(runners_under_flood(net(), Path(tmp) / "runners"))
+            print(f"real runners (own processes, mock PX4s, shipped peer timeouts) under a flood of {out['attack_s']:.1f} s "
+                  "(50 MB + 5 MB on every key, 100 MB of garbage plans, 3000 garbage commands; attacker at nice 19):")
+            for r, (gap, quiet) in out["gaps"].items():
+                st, mode = out["states"][r]
+                print(f"   robot{r}: largest setpoint gap at its PX4 {gap * 1e3:.0f} ms (1.5 s before the attack: "
+                      f"{quiet * 1e3:.0f} ms); then {st}, {mode}   target: no gap over 100 ms")
     print(f"(cpu count {os.cpu_count()}, python {sys.version.split()[0]}, load average "
           f"{', '.join(f'{x:.1f}' for x in os.getloadavg())})")
 

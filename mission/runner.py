@@ -317,6 +317,8 @@ class Runner:
             finally:
                 if self._perception is not None:
                     self._perception.close()
+                if counts := self.refusals.take():      # what was refused since the last periodic record
+                    flog.log("refusals", self.wall_clock(), {"counts": counts})
                 flog.log("run", self.wall_clock(), {"stop": self.stop_cause.text(self.stop_detail), "jitter": self.jitter.summary(),
                                                     "tick_time": self.tick_time.summary(),
                                                     "skipped": self.schedule.skipped if self.schedule else 0,

@@ -22,8 +22,8 @@ from mission.cli import EXIT_INTERRUPTED
 from mission.link import keys
 from mission.link.messages import PlanAck, Pose, State
 from mission.link.session import Link
-from tests.fixtures.attacker import Attacker, spawn
-from tests.fixtures.runner_procs import refusal_line, runner_processes
+from tests.fixtures.attacker import Attacker, flood_steps, spawn
+from tests.fixtures.runner_procs import long_plan, refusal_line, runner_processes
 from tests.runner_e2e_rig import wait_mode, wait_until
 from tests.test_runner_e2e_faults import duo  # noqa: F401  (the two-runner fixture)
 
@@ -118,21 +118,16 @@ async def test_runner_processes_ride_out_floods_forgeries_and_a_masked_death(tmp
     and replayed copies of its own poses mask its death: robot 1 holds within 1 s."""
     prefix = link_net.prefix
     endpoints = [link_net.endpoint("robot1"), link_net.endpoint("robot2")]
-    async with runner_processes(tmp_path, link_net) as duo:
-        t0 = await duo.executing()
+    async with runner_processes(tmp_path, link_net, plan=long_plan()) as duo:
+        await duo.executing()
         await asyncio.sleep(0.3)
         rss0 = {r: duo.rss_mb(r) for r in (1, 2)}
 
         # 1. a 50 MB and a 5 MB message on every key, garbage plans and commands (another process)
-        targets = [keys.pose(prefix, 1), keys.pose(prefix, 2), keys.state(prefix, 1), keys.state(prefix, 2),
-                   keys.ack(prefix, 1), keys.ack(prefix, 2), keys.correction(prefix), keys.command(prefix),
-                   keys.plan(prefix)]
-        steps = ([{"key": k, "size": 50_000_000, "fill": "{"} for k in targets]
-                 + [{"key": k, "size": 5_000_000} for k in targets]
-                 + [{"key": keys.plan(prefix), "size": 5_000_000, "count": 20}]      # 100 MB of garbage plans
-                 + [{"key": keys.command(prefix), "garbage": 3000}])                 # a flood of garbage commands
+        steps = flood_steps(prefix)
+        cpu0 = {r: duo.cpu_s(r) for r in (1, 2)}
         t_attack = time.monotonic()
-        proc = spawn(endpoints, steps)
+        proc = spawn(endpoints, steps, nice=19)   # its own CPU is another computer's in the field
         try:
             while proc.poll() is None:
                 await asyncio.sleep(0.05)
@@ -146,10 +141,11 @@ async def test_runner_processes_ride_out_floods_forgeries_and_a_masked_death(tmp
         gaps = {r: duo.ap(r).largest_gap(t_attack, t_end) for r in (1, 2)}
         quiet = {r: duo.ap(r).largest_gap(t_attack - 1.5, t_attack) for r in (1, 2)}   # the machine's own
         rss1 = {r: duo.rss_mb(r) for r in (1, 2)}
+        cpu = {r: duo.cpu_s(r) - cpu0[r] for r in (1, 2)}
         print(f"\n  flood {t_end - t_attack - 0.3:.1f} s: largest setpoint gap at PX4 "
               f"{1e3 * gaps[1]:.0f} / {1e3 * gaps[2]:.0f} ms (1.5 s before: {1e3 * quiet[1]:.0f} / "
               f"{1e3 * quiet[2]:.0f} ms); RSS robot1 {rss0[1]:.0f} -> {rss1[1]:.0f} MB, "
-              f"robot2 {rss0[2]:.0f} -> {rss1[2]:.0f} MB")
+              f"robot2 {rss0[2]:.0f} -> {rss1[2]:.0f} MB; CPU used meanwhile {cpu[1]:.2f} / {cpu[2]:.2f} s")
         for r in (1, 2):
             assert duo.state(r) == "executing" and duo.ap(r).mode == "OFFBOARD", (r, duo.state(r), duo.reason(r))
             assert gaps[r] < 0.100, f"robot{r}: a {1e3 * gaps[r]:.0f} ms gap in the setpoints PX4 received"
@@ -158,7 +154,7 @@ async def test_runner_processes_ride_out_floods_forgeries_and_a_masked_death(tmp
         # 2. forged corrections, "aborted" states and close poses from a raw Zenoh session
         with Attacker(endpoints) as att:
             att.record(keys.pose(prefix, 2))
-            deviation = await _forge(duo, att, prefix, t0)
+            deviation = await _forge(duo, att, prefix)
             print(f"  forgeries: robot 2's setpoints within {100 * max(deviation):.1f} cm of the plan")
             assert max(deviation) < 0.10                     # a forged 0.5 m correction would show (0.3 m/s)
             for r in (1, 2):
@@ -182,18 +178,20 @@ async def test_runner_processes_ride_out_floods_forgeries_and_a_masked_death(tmp
         print(f"  robot 2 killed under a forged token + replayed poses: robot 1 in HOLD {held_s:.2f} s later "
               f"({duo.reason(1)})")
         assert held_s < 1.0 and "peer silent" in duo.reason(1)
-        out1 = duo.output(1)
-    refusal_lines = [row for row in out1.splitlines() if "refused" in row]
-    assert len(refusal_lines) < 40, f"{len(refusal_lines)} refusal lines in robot 1's output"
+        out = {r: duo.output(r) for r in (1, 2)}
+    for r in (1, 2):
+        refusal_lines = [row for row in out[r].splitlines() if "refused" in row]
+        assert len(refusal_lines) < 40, f"{len(refusal_lines)} refusal lines in robot {r}'s output"
+    assert f"on {keys.correction(prefix)}" in out[2]      # robot 2 (killed since) said it refused corrections
     line = refusal_line(duo.flight_log(1))
     print(f"  robot 1's flight log: {line}")
-    for what in ("unsigned commands", "oversize poses", "forged states", "unsigned corrections", "forged corrections"):
+    for what in ("unsigned commands", "oversize poses", "forged states", "unsigned plans"):
         assert what in line, (what, line)
     assert "replayed poses" in line or "stale poses" in line, line
     assert duo.exit_codes["robot1"] == EXIT_INTERRUPTED
 
 
-async def _forge(duo, att, prefix: str, t0: float) -> list[float]:
+async def _forge(duo, att, prefix: str) -> list[float]:
     """1 s of forgeries at 200 Hz; returns robot 2's setpoint distances from its plan (m, world)."""
     corr = b'{"type":"correction","v":1,"t":%.3f,"seq":%d,"dp":[0.5,0.0,-0.5],"frozen":false}'
     forged = []
@@ -217,15 +215,16 @@ async def _forge(duo, att, prefix: str, t0: float) -> list[float]:
                     att.put(key, data)
             i += 1
             time.sleep(0.005)
-    rig2, traj2 = duo.rigs[2], duo.plan.robot(2)
+    rig2, path = duo.rigs[2], np.asarray(duo.plan.robot(2).position, float)
     deviation = []
     t = _in_thread(forge)
     try:
         for _ in range(25):
             await asyncio.sleep(0.04)
-            sp = rig2.ap.last_setpoint
-            planned = traj2.sample(min(time.time() - t0, duo.plan.duration))[0]
-            deviation.append(float(np.linalg.norm(rig2.transform.ned_to_world(np.asarray(sp.position)) - planned)))
+            # distance from the planned path (not the planned point: how late the mock reads its socket
+            # would count then); the forged Δp (0.5 m in x and z) is across the path, which runs along y
+            sp = rig2.transform.ned_to_world(np.asarray(rig2.ap.last_setpoint.position))
+            deviation.append(float(np.min(np.linalg.norm(path - sp, axis=1))))
     finally:
         stop.set()
         t.join()

@@ -29,10 +29,7 @@ from __future__ import annotations
 import copy
 import dataclasses
 import json
-import os
-import resource
 import statistics
-import subprocess
 import sys
 import tempfile
 import time
@@ -43,32 +40,37 @@ import yaml
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
+from bench.timing import time_process  # noqa: E402
 from planner.scenario import Scenario  # noqa: E402
 from planner.shape import PerStepIpopt, plan_scenario  # noqa: E402
 
-ROOT = Path(__file__).resolve().parents[1]
 BASE = yaml.safe_load((Path(__file__).resolve().parents[1] / "config/scenarios/grass_straight.yaml").read_text())
 RATE = 50.0
 SPEED = 0.5
 
 
 def sweep(duration: float) -> Scenario:
+    return Scenario.from_dict(sweep_dict(duration))
+
+
+def _reference(start: list[float], segment: dict) -> dict:
+    """The shipped scenario with its hook reference replaced: one segment from `start`, at RATE."""
     d = copy.deepcopy(BASE)
-    litter = d["litter"]
-    d["hook_reference"]["rate_hz"] = RATE
-    d["hook_reference"]["start"] = [litter[0], litter[1] - SPEED * duration / 2, 0.0]
-    d["hook_reference"]["segments"] = [{"line": {"velocity": [0.0, SPEED, 0.0], "duration": duration}}]
-    return Scenario.from_dict(d)
+    d["hook_reference"].update(rate_hz=RATE, start=start, segments=[segment])
+    return d
+
+
+def sweep_dict(duration: float) -> dict:
+    """Along y at SPEED on the water, passing the litter half-way."""
+    x, y = BASE["litter"][:2]
+    return _reference([x, y - SPEED * duration / 2, 0.0], {"line": {"velocity": [0.0, SPEED, 0.0], "duration": duration}})
 
 
 def circle(duration: float, radius: float = 1.5) -> Scenario:
-    d = copy.deepcopy(BASE)
-    litter = d["litter"]
-    d["hook_reference"]["rate_hz"] = RATE
-    d["hook_reference"]["start"] = [litter[0] + radius, litter[1], 0.0]
-    angle = np.degrees(SPEED * duration / radius)
-    d["hook_reference"]["segments"] = [{"arc": {"center": litter[:2], "speed": SPEED, "angle_deg": float(angle)}}]
-    return Scenario.from_dict(d)
+    x, y = BASE["litter"][:2]
+    angle = float(np.degrees(SPEED * duration / radius))
+    return Scenario.from_dict(_reference([x + radius, y, 0.0],
+                                         {"arc": {"center": [x, y], "speed": SPEED, "angle_deg": angle}}))
 
 
 def time_planner(scenario: Scenario, repeats: int = 5):
@@ -91,15 +93,6 @@ def time_baseline(plan, steps: slice | None = None):
     return time.perf_counter() - t0, d
 
 
-def sweep_dict(duration: float) -> dict:
-    d = copy.deepcopy(BASE)
-    litter = d["litter"]
-    d["hook_reference"]["rate_hz"] = RATE
-    d["hook_reference"]["start"] = [litter[0], litter[1] - SPEED * duration / 2, 0.0]
-    d["hook_reference"]["segments"] = [{"line": {"velocity": [0.0, SPEED, 0.0], "duration": duration}}]
-    return d
-
-
 #: The baseline as a whole process: start Python, import CasADi and the planner module, build the
 #: per-step IPOPT problem, solve every step, write the separations. Its inputs (w_gr, d_max per step)
 #: are handed over precomputed: the rest of the pipeline is free for the baseline, as in-process.
@@ -114,25 +107,6 @@ json.dump({"d": np.asarray(d).tolist()}, open(sys.argv[2], "w"))
 """
 
 
-def time_process(argv: list[str], repeats: int, warmup: bool = True) -> tuple[float, float, float]:
-    """(median wall, min wall, median CPU user+sys) [s] of running `argv` as a new process."""
-    # as a user runs it: byte-compiled modules cached (this workplace sets PYTHONDONTWRITEBYTECODE,
-    # which makes every run compile every module again), after one warm-up run
-    env = {k: v for k, v in os.environ.items() if k != "PYTHONDONTWRITEBYTECODE"}
-    env = {**env, "PYTHONPATH": str(ROOT), "OMP_NUM_THREADS": "1"}
-    if warmup:
-        subprocess.run(argv, cwd=ROOT, env=env, check=True, stdout=subprocess.DEVNULL)
-    walls, cpus = [], []
-    for _ in range(repeats):
-        before = resource.getrusage(resource.RUSAGE_CHILDREN)
-        t0 = time.perf_counter()
-        subprocess.run(argv, cwd=ROOT, env=env, check=True, stdout=subprocess.DEVNULL)
-        walls.append(time.perf_counter() - t0)
-        after = resource.getrusage(resource.RUSAGE_CHILDREN)
-        cpus.append(after.ru_utime - before.ru_utime + after.ru_stime - before.ru_stime)
-    return statistics.median(walls), min(walls), statistics.median(cpus)
-
-
 def whole_process(horizon: float = 120.0, repeats: int = 5) -> None:
     """`mission plan` as a user runs it, next to the in-process time, and the per-step IPOPT baseline
     timed the same way (a whole process). Targets: `mission plan` <= 0.25 s for 120 s at 50 Hz,
@@ -143,12 +117,12 @@ def whole_process(horizon: float = 120.0, repeats: int = 5) -> None:
         scenario.write_text(yaml.safe_dump(sweep_dict(horizon)))
         t_in, t_in_min, plan = time_planner(sweep(horizon), repeats)
         wall, wall_min, cpu = time_process([sys.executable, "-m", "mission", "plan", str(scenario),
-                                            "-o", str(tmp / "plan.json")], repeats)
+                                            "-o", str(tmp / "plan.json")], repeats, OMP_NUM_THREADS="1")
         inputs = tmp / "baseline.json"
         inputs.write_text(json.dumps({"L": plan.rope_length, "L_hook": plan.hook_length, "m": plan.rope_mass,
                                       "d_min": plan.d_min, "w": plan.w_gr.tolist(), "d_max": plan.d_max.tolist()}))
         b_wall, b_min, b_cpu = time_process([sys.executable, "-c", BASELINE_PROCESS, str(inputs),
-                                             str(tmp / "d.json")], 1, warmup=False)
+                                             str(tmp / "d.json")], 1, warmup=False, OMP_NUM_THREADS="1")
         d_base = np.asarray(json.loads((tmp / "d.json").read_text())["d"])
     print(f"\nwhole process, {horizon:g} s at {RATE:g} Hz ({plan.n} steps), median of {repeats} (min; CPU user+sys; the baseline once):")
     print(f"  in-process plan_scenario      {t_in:6.3f} s (min {t_in_min:.3f})")

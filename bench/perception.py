@@ -45,7 +45,7 @@ from perception.pipeline import RopePipeline  # noqa: E402
 from perception.sources import hard_set  # noqa: E402
 from perception.plane import yaw_roll  # noqa: E402
 from perception.settings import PerceptionSettings, SegmentationSettings  # noqa: E402
-from perception.sources.synthetic import SyntheticCamera, attachments_for, robot1_position, true_shape  # noqa: E402
+from perception.sources.synthetic import SyntheticCamera, robot1_position, true_shape  # noqa: E402
 from planner.frames import tool_y_axis, world_to_parabola, wrap_angle  # noqa: E402
 
 cv2.setNumThreads(1)
@@ -54,17 +54,6 @@ N_SEQUENCES = 4  # per scene kind
 N_PER_SEQUENCE = 15  # frames per sequence (0.5 s at 30 Hz)
 REPEAT = 3  # the project's pipeline runs the whole set of sequences this often (the statistics need samples)
 N_HARD = 10  # frames per hard-set sequence
-
-
-def plane_yaw(a1, a2, swing):
-    """Yaw of the swung rope plane: the vertical plane's normal turned by `swing` about A1->A2."""
-    u = (a2 - a1) / np.linalg.norm(a2 - a1)
-    n0 = np.cross(u, [0.0, 0.0, 1.0])
-    n0 /= np.linalg.norm(n0)
-    n = n0 * math.cos(swing) + np.cross(u, n0) * math.sin(swing)
-    trace = np.cross(n, [0.0, 0.0, 1.0])
-    trace *= np.sign(trace @ (a1 - a2))
-    return math.atan2(-trace[0], trace[1])
 
 
 def render_frames():
@@ -91,14 +80,10 @@ def render_frames():
             if kind == "water_litter":
                 fixed = [g0 + rng.uniform(-1.5, 1.5) * x0 + rng.uniform(-1, 1) * d0 * y0 for _ in range(6)]
             under = [rng.normal(0, 0.04, 2) for _ in range(3)] if kind == "litter_under" else []
+            motion = hard_set.Motion(d0, d_rate, psi0, psi_rate, hook0, drift, dz0, dz_rate, swing_amp, swing_phase)
             for k in range(N_PER_SEQUENCE):
                 tk = k * dt
-                d = float(np.clip(d0 + d_rate * tk, 1.2, 1.9))
-                psi = psi0 + psi_rate * tk
-                hook = hook0 + drift * tk
-                a1, a2 = attachments_for(hook, d, psi, L)
-                a2 = a2 + [0.0, 0.0, float(np.clip(dz0 + dz_rate * tk, -0.15, 0.15))]
-                swing = swing_amp * math.sin(swing_phase + math.pi * tk)  # a 2 s swing period
+                _, psi, hook, a1, a2, swing = motion.at(tk, L)
                 x_t, y_t = np.array([math.cos(psi), math.sin(psi), 0.0]), tool_y_axis(psi)
                 g = hook * [1, 1, 0]
                 if kind == "water_litter":
@@ -108,7 +93,7 @@ def render_frames():
                 f = cam.render(cam.camera_pose(robot1_position(a1), psi), a1, a2, L, litter=litter,
                                background="grass" if kind == "grass" else "water", rng=rng, swing=swing,
                                t=t0 + tk)
-                frames.append((kind, f, true_shape(a1, a2, L, swing=swing, psi=plane_yaw(a1, a2, swing)), L, None))
+                frames.append((kind, f, true_shape(a1, a2, L, swing=swing, psi=hard_set.plane_yaw(a1, a2, swing)), L, None))
     for seq in hard_set.render_all(N_HARD, seed=11):
         for sample in seq.samples:
             frames.append((seq.name, sample.frame, sample.truth, seq.rope_length, sample))

@@ -70,7 +70,35 @@ class Sequence:
     samples: list[Sample]
 
 
-def _plane_yaw(a1, a2, swing):
+@dataclass(frozen=True)
+class Motion:
+    """How a sequence moves at camera rate: the robots' distance d [m] and the rope's yaw ψ [rad]
+    change linearly (d kept in [1.2, 1.9] m), the hook drifts (m/s), robot 2 rises or sinks (at most
+    ±0.15 m), the rope swings out of its vertical plane with a 2 s period."""
+
+    d0: float
+    d_rate: float       # m/s
+    psi0: float
+    psi_rate: float     # rad/s
+    hook0: np.ndarray   # (3,) world, m
+    drift: np.ndarray   # (3,) m/s
+    dz0: float
+    dz_rate: float      # m/s
+    swing_amp: float    # rad
+    swing_phase: float  # rad
+
+    def at(self, tk: float, rope_length: float):
+        """(d, ψ, hook, A1, A2, swing) at `tk` [s] after the sequence's first frame."""
+        d = float(np.clip(self.d0 + self.d_rate * tk, 1.2, 1.9))
+        psi = self.psi0 + self.psi_rate * tk
+        hook = self.hook0 + self.drift * tk
+        a1, a2 = attachments_for(hook, d, psi, rope_length)
+        a2 = a2 + [0.0, 0.0, float(np.clip(self.dz0 + self.dz_rate * tk, -0.15, 0.15))]
+        swing = self.swing_amp * math.sin(self.swing_phase + math.pi * tk)
+        return d, psi, hook, a1, a2, swing
+
+
+def plane_yaw(a1, a2, swing):
     """Yaw of the swung rope plane: the vertical plane's normal turned by `swing` about A1->A2."""
     u = (a2 - a1) / np.linalg.norm(a2 - a1)
     n0 = np.cross(u, [0.0, 0.0, 1.0])
@@ -184,14 +212,10 @@ def render_sequence(name: str, n_frames: int = 12, seed: int = 0, cameras: dict 
     glare_on_rope = [(rng.uniform(0.55, 0.75), rng.uniform(20, 35)) for _ in range(2)]  # (arc share, radius px)
     samples = []
     radius = None
+    motion = Motion(d0, d_rate, psi0, psi_rate, hook0, drift, dz0, dz_rate, swing_amp, swing_phase)
     for k in range(n_frames):
         tk = k * dt
-        d = float(np.clip(d0 + d_rate * tk, 1.2, 1.9))
-        psi = psi0 + psi_rate * tk
-        hook = hook0 + drift * tk
-        a1, a2 = attachments_for(hook, d, psi, L)
-        a2 = a2 + [0.0, 0.0, float(np.clip(dz0 + dz_rate * tk, -0.15, 0.15))]
-        swing = swing_amp * math.sin(swing_phase + math.pi * tk)
+        _, psi, hook, a1, a2, swing = motion.at(tk, L)
         y_t = tool_y_axis(psi)
         x_t = np.array([math.cos(psi), math.sin(psi), 0.0])
         T = cam.camera_pose(robot1_position(a1), psi + yaw_off)
@@ -234,7 +258,7 @@ def render_sequence(name: str, n_frames: int = 12, seed: int = 0, cameras: dict 
         nominal = cam.rope_in_view(cam.camera_pose(robot1_position(a1), psi), a1, a2, L, swing=swing)
         seen = cam.rope_in_view(T, a1, a2, L, swing=swing, labels=labels) if show_rope else 0.0
         in_view = min(seen / nominal, 1.0) if nominal > 0 else 0.0
-        truth = true_shape(a1, a2, L, swing=swing, psi=_plane_yaw(a1, a2, swing))
+        truth = true_shape(a1, a2, L, swing=swing, psi=plane_yaw(a1, a2, swing))
         frame.a2 = frame.a2 + gps  # what the estimator is told: robot 2's GPS
         samples.append(Sample(frame, truth, in_view, float(np.mean(labels == 2)), labels))
     return Sequence(name, L, samples)

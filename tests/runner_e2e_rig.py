@@ -9,7 +9,11 @@ vehicle used as the other's, or as the world) shows as metres of error.
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import json
+import os
+import subprocess
+import sys
 import threading
 import time
 from dataclasses import dataclass, field
@@ -25,6 +29,7 @@ from mission.sim import px4
 from planner.plan import Plan
 
 DATA = Path(__file__).parent / "data"
+ROOT = Path(__file__).resolve().parents[1]
 SHORT_SCENARIO = DATA / "grass_straight-short.yaml"
 BASE = GeoPoint(37.4125, -6.0011, 10.0)
 #: where each robot's EKF origin lies relative to its start (world x, y, m)
@@ -193,5 +198,57 @@ async def wait_mode(ap, mode: str, timeout: float) -> float:
     return time.monotonic() - t
 
 
-__all__ = ["threads_started_since", "prepare_both", "wait_mode", "BASE", "short_plan", "robot_config_dict", "RobotRig", "make_robot", "wait_until", "Track",
+@contextlib.asynccontextmanager
+async def running_pair(rigs: dict, link_net, **start_kw):
+    """Both rigs' runners started (`RobotRig.start(connect_timeout=20, **start_kw[robot])`) and a
+    ground link; yields (ground link, signer); the runners are finished on the way out."""
+    from mission import ground
+    from mission.link.session import Link
+
+    signer = ground.GroundSigner.from_settings(link_net.settings("ground"))
+    async with Link(link_net.settings("ground"), "ground") as glink:
+        for r, rig in rigs.items():
+            rig.start(connect_timeout=20.0, **start_kw.get(r, {}))
+        try:
+            yield glink, signer
+        finally:
+            for rig in rigs.values():
+                try:
+                    await rig.finish()
+                except asyncio.CancelledError:
+                    pass
+
+
+def start_mission_run(cfg_path: Path) -> subprocess.Popen:
+    """`python -m mission run CFG` as its own process (robot 2 of the process tests), its output piped."""
+    env = {**os.environ, "PYTHONPATH": str(ROOT)}
+    return subprocess.Popen([sys.executable, "-m", "mission", "run", str(cfg_path), "--connect-timeout", "20"],
+                            cwd=ROOT, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+
+
+def end_process(proc: subprocess.Popen) -> tuple[str, str]:
+    """Kill `proc` if it still runs; its (stdout, stderr)."""
+    if proc.poll() is None:
+        proc.kill()
+    return proc.communicate(timeout=10)
+
+
+async def fly_with_process(rigs: dict, glink, signer, plan: Plan, states2) -> None:
+    """Robot 1 in this loop, robot 2 the `mission run` process (seen only through the link and its
+    mock): push the plan, both pilots take off, start; returns 1 s into the run, both in OFFBOARD."""
+    from mission import ground
+
+    rigs[1].start(connect_timeout=20.0)
+    await ground.push_plan(glink, plan.to_dict(), signer, timeout=15.0)
+    for rig in rigs.values():
+        rig.ap.pilot_takeoff(1.6)
+    await wait_until(lambda: rigs[1].runner.state.value == "waiting_takeoff"
+                     and states2.latest is not None and states2.latest.state == "waiting_takeoff"
+                     and all(r.true_world()[2] > 1.3 for r in rigs.values()), 15.0, "both in the air")
+    await ground.start(glink, signer, lead_s=0.6, timeout=20.0, confirm_timeout=3.0)
+    await asyncio.sleep(1.0)
+    assert rigs[1].ap.mode == "OFFBOARD" and rigs[2].ap.mode == "OFFBOARD"
+
+
+__all__ = ["running_pair", "start_mission_run", "end_process", "fly_with_process", "threads_started_since", "prepare_both", "wait_mode", "BASE", "short_plan", "robot_config_dict", "RobotRig", "make_robot", "wait_until", "Track",
            "sample_truth", "fly_to_ready", "SHORT_SCENARIO"]

@@ -15,7 +15,8 @@ import pytest
 from mission import cli, ground
 from mission.flightlog import read_records
 from mission.link.session import Link
-from tests.runner_e2e_rig import make_robot, short_plan, wait_mode, wait_until
+from tests.runner_e2e_rig import (end_process, fly_with_process, make_robot, short_plan, start_mission_run,
+                                 wait_mode, wait_until)
 
 ROOT = Path(__file__).resolve().parents[1]
 pytestmark = [pytest.mark.slow, pytest.mark.timeout(60)]
@@ -35,24 +36,12 @@ async def test_sigint_stops_a_flying_runner_into_hold(mock_vehicle_factory, link
     plan = short_plan()
     rigs = {r: make_robot(r, plan, mock_vehicle_factory, link_net, tmp_path) for r in (1, 2)}
     signer = ground.GroundSigner.from_settings(link_net.settings("ground"))
-    env = {**os.environ, "PYTHONPATH": str(ROOT)}
-    proc = subprocess.Popen([sys.executable, "-m", "mission", "run", str(rigs[2].cfg.source),
-                             "--connect-timeout", "20"], cwd=ROOT, env=env,
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    proc = start_mission_run(rigs[2].cfg.source)
     try:
         async with Link(link_net.settings("ground"), "ground") as glink:
             states2 = glink.states(2)
-            rigs[1].start(connect_timeout=20.0)
-            await ground.push_plan(glink, plan.to_dict(), signer, timeout=15.0)
-            for rig in rigs.values():
-                rig.ap.pilot_takeoff(1.6)
-            # robot 2 (the process) is seen only through the link and its mock
-            await wait_until(lambda: rigs[1].runner.state.value == "waiting_takeoff"
-                             and states2.latest is not None and states2.latest.state == "waiting_takeoff"
-                             and all(r.true_world()[2] > 1.3 for r in rigs.values()), 15.0, "both in the air")
-            await ground.start(glink, signer, lead_s=0.6, timeout=20.0, confirm_timeout=3.0)
-            await asyncio.sleep(1.0)
-            assert rigs[2].ap.mode == "OFFBOARD" and proc.poll() is None
+            await fly_with_process(rigs, glink, signer, plan, states2)
+            assert proc.poll() is None
             t = time.monotonic()
             proc.send_signal(signal.SIGINT)
             await asyncio.gather(wait_mode(rigs[2].ap, "HOLD", 2.0), wait_mode(rigs[1].ap, "HOLD", 2.0))
@@ -64,9 +53,7 @@ async def test_sigint_stops_a_flying_runner_into_hold(mock_vehicle_factory, link
             assert both_hold_s < 1.0
             await rigs[1].finish()
     finally:
-        if proc.poll() is None:
-            proc.kill()
-        out, err = proc.communicate(timeout=10)
+        out, err = end_process(proc)
     assert proc.returncode == cli.EXIT_INTERRUPTED, err[-2000:]
     assert "stopped in state aborted" in out
     log_path = out.rsplit("flight log ", 1)[1].strip()

@@ -14,7 +14,7 @@ from mission.link.auth import sign
 from mission.link.messages import PlanMessage
 from mission.link.session import Link
 from mission.sim import px4
-from tests.runner_e2e_rig import fly_to_ready, make_robot, short_plan, wait_mode, wait_until
+from tests.runner_e2e_rig import fly_to_ready, make_robot, running_pair, short_plan, wait_mode, wait_until
 
 pytestmark = [pytest.mark.slow, pytest.mark.timeout(60), pytest.mark.usefixtures("no_python_thread_leak")]
 
@@ -41,18 +41,8 @@ async def duo(mock_vehicle_factory, link_net, tmp_path):
     plan = short_plan()
     params = px4.Px4Params(offboard_loss_timeout_s=OFFBOARD_LOSS_S)
     rigs = {r: make_robot(r, plan, mock_vehicle_factory, link_net, tmp_path, px4_params=params) for r in (1, 2)}
-    signer = ground.GroundSigner.from_settings(link_net.settings("ground"))
-    async with Link(link_net.settings("ground"), "ground") as glink:
-        for rig in rigs.values():
-            rig.start(connect_timeout=20.0)
-        try:
-            yield Duo(rigs, glink, signer, plan)
-        finally:
-            for rig in rigs.values():
-                try:
-                    await rig.finish()
-                except asyncio.CancelledError:
-                    pass
+    async with running_pair(rigs, link_net) as (glink, signer):
+        yield Duo(rigs, glink, signer, plan)
 
 
 async def test_peer_killed_mid_run_both_hold_within_one_second(duo):

@@ -16,7 +16,7 @@ import pytest
 from mission import ground
 from mission.flightlog import read_records
 from mission.link.session import Link
-from tests.runner_e2e_rig import fly_to_ready, make_robot, prepare_both, short_plan, wait_mode, wait_until
+from tests.runner_e2e_rig import fly_to_ready, make_robot, prepare_both, running_pair, short_plan, wait_mode, wait_until
 from tests.test_frames import destination, great_circle_ned
 
 pytestmark = [pytest.mark.slow, pytest.mark.timeout(120), pytest.mark.usefixtures("no_python_thread_leak")]
@@ -67,18 +67,8 @@ async def strict_duo(mock_vehicle_factory, link_net, tmp_path):
     for rig in rigs.values():
         assert rig.ap.rates_hz[32] == 1.0                     # LOCAL_POSITION_NED: Normal mode, until asked
         assert rig.ap.home_position != rig.ap.ekf_origin
-    signer = ground.GroundSigner.from_settings(link_net.settings("ground"))
-    async with Link(link_net.settings("ground"), "ground") as glink:
-        for rig in rigs.values():
-            rig.start(connect_timeout=20.0)
-        try:
-            yield rigs, glink, signer, plan
-        finally:
-            for rig in rigs.values():
-                try:
-                    await rig.finish()
-                except asyncio.CancelledError:
-                    pass
+    async with running_pair(rigs, link_net) as (glink, signer):
+        yield rigs, glink, signer, plan
 
 
 async def test_flies_the_plan_with_px4s_rules_far_origins_and_a_side_by_side_hand_over(strict_duo, capsys):

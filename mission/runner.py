@@ -79,7 +79,7 @@ from mission.link.receivers import CommandReceiver, PlanReceiver
 from mission.observation import Abort, ActionFailure, Command, Correction, Observation, PeerPose
 from mission.runner_adapt import (DeadlineSchedule, FrameCache, JitterStats, PeerHaltWatch, RateLimiter,
                                   command_from_message, gps_fix_name, setpoint_to_ned, telemetry_from_state)
-from mission.runner_perception import Scene
+from mission.runner_perception import LitterTracking, Scene
 from mission.runner_core import (COMMANDING, MAX_VERDICTS, PLAN_STATES, Action, Decision, RunnerCore,
                                  State as CoreState)
 
@@ -162,6 +162,7 @@ class _Counters:
     setpoint_errors: int = 0
     corrections_sent: int = 0
     poses_sent: int = 0
+    litter_errors: int = 0
 
 
 class Runner:
@@ -208,6 +209,8 @@ class Runner:
         self._corr_seq = 0
         self._own_correction: Optional[tuple[np.ndarray, float]] = None   # robot 1: (Δp1, monotonic time)
         self.leader: Optional[LeaderStep] = leader_step(cfg) if cfg.role == "leader" else None
+        # robot 1: the floating litter's tracks from the camera (issue 15), on the link and in the log
+        self.litter: Optional[LitterTracking] = LitterTracking(cfg.litter_tracker) if cfg.role == "leader" else None
         self.scene: Optional[Scene] = None
         self.log: Optional[FlightLog] = None
         self.link = None
@@ -525,6 +528,7 @@ class Runner:
         self._publish(link, decision, obs.telemetry, now, now_mono)
         if self.cfg.role == "leader":
             self._servo_step(link, obs, now, now_mono)
+            self._litter_step(link, now)
         self.log.log_many(now, decision.log)
         if now_mono - self._last_refusals_log >= REFUSALS_PERIOD:
             self._last_refusals_log = now_mono
@@ -715,6 +719,19 @@ class Runner:
         self.log.log("servo", now, {"e": out.error, "v_rel": out.v_rel, "dp1": out.dp1, "dp2": out.dp2,
                                     "frozen": out.frozen, "reason": out.reason or "", "saturated": out.saturated,
                                     "s_ref": step.s_ref, "plan_time": step.plan_time})
+
+    def _litter_step(self, link, now: float) -> None:
+        """Robot 1: the camera's litter detections -> the tracks, on the link and in the flight log
+        (mission.runner_perception.LitterTracking). A failure here is logged and never stops the loop."""
+        if self._perception is None or self.litter is None:
+            return
+        try:
+            self.litter.step(now, self._perception, self.core.plan, self.core.t0, link.publish_litter_tracks,
+                             self.log.log)
+        except Exception:
+            self.counters.litter_errors += 1
+            if self.counters.litter_errors in (1, 10, 100):
+                log.exception("robot%d: litter tracking failed (%d so far)", self.robot, self.counters.litter_errors)
 
     # -- stopping -------------------------------------------------------------------------------
     async def _clean_stop(self, vehicle, link) -> None:

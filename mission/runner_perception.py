@@ -47,6 +47,7 @@ World frame W; attachment point A_i = p_i - z_att·e_z (level flight), z_att = t
 """
 from __future__ import annotations
 
+import collections
 import dataclasses
 import functools
 import logging
@@ -83,6 +84,28 @@ STOP_TIMEOUT = 1.0
 REALSENSE_OPEN_TIMEOUT = 20.0
 #: the shared scene slot: [seq, t, p1 (3), yaw1, has_p2, p2 (3), z_att, rope_length]
 _SCENE_LEN = 12
+#: frames of litter detections a worker keeps for the runner (it reads them every tick)
+LITTER_FRAMES_KEPT = 64
+
+
+@dataclasses.dataclass(frozen=True)
+class LitterFrame:
+    """The litter detected in one camera frame: `t` its wall-clock time (s), `detections`
+    (perception.litter.LitterDetection, world frame), `ms` what detecting cost."""
+
+    t: float
+    detections: tuple = ()
+    ms: float = 0.0
+
+
+def litter_detector(settings):
+    """The litter detector of `settings.litter` (perception.litter), None when it is off."""
+    lit = getattr(settings, "litter", None)
+    if lit is None or not lit.enabled:
+        return None
+    from perception.litter import ColourLitterDetector
+
+    return ColourLitterDetector(lit)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -132,6 +155,7 @@ class PerceptionWorker:
         self.frames = 0
         self.errors = 0
         self.process_ms: list[float] = []
+        self._litter: collections.deque = collections.deque(maxlen=LITTER_FRAMES_KEPT)
 
     def start(self) -> None:
         if self._thread is not None:
@@ -162,6 +186,13 @@ class PerceptionWorker:
         with self._lock:
             return self._raw
 
+    def litter_frames(self) -> list:
+        """The `LitterFrame`s of the frames processed since the last call, oldest first."""
+        with self._lock:
+            out = list(self._litter)
+            self._litter.clear()
+        return out
+
     def _run(self) -> None:
         if self.nice:
             try:   # Linux: a thread is a task with its own nice value; raising it needs no privilege
@@ -171,9 +202,11 @@ class PerceptionWorker:
         run_frames(self.read_frame, self.pipeline, self.rate_hz, self._stop, self.wall_clock, self._publish,
                    self._count_error, self.name, rope_of=self._rope_of)
 
-    def _publish(self, raw, filtered) -> None:
+    def _publish(self, raw, filtered, litter=None) -> None:
         with self._lock:
             self._latest, self._raw = filtered, raw
+            if litter is not None:
+                self._litter.append(litter)
         self.frames += 1
         if len(self.process_ms) < 100_000:
             self.process_ms.append(raw.ms)
@@ -193,7 +226,7 @@ def rope_of_scene(scene: Callable[[], Optional[Scene]]) -> Callable[[], Optional
 
 
 def run_frames(read_frame: Callable[[], Any], pipeline, rate_hz: float, stop: threading.Event,
-               wall_clock: Callable[[], float], publish: Callable[[Any, Any], None],
+               wall_clock: Callable[[], float], publish: Callable[..., None],
                count_error: Callable[[], int], name: str,
                rope_of: Optional[Callable[[], Optional[float]]] = None) -> None:
     """The worker loop (thread or child process): at most `rate_hz` frames per second, each stamped
@@ -201,8 +234,15 @@ def run_frames(read_frame: Callable[[], Any], pipeline, rate_hz: float, stop: th
     A failing read or estimator is counted and logged; the loop goes on. Ends on `stop` or when the
     source raises StopIteration. `rope_of()`: the held plan's rope length (None before a plan): the
     plan is the one source of the rope's constants, so the estimator is rebuilt with it when it
-    changes (before a plan, `perception.rope_length` serves)."""
+    changes (before a plan, `perception.rope_length` serves).
+
+    The floating litter (issue 15): after the rope estimate, the litter detector of
+    ``perception.litter`` (`perception.litter.ColourLitterDetector` on the estimator's rope / not-rope
+    classification) finds the pieces in the same frame: publish(raw, filtered, litter) with `litter` the
+    frame's `LitterFrame` (None: detection off)."""
     from perception.pipeline import FilteredPipeline
+
+    detector = litter_detector(pipeline.pipeline.settings)
 
     period = 1.0 / rate_hz
     next_t = time.monotonic()
@@ -226,12 +266,17 @@ def run_frames(read_frame: Callable[[], Any], pipeline, rate_hz: float, stop: th
             try:
                 frame = dataclasses.replace(frame, t=t)
                 raw, filtered = pipeline.process(frame)
+                litter = None
+                if detector is not None:
+                    t_detect = time.perf_counter()
+                    found = detector.detect(frame, pipeline.pipeline.debug)
+                    litter = LitterFrame(t, tuple(found), (time.perf_counter() - t_detect) * 1e3)
             except Exception:   # the pipeline flags bad frames itself; anything else is a bug
                 n = count_error()
                 if n in (1, 10, 100):
                     log.exception("%s: the estimator failed on a frame (%d so far)", name, n)
             else:
-                publish(raw, filtered)
+                publish(raw, filtered, litter)
         next_t += period
         delay = next_t - time.monotonic()
         if delay < 0:
@@ -373,6 +418,7 @@ class PerceptionProcess:
         self.errors = 0
         self.fatal: Optional[str] = None     # the child's reason for giving up (source failed to open)
         self.process_ms: list[float] = []
+        self._litter: collections.deque = collections.deque(maxlen=LITTER_FRAMES_KEPT)
 
     @property
     def pid(self) -> Optional[int]:
@@ -441,6 +487,14 @@ class PerceptionProcess:
         self._drain()
         return self._raw
 
+    def litter_frames(self) -> list:
+        """The `LitterFrame`s received since the last call, oldest first (the child sends only its
+        newest result when the parent reads late: a frame in between is then missing, as a dropped one)."""
+        self._drain()
+        out = list(self._litter)
+        self._litter.clear()
+        return out
+
     def _push_scene(self) -> None:
         if self.scene_provider is None or self._proc is None:
             return
@@ -456,8 +510,10 @@ class PerceptionProcess:
             while conn.poll():
                 kind, *body = conn.recv()
                 if kind == "estimate":
-                    raw, filtered, self.frames, self.errors = body
+                    raw, filtered, self.frames, self.errors, litter = body
                     self._latest, self._raw = filtered, raw
+                    if litter is not None:
+                        self._litter.append(litter)
                     if len(self.process_ms) < 100_000:
                         self.process_ms.append(raw.ms)
                 elif kind == "opened":
@@ -500,6 +556,79 @@ class PerceptionProcess:
         if self._conn is not None:
             self._conn.close()
             self._conn = None
+
+
+class LitterTracking:
+    """Robot 1's litter tracks in the runner's loop: the camera's litter frames -> the tracker
+    (mission.litter_tracker, seeded with the held plan's priors) -> the link and the flight log.
+
+        tracking = LitterTracking(cfg.litter_tracker)
+        ...every tick:  tracking.step(now, perception, plan, t0, link.publish_litter_tracks, log.log)
+
+    Each frame's detections become `LitterObservation`s (source "camera") at the frame's time; a frame
+    without litter still advances the tracks (prediction only). The tracks go on the link (sealed
+    `LitterTracks`) and into the log (topic ``litter_tracks``) every `period` s, the detections of
+    each frame that saw litter into the log (topic ``litter``). A plan with other priors starts
+    the tracker again from them (``litter_priors``: xy, σ), at the plan's start time t0 when it
+    is known then (else at the next frame). Times are the runner's wall clock."""
+
+    #: a prior's σ below this is taken as this [m]: a prior "exactly here" would never move
+    MIN_PRIOR_SIGMA = 0.05
+
+    def __init__(self, settings, period: float = 0.2):
+        import scipy.optimize  # noqa: F401 - the tracker's association: imported now, not in the loop
+
+        self.settings, self.period = settings, float(period)
+        self.tracker = None
+        self._plan_key = None
+        self._last_sent = -math.inf
+        self.frames = 0
+        self.detections = 0
+        self.sent = 0
+        self.detect_ms: list[float] = []
+
+    def _tracker_for(self, plan, t0: Optional[float]):
+        from mission.litter_tracker import LitterTracker
+
+        # other priors (a new plan's) start the tracker again; an amendment keeping them does not
+        raw = getattr(plan, "litter_priors", None) if plan is not None else None
+        priors = tuple((tuple(float(v) for v in p["xy"]), max(float(p["sigma"]), self.MIN_PRIOR_SIGMA))
+                       for p in raw or ())
+        if self.tracker is None or priors != self._plan_key:
+            self.tracker = LitterTracker(list(priors), self.settings, t0=t0)
+            self._plan_key = priors
+        return self.tracker
+
+    def step(self, now: float, perception, plan, t0: Optional[float], publish: Optional[Callable] = None,
+             log_record: Optional[Callable] = None) -> list:
+        """Take the litter frames `perception.litter_frames()` has, update the tracks; publish and log
+        them when their period is due. Returns the tracks (mission.litter_tracker.LitterTrack)."""
+        from mission.litter_tracker import LitterObservation
+
+        frames = perception.litter_frames() if hasattr(perception, "litter_frames") else []
+        tracker = self._tracker_for(plan, t0)
+        for lf in frames:
+            obs = [LitterObservation(lf.t, d.xy, d.cov, "camera") for d in lf.detections]
+            tracker.update(obs, lf.t)
+            self.frames += 1
+            self.detections += len(obs)
+            if len(self.detect_ms) < 100_000:
+                self.detect_ms.append(lf.ms)
+            if obs and log_record is not None:
+                log_record("litter", lf.t, {"t": lf.t, "ms": round(lf.ms, 3),
+                                            "detections": [d.to_json() for d in lf.detections]})
+        tracks = tracker.predict(now) if tracker.t is not None else tracker.tracks
+        if now - self._last_sent >= self.period and tracker.t is not None:
+            self._last_sent = now
+            records = [tr.to_json() for tr in tracks][:32]
+            if log_record is not None:
+                log_record("litter_tracks", now, {"t": now, "frames": self.frames, "tracks": records})
+            if publish is not None:
+                from mission.link.messages import LitterTracks
+
+                publish(LitterTracks(now, records, self.frames))
+                self.sent += 1
+        return tracks
 
 
 def _die_with_parent(parent_pid: int) -> None:
@@ -566,9 +695,9 @@ def _child_main(factory, settings, rate_hz, name, priority, parent_pid, slot: Sc
 
     counts = {"frames": 0, "errors": 0}
 
-    def publish(raw, filtered):
+    def publish(raw, filtered, litter=None):
         counts["frames"] += 1
-        post(("estimate", raw, filtered, counts["frames"], counts["errors"]))
+        post(("estimate", raw, filtered, counts["frames"], counts["errors"], litter))
 
     def count_error():
         counts["errors"] += 1
@@ -639,5 +768,5 @@ def perception_for_config(cfg, runner):
     return PerceptionWorker(read, settings, on_close=close, scene=lambda: runner.scene)
 
 
-__all__ = ["PROCESS_SCHED_IDLE", "PerceptionWorker", "PerceptionProcess", "SceneSlot", "Scene", "pose_from_scene", "perception_for_config",
+__all__ = ["LitterFrame", "LitterTracking", "litter_detector", "PROCESS_SCHED_IDLE", "PerceptionWorker", "PerceptionProcess", "SceneSlot", "Scene", "pose_from_scene", "perception_for_config",
            "run_frames", "synthetic_source", "recorded_source", "realsense_source", "SWITCH_INTERVAL", "PROCESS_NICE"]

@@ -1,7 +1,8 @@
 """``mission status --config ground.yaml [--once]``: a live table of both robots, at most 100 columns
 wide: a header line with the plan digest, t0 (UTC) and the plan time (or the time to t0), and the
 separation of the robots; a row per robot (link, state, flight mode, world position, age of the
-last authenticated message, GPS fix, battery); each robot's last reason below. Refreshed every
+last authenticated message, GPS fix, battery); each robot's last reason below; robot 1's litter
+tracks (mission.litter_status: position ± 1-σ, drift, last sighting), when it sends them. Refreshed every
 status_period_s until Ctrl-C. Runs alongside push, start and abort (a ground command listens on
 no port).
 
@@ -25,11 +26,13 @@ def run(args: argparse.Namespace) -> int:
 
     from mission import ground
     from mission.exitcodes import EXIT_OK, EXIT_TIMEOUT
+    from mission.litter_status import litter_lines
 
     async def operation(link, signer, config) -> int:
         robots = ground.ROBOTS
         states = {r: link.states(r) for r in robots}
         poses = {r: link.poses(r) for r in robots}
+        litter = link.litter_tracks()
 
         def table() -> str:
             now = time.monotonic()
@@ -41,7 +44,7 @@ def run(args: argparse.Namespace) -> int:
             ps = {r: poses[r].latest for r in robots}
             rows = ground.status_rows(st, ps, ages, link.alive, robots)
             lines = [ground.status_header(st, ps, time.time(), robots), ground.format_table(rows),
-                     *ground.status_reasons(st, robots)]
+                     *ground.status_reasons(st, robots), *litter_lines(litter.latest, litter.age(now), time.time())]
             refused = link.refusals.totals
             if refused:
                 from mission.link.refusals import describe

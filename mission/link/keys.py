@@ -8,6 +8,7 @@ Zenoh wildcard/reserved characters ``* $ ? #`` (so a prefix can never match anot
     {prefix}/robot{i}/state        State, on change and >= 1 Hz       (heartbeat for the ground)
     {prefix}/robot{i}/ack          PlanAck: the robot's verdict (accepted, or rejected with reasons)
     {prefix}/robot1/correction     Correction, 30 Hz, robot 1 -> robot 2
+    {prefix}/robot1/litter         LitterTracks, ~5 Hz, robot 1's tracks of the floating litter
     {prefix}/ground/plan           signed PlanMessage (put + queryable for late joiners)
     {prefix}/ground/command        signed Command (prepare / start / abort)
     {prefix}/alive/{node}          liveliness token of each node (ground, robot1, robot2)
@@ -52,6 +53,11 @@ def ack(prefix: str, robot: int) -> str:
 
 def correction(prefix: str) -> str:
     return f"{prefix}/robot1/correction"
+
+
+def litter_tracks(prefix: str) -> str:
+    """Robot 1's litter tracks (mission.litter_tracker), sealed."""
+    return f"{prefix}/robot1/litter"
 
 
 def plan(prefix: str) -> str:

@@ -370,6 +370,56 @@ class AmendmentMessage(_Message):
             raise MessageError(f"must be a JSON object, got {type(self.amendment).__name__}", "amendment")
 
 
+#: Most litter tracks one LitterTracks message carries (mission.litter_tracker keeps at most 16 by default).
+MAX_LITTER_TRACKS = 32
+
+
+def _litter_track(v: Any, name: str) -> dict:
+    """One track record of `mission.litter_tracker.LitterTrack.to_json`, checked field by field."""
+    if not isinstance(v, dict):
+        raise MessageError(f"must be a JSON object, got {type(v).__name__}", name)
+    extra = set(v) - {"id", "t", "xy", "v", "cov", "n", "last_seen", "prior", "confirmed"}
+    if extra:
+        raise MessageError(f"unknown key {sorted(extra)[0]!r}", name)
+    try:
+        cov = _vec(v.get("cov"), f"{name}.cov", 10)
+        out = {"id": _int(v.get("id"), f"{name}.id", lo=0), "t": _num(v.get("t"), f"{name}.t"),
+               "xy": list(_vec(v.get("xy"), f"{name}.xy", 2)), "v": list(_vec(v.get("v"), f"{name}.v", 2)),
+               "cov": list(cov), "n": _int(v.get("n"), f"{name}.n", lo=0),
+               "last_seen": _opt(_num, v.get("last_seen"), f"{name}.last_seen"),
+               "prior": _bool(v.get("prior", False), f"{name}.prior"),
+               "confirmed": _bool(v.get("confirmed", True), f"{name}.confirmed")}
+    except MessageError as exc:
+        raise MessageError(exc.message, exc.field) from None
+    # the upper triangle of a 4x4 covariance row by row: the diagonal is at 0, 4, 7, 9
+    if any(cov[i] < 0 for i in (0, 4, 7, 9)):
+        raise MessageError("a covariance with a negative variance", f"{name}.cov")
+    return out
+
+
+@dataclass(frozen=True)
+class LitterTracks(_Message):
+    """Robot 1's tracks of the floating litter (mission.litter_tracker), sealed like every message a
+    robot acts on (`mission.link.envelope`). `t`: robot 1's clock (Unix s) of the tracks' time; `tracks`:
+    `LitterTrack.to_json` records (world frame: xy [m], v [m/s], cov the 10 upper-triangle terms of
+    (px, py, vx, vy) [m², m²/s, m²/s²]), at most MAX_LITTER_TRACKS; `frames`: camera frames the
+    tracker has taken so far (a stalled camera shows as a count that stops)."""
+
+    TYPE: ClassVar[str] = "litter_tracks"
+    t: float
+    tracks: list = field(default_factory=list)
+    frames: int = 0
+
+    def _check(self) -> None:
+        self._set("t", _num(self.t, "t"))
+        if not isinstance(self.tracks, (list, tuple)):
+            raise MessageError(f"must be a list, got {type(self.tracks).__name__}", "tracks")
+        if len(self.tracks) > MAX_LITTER_TRACKS:
+            raise MessageError(f"more than {MAX_LITTER_TRACKS} tracks ({len(self.tracks)})", "tracks")
+        self._set("tracks", [_litter_track(tr, f"tracks[{i}]") for i, tr in enumerate(self.tracks)])
+        self._set("frames", _int(self.frames, "frames", lo=0))
+
+
 @dataclass(frozen=True)
 class PlanAck(_Message):
     """A robot's verdict on a plan, by digest (and the counter it came with), sent once its runner

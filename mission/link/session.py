@@ -46,7 +46,7 @@ from mission import compat
 from . import keys
 from .auth import AuthError, verify
 from .envelope import Opener, Refused, Sealer, auth_kind
-from .messages import AmendmentMessage, Correction, MessageError, Pose, PlanAck, State
+from .messages import AmendmentMessage, Correction, LitterTracks, MessageError, Pose, PlanAck, State
 from .refusals import Refusals
 from .settings import LinkSettings
 
@@ -62,6 +62,8 @@ INDIRECT = False
 TELEMETRY_MAX_BYTES = 4096
 #: Largest plan acknowledgement read: up to 32 reasons of 512 characters.
 ACK_MAX_BYTES = 40_000
+#: Largest litter-tracks message read: 32 tracks of ~400 bytes.
+LITTER_MAX_BYTES = 16_384
 #: Largest command read.
 COMMAND_MAX_BYTES = 4096
 #: Authentic plans waiting to be checked (the oldest is dropped beyond this).
@@ -380,6 +382,10 @@ class Link:
     def publish_ack(self, ack: PlanAck) -> None:
         self._put_sealed(keys.ack(self.prefix, ack.robot), ack.to_bytes(), realtime=False)
 
+    def publish_litter_tracks(self, msg: LitterTracks) -> None:
+        """Robot 1: its tracks of the floating litter (sealed)."""
+        self._put_sealed(keys.litter_tracks(self.prefix), msg.to_bytes(), realtime=False)
+
     def publish_amendment(self, msg: AmendmentMessage) -> None:
         """The ground: a plan amendment to both robots (sealed; mission/amendments.py)."""
         self._put_sealed(keys.amendment(self.prefix), msg.to_bytes(), realtime=False)
@@ -463,6 +469,11 @@ class Link:
     def amendments(self) -> Subscription[AmendmentMessage]:
         """The ground's plan amendments, sealed (signature, freshness, sequence checked)."""
         return self.subscribe_sealed(keys.amendment(self.prefix), AmendmentMessage.from_bytes, maxsize=16)
+
+    def litter_tracks(self) -> Subscription[LitterTracks]:
+        """Robot 1's litter tracks, sealed (signature, freshness, sequence checked)."""
+        return self.subscribe_sealed(keys.litter_tracks(self.prefix), LitterTracks.from_bytes, maxsize=16,
+                                     max_bytes=LITTER_MAX_BYTES)
 
     def corrections(self) -> Subscription[Correction]:
         return self.subscribe_sealed(keys.correction(self.prefix), Correction.from_bytes)

@@ -49,6 +49,7 @@ Several pieces: data association
 """
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass, field
 from typing import Iterable, Sequence
@@ -141,6 +142,12 @@ class LitterTrack:
         x = F @ np.concatenate([self.xy, self.v])
         P = F @ self.cov @ F.T + Q
         return x[:2], P[:2, :2]
+
+    def at(self, t: float) -> "LitterTrack":
+        """This track predicted to time `t` [s] (position, velocity and their covariance), the rest kept."""
+        F, Q = transition(float(t) - self.t, self.q)
+        x = F @ np.concatenate([self.xy, self.v])
+        return dataclasses.replace(self, t=float(t), xy=x[:2], v=x[2:], cov=F @ self.cov @ F.T + Q)
 
     @property
     def sigma_xy(self) -> float:

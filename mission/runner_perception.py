@@ -103,9 +103,9 @@ def litter_detector(settings):
     lit = getattr(settings, "litter", None)
     if lit is None or not lit.enabled:
         return None
-    from perception.litter import ColourLitterDetector
+    from perception.litter import detector_for
 
-    return ColourLitterDetector(lit)
+    return detector_for(settings)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -617,7 +617,9 @@ class LitterTracking:
             if obs and log_record is not None:
                 log_record("litter", lf.t, {"t": lf.t, "ms": round(lf.ms, 3),
                                             "detections": [d.to_json() for d in lf.detections]})
-        tracks = tracker.predict(now) if tracker.t is not None else tracker.tracks
+        # predicted to now for the link and the log, the filter itself left at its last frame (the
+        # worker's next frames were grabbed before this tick)
+        tracks = [tr.at(now) if now > tr.t else tr for tr in tracker.tracks]
         if now - self._last_sent >= self.period and tracker.t is not None:
             self._last_sent = now
             records = [tr.to_json() for tr in tracks][:32]

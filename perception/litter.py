@@ -18,6 +18,10 @@ The colour detector
     The red regions thicker than the rope (`Debug.not_rope_mask`, cue 1 of perception.classify) are
     split into connected components; each one of at least `min_pixels` image pixels is a piece.
     Cheap: a connected-components pass over the (strided) blob mask, which is empty on most frames.
+    When the estimator segmented only its rope's region of interest (perception.track), the rest of
+    the image is searched too, coarsely (every `outside_roi_stride`-th pixel: the same red test and
+    thickness cue, `perception.classify.split_blobs`), so a piece away from the rope is seen on every
+    frame, not only on the estimator's whole-image frames.
 
 Location (`locate`, one piece: its pixels)
     1. with depth: the median camera z of the piece's pixels with a depth, z_m, and its pixel centroid
@@ -71,6 +75,9 @@ class LitterDetectorSettings:
                                 max=100.0)
     depth_noise: float = setting(0.0025, "depth noise σ_z = depth_noise · z² of the sensor", unit="1/m",
                                  min=0.0, max=1.0)
+    outside_roi_stride: int = setting(4, "when the rope estimator segments only its rope's region, the rest of "
+                                      "the image is searched for litter at this stride; 0: not searched",
+                                      unit="px", min=0, max=32)
     max_range: float = setting(15.0, "farthest piece located (a ray grazing the water locates nothing)",
                                unit="m", min=0.1, max=1000.0)
 
@@ -117,22 +124,62 @@ class LitterDetector(Protocol):
 
 @dataclass
 class ColourLitterDetector:
-    """The red regions the rope estimator classified as not rope (module docstring)."""
+    """The red regions the rope estimator classified as not rope (module docstring). `segmentation`
+    and `blob_half_width` [m] are the estimator's (perception.settings: its red and its rope/blob
+    bound), for the search outside its region of interest; None: the defaults."""
 
     settings: LitterDetectorSettings = field(default_factory=LitterDetectorSettings)
+    segmentation: Any = None
+    blob_half_width: float = 0.02
 
     def detect(self, frame: Any, debug: Any = None) -> list[LitterDetection]:
+        s = self.settings
+        if not s.enabled or debug is None:
+            return []
+        surface_z = getattr(debug, "surface_z", math.nan)
+        out = []
+        roi = debug.roi
+        if debug.not_rope_mask is not None:
+            origin = (0, 0) if roi is None else (int(roi[0]), int(roi[1]))
+            out += self._components(frame, debug.not_rope_mask, int(debug.mask_stride), origin, surface_z)
+        if roi is not None and s.outside_roi_stride > 0:
+            # the estimator segmented its rope's region only: the rest of the image, coarsely (litter
+            # away from the rope; a piece reaching into the region is the region's)
+            out += self._outside(frame, roi, surface_z)
+        return out
+
+    def _outside(self, frame: Any, roi, surface_z: float) -> list[LitterDetection]:
+        import dataclasses
+
+
+        from perception.classify import split_blobs
+        from perception.segment import red_mask
+
+        if self.segmentation is None:
+            from perception.settings import SegmentationSettings
+
+            self.segmentation = SegmentationSettings()
+        st = int(self.settings.outside_roi_stride)
+        mask = red_mask(frame.rgb, dataclasses.replace(self.segmentation, stride=st))
+        blob = split_blobs(mask, frame.depth, float(frame.depth_scale), float(frame.K[0, 0]), st, (0, 0),
+                           self.blob_half_width)
+        if not blob.any():
+            return []
+        u0, v0, u1, v1 = roi
+        found = self._components(frame, blob, st, (0, 0), surface_z, keep=lambda box: not (
+            box[0] < u1 and box[2] > u0 and box[1] < v1 and box[3] > v0))
+        return found
+
+    def _components(self, frame: Any, blob: np.ndarray, stride: int, origin, surface_z: float,
+                    keep=None) -> list[LitterDetection]:
+        """Each connected component of a blob mask (mask pixel (i, j) = image pixel origin + stride·(j, i))
+        of at least `min_pixels` image pixels, located (`locate`); `keep(box)`: which to locate."""
         import cv2
 
         s = self.settings
-        if not s.enabled or debug is None or debug.not_rope_mask is None:
-            return []
-        blob = debug.not_rope_mask
-        stride = int(debug.mask_stride)
-        u0, v0 = (0, 0) if debug.roi is None else (int(debug.roi[0]), int(debug.roi[1]))
         bx, by, bw, bh = cv2.boundingRect(blob)           # the components of the blobs' box only
         n, labels, stats, _ = cv2.connectedComponentsWithStats(blob[by:by + bh, bx:bx + bw], connectivity=8)
-        u0, v0 = u0 + stride * bx, v0 + stride * by
+        u0, v0 = origin[0] + stride * bx, origin[1] + stride * by
         out = []
         min_area = max(1, int(math.ceil(s.min_pixels / (stride * stride))))
         for k in range(1, n):
@@ -140,13 +187,22 @@ class ColourLitterDetector:
                 continue
             x, y, w, h = (int(stats[k, i]) for i in (cv2.CC_STAT_LEFT, cv2.CC_STAT_TOP, cv2.CC_STAT_WIDTH,
                                                          cv2.CC_STAT_HEIGHT))
+            if keep is not None and not keep((u0 + stride * x, v0 + stride * y, u0 + stride * (x + w),
+                                              v0 + stride * (y + h))):
+                continue
             ii, jj = np.nonzero(labels[y:y + h, x:x + w] == k)
             us = u0 + stride * (jj + x)
             vs = v0 + stride * (ii + y)
-            det = locate(frame, us, vs, s, surface_z=getattr(debug, "surface_z", math.nan), pixel_area=stride * stride)
+            det = locate(frame, us, vs, s, surface_z=surface_z, pixel_area=stride * stride)
             if det is not None:
                 out.append(det)
         return out
+
+
+def detector_for(settings: Any) -> ColourLitterDetector:
+    """The colour detector of a `perception.settings.PerceptionSettings` (its `litter` keys, its red and
+    its rope/blob bound)."""
+    return ColourLitterDetector(settings.litter, settings.segmentation, settings.quality.blob_half_width)
 
 
 def locate(frame: Any, us: np.ndarray, vs: np.ndarray, s: LitterDetectorSettings, surface_z: float = math.nan,
@@ -214,4 +270,5 @@ def _cross_columns(w: np.ndarray) -> np.ndarray:
     return np.array([[0.0, z, -y], [-z, 0.0, x], [y, -x, 0.0]])
 
 
-__all__ = ["LitterDetection", "LitterDetector", "ColourLitterDetector", "LitterDetectorSettings", "locate"]
+__all__ = ["LitterDetection", "LitterDetector", "ColourLitterDetector", "LitterDetectorSettings", "locate",
+           "detector_for"]

@@ -197,3 +197,25 @@ def test_mission_estimate_reports_the_litter_per_frame_and_the_overlay_boxes_it(
     lime = [np.count_nonzero((img[..., 1] > 200) & (img[..., 0] < 80) & (img[..., 2] < 80))
             for img in (cv2.imread(str(tmp_path / "ov" / f"frame_{i:05d}.png")) for i in (0, 3))]
     assert lime[0] > 100 and lime[1] < lime[0] / 10
+
+
+def test_a_piece_away_from_the_rope_is_seen_while_the_estimator_segments_only_the_ropes_region(scene):
+    """After a good frame the estimator segments only its rope's region (perception.track): the detector
+    searches the rest of the image itself (coarsely), on every frame."""
+    ps, cam, a1, a2, T = scene
+    truth = HOOK[:2] + 0.45 * X_T - 0.5 * Y_T
+    pipe = RopePipeline(ps)
+    detector = ColourLitterDetector(LitterDetectorSettings(), ps.segmentation, ps.quality.blob_half_width)
+    found = []
+    for k in range(3):
+        frame = cam.render(T, a1, a2, 2.8, litter=[sphere(truth)], rng=k, t=k / 30)
+        frame.t = k / 30
+        pipe.process(frame)
+        found.append((pipe.debug.roi, detector.detect(frame, pipe.debug)))
+    roi, dets = found[-1]
+    assert roi is not None and not (roi[0] <= dets[0].uv[0] < roi[2] and roi[1] <= dets[0].uv[1] < roi[3])
+    for _, dets in found:
+        (d,) = dets
+        assert np.linalg.norm(d.xy - truth) < 0.04 and mahalanobis2(d, truth) < 9.21
+    off = ColourLitterDetector(LitterDetectorSettings(outside_roi_stride=0)).detect(frame, pipe.debug)
+    assert off == []                                        # without the search: not seen on this frame

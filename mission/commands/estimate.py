@@ -59,7 +59,7 @@ def _parse_select(text: str | None, n: int) -> list[int]:
 
 def run(args: argparse.Namespace) -> int:
     from perception.kalman import ShapeKalman
-    from perception.litter import ColourLitterDetector
+    from perception.litter import detector_for
     from perception.pipeline import RopePipeline
     from perception.settings import PerceptionSettings
     from perception.sources.recorded import RecordedSource
@@ -74,7 +74,7 @@ def run(args: argparse.Namespace) -> int:
         settings = settings.replace(rope_length=source.rope_length)
         pipeline = RopePipeline(settings)
         kalman = ShapeKalman(settings.kalman)
-        detector = ColourLitterDetector(settings.litter)
+        detector = detector_for(settings)
         chosen = set(_parse_select(args.select, len(source)))
         n_ok = 0
         for i, frame in enumerate(source):

@@ -1,0 +1,93 @@
+"""Robot 1's litter in the runner (mission.runner_perception): the camera worker (the real thread worker:
+rendered frames -> the rope estimator -> the litter detector) feeds `LitterTracking`, which tracks the
+drifting piece from the plan's prior and hands its tracks to the link and the flight log."""
+from __future__ import annotations
+
+import dataclasses
+import math
+import time
+from types import SimpleNamespace
+
+import numpy as np
+
+from mission.flightlog import FlightLog, read_records
+from mission.link.messages import LitterTracks
+from mission.litter_tracker import LitterTrackerSettings
+from mission.runner_perception import LitterTracking, PerceptionWorker
+from perception.settings import PerceptionSettings
+from perception.sources.synthetic import SyntheticCamera, attachments_for, robot1_position
+
+PSI = 0.3
+HOOK = np.array([1.0, 2.0, 0.08])
+X_T = np.array([math.cos(PSI), math.sin(PSI)])
+DRIFT = 0.25 * X_T                      # m/s: the current carries the piece across under the rope
+
+
+def small_settings() -> PerceptionSettings:
+    ps = PerceptionSettings()
+    syn = dataclasses.replace(ps.synthetic, width=320, height=240, fx=307.5, fy=307.5, cx=160.0, cy=120.0)
+    return ps.replace(synthetic=syn)
+
+
+def test_the_runner_tracks_the_drifting_piece_from_the_plans_prior_and_publishes_and_logs_it(tmp_path):
+    ps = small_settings()
+    cam = SyntheticCamera(ps)
+    a1, a2 = attachments_for(HOOK, 1.5, PSI, 2.8)
+    T = cam.camera_pose(robot1_position(a1), PSI)
+    t_start = time.time()
+    start_xy = HOOK[:2] - 0.3 * X_T
+
+    def truth(t: float) -> np.ndarray:
+        return start_xy + DRIFT * (t - t_start)
+
+    rng = np.random.default_rng(0)
+
+    def read_frame():
+        t = time.time()
+        return cam.render(T, a1, a2, 2.8, litter=[np.array([*truth(t), 0.0])], rng=rng, t=t - t_start)
+
+    worker = PerceptionWorker(read_frame, ps, rate_hz=15.0)
+    # the plan's prior: 0.6 m off, stated with 1 m uncertainty
+    plan = SimpleNamespace(litter_priors=[{"xy": list(start_xy + (0.4, -0.45)), "sigma": 1.0}])
+    tracking = LitterTracking(LitterTrackerSettings(), period=0.2)
+    sent: list[LitterTracks] = []
+    with FlightLog(tmp_path, prefix="robot1") as flog:
+        worker.start()
+        try:
+            deadline = time.time() + 2.5
+            while time.time() < deadline:
+                now = time.time()
+                tracks = tracking.step(now, worker, plan, t_start, sent.append, flog.log)
+                time.sleep(0.02)                        # the runner's 50 Hz loop
+        finally:
+            worker.close()
+        path = flog.path
+    assert tracking.frames >= 10 and tracking.detections >= 0.8 * tracking.frames
+    (tr,) = [tr for tr in tracks if tr.confirmed]
+    assert tr.prior and tr.id == 1
+    err = float(np.linalg.norm(tr.xy - truth(tr.t)))
+    assert err < 0.05, err
+    assert np.linalg.norm(tr.v - DRIFT) < 0.12, tr.v
+    # on the link, at its period; in the flight log, the tracks and the detections
+    assert 8 <= len(sent) <= 14 and all(isinstance(m, LitterTracks) for m in sent)
+    assert sent[-1].tracks[0]["id"] == 1 and sent[-1].frames == tracking.frames
+    records = list(read_records(path))
+    topics = {topic for topic, _, _ in records}
+    assert {"litter", "litter_tracks"} <= topics
+    dets = [r for topic, _, r in records if topic == "litter"]
+    assert all(len(r["detections"]) == 1 and r["detections"][0]["method"] == "depth" for r in dets)
+    assert max(r["ms"] for r in dets) < 50.0
+
+
+def test_a_plan_with_other_priors_starts_the_tracks_again_an_amendment_keeping_them_does_not():
+    tracking = LitterTracking(LitterTrackerSettings())
+    idle = SimpleNamespace(litter_frames=lambda: [])
+    p1 = SimpleNamespace(litter_priors=[{"xy": [0.0, 0.0], "sigma": 0.5}])
+    tracking.step(10.0, idle, p1, 10.0)
+    first = tracking.tracker
+    tracking.step(10.5, idle, SimpleNamespace(litter_priors=[{"xy": [0.0, 0.0], "sigma": 0.5}]), 10.0)
+    assert tracking.tracker is first                         # same priors (an amended plan): same tracks
+    (tr,) = tracking.step(11.0, idle, SimpleNamespace(litter_priors=[{"xy": [5.0, 1.0], "sigma": 0.0}]), 11.0)
+    assert tracking.tracker is not first and np.allclose(tr.xy, (5.0, 1.0))
+    assert math.isclose(tr.sigma_xy, LitterTracking.MIN_PRIOR_SIGMA)   # a σ of 0 is taken as the floor
+    assert tracking.step(12.0, idle, None, None) == []       # no plan: no priors, nothing tracked

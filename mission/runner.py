@@ -23,7 +23,9 @@ deadlines rather than bursting), in this order:
 5. publish: pose (world frame, wall-clock stamped) every tick, State on every change / published
    event and at 1 Hz, Correction to robot 2 (robot 1, servo on, <= 30 Hz), the plan verdict (PlanAck:
    acceptance, or rejection with the core's reasons) when the core has checked a plan
-   (`mission.link.verdicts.PlanVerdicts`; a plan delivered again is answered by the link at once);
+   (`mission.link.verdicts.PlanVerdicts`; a plan delivered again is answered by the link at once),
+   and the verdicts on amendments in flight (`mission.runner_amend.AmendmentIntake`: vetted in a
+   worker process, never in this loop);
 6. the flight log (MCAP): the decision's records, plus loop timing, servo and estimate records.
 
 Never fighting the pilot is the core's rule (mode switch while commanding -> passive, no setpoint,
@@ -79,6 +81,7 @@ from mission.link.receivers import CommandReceiver, PlanReceiver
 from mission.observation import Abort, ActionFailure, Command, Correction, Observation, PeerPose
 from mission.runner_adapt import (DeadlineSchedule, FrameCache, JitterStats, PeerHaltWatch, RateLimiter,
                                   command_from_message, gps_fix_name, setpoint_to_ned, telemetry_from_state)
+from mission.runner_amend import AmendmentIntake
 from mission.runner_perception import Scene
 from mission.runner_core import (COMMANDING, MAX_VERDICTS, PLAN_STATES, Action, Decision, RunnerCore,
                                  State as CoreState)
@@ -182,6 +185,8 @@ class Runner:
         self.cfg = cfg
         self.robot, self.peer = cfg.robot, 3 - cfg.robot
         self.core = RunnerCore(cfg.core_settings())
+        # amendments in flight: off the link, vetted in a worker process, handed to the core
+        self.amend = AmendmentIntake(cfg.robot, self.core.settings.limits, self.core.settings.rope_constants)
         self.frames = FrameCache(cfg.world_origin)
         self.peer_watch = PeerHaltWatch(self.peer)
         self.jitter = JitterStats()            # lateness of each tick's wake-up after its deadline (s)
@@ -350,6 +355,7 @@ class Runner:
         self._peer_state = link.states(self.peer)
         self._peer_acks = link.acks(self.peer)      # the peer's plan verdicts: a plan is held only when both pass
         self._corr_sub = link.corrections() if self.robot == 2 else None
+        self.amend.start(link)
         self._actions = asyncio.Queue()
         workers = [asyncio.create_task(self._action_worker(vehicle), name=f"robot{self.robot}:actions"),
                    asyncio.create_task(self._connect(vehicle, stop), name=f"robot{self.robot}:connect")]
@@ -380,6 +386,7 @@ class Runner:
             self.stop_cause = self.stop_cause or StopCause.STOP_REQUESTED
         finally:
             await self._end_workers(workers)
+            self.amend.close()
 
     async def _end_workers(self, workers: list[asyncio.Task]) -> None:
         """Cancel the loop's workers and wait for them, bounded: a worker that does not end within
@@ -456,7 +463,9 @@ class Runner:
         return Observation(telemetry=tel, peer=peer, peer_alive=alive,
                            peer_clock_offset=self.clock_offset.agreed(), correction=correction,
                            commands=tuple(cmds), plan=self._plans.plan, failed_actions=failures,
-                           peer_plan_votes=self._peer_votes_now(st), fault=self._fault)
+                           peer_plan_votes=self._peer_votes_now(st), fault=self._fault,
+                           amendment=self.amend.poll(self.core),
+                           peer_plan_digest=st.plan_digest if st is not None else None)
 
     def _peer_votes_now(self, st) -> dict[str, bool]:
         """The peer's verdicts by digest: its PlanAcks (latest per digest) and the plan its State says
@@ -663,6 +672,8 @@ class Runner:
                 ack = self.plan_verdicts.record(ev.kind, ev.data, ev.reason, counter)
                 if ack is not None:
                     link.publish_ack(ack)
+        for ack in self.amend.acks(decision.events, self.core.staged_amendment, now_mono):
+            link.publish_ack(ack)      # the amendment votes the peer's core waits for
         if publish_now or now_mono - self._last_state_pub >= STATE_PERIOD:
             self._publish_state(link, state, tel, now)
             self._last_state_pub = now_mono

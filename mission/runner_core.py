@@ -291,6 +291,11 @@ class RunnerCore:
         """The plan checked and passed by this core, waiting for the peer's verdict (None: none)."""
         return self._staged[1] if self._staged is not None else None
 
+    @property
+    def staged_amendment(self) -> Optional[str]:
+        """The digest of the amendment this core voted for and waits to switch to (None: none)."""
+        return self._amend.digest if self._amend is not None else None
+
     def plan_votes(self) -> dict[str, bool]:
         """This core's verdicts by digest, as the peer's core takes them (`Observation.peer_plan_votes`):
         True for a plan it passed (staged or held), False for one it refused."""

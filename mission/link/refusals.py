@@ -19,7 +19,7 @@ log = logging.getLogger("mission.link")
 
 #: The last chunk of a key expression -> what its messages are called in a refusal count.
 NOUNS = {"pose": "poses", "state": "states", "ack": "plan acks", "correction": "corrections", "plan": "plans",
-         "command": "commands"}
+         "command": "commands", "amendment": "amendments"}
 
 
 def noun(key_expr: str) -> str:

@@ -177,6 +177,8 @@ class MockAutopilot:
         self.setpoints_received = 0
         self.last_setpoint: px4.Setpoint | None = None
         self.last_setpoint_time: float | None = None  # time.monotonic() of its arrival
+        #: (time.monotonic() of arrival, NED position) of the latest setpoints, for gap measurements
+        self.setpoint_log: collections.deque[tuple[float, tuple]] = collections.deque(maxlen=30000)
         #: the latest MAV_CMD ids received and STATUSTEXTs sent (bounded: a mock may run for hours)
         self.commands_received: collections.deque[int] = collections.deque(maxlen=1000)
         self.statustexts: collections.deque[str] = collections.deque(maxlen=1000)
@@ -453,6 +455,7 @@ class MockAutopilot:
                     self.setpoints_received += 1
                     self.last_setpoint = sp
                     self.last_setpoint_time = time.monotonic()
+                    self.setpoint_log.append((self.last_setpoint_time, (msg.x, msg.y, msg.z)))
         elif mid in (M.MAVLINK_MSG_ID_COMMAND_LONG, M.MAVLINK_MSG_ID_COMMAND_INT):
             if self._for_me(msg):
                 self._command(msg)

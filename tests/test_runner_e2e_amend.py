@@ -1,0 +1,147 @@
+"""Two real runners accept a plan amendment while executing (real MAVSDK, two mock PX4s, real Zenoh on
+loopback, the ground's amendment sealed by its own Link): both vote, both switch at its switch time,
+the mocks see no setpoint gap over 25 ms while the amendment is vetted and flown, and the robots
+fly the amended plan. Before it, an attacker without the key (its own raw Zenoh client,
+tests/fixtures/attacker.py) puts a forged amendment that would move both robots 1.5 m sideways:
+neither votes for it nor switches, and the link counts it refused."""
+import asyncio
+import time
+
+import numpy as np
+import pytest
+
+from mission import ground
+from mission.ground_replan import amendment_message, publish_amendment
+from mission.link import keys
+from mission.link.auth import sign
+from mission.link.session import Link
+from planner.replan import Amendment, LitterPrediction, amend
+from tests.fixtures.attacker import Attacker
+from tests.runner_e2e_rig import Track, fly_to_ready, make_robot, sample_truth, short_plan, wait_until
+
+pytestmark = [pytest.mark.slow, pytest.mark.timeout(120), pytest.mark.usefixtures("no_python_thread_leak")]
+
+#: largest gap between two new setpoints the mock accepts (s)
+MAX_GAP = 0.025
+
+
+def _gaps(ap, t_from: float, t_to: float) -> np.ndarray:
+    """Gaps (s) between the arrivals of NEW setpoints (position changed) at the mock in [t_from, t_to]
+    (monotonic): MAVSDK's own re-sends of the last setpoint do not count as setpoints."""
+    log = [(t, p) for t, p in list(ap.setpoint_log) if t_from <= t <= t_to]
+    times = [t for (t, p), (_, q) in zip(log[1:], log) if p != q]
+    return np.diff(times)
+
+
+def _forged(a: Amendment, prefix: str) -> bytes:
+    """What an attacker without the key makes of an amendment it read: the same header and body, a MAC
+    under its own key."""
+    shifted = Amendment(**{**a.__dict__, "shift": a.shift + np.array([0.0, 1.5]), "plan": None})
+    msg = amendment_message(shifted)
+    head = b"%d %.6f\n" % (int(time.time() * 1e6), time.time())
+    return sign(b"\x07" * 32, keys.amendment(prefix), head + msg.to_bytes()), msg.digest
+
+
+async def test_both_runners_switch_to_an_amendment_in_flight_without_a_setpoint_gap(
+        mock_vehicle_factory, link_net, tmp_path):
+    plan = short_plan()
+    digest = plan.digest()
+    rigs = {r: make_robot(r, plan, mock_vehicle_factory, link_net, tmp_path) for r in (1, 2)}
+    signer = ground.GroundSigner.from_settings(link_net.settings("ground"))
+    track, sampler = Track(), None
+    async with Link(link_net.settings("ground"), "ground") as glink:
+        acks = {r: glink.acks(r) for r in (1, 2)}
+        for rig in rigs.values():
+            rig.start(connect_timeout=20.0)
+        try:
+            await fly_to_ready(rigs, glink, signer, plan)
+            sampler = asyncio.create_task(sample_truth(rigs, track))
+            t0 = await ground.start(glink, signer, lead_s=1.0, timeout=20.0, confirm_timeout=3.0)
+            await wait_until(lambda: time.time() - t0 > 0.8, 5.0, "plan time 0.8 s")
+            # the litter 0.4 m east of where the plan expects it, drifting 0.05 m/s north-west
+            litter = np.asarray(plan.scenario["litter"][:2], float) + [0.4, 0.0]
+
+            def amendment() -> Amendment:
+                now = time.time()
+                a = amend(plan, LitterPrediction(now, litter, np.array([0.05, 0.05])), now, t0=t0,
+                          base_digest=digest)
+                assert isinstance(a, Amendment), a
+                return a
+
+            # first the attacker's forgery, then the ground's own amendment
+            with Attacker([link_net.endpoint("robot1"), link_net.endpoint("robot2")]) as att:
+                await asyncio.sleep(0.3)
+                forged, forged_digest = _forged(amendment(), link_net.prefix)
+                for _ in range(3):
+                    att.put(keys.amendment(link_net.prefix), forged, block=True)
+                    await asyncio.sleep(0.05)
+            a = amendment()
+            m0 = time.monotonic()
+            sent_at = time.time()
+            publish_amendment(glink, a)
+            votes = {}
+
+            def both_voted():
+                for r in (1, 2):
+                    for ack in acks[r].drain():
+                        votes.setdefault((r, ack.digest), (ack.accepted, time.time() - sent_at))
+                return all((r, a.digest()) in votes for r in (1, 2))
+
+            await wait_until(both_voted, 3.0, "both robots' votes on the amendment")
+            await wait_until(lambda: all(rig.runner.core.plan_digest == a.digest() for rig in rigs.values()),
+                             a.switch_time + 2.0 - (time.time() - t0),
+                             f"both robots on the amended plan (votes {votes}, switch at {a.switch_time:.2f} s, "
+                             f"sent at {sent_at - t0:.2f} s; "
+                             f"{[(rig.runner.core.plan_digest[:8], rig.runner.reason) for rig in rigs.values()]})")
+            m_switch = time.monotonic()
+            await wait_until(lambda: all(r.runner.state.value == "finished" for r in rigs.values()),
+                             plan.duration + 5.0, "both robots finished")
+        finally:
+            if sampler is not None:
+                sampler.cancel()
+                await asyncio.gather(sampler, return_exceptions=True)
+            summaries = {r: await rig.finish() for r, rig in rigs.items()}
+
+    # -- both accepted the real amendment, quickly; nobody voted for the forgery
+    for r in (1, 2):
+        accepted, after = votes[(r, a.digest())]
+        assert accepted, f"robot{r} refused the amendment"
+        assert after < a.switch_time - (sent_at - t0) - 0.3, f"robot{r} voted {after:.2f} s after the send"
+        assert (r, forged_digest) not in votes, votes
+        assert summaries[r].plan_digest == a.digest()
+        refused = rigs[r].runner.refusals.totals
+        assert sum(n for k, n in refused.items() if "amendment" in k) >= 3, refused
+
+    # -- the switch in the flight logs: same plan time on both, at the switch sample
+    from mission.flightlog import read_records
+
+    switched = {}
+    for r in (1, 2):
+        recs = [rec for topic, _, rec in read_records(summaries[r].log_path) if topic == "events"]
+        (ev,) = [e for e in recs if e.get("kind") == "amendment_switched"]
+        switched[r] = ev["plan_time"]
+        assert not [e for e in recs if e.get("kind") == "amendment_checked" and e.get("digest") != a.digest()]
+    for r in (1, 2):      # on the first tick at or after the switch time (50 Hz; a tick may be late under load)
+        assert a.switch_time <= switched[r] < a.switch_time + 0.05, switched
+
+    # -- no setpoint gap over 25 ms at either mock, from the send through the switch and after it
+    for r in (1, 2):
+        gaps = _gaps(rigs[r].ap, m0 - 0.2, m_switch + 1.0)
+        baseline = _gaps(rigs[r].ap, m0 - 2.2, m0 - 1.0)    # the same run before any amendment (and attack)
+        assert gaps.size > 50
+        assert gaps.max() <= MAX_GAP, (
+            f"robot{r}: setpoint gap {gaps.max() * 1000:.1f} ms (p99 {np.percentile(gaps, 99) * 1000:.1f} ms) from "
+            f"the amendment's send to 1 s after its switch; before it, in the same run, the largest gap was "
+            f"{baseline.max() * 1000:.1f} ms (a timing test: re-run it alone on a loaded machine)")
+
+    # -- after the switch the robots fly the amended plan, not the offline one
+    t, p = track.arrays()
+    after = (t >= t0 + a.ramp_end) & (t <= t0 + plan.duration - 0.5)
+    assert after.sum() > 20
+    tau = t[after] - t0
+    for r in (1, 2):
+        amended = np.array([a.plan.robot(r).sample(x)[0] for x in tau])
+        offline = np.array([plan.robot(r).sample(x)[0] for x in tau])
+        err_new = np.sqrt(np.mean(np.sum((p[r][after] - amended) ** 2, axis=1)))
+        err_old = np.sqrt(np.mean(np.sum((p[r][after] - offline) ** 2, axis=1)))
+        assert err_new < 0.12 and err_old > 2 * err_new, (r, err_new, err_old)

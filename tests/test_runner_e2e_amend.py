@@ -59,7 +59,7 @@ async def test_both_runners_switch_to_an_amendment_in_flight_without_a_setpoint_
             t0 = await ground.start(glink, signer, lead_s=1.0, timeout=20.0, confirm_timeout=3.0)
             await wait_until(lambda: time.time() - t0 > 0.8, 5.0, "plan time 0.8 s")
             # the litter 0.4 m east of where the plan expects it, drifting 0.05 m/s north-west
-            litter = np.asarray(plan.scenario["litter"][:2], float) + [0.4, 0.0]
+            litter = plan.litter_prior_arrays()[0][0] + [0.4, 0.0]
 
             def amendment() -> Amendment:
                 now = time.time()

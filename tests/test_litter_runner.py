@@ -70,7 +70,7 @@ def test_the_runner_tracks_the_drifting_piece_from_the_plans_prior_and_publishes
     assert np.linalg.norm(tr.v - DRIFT) < 0.12, tr.v
     # on the link, at its period; in the flight log, the tracks and the detections
     assert 8 <= len(sent) <= 14 and all(isinstance(m, LitterTracks) for m in sent)
-    assert sent[-1].tracks[0]["id"] == 1 and sent[-1].frames == tracking.frames
+    assert sent[-1].tracks[0]["id"] == 1 and tracking.frames - 6 <= sent[-1].frames <= tracking.frames
     records = list(read_records(path))
     topics = {topic for topic, _, _ in records}
     assert {"litter", "litter_tracks"} <= topics

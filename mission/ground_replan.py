@@ -101,4 +101,69 @@ class GroundReplanner:
         return result
 
 
-__all__ = ["GroundReplanner", "amendment_message", "publish_amendment"]
+
+
+
+# --------------------------------------------------------------------------------------------------
+# The ground's loop in flight (the shell around GroundReplanner)
+# --------------------------------------------------------------------------------------------------
+@dataclass
+class SentAmendment:
+    """What the ground sent and what became of it (for the summary and the figures)."""
+
+    t: float                           # wall clock when sent [s]
+    amendment: Amendment
+    votes: dict = field(default_factory=dict)     # robot -> (accepted, seconds after the send)
+    flown: bool = False
+
+    def record(self) -> dict:
+        return {"t": self.t, "digest": self.amendment.digest(), "amendment": self.amendment.to_dict(),
+                "votes": {str(r): {"accepted": v[0], "after_s": v[1]} for r, v in self.votes.items()},
+                "flown": self.flown}
+
+
+async def replan_in_flight(link, replanner: GroundReplanner, stop, *, period: float = 0.1,
+                           max_track_age: float = 1.0, clock=None) -> list[SentAmendment]:
+    """Until `stop` (an asyncio.Event) is set: robot 1's litter tracks in, amendments out (one in
+    flight at a time, `GroundReplanner`); the robots' States and PlanAcks say what became of each.
+    Returns what was sent. Tracks older than `max_track_age` s are not acted on."""
+    import asyncio
+    import time
+
+    from mission.litter_tracker import LitterTrack
+
+    clock = clock or time.time
+    tracks_sub = link.litter_tracks()
+    states = {r: link.states(r) for r in (1, 2)}
+    acks = {r: link.acks(r) for r in (1, 2)}
+    sent: list[SentAmendment] = []
+    refused: set[str] = set()
+    try:
+        while not stop.is_set():
+            now = clock()
+            for r in (1, 2):
+                for ack in acks[r].drain():
+                    for s in sent:
+                        if s.amendment.digest() == ack.digest:
+                            s.votes.setdefault(r, (bool(ack.accepted), now - s.t))
+                    if not ack.accepted:
+                        refused.add(ack.digest)
+            digests = {r: (st.latest.plan_digest if st.latest is not None else None) for r, st in states.items()}
+            msg = tracks_sub.latest
+            tracks = []
+            if msg is not None and now - msg.t <= max_track_age:
+                tracks = [LitterTrack.from_json(d) for d in msg.tracks if d.get("confirmed", True)]
+            a = replanner.step(now, tracks, digests, sorted(refused))
+            for s in sent:
+                s.flown = s.flown or any(f is s.amendment for f in replanner.flown)
+            if a is not None:
+                publish_amendment(link, a)
+                sent.append(SentAmendment(now, a))
+            await asyncio.sleep(period)
+    finally:
+        tracks_sub.close()
+        for sub in (*states.values(), *acks.values()):
+            sub.close()
+    return sent
+
+__all__ = ["GroundReplanner", "SentAmendment", "amendment_message", "publish_amendment", "replan_in_flight"]

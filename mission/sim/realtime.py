@@ -83,6 +83,7 @@ class RealtimeOptions:
     plan: Any = None                      # an already computed planner.plan.Plan of this scenario
     stop_after: Optional[float] = None    # s of plan time after which to stop (None: plan + margin)
     foxglove_port: Optional[int] = None   # a live Foxglove view (WebSocket on 127.0.0.1:PORT; 0: any free port)
+    replan: bool = True                   # the ground re-plans in flight on robot 1's litter tracks
 
 
 # -- small pure helpers ---------------------------------------------------------------------------
@@ -267,6 +268,7 @@ class RealtimeSimulation:
         self.plan = self.opt.plan
         self.failures: list[str] = []
         self.extra_events: list[dict] = []
+        self.amendments: list[dict] = []          # what the ground's replanner sent (mission.ground_replan)
         self.interrupted: Optional[str] = None
         self.t0: Optional[float] = None
         self.stop_wall: Optional[float] = None
@@ -407,7 +409,8 @@ class RealtimeSimulation:
             try:
                 if not await until_stopped(self._on_link(stop, self.opt.connect_timeout + 30.0), "connect"):
                     raise ground.RobotTimeout("the runners did not come up on the link in time", [1, 2])
-                await until_stopped(ground.push_plan(link, self.plan.to_dict(), signer, cfg.ack_timeout_s), "push")
+                pushed = await until_stopped(ground.push_plan(link, self.plan.to_dict(), signer, cfg.ack_timeout_s),
+                                             "push")
                 if not await until_stopped(self._airborne(link, stop, self.opt.ready_timeout), "take-off"):
                     raise ground.RobotTimeout("the robots did not take off and hover in time", [1, 2])
                 self.t0 = await until_stopped(
@@ -416,7 +419,7 @@ class RealtimeSimulation:
                 link.session.put(control_key(run.prefix), json.dumps({"t0": self.t0}).encode())
                 self.extra_events.append({"t": time.time(), "robot": None, "what": "start",
                                           "reason": f"t0 = {self.t0:.3f}"})
-                await self._execute(link, sup, stop, end)
+                await self._execute_replanning(link, sup, stop, end, pushed.digest)
             except _Stopped as exc:
                 log.warning("run stopped during %s", exc)
             except (ground.RobotTimeout, ground.RobotFailed) as exc:
@@ -479,6 +482,30 @@ class RealtimeSimulation:
                 await asyncio.sleep(0.2)
         finally:
             bar.close()
+
+    async def _execute_replanning(self, link, sup: Supervisor, stop: asyncio.Event, end: float, digest: str) -> None:
+        """`_execute`, with the ground's replanner in flight alongside (mission.ground_replan) when
+        `replan` is on: robot 1's litter tracks in, amendments out."""
+        if not self.opt.replan:
+            await self._execute(link, sup, stop, end)
+            return
+        from mission.ground_replan import GroundReplanner, replan_in_flight
+
+        done = asyncio.Event()
+        replanner = GroundReplanner(self.plan, digest, self.t0)
+        task = asyncio.ensure_future(replan_in_flight(link, replanner, done))
+        try:
+            await self._execute(link, sup, stop, end)
+        finally:
+            done.set()
+            sent = (await asyncio.gather(task, return_exceptions=True))[0]
+            if isinstance(sent, BaseException):
+                self.failures.append(f"ground: the replanner failed: {sent!r}")
+            else:
+                self.amendments = [s.record() for s in sent]
+                self.extra_events += [{"t": s.t, "robot": None, "what": "amendment",
+                                       "reason": f"amendment {s.amendment.digest()[:12]} sent (switch at "
+                                                 f"{s.amendment.switch_time:.2f} s)"} for s in sent]
 
     async def _execute(self, link, sup: Supervisor, stop: asyncio.Event, end: float) -> None:
         """From t0 until the plan's end + margin, or until both robots stopped: fire scripted kills."""
@@ -603,17 +630,35 @@ class RealtimeSimulation:
         meta = dict(base, stop_wall=self.stop_wall, camera=self.sim.camera.enabled,
                     w=float(self.scenario.weights.w), world_origin=[o.lat_deg, o.lon_deg, o.alt_m],
                     attach_offset=float(self.scenario.rope.attach_offset))
-        rec = build_recording(truth, tmeta, self.plan, self.t0, logs, self.scenario.rope.length,
+        from mission.sim.replan_report import flown_plan
+        flown = flown_plan(self.plan, logs)         # the references are the plan flown, amendments included
+        rec = build_recording(truth, tmeta, flown, self.t0, logs, self.scenario.rope.length,
                               self.scenario.rope.attach_offset, meta, self.extra_events)
         rec.meta["outcome"] = self._outcome(rec)
         summary = write_all(rec, out, figures=self.opt.figures and len(rec) > 1)
         summary.update(base)
+        summary["replan"] = self._replan_outputs(rec, flown, logs, out)
         summary["outcome"] = rec.meta["outcome"]
         summary["final_modes"] = tmeta["final_modes"]
         summary["world_loop"] = tmeta.get("world_loop")
         from mission.sim.report import write_summary
         write_summary(summary, out)
         return summary
+
+    def _replan_outputs(self, rec, flown, logs: dict, out: Path) -> dict:
+        """The amendments sent and flown, and replan.png (mission.sim.replan_report) when there was litter."""
+        from mission.sim.replan_report import amendment_switches, litter_estimates, write_litter_figure
+
+        switches = amendment_switches(logs)
+        tracks = litter_estimates(logs, self.t0)
+        figure = None
+        if self.opt.figures and len(rec) > 1 and (switches or tracks or self.amendments):
+            t = rec["t"]
+            keep = (t >= 0.0) & (t <= float(self.plan.duration))
+            figure = str(write_litter_figure(out / "replan.png", self.plan, flown, switches, tracks, t[keep],
+                                             rec["litter"][keep, :2], t[keep], rec["hook"][keep, :2]))
+        return {"enabled": self.opt.replan, "sent": self.amendments, "flown": len(switches),
+                "tracks": len(tracks), "figure": figure}
 
     def _empty_summary(self, base: dict, out: Path) -> dict:
         """The summary of a run that left nothing to measure (same keys, values None)."""

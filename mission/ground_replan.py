@@ -51,6 +51,7 @@ class GroundReplanner:
     sent: list = field(default_factory=list)    # (t, Amendment) of every amendment sent
     flown: list = field(default_factory=list)   # the amendments both robots switched to, in order
     last_refusal: Optional[Refusal] = None
+    refusals: dict = field(default_factory=dict)   # kind -> how many estimates needed / allowed no amendment
     track_id: Optional[int] = None
     _last_sent: float = -1e18
 
@@ -95,6 +96,7 @@ class GroundReplanner:
         result = amend(self.plan, track, now, self.settings, t0=self.t0, base_digest=self.digest)
         if isinstance(result, Refusal):
             self.last_refusal = result
+            self.refusals[result.kind] = self.refusals.get(result.kind, 0) + 1
             return None
         self.in_flight, self._last_sent = result, now
         self.sent.append((now, result))

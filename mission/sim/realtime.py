@@ -269,6 +269,7 @@ class RealtimeSimulation:
         self.failures: list[str] = []
         self.extra_events: list[dict] = []
         self.amendments: list[dict] = []          # what the ground's replanner sent (mission.ground_replan)
+        self.replan_refusals: dict = {}           # estimates it sent nothing for, by why
         self.interrupted: Optional[str] = None
         self.t0: Optional[float] = None
         self.stop_wall: Optional[float] = None
@@ -503,6 +504,9 @@ class RealtimeSimulation:
                 self.failures.append(f"ground: the replanner failed: {sent!r}")
             else:
                 self.amendments = [s.record() for s in sent]
+                self.replan_refusals = dict(replanner.refusals)
+                if replanner.last_refusal is not None:
+                    self.replan_refusals["last"] = str(replanner.last_refusal)
                 self.extra_events += [{"t": s.t, "robot": None, "what": "amendment",
                                        "reason": f"amendment {s.amendment.digest()[:12]} sent (switch at "
                                                  f"{s.amendment.switch_time:.2f} s)"} for s in sent]
@@ -657,7 +661,8 @@ class RealtimeSimulation:
             keep = (t >= 0.0) & (t <= float(self.plan.duration))
             figure = str(write_litter_figure(out / "replan.png", self.plan, flown, switches, tracks, t[keep],
                                              rec["litter"][keep, :2], t[keep], rec["hook"][keep, :2]))
-        return {"enabled": self.opt.replan, "sent": self.amendments, "flown": len(switches),
+        return {"enabled": self.opt.replan, "sent": self.amendments, "not_sent": self.replan_refusals,
+                "flown": len(switches),
                 "tracks": len(tracks), "figure": figure}
 
     def _empty_summary(self, base: dict, out: Path) -> dict:

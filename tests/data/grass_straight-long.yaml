@@ -1,4 +1,4 @@
-# LONGER copy of grass_straight-short.yaml (litter 6 m ahead: a 19 s flight) for tests that need the
+# LONGER copy of grass_straight-short.yaml (litter 9 m ahead: a 25 s flight) for tests that need the
 # robots executing for longer than an attack lasts (tests/test_link_attacks.py).
 # Grass field, straight sweep (paper, "Grass field validation experiment" and ablation a):
 # the hook moves along +y at 0.5 m/s until it is closest to the litter, then keeps moving forward
@@ -16,7 +16,7 @@ robots:
   max_roll_deg: 15            # roll the robots may spend on the rope's pull
   max_separation_rate: null   # m/s; null = the paper's per-step problem
   max_yaw_rate_deg: 30
-litter: [-3.6, 9.0, 0.0]
+litter: [-3.6, 12.0, 0.0]
 weights: {w: 1.0, k_gr: 1.0, k_pos: 1.0}
 hook_reference:
   rate_hz: 50

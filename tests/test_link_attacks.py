@@ -42,34 +42,20 @@ def _in_thread(fn, *args):
 
 
 async def test_forged_acks_and_states_cannot_make_push_succeed_nor_start_robot_1_alone(tmp_path, link_net):
-    """Robot 2's runner holds another key (its every message is refused, as the issue's was); an
-    attacker session forges robot 2's acknowledgements and a "ready" state with RTK fix and 99 %
-    battery, unsigned and with a wrong MAC. The real `mission push` and `mission start` (their own
-    processes) fail naming robot 2, and robot 1 never executes."""
-    import os
-    import subprocess
-    import sys
-
+    """Both runners as their own processes, robot 2's holding another key (its every message is
+    refused, as the issue's was); an attacker session forges robot 2's acknowledgements and its
+    "waiting_takeoff", "ready" and "executing" states with RTK fix and 99 % battery, unsigned and with
+    a wrong MAC. The ground's push and start (what `mission push` / `mission start` run) fail naming
+    robot 2, and robot 1 never executes nor enters OFFBOARD."""
+    from mission import ground
     from mission.link.auth import generate_key_file
-    from mission.link.messages import plan_digest
-    from tests.fixtures.runner_procs import ROOT
 
     other_key = tmp_path / "other.key"
     generate_key_file(other_key)
     links = {2: {**link_net.link_section("robot2"), "key_file": str(other_key)}}
-    ground_cfg = link_net.write_ground_config(tmp_path / "ground.yaml", ack_timeout_s=3.0, ready_timeout_s=3.0)
     prefix = link_net.prefix
-    env = {**os.environ, "PYTHONPATH": str(ROOT)}
-
-    async def ground_cli(*args: str) -> subprocess.CompletedProcess:
-        argv = [sys.executable, "-m", "mission", *args, "--config", str(ground_cfg)]
-        return await asyncio.get_running_loop().run_in_executor(None, lambda: subprocess.run(
-            argv, cwd=ROOT, env=env, capture_output=True, text=True, timeout=60))
-
     async with runner_processes(tmp_path, link_net, links=links) as duo:
-        plan_file = tmp_path / "plan.json"
-        duo.plan.save(plan_file)
-        digest = plan_digest(duo.plan.to_dict())
+        digest = duo.plan.digest()
         await wait_until(lambda: duo.state(1) is not None and "robot2" in duo.glink.alive, 30.0,
                          "robot 1 on the link and robot 2's session up")
         for rig in duo.rigs.values():
@@ -83,29 +69,33 @@ async def test_forged_acks_and_states_cannot_make_push_succeed_nor_start_robot_1
                 forged += [(keys.state(prefix, 2), state), (keys.state(prefix, 2), _forged_sig(state))]
             forged += [(keys.ack(prefix, 2), ack), (keys.ack(prefix, 2), _forged_sig(ack))]
             stop = threading.Event()
-            executing = []
+            robot1 = []
 
             def forge():
                 while not stop.is_set():
                     for key, data in forged:
                         att.put(key, data)
-                    executing.append(duo.state(1) == "executing" or duo.ap(1).mode == "OFFBOARD")
+                    robot1.append((duo.state(1), duo.ap(1).mode))
                     time.sleep(0.02)
             t = _in_thread(forge)
             try:
-                push = await ground_cli("push", str(plan_file))
-                start = await ground_cli("start", "--lead", "0.6")
+                with pytest.raises(ground.RobotTimeout) as push_err:
+                    await ground.push_plan(duo.glink, duo.plan.to_dict(), duo.signer, timeout=2.0)
+                with pytest.raises(ground.RobotTimeout) as start_err:
+                    await ground.start(duo.glink, duo.signer, lead_s=0.6, timeout=2.0, state_timeout=1.0)
+                await asyncio.sleep(0.5)
             finally:
                 stop.set()
                 t.join()
-    print(f"\n  push exit {push.returncode}: {push.stderr.strip()[-200:]}\n  start exit {start.returncode}: "
-          f"{start.stderr.strip()[-200:]}")
-    assert push.returncode != 0 and "robot2" in push.stderr, push.stderr
-    assert start.returncode != 0 and "robot2" in start.stderr, start.stderr
-    assert executing and not any(executing)
-    assert duo.state(1) != "executing"
+    print(f"\n  push: {push_err.value}\n  start: {start_err.value}")
+    assert "from robot2" in str(push_err.value) and "robot1" not in str(push_err.value).split(":")[0]
+    assert "no state from robot2" in str(start_err.value)            # no prepare was sent
+    assert robot1 and not any(state == "executing" or mode == "OFFBOARD" for state, mode in robot1), set(robot1)
+    refused = duo.glink.refusals.totals
+    for what in ("unsigned plan acks", "forged plan acks", "unsigned states", "forged states"):
+        assert refused.get(what, 0) > 0, (what, refused)
     line = refusal_line(duo.flight_log(1))
-    assert "forged states" in line or "forged plan acks" in line, line
+    assert "forged states" in line and "unsigned states" in line, line
 
 
 async def test_runner_processes_ride_out_floods_forgeries_and_a_masked_death(tmp_path, link_net):

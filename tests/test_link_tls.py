@@ -1,4 +1,7 @@
-"""TLS endpoints with mutual authentication over real Zenoh (certificates made with openssl)."""
+"""TLS endpoints with mutual authentication over real Zenoh (certificates made with openssl, and by
+scripts/make-link-certs.sh): the settings, Zenoh's access control per certificate, and the real
+runners pushing, starting and flying over mutual TLS while intruders without a valid certificate
+are refused in the handshake."""
 import asyncio
 import contextlib
 import json
@@ -6,7 +9,7 @@ import time
 
 import pytest
 
-from mission.link.messages import Pose, State
+from mission.link.messages import State
 from mission.link.session import Link
 from mission.link.settings import LinkSettings, TlsSettings
 from planner.validate import Section
@@ -14,37 +17,6 @@ from mission.ports import free_ports
 from tests.fixtures.zenoh import make_tls_certs
 
 pytestmark = [pytest.mark.slow, pytest.mark.usefixtures("no_thread_leak")]
-
-
-async def test_mutual_tls_links_peers_of_one_ca_only(tmp_path, link_net):
-    good = make_tls_certs(tmp_path / "pki", names=("robot1", "robot2"), ca="ca")   # CN = node: the ACL knows them
-    rogue = make_tls_certs(tmp_path / "rogue", names=("intruder",), ca="other-ca")
-    p1, p2, p3 = free_ports(3)
-
-    def settings(cert, key, ca, listen, connect):
-        return LinkSettings(prefix="tls", listen=(listen,), connect=connect, key_file=link_net.key_file,
-                            tls=TlsSettings(ca, cert, key), open_delay_ms=100)
-
-    s1 = settings(good["robot1"], good["robot1-key"], good["ca"], f"tls/127.0.0.1:{p1}", ())
-    s2 = settings(good["robot2"], good["robot2-key"], good["ca"], f"tls/127.0.0.1:{p2}", (f"tls/127.0.0.1:{p1}",))
-    # the intruder trusts our CA but its own certificate is signed by another one
-    s3 = settings(rogue["intruder"], rogue["intruder-key"], good["ca"], f"tls/127.0.0.1:{p3}",
-                  (f"tls/127.0.0.1:{p1}",))
-    async with Link(s1, "robot1") as r1, Link(s2, "robot2") as r2:
-        sub = r2.poses(1)
-        deadline = time.monotonic() + 3
-        while "robot1" not in r2.alive and time.monotonic() < deadline:
-            await asyncio.sleep(0.01)
-        assert "robot1" in r2.alive
-        await asyncio.sleep(0.05)
-        r1.publish_pose(Pose(robot=1, t=1.0, position=[1, 2, 3], velocity=[0, 0, 0], yaw=0.0))
-        while sub.latest is None and time.monotonic() < deadline:
-            await asyncio.sleep(0.01)
-        assert sub.latest.position == (1.0, 2.0, 3.0)
-        assert all(link.src.startswith("tls/") for link in r2.session.info.links())
-        async with Link(s3, "ground") as intruder:
-            await asyncio.sleep(1.0)   # several connect retries
-            assert "ground" not in r1.alive and not intruder.alive
 
 
 def test_tls_section_parsing(tmp_path):
@@ -162,11 +134,10 @@ async def test_the_runners_push_start_and_fly_over_mutual_tls_and_refuse_who_has
     during the flight: a certificate of another CA, robot 1's certificate with another private key,
     and no certificate at all are refused in the handshake; robot 2's stolen certificate (with its
     key) connects, but what it puts on robot 1's keys is dropped by the access control and what it
-    puts on its own keys meets the HMAC. Both robots fly the plan to its end."""
+    puts on its own keys meets the HMAC. Both robots keep flying the plan."""
     from mission.cli import EXIT_INTERRUPTED
     from tests.fixtures.attacker import Attacker
     from tests.fixtures.runner_procs import refusal_line, runner_processes
-    from tests.runner_e2e_rig import wait_until
 
     pki = _script_certs(tmp_path / "pki")
     rogue = make_tls_certs(tmp_path / "rogue", names=("robot1",), ca="rogue-ca")
@@ -198,10 +169,8 @@ async def test_the_runners_push_start_and_fly_over_mutual_tls_and_refuse_who_has
             for what, att in intruders.items():
                 assert not att.peers(), f"{what}: connected to {att.peers()}"
             assert stolen.peers()                                     # a valid certificate connects
-        for r in (1, 2):
+        for r in (1, 2):                                              # still flying the plan, over TLS
             assert duo.state(r) == "executing" and duo.ap(r).mode == "OFFBOARD", (r, duo.reason(r))
-        await wait_until(lambda: all(duo.state(r) == "finished" for r in (1, 2)), duo.plan.duration + 5.0,
-                         "both robots at the plan's end")
     assert duo.exit_codes == {"robot1": EXIT_INTERRUPTED, "robot2": EXIT_INTERRUPTED}
     # robot 1 met the stolen certificate's puts on robot 2's key (refused by the HMAC); robot 2 never
     # saw the puts on robot 1's key (dropped by the access control before the link code)

@@ -27,3 +27,7 @@ start_lead_s: 5             # mission start: t0 = (time of the start command) + 
 start_confirm_timeout_s: 5  # mission start: both must report "executing" within t0 + this
 abort_timeout_s: 5          # mission abort: resend until both confirm, at most this long
 status_period_s: 0.5        # mission status: table refresh period
+replan:                     # re-planning in flight (mission start --replan, mission simulate): planner/replan.py
+  lead: 1.0                 # s from a litter estimate to the amendment's switch: both robots check it and vote
+                            # meanwhile (their votes must be in limits.amend_vote_margin before the switch)
+  max_accel: 0.5            # m/s²: peak horizontal acceleration of the re-aim added to the hook

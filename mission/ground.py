@@ -40,6 +40,7 @@ from pathlib import Path
 from typing import Iterable, Sequence
 
 from planner.declare import read_settings, setting
+from planner.replan_settings import ReplanSettings
 from planner.validate import Section
 
 from mission.link import keys
@@ -119,6 +120,8 @@ class GroundConfig:
     abort_timeout_s: float = setting(5.0, "mission abort: resend until both confirm, at most this long", unit="s",
                                      min=0.1, max=600.0)
     status_period_s: float = setting(0.5, "mission status: table refresh period", unit="s", min=0.05, max=60.0)
+    replan: ReplanSettings = setting(doc="re-planning in flight (mission start --replan, mission simulate): "
+                                         "planner/replan.py", factory=ReplanSettings)
     source: Path | None = None
 
     @classmethod

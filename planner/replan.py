@@ -50,37 +50,15 @@ from typing import Any, Optional, Protocol
 import numpy as np
 
 from planner import rope as rp
-from planner.declare import setting
 from planner.frames import planned_parabola_in_P
 from planner.plan import Plan, RobotTrajectory, ServoReference
+from planner.replan_settings import ReplanSettings
 from planner.shape import (StepProblem, robot_trajectories, separation_rate_per_step, sigmoid_weight,
                            sigmoid_weight_rate, solve_rate_limited, solve_steps_numpy)
 
 FORMAT = "litter-amendment/1"
 #: peak |s''| of the quintic smoothstep, in units of 1/T²: 10/√3
 _PEAK_ACCEL = 10.0 / math.sqrt(3.0)
-
-
-@dataclass(frozen=True)
-class ReplanSettings:
-    """The replanner's settings (SI units)."""
-
-    lead: float = setting(1.0, "the switch is at least this far after the observation: time for the amendment "
-                               "to reach both robots and for both to check it and vote", unit="s", min=0.1, max=30.0)
-    max_accel: float = setting(0.5, "peak horizontal acceleration of the re-aim added to the hook", unit="m/s²",
-                               min=0.0, min_exclusive=True, max=4.0)
-    settle: float = setting(1.0, "the re-aim ends this long before the predicted catch when time allows",
-                            unit="s", min=0.0, max=30.0)
-    min_shift: float = setting(0.05, "a smaller predicted miss is not worth an amendment", unit="m", min=0.0,
-                               max=1.0)
-    max_shift: float = setting(3.0, "a larger predicted miss is refused (a wrong track, or another piece)",
-                               unit="m", min=0.0, min_exclusive=True, max=20.0)
-    blend: float = setting(2.0, "the rope's shape moves from the current plan's to the new one over this",
-                           unit="s", min=0.1, max=30.0)
-    water_band: float = setting(0.03, "the catch is where the hook is this close to its lowest (the sweep "
-                                      "on the water), not in the lift after it", unit="m", min=0.0, max=1.0)
-    max_sigma: float = setting(1.0, "a prediction more uncertain than this (1-σ at the catch) is not acted on",
-                               unit="m", min=0.0, min_exclusive=True, max=10.0)
 
 
 class Predicts(Protocol):
@@ -214,11 +192,12 @@ def _sigma(cov: np.ndarray) -> float:
     return float(math.sqrt(max(float(np.max(np.linalg.eigvalsh(0.5 * (cov + cov.T)))), 0.0)))
 
 
-def amend(plan: Plan, track: Predicts, t_now: float, settings: ReplanSettings = ReplanSettings(), *,
+def amend(plan: Plan, track: Predicts, t_now: float, settings: Optional[ReplanSettings] = None, *,
           t0: float = 0.0, base_digest: Optional[str] = None) -> Amendment | Refusal:
     """The amendment of `plan` (flown from t0 on the track's clock) that re-aims the hook at the
     litter `track` predicts, decided at t_now [s, the track's clock]; or why there is none.
     `base_digest`: the digest both robots know the plan by (default `plan.digest()`, which hashes it)."""
+    settings = settings if settings is not None else ReplanSettings()
     pred = _prediction(track, t_now)
     rate = float(plan.rate_hz)
     t = np.asarray(plan.t, float)

@@ -60,13 +60,13 @@ def run(args: argparse.Namespace) -> int:
                                 plan=plan, announce=lambda text: print(text, flush=True))
         print(f"both robots executing since t0 = {t0:.3f} ({ground.clock_time(t0)})")
         if flown is not None:
-            await _replan(link, flown, plan, t0)
+            await _replan(link, flown, plan, t0, config.replan)
         return 0
 
     return ground.run_ground_command(args.config, "start", operation)
 
 
-async def _replan(link, plan, digest: str, t0: float) -> None:
+async def _replan(link, plan, digest: str, t0: float, settings) -> None:
     """Re-plan in flight until the plan's end (+2 s), printing what was sent and the votes."""
     import asyncio
     import time
@@ -74,7 +74,7 @@ async def _replan(link, plan, digest: str, t0: float) -> None:
     from mission.ground_replan import GroundReplanner, replan_in_flight
 
     stop = asyncio.Event()
-    replanner = GroundReplanner(plan, digest, t0)
+    replanner = GroundReplanner(plan, digest, t0, settings)
     print(f"re-planning in flight on robot 1's litter tracks until t0 + {plan.duration:.0f} s", flush=True)
     task = asyncio.ensure_future(replan_in_flight(link, replanner, stop))
     try:

@@ -420,7 +420,7 @@ class RealtimeSimulation:
                 link.session.put(control_key(run.prefix), json.dumps({"t0": self.t0}).encode())
                 self.extra_events.append({"t": time.time(), "robot": None, "what": "start",
                                           "reason": f"t0 = {self.t0:.3f}"})
-                await self._execute_replanning(link, sup, stop, end, pushed.digest)
+                await self._execute_replanning(link, sup, stop, end, pushed.digest, cfg.replan)
             except _Stopped as exc:
                 log.warning("run stopped during %s", exc)
             except (ground.RobotTimeout, ground.RobotFailed) as exc:
@@ -484,7 +484,8 @@ class RealtimeSimulation:
         finally:
             bar.close()
 
-    async def _execute_replanning(self, link, sup: Supervisor, stop: asyncio.Event, end: float, digest: str) -> None:
+    async def _execute_replanning(self, link, sup: Supervisor, stop: asyncio.Event, end: float, digest: str,
+                                  settings) -> None:
         """`_execute`, with the ground's replanner in flight alongside (mission.ground_replan) when
         `replan` is on: robot 1's litter tracks in, amendments out."""
         if not self.opt.replan:
@@ -493,7 +494,7 @@ class RealtimeSimulation:
         from mission.ground_replan import GroundReplanner, replan_in_flight
 
         done = asyncio.Event()
-        replanner = GroundReplanner(self.plan, digest, self.t0)
+        replanner = GroundReplanner(self.plan, digest, self.t0, settings)
         task = asyncio.ensure_future(replan_in_flight(link, replanner, done))
         try:
             await self._execute(link, sup, stop, end)

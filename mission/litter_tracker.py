@@ -317,18 +317,21 @@ class LitterTracker:
         self._pending = []
 
     def _associate(self, obs: list[LitterObservation]) -> list[tuple[int, int]]:
-        """(observation, filter) index pairs: the least Σ (d² + ln det S) assignment inside the gates."""
+        """(observation, filter) index pairs: the least Σ (d² + ln det S) assignment inside the gates.
+        Every pair's 2x2 innovation covariance at once, inverted in closed form."""
         from scipy.optimize import linear_sum_assignment
 
-        n, m = len(obs), len(self._filters)
+        z = np.array([o.xy for o in obs])                          # (n, 2)
+        R = np.array([o.cov for o in obs])                         # (n, 2, 2)
+        x = np.array([f.x[:2] for f in self._filters])             # (m, 2)
+        P = np.array([f.P[:2, :2] for f in self._filters])         # (m, 2, 2)
+        nu = z[:, None, :] - x[None, :, :]                         # (n, m, 2)
+        S = R[:, None] + P[None]                                   # (n, m, 2, 2)
+        a, b, d = S[..., 0, 0], S[..., 0, 1], S[..., 1, 1]
+        det = a * d - b * b
+        d2 = (d * nu[..., 0] ** 2 - 2.0 * b * nu[..., 0] * nu[..., 1] + a * nu[..., 1] ** 2) / det
         big = 1e9
-        cost = np.full((n, m), big)
-        for j, f in enumerate(self._filters):
-            for i, o in enumerate(obs):
-                nu, S = f.innovation(o)
-                d2 = float(nu @ np.linalg.solve(S, nu))
-                if d2 <= self.settings.gate:
-                    cost[i, j] = d2 + math.log(max(float(np.linalg.det(S)), 1e-300))
+        cost = np.where(d2 <= self.settings.gate, d2 + np.log(np.maximum(det, 1e-300)), big)
         rows, cols = linear_sum_assignment(cost)
         return [(int(i), int(j)) for i, j in zip(rows, cols) if cost[i, j] < big]
 

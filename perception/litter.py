@@ -20,8 +20,8 @@ The colour detector
     Cheap: a connected-components pass over the (strided) blob mask, which is empty on most frames.
     When the estimator segmented only its rope's region of interest (perception.track), the rest of
     the image is searched too, coarsely (every `outside_roi_stride`-th pixel: the same red test and
-    thickness cue, `perception.classify.split_blobs`), so a piece away from the rope is seen on every
-    frame, not only on the estimator's whole-image frames.
+    thickness cue, `perception.classify.split_blobs`) on every `outside_roi_every`-th frame, so a piece
+    away from the rope is seen at 15 Hz, not only on the estimator's whole-image frames (1 Hz).
 
 Location (`locate`, one piece: its pixels)
     1. with depth: the median camera z of the piece's pixels with a depth, z_m, and its pixel centroid
@@ -78,6 +78,7 @@ class LitterDetectorSettings:
     outside_roi_stride: int = setting(4, "when the rope estimator segments only its rope's region, the rest of "
                                       "the image is searched for litter at this stride; 0: not searched",
                                       unit="px", min=0, max=32)
+    outside_roi_every: int = setting(2, "... on every this-many-th frame (2: 15 Hz at 30 Hz)", min=1, max=1000)
     max_range: float = setting(15.0, "farthest piece located (a ray grazing the water locates nothing)",
                                unit="m", min=0.1, max=1000.0)
 
@@ -131,6 +132,7 @@ class ColourLitterDetector:
     settings: LitterDetectorSettings = field(default_factory=LitterDetectorSettings)
     segmentation: Any = None
     blob_half_width: float = 0.02
+    _frames: int = field(default=0, repr=False)
 
     def detect(self, frame: Any, debug: Any = None) -> list[LitterDetection]:
         s = self.settings
@@ -142,7 +144,8 @@ class ColourLitterDetector:
         if debug.not_rope_mask is not None:
             origin = (0, 0) if roi is None else (int(roi[0]), int(roi[1]))
             out += self._components(frame, debug.not_rope_mask, int(debug.mask_stride), origin, surface_z)
-        if roi is not None and s.outside_roi_stride > 0:
+        self._frames += 1
+        if roi is not None and s.outside_roi_stride > 0 and self._frames % s.outside_roi_every == 0:
             # the estimator segmented its rope's region only: the rest of the image, coarsely (litter
             # away from the rope; a piece reaching into the region is the region's)
             out += self._outside(frame, roi, surface_z)

@@ -205,13 +205,17 @@ def test_a_piece_away_from_the_rope_is_seen_while_the_estimator_segments_only_th
     ps, cam, a1, a2, T = scene
     truth = HOOK[:2] + 0.45 * X_T - 0.5 * Y_T
     pipe = RopePipeline(ps)
-    detector = ColourLitterDetector(LitterDetectorSettings(), ps.segmentation, ps.quality.blob_half_width)
-    found = []
-    for k in range(3):
+    detector = ColourLitterDetector(LitterDetectorSettings(outside_roi_every=1), ps.segmentation,
+                                    ps.quality.blob_half_width)
+    every_2nd = ColourLitterDetector(LitterDetectorSettings(outside_roi_every=2))
+    found, seen_2nd = [], []
+    for k in range(4):
         frame = cam.render(T, a1, a2, 2.8, litter=[sphere(truth)], rng=k, t=k / 30)
         frame.t = k / 30
         pipe.process(frame)
         found.append((pipe.debug.roi, detector.detect(frame, pipe.debug)))
+        seen_2nd.append(len(every_2nd.detect(frame, pipe.debug)))
+    assert seen_2nd[1:] == [1, 0, 1]                          # the search on every 2nd frame (the first: whole)
     roi, dets = found[-1]
     assert roi is not None and not (roi[0] <= dets[0].uv[0] < roi[2] and roi[1] <= dets[0].uv[1] < roi[3])
     for _, dets in found:

@@ -33,6 +33,8 @@ Location (`locate`, one piece: its pixels)
        (ū, v̄) meets the horizontal plane z = h_w + `height` (the height of what the camera sees of a
        floating piece above the water): o + s·d with s = (h_w + height - o_z) / d_z; a ray that does not
        come down to the water in front of the camera within `max_range` locates nothing.
+    A piece located (from its depth) more than `max_height` above the water does not float: it is not
+    litter (the rope's far end seen end-on, a leg of robot 2), and is dropped.
 
 Covariance (first order, numerically: the location's Jacobian J with respect to its inputs
 x = (ū, v̄, z or the plane's height, the camera's roll, pitch and yaw), Σ_xy = J diag(σ²) Jᵀ + σ_pose² I):
@@ -76,9 +78,11 @@ class LitterDetectorSettings:
     depth_noise: float = setting(0.0025, "depth noise σ_z = depth_noise · z² of the sensor", unit="1/m",
                                  min=0.0, max=1.0)
     outside_roi_stride: int = setting(4, "when the rope estimator segments only its rope's region, the rest of "
-                                      "the image is searched for litter at this stride; 0: not searched",
-                                      unit="px", min=0, max=32)
+                                      "the image is searched for litter at this stride (of a 640 px wide image: "
+                                      "scaled with the width); 0: not searched", unit="px", min=0, max=32)
     outside_roi_every: int = setting(2, "... on every this-many-th frame (2: 15 Hz at 30 Hz)", min=1, max=1000)
+    max_height: float = setting(0.2, "a piece located higher than this above the water is not floating litter "
+                                "(the rope, a robot)", unit="m", min=0.0, min_exclusive=True, max=100.0)
     max_range: float = setting(15.0, "farthest piece located (a ray grazing the water locates nothing)",
                                unit="m", min=0.1, max=1000.0)
 
@@ -162,7 +166,9 @@ class ColourLitterDetector:
             from perception.settings import SegmentationSettings
 
             self.segmentation = SegmentationSettings()
-        st = int(self.settings.outside_roi_stride)
+        # the stride is of a 640 px wide image: the same footprint on the water at any resolution (a
+        # coarser one makes the rope's one-pixel width look thicker than the blob bound)
+        st = max(1, int(round(self.settings.outside_roi_stride * frame.rgb.shape[1] / 640.0)))
         mask = red_mask(frame.rgb, dataclasses.replace(self.segmentation, stride=st))
         blob = split_blobs(mask, frame.depth, float(frame.depth_scale), float(frame.K[0, 0]), st, (0, 0),
                            self.blob_half_width)
@@ -261,6 +267,8 @@ def locate(frame: Any, us: np.ndarray, vs: np.ndarray, s: LitterDetectorSettings
         method = "ray"
     if not np.all(np.isfinite(p)) or math.hypot(*(p[:2] - o[:2])) > s.max_range:
         return None
+    if p[2] > h_w + s.max_height:
+        return None                                        # not on the water: the rope, a robot's leg
     Jxy = J[:2] * sig
     cov = Jxy @ Jxy.T + (s.pose_sigma ** 2 + 1e-8) * np.eye(2)
     return LitterDetection(float(frame.t), p[:2].copy(), 0.5 * (cov + cov.T), p, (u_bar, v_bar), box, pixels, method,

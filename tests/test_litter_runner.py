@@ -9,6 +9,7 @@ import time
 from types import SimpleNamespace
 
 import numpy as np
+import pytest
 
 from mission.flightlog import FlightLog, read_records
 from mission.link.messages import LitterTracks
@@ -62,7 +63,8 @@ def test_the_runner_tracks_the_drifting_piece_from_the_plans_prior_and_publishes
         finally:
             worker.close()
         path = flog.path
-    assert tracking.frames >= 10 and tracking.detections >= 0.8 * tracking.frames
+    # (a piece away from the rope: seen on the frames the detector searches the whole image, every 2nd)
+    assert tracking.frames >= 10 and tracking.detections >= 0.4 * tracking.frames
     (tr,) = [tr for tr in tracks if tr.confirmed]
     assert tr.prior and tr.id == 1
     err = float(np.linalg.norm(tr.xy - truth(tr.t)))
@@ -91,3 +93,48 @@ def test_a_plan_with_other_priors_starts_the_tracks_again_an_amendment_keeping_t
     assert tracking.tracker is not first and np.allclose(tr.xy, (5.0, 1.0))
     assert math.isclose(tr.sigma_xy, LitterTracking.MIN_PRIOR_SIGMA)   # a σ of 0 is taken as the floor
     assert tracking.step(12.0, idle, None, None) == []       # no plan: no priors, nothing tracked
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("worker", ["thread", "process"])
+def test_the_real_time_simulations_camera_sees_the_worlds_litter_where_it_floats(worker):
+    """Robot 1's simulated camera (mission.sim.camera_feed: frames rendered from the world process's
+    truth over real Zenoh) hands the runner litter detections of the world's piece, in the world frame."""
+    import zenoh
+
+    from mission.link.settings import LinkSettings
+    from mission.ports import free_ports
+    from mission.sim.camera_feed import SimPerception
+    from mission.sim.settings import parse_simulation
+    from mission.sim.world_process import CoupledWorld, VehicleTruth, encode_truth, truth_key
+
+    port = free_ports(1)[0]
+    prefix = "littercam"
+    session = zenoh.open(LinkSettings(prefix=prefix, listen=(f"tcp/127.0.0.1:{port}",), open_delay_ms=0)
+                         .to_zenoh_config())
+    sim = parse_simulation({"camera": {"width": 320, "height": 240}, "camera_rate_hz": 10})
+    world = CoupledWorld(sim, np.array([0.2, -0.8, 0.0]), 2.8, 0.25, 0.3, 0.12, np.random.default_rng(0))
+    veh = {r: VehicleTruth(np.array(p, float), np.zeros(3), 0.0, 0.0, np.array([0.0, 0.0, 1.0]), "OFFBOARD", True)
+           for r, p in (("robot1", [0.0, 0.75, 2.0]), ("robot2", [0.0, -0.75, 2.0]))}
+    world.step(0.02, veh)
+    follower = LinkSettings(prefix=prefix, connect=(f"tcp/127.0.0.1:{port}",), open_delay_ms=0)
+    perception = SimPerception(follower.to_zenoh_config(), prefix, sim, PerceptionSettings(), 2.8, 0.25, 0.12,
+                               worker=worker)
+    perception.start()
+    seen = []
+    try:
+        pub = session.declare_publisher(truth_key(prefix))
+        deadline = time.monotonic() + 30.0
+        while time.monotonic() < deadline and len(seen) < 5:
+            pub.put(encode_truth(time.time(), veh, world, None))
+            time.sleep(0.05)
+            perception.latest()
+            seen += [lf for lf in perception.litter_frames() if lf.detections]
+    finally:
+        perception.close()
+        session.close()
+    assert len(seen) >= 5
+    truth = world.litter.state.position[:2]
+    for lf in seen:
+        (d,) = lf.detections
+        assert np.linalg.norm(d.xy - truth) < 0.05, (d.xy, truth)

@@ -248,6 +248,11 @@ class SimPerception:
             return self._worker.latest()
         return None
 
+    def litter_frames(self) -> list:
+        """The litter detected in the camera frames since the last call (mission.runner_perception.LitterFrame;
+        none with the camera off: the exact-model estimate sees no litter)."""
+        return self._worker.litter_frames() if self._worker is not None else []
+
     def close(self) -> None:
         if self._worker is not None:
             self._worker.close()

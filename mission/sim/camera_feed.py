@@ -249,8 +249,8 @@ class SimPerception:
         return None
 
     def litter_frames(self) -> list:
-        """The litter detected in the camera frames since the last call (mission.runner_perception.LitterFrame;
-        none with the camera off: the exact-model estimate sees no litter)."""
+        """The camera worker's litter detections since the last call (the runner's litter tracker reads
+        them, as in the field); none with the camera off (the exact-model estimate sees no litter)."""
         return self._worker.litter_frames() if self._worker is not None else []
 
     def close(self) -> None:

@@ -18,6 +18,10 @@ The colour detector
     The red regions thicker than the rope (`Debug.not_rope_mask`, cue 1 of perception.classify) are
     split into connected components; each one of at least `min_pixels` image pixels is a piece.
     Cheap: a connected-components pass over the (strided) blob mask, which is empty on most frames.
+    When the estimator segmented only its rope's region of interest (perception.track), the rest of
+    the image is searched too, coarsely (every `outside_roi_stride`-th pixel: the same red test and
+    thickness cue, `perception.classify.split_blobs`) on every `outside_roi_every`-th frame, so a piece
+    away from the rope is seen at 15 Hz, not only on the estimator's whole-image frames (1 Hz).
 
 Location (`locate`, one piece: its pixels)
     1. with depth: the median camera z of the piece's pixels with a depth, z_m, and its pixel centroid
@@ -29,6 +33,8 @@ Location (`locate`, one piece: its pixels)
        (ū, v̄) meets the horizontal plane z = h_w + `height` (the height of what the camera sees of a
        floating piece above the water): o + s·d with s = (h_w + height - o_z) / d_z; a ray that does not
        come down to the water in front of the camera within `max_range` locates nothing.
+    A piece located (from its depth) more than `max_height` above the water does not float: it is not
+    litter (the rope's far end seen end-on, a leg of robot 2), and is dropped.
 
 Covariance (first order, numerically: the location's Jacobian J with respect to its inputs
 x = (ū, v̄, z or the plane's height, the camera's roll, pitch and yaw), Σ_xy = J diag(σ²) Jᵀ + σ_pose² I):
@@ -71,6 +77,12 @@ class LitterDetectorSettings:
                                 max=100.0)
     depth_noise: float = setting(0.0025, "depth noise σ_z = depth_noise · z² of the sensor", unit="1/m",
                                  min=0.0, max=1.0)
+    outside_roi_stride: int = setting(4, "when the rope estimator segments only its rope's region, the rest of "
+                                      "the image is searched for litter at this stride (of a 640 px wide image: "
+                                      "scaled with the width); 0: not searched", unit="px", min=0, max=32)
+    outside_roi_every: int = setting(2, "... on every this-many-th frame (2: 15 Hz at 30 Hz)", min=1, max=1000)
+    max_height: float = setting(0.2, "a piece located higher than this above the water is not floating litter "
+                                "(the rope, a robot)", unit="m", min=0.0, min_exclusive=True, max=100.0)
     max_range: float = setting(15.0, "farthest piece located (a ray grazing the water locates nothing)",
                                unit="m", min=0.1, max=1000.0)
 
@@ -117,22 +129,66 @@ class LitterDetector(Protocol):
 
 @dataclass
 class ColourLitterDetector:
-    """The red regions the rope estimator classified as not rope (module docstring)."""
+    """The red regions the rope estimator classified as not rope (module docstring). `segmentation`
+    and `blob_half_width` [m] are the estimator's (perception.settings: its red and its rope/blob
+    bound), for the search outside its region of interest; None: the defaults."""
 
     settings: LitterDetectorSettings = field(default_factory=LitterDetectorSettings)
+    segmentation: Any = None
+    blob_half_width: float = 0.02
+    _frames: int = field(default=0, repr=False)
 
     def detect(self, frame: Any, debug: Any = None) -> list[LitterDetection]:
+        s = self.settings
+        if not s.enabled or debug is None:
+            return []
+        surface_z = getattr(debug, "surface_z", math.nan)
+        out = []
+        roi = debug.roi
+        if debug.not_rope_mask is not None:
+            origin = (0, 0) if roi is None else (int(roi[0]), int(roi[1]))
+            out += self._components(frame, debug.not_rope_mask, int(debug.mask_stride), origin, surface_z)
+        self._frames += 1
+        if roi is not None and s.outside_roi_stride > 0 and self._frames % s.outside_roi_every == 0:
+            # the estimator segmented its rope's region only: the rest of the image, coarsely (litter
+            # away from the rope; a piece reaching into the region is the region's)
+            out += self._outside(frame, roi, surface_z)
+        return out
+
+    def _outside(self, frame: Any, roi, surface_z: float) -> list[LitterDetection]:
+        import dataclasses
+
+
+        from perception.classify import split_blobs
+        from perception.segment import red_mask
+
+        if self.segmentation is None:
+            from perception.settings import SegmentationSettings
+
+            self.segmentation = SegmentationSettings()
+        # the stride is of a 640 px wide image: the same footprint on the water at any resolution (a
+        # coarser one makes the rope's one-pixel width look thicker than the blob bound)
+        st = max(1, int(round(self.settings.outside_roi_stride * frame.rgb.shape[1] / 640.0)))
+        mask = red_mask(frame.rgb, dataclasses.replace(self.segmentation, stride=st))
+        blob = split_blobs(mask, frame.depth, float(frame.depth_scale), float(frame.K[0, 0]), st, (0, 0),
+                           self.blob_half_width)
+        if not blob.any():
+            return []
+        u0, v0, u1, v1 = roi
+        found = self._components(frame, blob, st, (0, 0), surface_z, keep=lambda box: not (
+            box[0] < u1 and box[2] > u0 and box[1] < v1 and box[3] > v0))
+        return found
+
+    def _components(self, frame: Any, blob: np.ndarray, stride: int, origin, surface_z: float,
+                    keep=None) -> list[LitterDetection]:
+        """Each connected component of a blob mask (mask pixel (i, j) = image pixel origin + stride·(j, i))
+        of at least `min_pixels` image pixels, located (`locate`); `keep(box)`: which to locate."""
         import cv2
 
         s = self.settings
-        if not s.enabled or debug is None or debug.not_rope_mask is None:
-            return []
-        blob = debug.not_rope_mask
-        stride = int(debug.mask_stride)
-        u0, v0 = (0, 0) if debug.roi is None else (int(debug.roi[0]), int(debug.roi[1]))
         bx, by, bw, bh = cv2.boundingRect(blob)           # the components of the blobs' box only
         n, labels, stats, _ = cv2.connectedComponentsWithStats(blob[by:by + bh, bx:bx + bw], connectivity=8)
-        u0, v0 = u0 + stride * bx, v0 + stride * by
+        u0, v0 = origin[0] + stride * bx, origin[1] + stride * by
         out = []
         min_area = max(1, int(math.ceil(s.min_pixels / (stride * stride))))
         for k in range(1, n):
@@ -140,13 +196,22 @@ class ColourLitterDetector:
                 continue
             x, y, w, h = (int(stats[k, i]) for i in (cv2.CC_STAT_LEFT, cv2.CC_STAT_TOP, cv2.CC_STAT_WIDTH,
                                                          cv2.CC_STAT_HEIGHT))
+            if keep is not None and not keep((u0 + stride * x, v0 + stride * y, u0 + stride * (x + w),
+                                              v0 + stride * (y + h))):
+                continue
             ii, jj = np.nonzero(labels[y:y + h, x:x + w] == k)
             us = u0 + stride * (jj + x)
             vs = v0 + stride * (ii + y)
-            det = locate(frame, us, vs, s, surface_z=getattr(debug, "surface_z", math.nan), pixel_area=stride * stride)
+            det = locate(frame, us, vs, s, surface_z=surface_z, pixel_area=stride * stride)
             if det is not None:
                 out.append(det)
         return out
+
+
+def detector_for(settings: Any) -> ColourLitterDetector:
+    """The colour detector of a `perception.settings.PerceptionSettings` (its `litter` keys, its red and
+    its rope/blob bound)."""
+    return ColourLitterDetector(settings.litter, settings.segmentation, settings.quality.blob_half_width)
 
 
 def locate(frame: Any, us: np.ndarray, vs: np.ndarray, s: LitterDetectorSettings, surface_z: float = math.nan,
@@ -202,6 +267,8 @@ def locate(frame: Any, us: np.ndarray, vs: np.ndarray, s: LitterDetectorSettings
         method = "ray"
     if not np.all(np.isfinite(p)) or math.hypot(*(p[:2] - o[:2])) > s.max_range:
         return None
+    if p[2] > h_w + s.max_height:
+        return None                                        # not on the water: the rope, a robot's leg
     Jxy = J[:2] * sig
     cov = Jxy @ Jxy.T + (s.pose_sigma ** 2 + 1e-8) * np.eye(2)
     return LitterDetection(float(frame.t), p[:2].copy(), 0.5 * (cov + cov.T), p, (u_bar, v_bar), box, pixels, method,
@@ -214,4 +281,5 @@ def _cross_columns(w: np.ndarray) -> np.ndarray:
     return np.array([[0.0, z, -y], [-z, 0.0, x], [y, -x, 0.0]])
 
 
-__all__ = ["LitterDetection", "LitterDetector", "ColourLitterDetector", "LitterDetectorSettings", "locate"]
+__all__ = ["LitterDetection", "LitterDetector", "ColourLitterDetector", "LitterDetectorSettings", "locate",
+           "detector_for"]

@@ -129,6 +129,9 @@ def run(args: argparse.Namespace) -> int:
                                                                   ground_config=args.ground))
     robot_cfgs = [RobotConfig.load(robot_paths[i]) for i in (1, 2)]
     field = field_options(robot_cfgs)
+    if args.fast or comparing:          # the ground's re-planning settings (mission start --replan's)
+        from mission.ground import GroundConfig
+        field["replan_settings"] = GroundConfig.load(ground_path).replan
     args.robot_paths, args.ground_path = robot_paths, ground_path
     print(f"rehearsing with the team's configs: robot1 {robot_paths[1]}, robot2 {robot_paths[2]}"
           + ("" if args.fast or comparing else f", ground {ground_path}"))

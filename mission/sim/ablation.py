@@ -146,7 +146,8 @@ def run_ablation(scenario: Any, plan_for: Callable[[Any], Any], weights: Sequenc
     base = parse_simulation(scenario.simulation, scenario.source)
     plans = {float(w): plan_for(dataclasses.replace(scenario, weights=dataclasses.replace(scenario.weights, w=float(w))))
              for w in weights}
-    options = dataclasses.replace(base_options or FastOptions(), progress=None)
+    # a sweep keeps only the outcome and the RMS errors of each flight: 5 samples a second are plenty
+    options = dataclasses.replace(base_options or FastOptions(), progress=None, record_rate_hz=5.0)
     ctx = Context(scenario, plans, base, options, camera)
     settings = [Setting(float(w), bool(srv), bool(rp)) for w in weights for srv in servo for rp in replan]
     return run_jobs(ctx, campaign_jobs(settings, runs, seed), workers, backend, scheduler, progress)

@@ -214,7 +214,7 @@ class FastSimulation:
         self._refused: Optional[str] = None       # the first refusal before the start (robot: reason)
         self._released = False                    # the litter released at t0 (simulation.litter.release)
         self.replanner = self._init_replan() if self.opt.replan else None
-        self._flown_digest: Optional[str] = None  # the plan robot 1 flies (an amendment changes it)
+        self._amend_refused: list[str] = []       # amendments a robot refused or dropped (its PlanAcks)
 
     # -- perception --------------------------------------------------------------------------------
     def _init_camera(self) -> None:
@@ -264,7 +264,7 @@ class FastSimulation:
         from mission.sim.fast_replan import FlightReplanner
         from mission.sim.litter_view import LitterView
         from perception.settings import PerceptionSettings
-        from planner.replan import ReplanSettings
+        from planner.replan_settings import ReplanSettings
 
         ps = camera_perception_settings(self.opt.perception_settings or PerceptionSettings(), self.settings, self.L)
         view = LitterView(self.settings.litter_view, ps.T_body_camera, ps.synthetic.K, ps.synthetic.width,
@@ -289,7 +289,7 @@ class FastSimulation:
                                 self.rng)
         rp.observe(self.now, sig)
         if r1.state is State.EXECUTING and r1.core.plan is not None:
-            rp.replan(self.now, self.t0, r1.core.plan, r1.core.plan_digest)
+            rp.replan(self.now, {r.index: r.core.plan_digest for r in self.robots.values()}, self._amend_refused)
         for a in rp.due(self.now):
             self._deliver(a)
 
@@ -389,6 +389,8 @@ class FastSimulation:
                 peer.inbox.append(Abort(ev.reason, "peer"))
         elif ev.kind.startswith("amendment_"):          # checked, committed, switched, rejected, dropped
             self.recorder.event(t, r.name, ev.kind, ev.reason)
+            if ev.kind in ("amendment_rejected", "amendment_dropped") and ev.data.get("digest"):
+                self._amend_refused.append(ev.data["digest"])       # the ground hears it (PlanAck)
         elif ev.kind in ("refused", "plan_rejected"):
             self.recorder.event(t, r.name, ev.kind, ev.reason)
             if self.t0 is None and self._refused is None:     # as `mission start`: a refusal ends it
@@ -460,7 +462,8 @@ class FastSimulation:
                 self._released = True
                 self.world.release_litter()          # simulation.litter.release: start
                 if self.replanner is not None:
-                    self.replanner.start(self.t0)
+                    r1 = self.robots["robot1"]
+                    self.replanner.start(self.t0, r1.core.plan or self.plan, r1.core.plan_digest or self.plan.digest())
             if self.replanner is not None and self._released and self.now + 1e-9 >= next_view:
                 next_view += view_period
                 self._replan_step()

@@ -178,14 +178,15 @@ def _end_and_jacobian(theta, rope_length: float):
 
 
 def _normal_equations(theta, y, z, prior, rope_length, sigma_d, sigma_a2):
-    """`_normal_equations_raw`, with cost = inf where the hyperbolic functions overflow (a far-off θ)."""
+    """`_normal_equations_raw`, with cost = inf where the hyperbolic functions overflow (a far-off θ).
+    numpy's overflow warnings are silenced by the caller (`fit_anchor`: one np.errstate for the fit)."""
     try:
-        with np.errstate(over="ignore", invalid="ignore"):
-            out = _normal_equations_raw(theta, y, z, prior, rope_length, sigma_d, sigma_a2)
+        out = _normal_equations_raw(theta, y, z, prior, rope_length, sigma_d, sigma_a2)
     except (OverflowError, ValueError, ZeroDivisionError):
         return math.inf, (0.0, 0.0, 0.0), (0.0, 0.0)
-    if not all(math.isfinite(v) for v in (out[0], *out[1], *out[2])):
-        return math.inf, out[1], out[2]
+    cost, A, g = out
+    if not math.isfinite(cost + A[0] + A[1] + A[2] + g[0] + g[1]):
+        return math.inf, A, g
     return out
 
 
@@ -195,17 +196,18 @@ def _normal_equations_raw(theta, y, z, prior, rope_length, sigma_d, sigma_a2):
     analytic Jacobian. Plain floats out: the 2x2 step is solved by hand (numpy's scalar overhead
     would dominate)."""
     c, y0 = math.exp(theta[0]), float(theta[1])
-    u = (y - y0) / c
-    w0 = y0 / c
+    ic = 1.0 / c
+    u = (y - y0) * ic
+    w0 = y0 * ic
     chw, shw = math.cosh(w0), math.sinh(w0)
     ch, sh = np.cosh(u), np.sinh(u)
-    inv = 1.0 / (ch * sigma_d)
     dch = ch - chw
     e = z - c * dch
-    eth = e * np.tanh(u)
-    # rows: the Jacobian's two columns (d r / d ln c, d r / d y0) and the residuals r; one product
-    # gives all six sums
-    M = np.array([eth * u - c * (dch - u * sh) - c * w0 * shw, sh + shw + eth / c, e]) * inv
+    eth = e * sh / ch
+    # rows: the Jacobian's two columns (d r / d ln c, d r / d y0) and the residuals r, each / (σ_d cosh u);
+    # one product gives all six sums (d r/d ln c = eth·u - c·(dch - u·sh) - y0·shw, with c·w0 = y0)
+    M = np.array([u * (eth + c * sh) - c * dch - y0 * shw, sh + (eth * ic + shw), e])
+    M *= (1.0 / sigma_d) / ch
     G = (M @ M.T).tolist()
     yb, zb, dyb, dzb = _end_and_jacobian(theta, rope_length)
     ry, rz = (yb - prior[0]) / sigma_a2, (zb - prior[1]) / sigma_a2
@@ -266,53 +268,70 @@ def fit_anchor(y: np.ndarray, z: np.ndarray, prior: tuple[float, float], rope_le
     lie within the RANSAC tolerance of it, it is the start and those points the first ones used — the
     RANSAC parabola is skipped and Levenberg-Marquardt starts next to its minimum (a rope seen at
     camera rate moves little between frames). Otherwise (a jump, a new scene) the fit starts cold."""
-    y_all, z_all = y, z
-    step = max(1, -(-len(y) // max_points))
-    y, z = y[::step], z[::step]
+    # a far-off θ overflows cosh: inf and NaN compare False (those points are out), the cost is inf
+    with np.errstate(over="ignore", invalid="ignore", divide="ignore"):
+        return _fit_anchor(y, z, prior, rope_length, sigma_d, sigma_a2, theta0, trim, max_points, warm, warm_fraction)
+
+
+def _distance(theta, y: np.ndarray, z: np.ndarray) -> np.ndarray:
+    """First-order orthogonal distance |z - z(y)| / √(1 + z'(y)²) = |z - z(y)| / cosh u of the points to
+    the catenary θ (NaN where it overflows)."""
+    c, y0 = math.exp(theta[0]), float(theta[1])
+    ch = np.cosh((y - y0) * (1.0 / c))
+    return np.abs(z - c * (ch - math.cosh(y0 / c))) / ch
+
+
+def _fit_anchor(y, z, prior, rope_length, sigma_d, sigma_a2, theta0, trim, max_points, warm, warm_fraction) -> Anchor:
+    n = len(y)
+    step = max(1, -(-n // max_points))
+    ys, zs = y[::step], z[::step]
     theta = None
-    keep = np.ones(len(y), bool)
+    keep = None
     tol = min(trim, max(2.0 * sigma_d, 0.02))
     how = "fallback"
-    if warm is not None and len(y) >= 3:
+    if warm is not None and len(ys) >= 3:
         warm = np.asarray(warm, float)
-        with np.errstate(over="ignore", invalid="ignore"):
-            zc, slope = curve(warm, y)
-            inl = np.abs(z - zc) < tol * np.sqrt(1.0 + slope * slope)  # orthogonal distance < tol (NaN: out)
-        if np.isfinite(warm).all() and inl.sum() >= max(3.0, warm_fraction * len(y)):
-            theta, keep, how = warm.copy(), inl, "warm"
+        if math.isfinite(float(warm[0]) + float(warm[1])):
+            inl = _distance(warm, ys, zs) < tol  # orthogonal distance < tol (NaN: out)
+            if np.count_nonzero(inl) >= max(3.0, warm_fraction * len(ys)):
+                theta, keep, how = warm.copy(), inl, "warm"
     if how != "warm":
-        par, inl = robust_parabola(y, z, tol)
-        if np.all(np.isfinite(par)) and par[0] > 0 and inl.sum() >= 3:
+        par, inl = robust_parabola(ys, zs, tol)
+        if math.isfinite(float(par.sum())) and par[0] > 0 and np.count_nonzero(inl) >= 3:
             y_v = -par[1] / (2.0 * par[0])
             start = theta_through_vertex(y_v, par[2] - par[1] ** 2 / (4.0 * par[0]))
             theta, keep, how = (initial_theta(par[0], par[1]) if start is None else start), inl, "ransac"
     if theta is None:
         theta = np.array(theta0() if callable(theta0) else theta0, float)
+    if keep is None:
+        keep = np.ones(len(ys), bool)
     converged = False
     threshold = trim
+    dist = None
     for _ in range(3):
-        theta, _, converged = _solve(theta, y[keep], z[keep], prior, rope_length, sigma_d, sigma_a2)
-        with np.errstate(over="ignore", invalid="ignore"):
-            zc, slope = curve(theta, y)
-            dist = np.abs(z - zc) / np.sqrt(1.0 + slope * slope)
+        theta, _, converged = _solve(theta, ys[keep], zs[keep], prior, rope_length, sigma_d, sigma_a2)
+        dist = _distance(theta, y, z)  # all the points (the last round's is the answer's)
+        ds = dist[::step]
         # trim beyond 3 robust σ of the kept points (never below 2 σ_d, never above `trim`), so litter
         # and mixed pixels near the rope lose their say
-        threshold = min(trim, max(3.0 * 1.4826 * _median(dist[keep]), 2.0 * sigma_d))
-        new_keep = dist < threshold
-        if new_keep.sum() < 3 or np.array_equal(new_keep, keep):
+        threshold = min(trim, max(3.0 * 1.4826 * _median(ds[keep]), 2.0 * sigma_d))
+        new_keep = ds < threshold
+        if np.count_nonzero(new_keep) < 3 or np.array_equal(new_keep, keep):
             break
         keep = new_keep
-    with np.errstate(over="ignore", invalid="ignore"):
-        zc, slope = curve(theta, y_all)
-        dist = np.abs(z_all - zc) / np.sqrt(1.0 + slope * slope)
     keep_all = dist < threshold
-    fit_fraction = float(np.count_nonzero(dist < tol)) / max(len(dist), 1)
-    rms = float(np.sqrt(np.mean(dist[keep_all] ** 2))) if keep_all.any() else math.nan
+    n_keep = int(np.count_nonzero(keep_all))
+    fit_fraction = float(np.count_nonzero(dist < tol)) / max(n, 1)
+    if n_keep:
+        dk = dist[keep_all]
+        rms = math.sqrt(float(dk @ dk) / n_keep)
+    else:
+        rms = math.nan
     try:
         y_b, z_b = end_point(theta, rope_length)
     except (OverflowError, ValueError):
         y_b = z_b = math.nan
-    return Anchor(y_b, z_b, math.exp(theta[0]), float(theta[1]), rms, int(keep_all.sum()), converged, keep_all, how, fit_fraction)
+    return Anchor(y_b, z_b, math.exp(theta[0]), float(theta[1]), rms, n_keep, converged, keep_all, how, fit_fraction)
 
 
 def _median(x: np.ndarray) -> float:

@@ -36,39 +36,44 @@ from perception.segment import Roi
 
 
 def split_blobs(mask: np.ndarray, depth: np.ndarray, depth_scale: float, fx: float, stride: int,
-                origin: tuple[int, int], blob_half_width: float, far: float = 4.0, max_grow_px: int = 61) -> np.ndarray:
+                origin: tuple[int, int], blob_half_width: float, far: float = 4.0, max_grow_px: int = 61,
+                mask_depth: np.ndarray | None = None) -> np.ndarray | None:
     """The blob part of a red mask (uint8 0/255, mask pixel (i, j) = image pixel (u0 + s·j, v0 + s·i),
     s = `stride`, (u0, v0) = `origin`): a uint8 mask, 255 where the red region is thicker than the rope
-    (module docstring, cue 1). `blob_half_width` [m]; `fx` [px] the focal length; `far` [m]: blobs farther
-    than this are not looked for (they are outside the rope's gate anyway)."""
-    if not mask.any():
-        return np.zeros_like(mask)
+    (module docstring, cue 1), or None when there is no such region. `blob_half_width` [m]; `fx` [px]
+    the focal length; `far` [m]: blobs farther than this are not looked for (they are outside the
+    rope's gate anyway). `mask_depth`: the depth at the mask's pixels (`perception.cloud.mask_depth`;
+    computed from `depth` when not given).
+
+    Whole-array OpenCV operations only (no per-pixel Python or index arrays): the half-width test
+    δ·s·z·scale/f > b is δ·z > b·f/(s·scale) on the product of the distance and depth images."""
+    if not mask.size:
+        return None
     dt = cv2.distanceTransform(mask, cv2.DIST_L2, 3)  # [mask px]
     # a core pixel is deeper inside the red than the bound at the farthest depth that matters
     # (`far`: litter near the rope is within ~L of the camera)
-    thr = blob_half_width * fx / (far * stride)
-    if not float(dt.max()) > thr:
-        return np.zeros_like(mask)  # nothing thick enough even at the farthest depth (the usual frame)
-    nz = cv2.findNonZero(cv2.compare(dt, thr, cv2.CMP_GT)).reshape(-1, 2)  # (x, y) rows; ~10x np.nonzero
-    jj, ii = nz[:, 0], nz[:, 1]
-    u0, v0 = origin
-    z = depth[v0 + stride * ii, u0 + stride * jj].astype(np.float64) * depth_scale
-    half = dt[ii, jj] * stride * z / fx  # [m]
-    core_px = (z > 0) & (half > blob_half_width)
-    if not core_px.any():
-        return np.zeros_like(mask)
-    ci, cj = ii[core_px], jj[core_px]
+    if not cv2.minMaxLoc(dt)[1] > blob_half_width * fx / (far * stride):
+        return None  # nothing thick enough even at the farthest depth (no red, or the rope alone far off)
+    if mask_depth is None:
+        from perception.cloud import mask_depth as _mask_depth
+
+        mask_depth = _mask_depth(depth, stride, origin, mask.shape)
+    # δ·z [mask px · depth units] above the bound (no depth: z = 0, never a core)
+    core = cv2.compare(cv2.multiply(dt, mask_depth, dtype=cv2.CV_32F),
+                       blob_half_width * fx / (stride * depth_scale), cv2.CMP_GT)
+    x, y, w, h = cv2.boundingRect(core)
+    if w == 0:
+        return None
     # grow by the bound in mask pixels at the core's nearest depth (the largest radius), within the
     # core's bounding box grown as much (dilating the whole mask with a large kernel costs ~1 ms)
-    grow = int(math.ceil(blob_half_width * fx / (float(z[core_px].min()) * stride))) + 1
-    grow = min(grow, max_grow_px)
-    h, w = mask.shape
-    i0, i1 = max(int(ci.min()) - grow, 0), min(int(ci.max()) + grow + 1, h)
-    j0, j1 = max(int(cj.min()) - grow, 0), min(int(cj.max()) + grow + 1, w)
-    outside = np.full((i1 - i0, j1 - j0), 255, np.uint8)
-    outside[ci - i0, cj - j0] = 0
+    z_min = cv2.minMaxLoc(mask_depth, mask=core)[0] * depth_scale
+    grow = min(int(math.ceil(blob_half_width * fx / (max(z_min, 1e-3) * stride))) + 1, max_grow_px)
+    rows, cols = mask.shape
+    i0, i1 = max(y - grow, 0), min(y + h + grow, rows)
+    j0, j1 = max(x - grow, 0), min(x + w + grow, cols)
     # the core grown by `grow`: within that distance of it (a distance transform is cheaper than a
     # dilation by a large disc)
+    outside = cv2.bitwise_not(core[i0:i1, j0:j1])
     near = cv2.compare(cv2.distanceTransform(outside, cv2.DIST_L2, 3), float(grow), cv2.CMP_LE)
     blob = np.zeros_like(mask)
     blob[i0:i1, j0:j1] = cv2.bitwise_and(near, mask[i0:i1, j0:j1])
@@ -85,20 +90,33 @@ def surface_height(depth: np.ndarray, depth_scale: float, K: np.ndarray, T_world
     h, w = depth.shape
     vs = np.arange(step // 2, h, step)
     us = np.arange(step // 2, w, step)
-    vv, uu = np.meshgrid(vs, us, indexing="ij")
-    z = depth[vv, uu].astype(np.float64) * depth_scale
-    ok = z > 0
-    if red is not None:
-        ok &= ~red(vv, uu)
+    if red is None:  # the grid by OpenCV's nearest-neighbour resize (pixel (v0 + step·i, u0 + step·j))
+        grid = depth[step // 2:step // 2 + len(vs) * step, step // 2:step // 2 + len(us) * step]
+        z = cv2.resize(grid, (len(us), len(vs)), interpolation=cv2.INTER_NEAREST).astype(np.float64)
+        ok = z > 0
+    else:
+        vv, uu = np.meshgrid(vs, us, indexing="ij")
+        z = depth[vv, uu].astype(np.float64)
+        ok = (z > 0) & ~red(vv, uu)
     if np.count_nonzero(ok) < min_samples:
         return math.nan
-    z, u, v = z[ok], uu[ok], vv[ok]
-    pc = np.column_stack([(u - K[0, 2]) * z / K[0, 0], (v - K[1, 2]) * z / K[1, 1], z])
-    zw = pc @ np.asarray(T_world_camera, float)[2, :3] + float(T_world_camera[2, 3])
-    med = float(np.median(zw))
-    if float(np.median(np.abs(zw - med))) > max_spread:
+    iv, iu = np.nonzero(ok)
+    z = z[ok] * depth_scale
+    # world z of the pixels' points: row 2 of T_world_camera applied to p_C = ((u - cx) z/fx, (v - cy) z/fy, z)
+    r = np.asarray(T_world_camera, float)[2]
+    zw = z * (r[0] * (us[iu] - K[0, 2]) / K[0, 0] + r[1] * (vs[iv] - K[1, 2]) / K[1, 1] + r[2]) + r[3]
+    med = _median(zw)
+    if _median(np.abs(zw - med)) > max_spread:
         return math.nan
     return med
+
+
+def _median(x: np.ndarray) -> float:
+    """np.median of a non-empty 1-D array by one partition (np.median's overhead is several times it)."""
+    n = len(x)
+    k = n // 2
+    part = np.partition(x, (k - 1, k) if n % 2 == 0 and n > 1 else k)
+    return float(part[k]) if n % 2 else float(0.5 * (part[k - 1] + part[k]))
 
 
 def rope_support(points_world: np.ndarray, rgb: np.ndarray, depth: np.ndarray, depth_scale: float, K: np.ndarray,

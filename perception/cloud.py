@@ -17,18 +17,34 @@ import cv2
 import numpy as np
 
 
+def mask_depth(depth: np.ndarray, stride: int, origin: tuple[int, int], shape: tuple[int, int]) -> np.ndarray:
+    """The depth image (uint16 units) at a mask's pixels: mask pixel (i, j) of a mask of `shape` computed on
+    every `stride`-th pixel from image pixel `origin` (u0, v0) (perception.segment.red_mask) is depth pixel
+    (v0 + s·i, u0 + s·j). By OpenCV's nearest-neighbour resize of the region, as `red_mask` picks its
+    pixels (a strided numpy copy is ~5x slower)."""
+    u0, v0 = origin
+    rows, cols = shape
+    region = depth[v0:v0 + rows * stride, u0:u0 + cols * stride]
+    if stride == 1 or region.size == 0:
+        return region
+    return cv2.resize(region, (cols, rows), interpolation=cv2.INTER_NEAREST)
+
+
 def deproject_mask(mask: np.ndarray, depth: np.ndarray, depth_scale: float, K: np.ndarray,
-                   z_min: float, z_max: float, stride: int = 1, origin: tuple[int, int] = (0, 0)) -> np.ndarray:
+                   z_min: float, z_max: float, stride: int = 1, origin: tuple[int, int] = (0, 0),
+                   mask_depth: np.ndarray | None = None) -> np.ndarray:
     """Camera-frame points (N, 3) [m] of the mask pixels with a valid depth in (z_min, z_max).
     `stride`, `origin` (u0, v0): the mask was computed on every stride-th pixel of the region starting
-    at image pixel (u0, v0) (perception.segment.red_mask): mask pixel (i, j) is (u0 + s·j, v0 + s·i)."""
+    at image pixel (u0, v0) (perception.segment.red_mask): mask pixel (i, j) is (u0 + s·j, v0 + s·i).
+    `mask_depth`: the depth at the mask's pixels (`mask_depth`), when already at hand."""
     nz = cv2.findNonZero(mask) if mask.size else None
     if nz is None:
         return np.empty((0, 3))
     nz = nz.reshape(-1, 2)  # OpenCV 4 returns (N, 1, 2), OpenCV 5 (N, 2)
-    u = nz[:, 0] * stride + origin[0]
-    v = nz[:, 1] * stride + origin[1]
-    z = depth[v, u].astype(np.float64) * depth_scale
+    jj, ii = nz[:, 0], nz[:, 1]
+    u = jj * stride + origin[0]
+    v = ii * stride + origin[1]
+    z = (depth[v, u] if mask_depth is None else mask_depth[ii, jj]) * depth_scale
     keep = (z > z_min) & (z < z_max)
     u, v, z = u[keep], v[keep], z[keep]
     fx, fy, cx, cy = K[0, 0], K[1, 1], K[0, 2], K[1, 2]
@@ -49,7 +65,8 @@ def voxel_centroids(points: np.ndarray, voxel: float, origin: np.ndarray | None 
         return np.empty((0, 3))
     rel = points if origin is None else points - origin
     keys = np.floor(rel * (1.0 / voxel)).astype(np.int64)
-    if not int(np.abs(keys).max()) < _KEY_LIMIT:  # a cloud too large for the packing: shift it first
+    lo, hi = int(keys.min()), int(keys.max())
+    if not (-_KEY_LIMIT < lo and hi < _KEY_LIMIT):  # a cloud too large for the packing: shift it first
         keys -= keys.min(0)
         span = keys.max(0) + 1
         flat = (keys[:, 0] * span[1] + keys[:, 1]) * span[2] + keys[:, 2]
@@ -57,13 +74,17 @@ def voxel_centroids(points: np.ndarray, voxel: float, origin: np.ndarray | None 
         flat = keys @ _KEY_PACK
     order = np.argsort(flat)
     sorted_keys = flat[order]
-    first = np.empty(len(sorted_keys), bool)  # first point of each voxel in the sorted order
+    n = len(sorted_keys)
+    first = np.empty(n, bool)  # first point of each voxel in the sorted order
     first[0] = True
     np.not_equal(sorted_keys[1:], sorted_keys[:-1], out=first[1:])
     starts = np.flatnonzero(first)
     sums = np.add.reduceat(points[order], starts, axis=0)
-    counts = np.diff(starts, append=len(sorted_keys))
-    return sums / counts[:, None]
+    counts = np.empty(len(starts))
+    counts[:-1] = starts[1:] - starts[:-1]
+    counts[-1] = n - starts[-1]
+    sums /= counts[:, None]
+    return sums
 
 
 def to_world(points_C: np.ndarray, T_world_camera: np.ndarray) -> np.ndarray:
@@ -76,7 +97,9 @@ def ellipsoid_gate(points_W: np.ndarray, a1: np.ndarray, a2: np.ndarray, rope_le
     """Boolean mask of the points with |p - A1| + |p - A2| <= L + margin (all world, m)."""
     if len(points_W) == 0:
         return np.zeros(0, bool)
-    s = np.linalg.norm(points_W - a1, axis=1) + np.linalg.norm(points_W - a2, axis=1)
+    d1, d2 = points_W - a1, points_W - a2
+    s = np.sqrt(np.einsum("ij,ij->i", d1, d1))
+    s += np.sqrt(np.einsum("ij,ij->i", d2, d2))
     return s <= rope_length + margin
 
 

@@ -41,7 +41,7 @@ import cv2
 import numpy as np
 
 from perception.classify import rope_support, split_blobs, surface_height
-from perception.cloud import deproject_mask, ellipsoid_gate, to_axis, to_world, voxel_centroids
+from perception.cloud import deproject_mask, ellipsoid_gate, mask_depth, to_axis, to_world, voxel_centroids
 from perception.fit import ParabolaFit, ParabolaFitter, _g_scalar
 from perception.kalman import ShapeKalman
 from perception.anchor import curve, fit_anchor, initial_theta, model_shape, theta_through_vertex
@@ -49,10 +49,9 @@ from perception.plane import PlaneError, fit_plane_at_a1, plane_axes, refit_plan
 from perception.segment import Roi, is_red, red_mask
 from perception.settings import PerceptionSettings
 from perception.sources import Frame, FrameError, check_frame
-from perception.track import Track, next_roi, segment_region
-from planner.frames import parabola_to_world, psi_from_attachments, wrap_angle, world_to_parabola
+from perception.track import Track, coarse_region, next_roi, segment_region
 
-STAGES = ("segment", "deproject", "voxel", "gate", "plane", "anchor", "fit", "quality")
+STAGES = ("segment", "cloud", "gate", "plane", "anchor", "fit", "quality", "track")
 WARM_MAX_GAP = 0.5  # [s] the anchor fit starts from the previous frame's catenary only within this gap
 # ... and only when its curve still fits this share of the points it fitted on its own frame: the share
 # depends on the cloud (stride, mixed pixels: 75-95 %); a jump or a new scene loses most of it
@@ -154,13 +153,59 @@ class Debug:
     roi: Roi | None = None  # the image region segmented (u0, v0, u1, v1) [px]; None: the whole image
     mask_stride: int = 1  # mask pixel (i, j) is image pixel (u0 + s·j, v0 + s·i) (perception.segment)
     retried_whole: bool = False  # a region of interest lost the rope: the frame was processed again whole
+    # the whole image was searched (coarsely: perception.track.coarse_region) for the region segmented:
+    # a cold frame, or the region of interest's refresh (ROI_REFRESH)
+    searched_whole: bool = False
     anchor: object = None  # the perception.anchor.Anchor of the last frame, if any
     plane: object = None  # the perception.plane.Plane of the last frame (before the refit), if any
     stage_ms: dict = field(default_factory=dict)
 
 
+@dataclass
+class _Work:
+    """One frame on its way through the stages (RopePipeline._process): its inputs as float arrays and
+    what each stage leaves the next."""
+
+    frame: Frame
+    t: float
+    track: Track | None  # the last frame's results (None: cold)
+    a1: np.ndarray
+    a2: np.ndarray
+    T: np.ndarray
+    K: np.ndarray
+    scale: float
+    dbg: Debug
+    roi: Roi | None = None  # the region segmented (None: the whole image)
+    origin: tuple[int, int] = (0, 0)
+    whole_t: float = math.nan  # when the whole image was last searched (perception.track.Track.whole_t)
+    rope_mask: np.ndarray | None = None  # the red mask less its blobs
+    mask_depth: np.ndarray | None = None  # the depth at the mask's pixels
+    n_pixels: int = 0  # rope-mask pixels with a valid depth
+    pts_w: np.ndarray | None = None  # voxel centroids, world
+    pts: np.ndarray | None = None  # those that passed the gate and are not on the water
+    plane: object = None
+    rope: np.ndarray | None = None  # the plane's inliers
+    psi: float = math.nan
+    a2_used: np.ndarray | None = None
+    located: object = None  # the Anchor, when A2 was located from the rope
+    anchor_keep: np.ndarray | None = None
+    notes: list = field(default_factory=list)  # what was degraded (the estimate's reason)
+    y_b: float = math.nan
+    z_b: float = math.nan
+    fit: ParabolaFit | None = None
+    used: np.ndarray | None = None  # the rope points of the final fit
+    endpoints_only: bool = False
+    ok: bool = True
+    low_quality: bool = False
+    quality: Quality | None = None
+
+
 class RopePipeline:
-    """Build once (all solvers are prebuilt or closed-form); `process(frame)` per frame."""
+    """Build once (all solvers are prebuilt or closed-form); `process(frame)` per frame.
+
+    `_process` runs the stages of the module docstring as named methods, each on the frame's `_Work`:
+    `_segment`, `_cloud` (deproject + voxel), `_gate`, `_plane`, `_anchor`, `_fit`, `_judge` (quality)
+    and `_follow` (what the next frame starts from); their times [ms] are in ``debug.stage_ms``."""
 
     def __init__(self, settings: PerceptionSettings | None = None):
         self.settings = settings or PerceptionSettings()
@@ -172,6 +217,8 @@ class RopePipeline:
         self._last: tuple | None = None
         self._offset: tuple | None = None
         self._surface: tuple[float, float] | None = None  # (t, height [m]) of the water, last measured
+        seg = s.segmentation
+        self._is_red = lambda px: is_red(px, seg)
 
     def reset(self) -> None:
         """Forget the previous frame (the next one starts cold); e.g. after a camera restart."""
@@ -192,7 +239,7 @@ class RopePipeline:
         stage: dict[str, float] = {}
         try:
             est = self._process(frame, t, track, stage)
-            if self.debug.roi is not None and self._track is None:
+            if self.debug.roi is not None and not self.debug.searched_whole and self._track is None:
                 # the region of interest lost the rope (it jumped, or a new scene): the whole image, now
                 est = self._process(frame, t, dataclasses.replace(track, roi=None), stage)
                 self.debug.retried_whole = True
@@ -213,254 +260,326 @@ class RopePipeline:
     def _process(self, frame: Frame, t: float, track: Track | None, stage: dict[str, float]) -> RopeEstimate:
         """One pass over `frame` starting from `track` (the last frame's results, None: cold); sets
         `self._track` when it locates the rope, and adds its stage times [ms] to `stage`."""
-        s = self.settings
-        g = s.gate
         clock = time.perf_counter
         check_frame(frame)
         if frame.rgb.size == 0:
             raise FrameError("rgb: empty image")
-        a1 = np.asarray(frame.a1, float)
-        a2 = np.asarray(frame.a2, float)
-        T = np.asarray(frame.T_world_camera, float)
-        L = s.rope_length
         self.debug = dbg = Debug(stage_ms=stage)
-        roi = None
-        if track is not None and track.roi is not None and t - track.whole_t < ROI_REFRESH:
-            roi = _clip_roi(track.roi, frame.rgb.shape)
-        dbg.roi = roi
-
+        w = _Work(frame, t, track, np.asarray(frame.a1, float), np.asarray(frame.a2, float),
+                  np.asarray(frame.T_world_camera, float), np.asarray(frame.K, float), float(frame.depth_scale), dbg)
         c0 = clock()
-        if roi is None:
-            mask = red_mask(frame.rgb, s.segmentation)
+        for name, run in (("segment", self._segment), ("cloud", self._cloud), ("gate", self._gate),
+                          ("plane", self._plane), ("anchor", self._anchor), ("fit", self._fit),
+                          ("quality", self._judge), ("track", self._follow)):
+            run(w)
+            c1 = clock()
+            stage[name] = stage.get(name, 0.0) + (c1 - c0) * 1e3
+            c0 = c1
+        fit = w.fit
+        return RopeEstimate(t=t, a=fit.a, b=fit.b, c=fit.c, psi=w.psi, roll=w.plane.roll, n_points=len(w.used),
+                            ok=w.ok, endpoints_only=w.endpoints_only, reason="; ".join(w.notes) or None,
+                            length=fit.length, low_quality=w.low_quality, quality=w.quality)
+
+    # -- 1. segment: the red mask of the region of interest, less the blobs (litter) ---------------------
+    def _segment(self, w: _Work) -> None:
+        s, dbg, track, rgb = self.settings, w.dbg, w.track, w.frame.rgb
+        seg = s.segmentation
+        roi = None
+        if track is not None and track.roi is not None and w.t - track.whole_t < ROI_REFRESH:
+            roi = _clip_roi(track.roi, rgb.shape)
+            w.whole_t = track.whole_t
+        if seg.roi_margin_px <= 0:
+            mask, w.whole_t = red_mask(rgb, seg), w.t  # regions off: always the whole image
+        elif roi is None:
+            # the whole image, coarsely (1/16 of the mask's pixels): the region its red lies in, with the
+            # tracked region when there is one (a refresh: the rope may have reappeared elsewhere)
+            dbg.searched_whole, w.whole_t = True, w.t
+            found = coarse_region(rgb, seg, COARSE_FACTOR, seg.roi_margin_px)
+            if track is not None and track.roi is not None:
+                found = _union(found, _clip_roi(track.roi, rgb.shape))
+            if found is None:  # no red anywhere: an empty mask of the whole image, nothing more to look at
+                mask = np.zeros((rgb.shape[0] // seg.stride, rgb.shape[1] // seg.stride), np.uint8)
+                dbg.mask, dbg.mask_stride, w.rope_mask = mask, seg.stride, mask
+                return
+            else:
+                mask, roi = segment_region(rgb, seg, found, seg.roi_margin_px, max(seg.roi_margin_px // 4, 2 * seg.stride))
         else:  # grown where red pixels reach its border (the rope may go on outside): perception.track
-            seg = s.segmentation
-            mask, roi = segment_region(frame.rgb, seg, roi, seg.roi_margin_px, max(seg.roi_margin_px // 4, 2 * seg.stride))
-            dbg.roi = roi
-        dbg.mask, dbg.mask_stride = mask, s.segmentation.stride
-        K = np.asarray(frame.K, float)
+            mask, roi = segment_region(rgb, seg, roi, seg.roi_margin_px, max(seg.roi_margin_px // 4, 2 * seg.stride))
+        w.roi = dbg.roi = roi
+        w.origin = (0, 0) if roi is None else roi[:2]
+        dbg.mask, dbg.mask_stride = mask, seg.stride
+        w.mask_depth = mask_depth(w.frame.depth, seg.stride, w.origin, mask.shape)
+        w.rope_mask = mask
         q = s.quality
-        scale = float(frame.depth_scale)
-        origin = (0, 0) if roi is None else roi[:2]
-        rope_mask = mask
         if q.blob_half_width > 0:  # red regions thicker than the rope are litter (perception.classify)
-            blob = split_blobs(mask, frame.depth, scale, float(K[0, 0]), s.segmentation.stride, origin,
-                               q.blob_half_width)
-            if blob.any():
+            blob = split_blobs(mask, w.frame.depth, w.scale, float(w.K[0, 0]), seg.stride, w.origin,
+                               q.blob_half_width, mask_depth=w.mask_depth)
+            if blob is not None:
                 dbg.not_rope_mask = blob
-                rope_mask = cv2.subtract(mask, blob)
-        c1 = clock()
-        pts_c = deproject_mask(rope_mask, frame.depth, scale, K, s.depth_min, s.depth_max,
-                               s.segmentation.stride, origin)
-        c2 = clock()
+                w.rope_mask = cv2.subtract(mask, blob)
+
+    # -- 2. cloud: the rope mask's pixels -> voxel centroids on the rope's axis, world ---------------------
+    def _cloud(self, w: _Work) -> None:
+        s, dbg = self.settings, w.dbg
+        stride = s.segmentation.stride
+        if w.mask_depth is None:  # no red at all (perception.track.coarse_region)
+            w.pts_w = np.empty((0, 3))
+            return
+        pts_c = deproject_mask(w.rope_mask, w.frame.depth, w.scale, w.K, s.depth_min, s.depth_max, stride, w.origin,
+                               mask_depth=w.mask_depth)
+        w.n_pixels = len(pts_c)
         vox = to_axis(voxel_centroids(pts_c, s.voxel_size), 0.25 * math.pi * 0.5 * s.rope_diameter)
-        pts_w = to_world(vox, T)
-        c3 = clock()
-        w = s.weights
+        w.pts_w = to_world(vox, w.T)
+        if dbg.not_rope_mask is not None:  # the blob's points, computed only when asked for (issue 15)
+            blob, md, depth, scale, K, T, origin = dbg.not_rope_mask, w.mask_depth, w.frame.depth, w.scale, w.K, w.T, w.origin
+            dbg.not_rope_parts.append(lambda: to_world(voxel_centroids(deproject_mask(
+                blob, depth, scale, K, s.depth_min, s.depth_max, stride, origin, mask_depth=md), s.voxel_size), T))
+
+    # -- 3. gate: inside the ellipsoid of the rope's reach, and not on the water ---------------------------
+    def _gate(self, w: _Work) -> None:
+        s, dbg = self.settings, w.dbg
+        g, q = s.gate, s.quality
+        pts_w = w.pts_w
         # A2 is robot 2's GPS position: widen the gate by its uncertainty, so a biased A2 keeps the rope in
-        gate = ellipsoid_gate(pts_w, a1, a2, L, g.ellipsoid_margin + g.a2_sigmas * w.a2_sigma)
-        not_rope = dbg.not_rope_parts
-        if dbg.not_rope_mask is not None:
-            blob_mask, stride = dbg.not_rope_mask, s.segmentation.stride
-            not_rope.append(lambda: to_world(voxel_centroids(deproject_mask(
-                blob_mask, frame.depth, scale, K, s.depth_min, s.depth_max, stride, origin), s.voxel_size), T))
-        if q.surface_clearance > 0 and gate.any():
+        gate = ellipsoid_gate(pts_w, w.a1, w.a2, s.rope_length, g.ellipsoid_margin + g.a2_sigmas * s.weights.a2_sigma)
+        if q.surface_clearance > 0 and len(gate) and gate.any():
             # the water's height (the median of a sparse grid of depth pixels: red ones are too few to
             # move it); rope hangs above it, litter floats. Measured again every SURFACE_REFRESH s
-            if self._surface is None or not 0.0 <= t - self._surface[0] <= SURFACE_REFRESH:
-                self._surface = (t, surface_height(frame.depth, scale, K, T, step=24))
+            if self._surface is None or not 0.0 <= w.t - self._surface[0] <= SURFACE_REFRESH:
+                self._surface = (w.t, surface_height(w.frame.depth, w.scale, w.K, w.T, step=24))
             dbg.surface_z = self._surface[1]
             if math.isfinite(dbg.surface_z):
                 low = gate & (pts_w[:, 2] < dbg.surface_z + q.surface_clearance)
                 if low.any():
-                    not_rope.append(pts_w[low])
+                    dbg.not_rope_parts.append(pts_w[low])
                     gate &= ~low
-        pts = pts_w[gate]
+        w.pts = pts_w[gate]
         dbg.points_world, dbg.gated = pts_w, gate
-        c4 = clock()
-        plane = fit_plane_at_a1(pts, a1, a2, g.plane_tol, g.plane_candidates, math.radians(g.max_roll_deg),
+
+    # -- 4. plane: the rope's plane through A1 ----------------------------------------------------------
+    def _plane(self, w: _Work) -> None:
+        g, track = self.settings.gate, w.track
+        plane = fit_plane_at_a1(w.pts, w.a1, w.a2, g.plane_tol, g.plane_candidates, math.radians(g.max_roll_deg),
                                 warm_normal=None if track is None else track.normal,
                                 warm_fraction=1.0 if track is None else WARM_SHARE * track.plane_fraction)
-        rope = pts[plane.inliers] if len(pts) else pts
-        dbg.plane = plane
-        c5 = clock()
-        psi = plane.psi
-        a2_used = a2
-        located = None  # the Anchor, when A2 was located from the rope
-        anchor_keep = None
-        anchor_note = None
-        dbg.a2_located = dbg.anchor = None
-        if len(rope) >= g.min_points and not plane.vertical_fallback:
-            # locate A2 from the rope (camera, relative to A1) with the GPS as a prior (perception.anchor)
-            h, v = plane_axes(plane)
-            rel = rope - a1
-            prior = (float((a2 - a1) @ h), float((a2 - a1) @ v))
-            if prior[0] < -1e-3:
-                def fallback_start(prior=prior):
-                    """The lowest point of a V-shaped rope of length L between A1 and the GPS A2 (the warm
-                    start or the RANSAC parabola normally gives the start)."""
-                    vertex = theta_through_vertex(0.5 * prior[0], 0.5 * (prior[1] - math.sqrt(max(L * L - prior[0] ** 2, 1e-6))))
-                    return initial_theta(1.0, 0.0) if vertex is None else vertex
+        w.plane = w.dbg.plane = plane
+        w.rope = w.pts[plane.inliers] if len(w.pts) else w.pts
+        w.psi = plane.psi
+        w.a2_used = w.a2
 
-                try:
-                    anchor = fit_anchor(rel @ h, rel @ v, prior, L, w.depth_sigma, w.a2_sigma, fallback_start, g.fit_tol,
-                                        warm=None if track is None else track.theta,
-                                        warm_fraction=1.0 if track is None else WARM_SHARE * track.fit_fraction)
-                except (ArithmeticError, ValueError, np.linalg.LinAlgError):
-                    anchor = None  # (fit_anchor guards its own overflows: a last line of defence)
-                dbg.anchor = anchor
-                # plausibility: the located A2 within the GPS's uncertainty region (as wide as the gate's)
-                limit = g.ellipsoid_margin + max(g.a2_sigmas, 1.0) * w.a2_sigma * math.sqrt(3.0)
-                if (anchor is not None and math.isfinite(anchor.y_b) and math.isfinite(anchor.z_b)
-                        and anchor.y_b < -1e-3 and math.hypot(anchor.y_b - prior[0], anchor.z_b - prior[1]) <= limit):
-                    a2_used = a1 + anchor.y_b * h + anchor.z_b * v
-                    dbg.a2_located = a2_used
-                    located = anchor
-                    anchor_keep = anchor.keep
-                    # the plane again, through A1 and the points on that catenary only (litter right under
-                    # the hook is near the plane and would tilt it)
-                    plane = refit_plane(plane, rope, a1, a2, anchor.keep)
-                    psi = plane.psi
-                else:
-                    anchor_note = "A2 not located from the rope: GPS A2 used"
-        c_anchor = clock()
-        y_b, z_b = world_to_parabola(a2_used[None], a1, psi)[0, 1:]
+    # -- 5. anchor: A2 located on the catenary through A1 fitted to the rope points ----------------------
+    def _anchor(self, w: _Work) -> None:
+        s, dbg = self.settings, w.dbg
+        g, wt, L = s.gate, s.weights, s.rope_length
+        plane, rope, a1, a2 = w.plane, w.rope, w.a1, w.a2
+        if len(rope) < g.min_points or plane.vertical_fallback:
+            return
+        # locate A2 from the rope (camera, relative to A1) with the GPS as a prior (perception.anchor)
+        h, v = plane_axes(plane)
+        rel = rope - a1
+        d2 = a2 - a1
+        prior = (float(d2 @ h), float(d2 @ v))
+        if prior[0] >= -1e-3:
+            return
+
+        def fallback_start(prior=prior):
+            """The lowest point of a V-shaped rope of length L between A1 and the GPS A2 (the warm
+            start or the RANSAC parabola normally gives the start)."""
+            vertex = theta_through_vertex(0.5 * prior[0], 0.5 * (prior[1] - math.sqrt(max(L * L - prior[0] ** 2, 1e-6))))
+            return initial_theta(1.0, 0.0) if vertex is None else vertex
+
+        track = w.track
+        try:
+            anchor = fit_anchor(rel @ h, rel @ v, prior, L, wt.depth_sigma, wt.a2_sigma, fallback_start, g.fit_tol,
+                                warm=None if track is None else track.theta,
+                                warm_fraction=1.0 if track is None else WARM_SHARE * track.fit_fraction)
+        except (ArithmeticError, ValueError, np.linalg.LinAlgError):
+            anchor = None  # (fit_anchor guards its own overflows: a last line of defence)
+        dbg.anchor = anchor
+        # plausibility: the located A2 within the GPS's uncertainty region (as wide as the gate's)
+        limit = g.ellipsoid_margin + max(g.a2_sigmas, 1.0) * wt.a2_sigma * math.sqrt(3.0)
+        if (anchor is not None and math.isfinite(anchor.y_b) and math.isfinite(anchor.z_b)
+                and anchor.y_b < -1e-3 and math.hypot(anchor.y_b - prior[0], anchor.z_b - prior[1]) <= limit):
+            w.a2_used = dbg.a2_located = a1 + anchor.y_b * h + anchor.z_b * v
+            w.located, w.anchor_keep = anchor, anchor.keep
+            # the plane again, through A1 and the points on that catenary only (litter right under
+            # the hook is near the plane and would tilt it)
+            w.plane = refit_plane(plane, rope, a1, a2, anchor.keep)
+            w.psi = w.plane.psi
+        else:
+            w.notes.append("A2 not located from the rope: GPS A2 used")
+
+    # -- 6. fit: the shape in frame P -------------------------------------------------------------------
+    def _fit(self, w: _Work) -> None:
+        s = self.settings
+        g, L = s.gate, s.rope_length
+        rope, plane, located = w.rope, w.plane, w.located
+        cp, sp = math.cos(w.psi), math.sin(w.psi)
+        d = w.a2_used - w.a1
+        # frame P (planner.frames.world_to_parabola): y = -x_W sin ψ + y_W cos ψ, z = z_W, from A1
+        y_b, z_b = -float(d[0]) * sp + float(d[1]) * cp, float(d[2])
         if y_b > -1e-3:
             raise PlaneError("A2 is not beside A1 along the rope plane (attachments too close horizontally)")
-        reason = None
+        w.y_b, w.z_b = y_b, z_b
+        anchor_note = w.notes[:]
+        w.notes.clear()
         if len(rope) < g.min_points:
-            fit = self.fitter.endpoints_only(y_b, z_b)
-            used = rope[:0]
-            endpoints_only = True
-            reason = "no rope pixels" if len(pts_c) == 0 else f"only {len(rope)} rope points (< {g.min_points})"
-            if len(pts_c) == 0 and _saturated(frame.rgb):
+            w.fit = self.fitter.endpoints_only(y_b, z_b)
+            w.used = rope[:0]
+            w.endpoints_only = True
+            reason = "no rope pixels" if w.n_pixels == 0 else f"only {len(rope)} rope points (< {g.min_points})"
+            if w.n_pixels == 0 and _saturated(w.frame.rgb):
                 reason = "saturated image"
+            w.notes.append(reason)
         elif located is not None:
             # the shape's definition (the servo's model) applied to the located A2 (perception.anchor.model_shape):
             # no parabola-vs-catenary bias from which part of the rope happens to be in view
-            endpoints_only = False
             a_s, b_s = model_shape(located.y_b, located.z_b, L, float(plane_axes(plane)[1][2]))
-            fit = ParabolaFit(a_s, b_s, 0.0, _g_scalar(b_s + a_s * y_b, -a_s * y_b, -y_b), "catenary", 0.0)
-            used = rope[located.keep]
+            w.fit = ParabolaFit(a_s, b_s, 0.0, _g_scalar(b_s + a_s * y_b, -a_s * y_b, -y_b), "catenary", 0.0)
+            w.used = rope[located.keep]
         else:
-            endpoints_only = False
-            P = world_to_parabola(rope, a1, psi)
-            # start from the parabola of length L through A1 and A2 (a few cm from the catenary):
-            # points far from it (flying pixels, litter) do not get a say in the first fit
-            # (or, when A2 was located from the rope, from the points that catenary kept: it is robust)
-            if anchor_keep is not None and anchor_keep.sum() >= g.min_points:
-                keep = anchor_keep.copy()
-            else:
-                ref = self.fitter.endpoints_only(y_b, z_b)
-                keep = np.abs(P[:, 2] - (ref.a * P[:, 1] ** 2 + ref.b * P[:, 1])) < 3.0 * g.fit_tol
-            if keep.sum() < g.min_points:
-                keep = np.ones(len(rope), bool)
-            # normal equations: the endpoints' share is fixed, the depth points' share is re-summed
-            # over the points kept in each round (residual-based trimming)
-            yp, zp = P[:, 1], P[:, 2]
-            Phi = np.column_stack([yp * yp, yp, np.ones_like(yp)])
-            phi_b = np.array([y_b * y_b, y_b, 1.0])
-            w_m, w_p, w_d = s.weights.w_m, s.weights.w_p, s.weights.w_d
-            M0 = w_p * np.outer(phi_b, phi_b)
-            M0[2, 2] += w_m  # A1 at (0, 0): φ = (0, 0, 1), z = 0
-            r0 = w_p * z_b * phi_b
-            zz0 = w_p * z_b * z_b
-            fit = None
-            for _ in range(3):  # converges in 2-3 rounds: the start already excludes gross outliers
-                Pk, zk = Phi[keep], zp[keep]
-                fit = self.fitter.fit_normal(M0 + w_d * (Pk.T @ Pk), r0 + w_d * (Pk.T @ zk),
-                                             zz0 + w_d * float(zk @ zk), y_b)
-                resid = zp - Phi @ np.array([fit.a, fit.b, fit.c])
-                new_keep = np.abs(resid) < g.fit_tol
-                if np.count_nonzero(new_keep != keep) <= 2 or new_keep.sum() < g.min_points:
-                    break
-                keep = new_keep
-            used = rope[keep]
+            w.fit, keep = self._parabola(rope, w.a1, cp, sp, y_b, z_b, w.anchor_keep)
+            w.used = rope[keep]
+        fit = w.fit
         if fit.active == "infeasible":
-            ok = False
-            reason = f"attachments {-y_b:.2f} m apart exceed the rope length band (g_hi = {self.fitter.g_hi:.2f} m)"
-        else:
-            ok = True
-            if fit.active not in ("none", "endpoints", "catenary"):
-                reason = (reason + "; " if reason else "") + f"constraint active: {fit.active}"
-        if anchor_note and not endpoints_only:
-            reason = (reason + "; " if reason else "") + anchor_note
-        if plane.vertical_fallback and not endpoints_only:
-            reason = (reason + "; " if reason else "") + "plane unobservable: vertical plane through A1-A2"
-        dbg.rope_points = used
-        c6 = clock()
-        quality = None
-        low_quality = False
-        if ok and not endpoints_only:
-            quality, problems = self._quality(frame, t, T, K, a1, a2, a2_used, psi, plane, located, fit, y_b, used,
-                                              len(pts), dbg)
-            if quality.support < q.min_support:
-                # the camera does not see the fitted rope where it would be: these points are not the rope
-                not_rope.append(used)
-                fit = self.fitter.endpoints_only(y_b, z_b)
-                endpoints_only, used, located = True, rope[:0], None
-                dbg.rope_points = used
-                reason = f"no rope: the fitted rope is seen on {100 * quality.support:.0f} % of its visible length"
-            elif problems:
-                low_quality = True
-                reason = (reason + "; " if reason else "") + "low quality: " + ", ".join(problems)
-        if ok and located is not None and not low_quality and math.isfinite(located.fit_fraction):
-            # the next frame starts from this one: its catenary, its plane and the image region of its rope
-            whole_t = t if roi is None else track.whole_t
-            margin = s.segmentation.roi_margin_px
-            self._track = Track(t, located.theta, located.fit_fraction, plane.normal,
-                                float(np.count_nonzero(np.abs((pts - a1) @ plane.normal) < g.plane_tol)) / len(pts),
-                                next_roi(used, T, K, frame.rgb.shape[:2], s.segmentation.stride, margin), whole_t)
-        c7 = clock()
-        for name, (ta, tb) in zip(STAGES, ((c0, c1), (c1, c2), (c2, c3), (c3, c4), (c4, c5), (c5, c_anchor),
-                                           (c_anchor, c6), (c6, c7))):
-            stage[name] = stage.get(name, 0.0) + (tb - ta) * 1e3
-        return RopeEstimate(t=t, a=fit.a, b=fit.b, c=fit.c, psi=psi, roll=plane.roll, n_points=len(used),
-                            ok=ok, endpoints_only=endpoints_only, reason=reason, length=fit.length,
-                            low_quality=low_quality, quality=quality)
+            w.ok = False
+            w.notes = [f"attachments {-y_b:.2f} m apart exceed the rope length band (g_hi = {self.fitter.g_hi:.2f} m)"]
+        elif fit.active not in ("none", "endpoints", "catenary"):
+            w.notes.append(f"constraint active: {fit.active}")
+        if not w.endpoints_only:
+            w.notes += anchor_note
+            if plane.vertical_fallback:
+                w.notes.append("plane unobservable: vertical plane through A1-A2")
+        w.dbg.rope_points = w.used
 
-    def _quality(self, frame: Frame, t: float, T, K, a1, a2, a2_used, psi: float, plane, located, fit, y_b: float,
-                 used: np.ndarray, n_gated: int, dbg: Debug) -> tuple[Quality, list[str]]:
+    def _parabola(self, rope, a1, cp: float, sp: float, y_b: float, z_b: float, anchor_keep) -> tuple[ParabolaFit, np.ndarray]:
+        """The weighted, length-banded parabola fit (perception.fit) of the rope points in frame P, trimmed
+        by residual: (fit, the points kept)."""
+        s = self.settings
+        g = s.gate
+        rel = rope - a1
+        yp = rel[:, 1] * cp - rel[:, 0] * sp
+        zp = rel[:, 2]
+        # start from the parabola of length L through A1 and A2 (a few cm from the catenary):
+        # points far from it (flying pixels, litter) do not get a say in the first fit
+        # (or, when A2 was located from the rope, from the points that catenary kept: it is robust)
+        if anchor_keep is not None and anchor_keep.sum() >= g.min_points:
+            keep = anchor_keep.copy()
+        else:
+            ref = self.fitter.endpoints_only(y_b, z_b)
+            keep = np.abs(zp - (ref.a * yp * yp + ref.b * yp)) < 3.0 * g.fit_tol
+        if keep.sum() < g.min_points:
+            keep = np.ones(len(rope), bool)
+        # normal equations: the endpoints' share is fixed, the depth points' share is re-summed
+        # over the points kept in each round (residual-based trimming)
+        Phi = np.column_stack([yp * yp, yp, np.ones_like(yp)])
+        phi_b = np.array([y_b * y_b, y_b, 1.0])
+        w_m, w_p, w_d = s.weights.w_m, s.weights.w_p, s.weights.w_d
+        M0 = w_p * np.outer(phi_b, phi_b)
+        M0[2, 2] += w_m  # A1 at (0, 0): φ = (0, 0, 1), z = 0
+        r0 = w_p * z_b * phi_b
+        zz0 = w_p * z_b * z_b
+        fit = None
+        for _ in range(3):  # converges in 2-3 rounds: the start already excludes gross outliers
+            Pk, zk = Phi[keep], zp[keep]
+            fit = self.fitter.fit_normal(M0 + w_d * (Pk.T @ Pk), r0 + w_d * (Pk.T @ zk), zz0 + w_d * float(zk @ zk), y_b)
+            new_keep = np.abs(zp - Phi @ np.array([fit.a, fit.b, fit.c])) < g.fit_tol
+            if np.count_nonzero(new_keep != keep) <= 2 or new_keep.sum() < g.min_points:
+                break
+            keep = new_keep
+        return fit, keep
+
+    # -- 7. judge: the fit's quality; a fit whose rope the camera does not see is no fit ------------------
+    def _judge(self, w: _Work) -> None:
+        if not w.ok or w.endpoints_only:
+            return
+        q = self.settings.quality
+        w.quality, problems = self._quality(w)
+        if w.quality.support < q.min_support:
+            # the camera does not see the fitted rope where it would be: these points are not the rope
+            w.dbg.not_rope_parts.append(w.used)
+            w.fit = self.fitter.endpoints_only(w.y_b, w.z_b)
+            w.endpoints_only, w.used, w.located = True, w.rope[:0], None
+            w.dbg.rope_points = w.used
+            w.notes = [f"no rope: the fitted rope is seen on {100 * w.quality.support:.0f} % of its visible length"]
+        elif problems:
+            w.low_quality = True
+            w.notes.append("low quality: " + ", ".join(problems))
+
+    # -- 8. follow: what the next frame starts from -------------------------------------------------------
+    def _follow(self, w: _Work) -> None:
+        located = w.located
+        if not (w.ok and located is not None and not w.low_quality and math.isfinite(located.fit_fraction)):
+            return
+        s = self.settings
+        g, seg = s.gate, s.segmentation
+        pts, plane = w.pts, w.plane
+        # the next frame starts from this one: its catenary, its plane and the image region of its rope
+        plane_fraction = float(np.count_nonzero(np.abs((pts - w.a1) @ plane.normal) < g.plane_tol)) / len(pts)
+        roi = next_roi(w.used, w.T, w.K, w.frame.rgb.shape[:2], seg.stride, seg.roi_margin_px)
+        blob = w.dbg.not_rope_mask
+        if roi is not None and blob is not None and w.roi is not None:
+            # with the blobs of this region (litter next to the rope): the next frame's region need not grow
+            # to take them in again (a growth segments the region's border strips once more)
+            x, y, bw, bh = cv2.boundingRect(blob)
+            if bw:
+                st, (u0, v0) = seg.stride, w.origin
+                roi = _union(roi, (u0 + st * x, v0 + st * y, u0 + st * (x + bw), v0 + st * (y + bh)))
+        self._track = Track(w.t, located.theta, located.fit_fraction, plane.normal, plane_fraction, roi,
+                            w.whole_t if math.isfinite(w.whole_t) else w.t)
+
+    def _quality(self, w: _Work) -> tuple[Quality, list[str]]:
         """The fit's Quality and the thresholds it fails (settings.QualitySettings), as words."""
         s = self.settings
         q = s.quality
+        a1, a2, a2_used, psi, plane, located, fit, used, y_b = (w.a1, w.a2, w.a2_used, w.psi, w.plane, w.located,
+                                                                 w.fit, w.used, w.y_b)
         h, v = plane_axes(plane)
         # the fitted rope, A1 to A2, in the world: the located catenary, or the fitted parabola in frame P
-        ys = np.linspace(0.0, y_b, N_SUPPORT)
+        ys = _UNIT[N_SUPPORT] * y_b
         if located is not None:
             zs = curve(located.theta, ys)[0]
             pred = a1 + ys[:, None] * h + zs[:, None] * v
             rms = located.rms
         else:
-            pred = parabola_to_world(np.column_stack([np.zeros_like(ys), ys, fit.a * ys * ys + fit.b * ys + fit.c]), a1, psi)
-            P = world_to_parabola(used, a1, psi) if len(used) else np.empty((0, 3))
-            rms = float(np.sqrt(np.mean((P[:, 2] - (fit.a * P[:, 1] ** 2 + fit.b * P[:, 1] + fit.c)) ** 2))) if len(P) else math.nan
-        seg = s.segmentation
-        radius = max(2, int(round(3.0 * float(K[0, 0]) / 615.0)))
-        seen, contra = rope_support(pred, frame.rgb, frame.depth, float(frame.depth_scale), K, T,
-                                    lambda px: is_red(px, seg), s.depth_min, radius)
+            cp, sp = math.cos(psi), math.sin(psi)
+            yt = np.array([-sp, cp, 0.0])  # y_T (planner.frames.tool_y_axis)
+            pred = a1 + ys[:, None] * yt
+            pred[:, 2] += fit.a * ys * ys + fit.b * ys + fit.c
+            if len(used):
+                rel = used - a1
+                yu = rel[:, 1] * cp - rel[:, 0] * sp
+                rms = float(np.sqrt(np.mean((rel[:, 2] - (fit.a * yu * yu + fit.b * yu + fit.c)) ** 2)))
+            else:
+                rms = math.nan
+        frame = w.frame
+        radius = max(2, int(round(3.0 * float(w.K[0, 0]) / 615.0)))
+        seen, contra = rope_support(pred, frame.rgb, frame.depth, w.scale, w.K, w.T, self._is_red, s.depth_min, radius)
         support = seen / (seen + contra) if seen + contra >= 6 else math.nan
         # time: the estimate's offset from what the robots' positions imply (ψ of A1 -> A2 from the GPS;
         # the located A2 from robot 2's GPS) changes slowly (a GPS bias, the wind's swing); a jump of
         # it between frames is a fit that changed what it explains (litter), not a rope that moved (the
         # robots' own motion is taken out)
-        offset = (float(wrap_angle(psi - psi_from_attachments(a1, a2))), a2_used - a2)
+        d = a1 - a2
+        offset = (_wrap(psi - math.atan2(-float(d[0]), float(d[1]))), a2_used - a2)
         jump_deg = jump_a2 = math.nan
-        last = self._last
+        last, t = self._last, w.t
         if last is not None and math.isfinite(t) and 0.0 <= t - last[0] <= JUMP_MAX_GAP:
-            jump_deg = math.degrees(abs(float(wrap_angle(offset[0] - last[1]))))
-            jump_a2 = float(np.linalg.norm(offset[1] - last[2]))
+            jump_deg = math.degrees(abs(_wrap(offset[0] - last[1])))
+            jump_a2 = _norm3(offset[1] - last[2])
         self._offset = (t, *offset)
         # the rope's length the kept points span (arc length along the fitted curve between the
         # outermost ones): a short piece, e.g. the rope mostly out of view, does not fix its shape
-        arc = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(pred, axis=0), axis=1))])
         if len(used):
+            step = np.diff(pred, axis=0)
+            arc = np.concatenate([[0.0], np.cumsum(np.sqrt(np.einsum("ij,ij->i", step, step)))])
             yu = (used - a1) @ h
             span = float(np.interp(-yu.min(), -ys, arc) - np.interp(-yu.max(), -ys, arc))
         else:
             span = 0.0
-        quality = Quality(support=support, inlier_share=len(used) / max(n_gated, 1), rms=rms, span=span,
-                          a2_offset=float(np.linalg.norm(a2_used - a2)) if located is not None else math.nan,
-                          jump_deg=jump_deg, jump_a2=jump_a2, surface_z=dbg.surface_z)
+        quality = Quality(support=support, inlier_share=len(used) / max(len(w.pts), 1), rms=rms, span=span,
+                          a2_offset=_norm3(a2_used - a2) if located is not None else math.nan,
+                          jump_deg=jump_deg, jump_a2=jump_a2, surface_z=w.dbg.surface_z)
         problems = []
         if quality.inlier_share < q.min_inlier_share:
             problems.append(f"{100 * quality.inlier_share:.0f} % of the gated points on the rope")
@@ -471,6 +590,26 @@ class RopePipeline:
         if jump_deg > q.max_jump_deg or jump_a2 > q.max_jump_a2:
             problems.append(f"jump from the previous frame (ψ {jump_deg:.1f}°, A2 {100 * jump_a2:.0f} cm)")
         return quality, problems
+
+
+_UNIT = {N_SUPPORT: np.linspace(0.0, 1.0, N_SUPPORT)}  # the support's samples along the rope, 0 (A1) to 1 (A2)
+COARSE_FACTOR = 4  # a cold frame looks at the whole image on every COARSE_FACTOR·stride-th pixel first
+
+
+def _wrap(angle: float) -> float:
+    """planner.frames.wrap_angle for a Python float: [-π, π)."""
+    return (angle + math.pi) % (2.0 * math.pi) - math.pi
+
+
+def _norm3(v: np.ndarray) -> float:
+    x, y, z = v.tolist()
+    return math.sqrt(x * x + y * y + z * z)
+
+
+def _union(a: Roi | None, b: Roi | None) -> Roi | None:
+    if a is None or b is None:
+        return a if b is None else b
+    return (min(a[0], b[0]), min(a[1], b[1]), max(a[2], b[2]), max(a[3], b[3]))
 
 
 def _clip_roi(roi: Roi, shape) -> Roi | None:

@@ -23,7 +23,7 @@ from perception.settings import SegmentationSettings
 Roi = tuple[int, int, int, int]
 
 
-def red_mask(rgb: np.ndarray, seg: SegmentationSettings, roi: Roi | None = None) -> np.ndarray:
+def red_mask(rgb: np.ndarray, seg: SegmentationSettings, roi: Roi | None = None, stride: int | None = None) -> np.ndarray:
     """Binary mask uint8 (255 = rope colour) of an RGB (not BGR) uint8 image (H, W, 3).
 
     With ``seg.stride`` = s > 1 the mask is computed on every s-th pixel of every s-th row: shape
@@ -31,14 +31,15 @@ def red_mask(rgb: np.ndarray, seg: SegmentationSettings, roi: Roi | None = None)
     (u0, v0 multiples of s) only that part of the image is segmented: mask pixel (i, j) is image pixel
     (u0 + s·j, v0 + s·i) — the same pixels, and the same values, as the whole image's mask there
     (with ``seg.open_px`` > 0, up to open_px/2 mask pixels from the region's border may differ: the
-    opening sees the region's border as background)."""
+    opening sees the region's border as background). `stride`: another stride than ``seg.stride``
+    (a coarse look at the whole image, perception.track.coarse_region)."""
+    st = seg.stride if stride is None else int(stride)
     if roi is not None:
         u0, v0, u1, v1 = roi
         rgb = rgb[v0:v1, u0:u1]  # a view: OpenCV reads the rows in place
-    if seg.stride > 1:
+    if st > 1:
         # nearest-neighbour resize picks exactly pixels (s·i, s·j), far faster than a strided numpy copy
         # (exact for an integer ratio: the image is cropped to a multiple of the stride first)
-        st = seg.stride
         h, w = (rgb.shape[0] // st) * st, (rgb.shape[1] // st) * st
         if h == 0 or w == 0:
             return np.zeros((h // st, w // st), np.uint8)

@@ -25,6 +25,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+import cv2
 import numpy as np
 
 from perception.segment import Roi, red_mask
@@ -86,22 +87,68 @@ def border_sides(mask: np.ndarray, roi: Roi, image_shape: tuple[int, int], strid
             bool(u1 < w and mask[:, -e:].any()), bool(v1 < h and mask[-e:].any()))
 
 
+def snap_roi(roi: Roi, image_shape: tuple[int, int], stride: int) -> Roi:
+    """`roi` on the mask's grid: u0, v0 multiples of `stride` (rounded down), its width and height
+    multiples of it (rounded up), within the part of the image (H, W) the stride covers."""
+    h, w = (image_shape[0] // stride) * stride, (image_shape[1] // stride) * stride
+    u0, v0 = max(0, roi[0]) // stride * stride, max(0, roi[1]) // stride * stride
+    u1 = min(w, u0 + -(-(roi[2] - u0) // stride) * stride)
+    v1 = min(h, v0 + -(-(roi[3] - v0) // stride) * stride)
+    return (u0, v0, u1, v1)
+
+
+def coarse_region(rgb: np.ndarray, seg: SegmentationSettings, factor: int, margin: int) -> Roi | None:
+    """The region the red pixels of the whole image lie in, found on a coarse grid (every
+    `factor`·stride-th pixel: 1/16 of the mask's pixels at factor 4), its bounding box grown by
+    `margin` px; None when the coarse grid has no red pixel. A coarse pixel stands for the
+    factor·stride pixels to its right and below, which the box includes. The rope's thin far end
+    may fall between the coarse pixels: `segment_region` grows the box where red reaches its border."""
+    cs = factor * seg.stride
+    mask = red_mask(rgb, seg, stride=cs)
+    x, y, w, h = cv2.boundingRect(mask)
+    if w == 0:
+        return None
+    return snap_roi((x * cs - margin, y * cs - margin, (x + w) * cs + margin, (y + h) * cs + margin),
+                    rgb.shape[:2], seg.stride)
+
+
 def segment_region(rgb: np.ndarray, seg: SegmentationSettings, roi: Roi, grow: int, edge: int,
                    rounds: int = 3) -> tuple[np.ndarray, Roi | None]:
     """(mask, region) of the red pixels in `roi`, the region grown by `grow` px on each side whose
-    border strip (`edge` px) has red pixels, and segmented again, until none has (red litter next to
-    the rope is a blob: one or two rounds cover it); after `rounds` growths, the whole image (region
-    None). The mask is the whole image's mask within the returned region."""
+    border strip (`edge` px) has red pixels, until none has (red litter next to the rope is a blob:
+    one or two rounds cover it); after `rounds` growths, the whole image (region None). A growth
+    segments the added strips only (with ``seg.open_px`` > 0 the mask may differ by open_px/2 mask
+    pixels along a strip's border). The mask is the whole image's mask within the returned region."""
     h, w = rgb.shape[:2]
     st = seg.stride
-    for _ in range(rounds + 1):
-        mask = red_mask(rgb, seg, roi)
+    whole = (0, 0, (w // st) * st, (h // st) * st)
+    roi = snap_roi(roi, (h, w), st)
+    mask = red_mask(rgb, seg, roi)
+    for k in range(rounds + 1):
+        if roi == whole:
+            return mask, None
         left, top, right, bottom = border_sides(mask, roi, (h, w), st, edge)
         if not (left or top or right or bottom):
             return mask, roi
         u0, v0, u1, v1 = roi
-        roi = (max(0, u0 - grow) // st * st if left else u0, max(0, v0 - grow) // st * st if top else v0,
-               min(w, u1 + grow) if right else u1, min(h, v1 + grow) if bottom else v1)
-        if roi == (0, 0, w, h):
-            break
-    return red_mask(rgb, seg), None
+        new = whole if k == rounds else snap_roi(
+            (u0 - grow if left else u0, v0 - grow if top else v0, u1 + grow if right else u1,
+             v1 + grow if bottom else v1), (h, w), st)
+        mask, roi = _grown(rgb, seg, mask, roi, new), new
+    return mask, (None if roi == whole else roi)
+
+
+def _grown(rgb: np.ndarray, seg: SegmentationSettings, mask: np.ndarray, roi: Roi, new: Roi) -> np.ndarray:
+    """The mask of region `new` ⊇ `roi` (both on the grid) from `roi`'s mask and the strips added around it."""
+    st = seg.stride
+    u0, v0, u1, v1 = roi
+    nu0, nv0, nu1, nv1 = new
+    out = np.empty(((nv1 - nv0) // st, (nu1 - nu0) // st), np.uint8)
+    oi, oj = (v0 - nv0) // st, (u0 - nu0) // st
+    out[oi:oi + mask.shape[0], oj:oj + mask.shape[1]] = mask
+    # the rows above and below (the new region's full width), the columns left and right (the old rows)
+    for su0, sv0, su1, sv1 in ((nu0, nv0, nu1, v0), (nu0, v1, nu1, nv1), (nu0, v0, u0, v1), (u1, v0, nu1, v1)):
+        if su1 > su0 and sv1 > sv0:
+            i, j = (sv0 - nv0) // st, (su0 - nu0) // st
+            out[i:i + (sv1 - sv0) // st, j:j + (su1 - su0) // st] = red_mask(rgb, seg, (su0, sv0, su1, sv1))
+    return out

@@ -106,9 +106,12 @@ def test_not_rope_is_exposed_for_a_litter_detector(sequences):
     est = pipe.process(sample.frame)
     dbg = pipe.debug
     assert est.good
-    assert dbg.not_rope_mask is not None and dbg.roi is None  # the first frame: the whole image
+    assert dbg.not_rope_mask is not None and dbg.searched_whole  # the first frame: the whole image searched
     s = dbg.mask_stride
-    litter_px = sample.labels[::s, ::s][: dbg.not_rope_mask.shape[0], : dbg.not_rope_mask.shape[1]] == LABEL_LITTER
+    u0, v0 = (0, 0) if dbg.roi is None else dbg.roi[:2]
+    labels = sample.labels[v0::s, u0::s][: dbg.not_rope_mask.shape[0], : dbg.not_rope_mask.shape[1]]
+    litter_px = labels == LABEL_LITTER
+    assert np.count_nonzero(litter_px) >= 0.99 * np.count_nonzero(sample.labels[::s, ::s] == LABEL_LITTER)  # all of it
     blob = dbg.not_rope_mask > 0
     assert np.count_nonzero(blob & litter_px) >= 0.8 * np.count_nonzero(litter_px)  # most of the litter
     assert len(dbg.not_rope_points) > 100
@@ -135,7 +138,7 @@ def test_one_bad_frame_does_not_lock_the_tracker_onto_litter(sequences):
     assert not bad.good and (bad.endpoints_only or not bad.ok)
     nxt = rope.samples[4].frame
     est = pipe.process(dataclasses.replace(nxt, t=rope.samples[3].frame.t + 2 / 30))
-    assert pipe.debug.roi is None and not pipe.debug.retried_whole  # cold: the whole image
+    assert pipe.debug.searched_whole and not pipe.debug.retried_whole  # cold: the whole image searched
     assert pipe.debug.anchor is not None and pipe.debug.anchor.start != "warm"
     assert est.good
 
@@ -171,7 +174,7 @@ def test_split_blobs_keeps_the_thin_rope_and_takes_the_blob():
     depth[:] = 250
     line4 = np.zeros_like(mask)
     cv2.line(line4, (20, 10), (300, 230), 255, 40)
-    assert not split_blobs(line4, depth, 0.001, 615.0, 1, (0, 0), 0.02).any()
+    assert split_blobs(line4, depth, 0.001, 615.0, 1, (0, 0), 0.02) is None
 
 
 def test_surface_height_and_rope_support_on_a_rendered_frame():

@@ -133,9 +133,10 @@ def test_the_whole_image_is_segmented_again_after_the_refresh_time():
     track = pipe._track
     pipe._track = dataclasses.replace(track, whole_t=track.t - ROI_REFRESH)
     pipe.process(seq[2][0])
-    assert pipe.debug.roi is None
+    # the whole image searched (coarsely: perception.track.coarse_region), the rope's region segmented
+    assert pipe.debug.searched_whole
     pipe.process(dataclasses.replace(seq[2][0], t=seq[2][0].t + DT))
-    assert pipe.debug.roi is not None  # and regions again after it
+    assert pipe.debug.roi is not None and not pipe.debug.searched_whole  # and regions again after it
 
 
 # -- the rope plane's warm start and the eigenvector -------------------------------------------------

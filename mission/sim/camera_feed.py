@@ -80,12 +80,21 @@ class TruthFollower:
 
 def camera_perception_settings(ps: Any, sim: SimSettings, rope_length: float) -> Any:
     """Robot 1's perception settings with the scenario's camera (size, depth noise) and rope length:
-    the same field of view at any image size (as the fast simulation's camera)."""
+    the same field of view at any image size (as the fast simulation's camera).
+
+    The segmentation keeps the field's angular resolution: its stride and region-of-interest margin
+    [px] are the robot config's for the field camera's width (`perception.realsense.width`, 640),
+    scaled to the rendered width (320 px: stride 2 -> 1, margin 64 -> 32 px). Without it the
+    simulated estimator saw the rope through a mask of a quarter of the field's pixels (issue 14)."""
     c = sim.camera
     f = ps.synthetic.fx * c.width / ps.synthetic.width
     synthetic = dataclasses.replace(ps.synthetic, width=c.width, height=c.height, fx=f, fy=f,
                                     cx=c.width / 2.0, cy=c.height / 2.0, depth_noise=c.depth_noise)
-    return ps.replace(rope_length=rope_length, synthetic=synthetic)
+    scale = c.width / float(ps.realsense.width)
+    seg = ps.segmentation
+    seg = dataclasses.replace(seg, stride=max(1, int(round(seg.stride * scale))),
+                              roi_margin_px=int(round(seg.roi_margin_px * scale)) if seg.roi_margin_px > 0 else 0)
+    return ps.replace(rope_length=rope_length, synthetic=synthetic, segmentation=seg)
 
 
 class TruthCameraSource:

@@ -464,7 +464,9 @@ class FastSimulation:
         except (ValueError, ArithmeticError):
             a_true, b_true, psi_true = math.nan, math.nan, float(psi_from_attachments(a1, a2))
         est = self._estimate
-        fresh = est is not None and getattr(est, "ok", True) and self.now - est.t < 0.2
+        # what the servo acts on (it freezes on endpoints-only and low-quality estimates: not counted)
+        fresh = (est is not None and getattr(est, "ok", True) and not getattr(est, "endpoints_only", False)
+                 and not getattr(est, "low_quality", False) and self.now - est.t < 0.2)
         tc = min(max(t_plan, 0.0), float(self.plan.duration))
         p1_plan = np.asarray(plan_robot(self.plan, 1).sample(tc)[0], float)
         p2_plan = np.asarray(plan_robot(self.plan, 2).sample(tc)[0], float)

@@ -162,7 +162,15 @@ def build_recording(truth: dict[str, np.ndarray], truth_meta: dict, plan: Any, t
     shapes = np.array(shapes).reshape(n, 3)
     data["a_true"], data["b_true"], data["psi_true"] = shapes[:, 0], shapes[:, 1], shapes[:, 2]
     data["d_true"] = np.hypot(*(truth["att1"] - truth["att2"])[:, :2].T) if n else np.zeros(0)
-    est = [(tt, r) for topic, tt, r in logs.get(1, []) if topic == "estimate" and r.get("ok")]
+    # what the servo acted on: it freezes on an endpoints-only or low-quality estimate (mission.servo),
+    # so those are not counted in the estimate's error (summary.json's estimate_error.flagged counts them)
+    est_all = [r for topic, _, r in logs.get(1, []) if topic == "estimate"]
+    est = [(tt, r) for topic, tt, r in logs.get(1, []) if topic == "estimate" and _acted_on(r)]
+    estimates = {"frames": len(est_all), "good": len(est),
+                         "endpoints_only": sum(bool(r.get("ok") and r.get("endpoints_only")) for r in est_all),
+                         "low_quality": sum(bool(r.get("ok") and not r.get("endpoints_only") and r.get("low_quality"))
+                                            for r in est_all),
+                         "not_ok": sum(not r.get("ok") for r in est_all)}
     if est:
         te = np.array([r.get("t", tt) if r.get("t") is not None else tt for tt, r in est], float)
         order = np.argsort(te)
@@ -198,6 +206,7 @@ def build_recording(truth: dict[str, np.ndarray], truth_meta: dict, plan: Any, t
     events.sort(key=lambda e: e["t"])
     m = dict(meta)
     m.pop("stop_wall", None)
+    m["estimates"] = estimates
     captured_at = next((e["t"] for e in events if e["what"] == "captured"), None)
     m.update({"captured_at": captured_at, "litter_min_distance": truth_meta.get("litter_min_distance"),
               "litter_true": truth_meta.get("litter_true"), "t0": t0,
@@ -205,6 +214,11 @@ def build_recording(truth: dict[str, np.ndarray], truth_meta: dict, plan: Any, t
     if stop_wall is not None and t0 is not None:
         m["stopped_at"] = round(stop_wall - t0, 3)
     return Recording({k: np.asarray(v, float) for k, v in data.items()}, events, m)
+
+
+def _acted_on(r: dict) -> bool:
+    """An estimate record the servo acts on (mission.servo: ok, from rope points, not low quality)."""
+    return bool(r.get("ok")) and not r.get("endpoints_only") and not r.get("low_quality")
 
 
 def _num(v) -> float:

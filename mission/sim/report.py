@@ -4,8 +4,11 @@ summary.json (SI units; angles in degrees for people, marked ``_deg``):
     hook_tracking   {rms, max}: |hook - p_hook| over the plan [m]
     shape_error     {a_rms, b_rms, d_rms, psi_rms_deg}: true rope (parabola fitted to the catenary
                     in frame P; attachment separation and yaw) against the plan
-    estimate_error  {a_rms, b_rms, psi_rms_deg, a_mean, a_rel_rms, frames_with_estimate}: what the servo
-                    saw against the true rope (a_rel_rms = a_rms / a_mean, a_mean the true rope's mean a)
+    estimate_error  {a_rms, b_rms, psi_rms_deg, a_mean, a_rel_rms, frames_with_estimate, estimates}: what
+                    the servo acted on against the true rope (a_rel_rms = a_rms / a_mean, a_mean the true
+                    rope's mean a; endpoints-only and low-quality estimates, on which the servo freezes,
+                    are not counted: `estimates` {frames, good, endpoints_only, low_quality, not_ok}
+                    counts them, real time only)
     correction      {max, rms}: |Δp_1| of the shape servo [m] (Δp_2 = -Δp_1)
     min_separation  [m] between the robots' centres;  max_roll_deg;  tension {max, mean} [N]
     captured, captured_at [s], litter_min_distance [m]; aborts [{t, robot, reason}]; events; outcome
@@ -84,6 +87,8 @@ def _estimate_error(rec: Recording, active: np.ndarray, dpsi_est: np.ndarray) ->
         "a_mean": a_mean,
         "a_rel_rms": a_rms / a_mean if a_mean > 0 else float("nan"),
         "frames_with_estimate": int(np.sum(np.isfinite(rec["a_est"]))),
+        # real time: the estimator's frames, and how many of them the servo froze on (flagged)
+        "estimates": rec.meta.get("estimates"),
     }
 
 

@@ -59,17 +59,25 @@ def check_frame(frame: Frame) -> None:
         raise FrameError(f"depth_scale: must be a number, got {frame.depth_scale!r}") from None
     if not (math.isfinite(scale) and scale > 0):
         raise FrameError(f"depth_scale: must be > 0 and finite, got {frame.depth_scale!r}")
+    arrays = []
     for name, shape in (("K", (3, 3)), ("T_world_camera", (4, 4)), ("a1", (3,)), ("a2", (3,))):
         value = getattr(frame, name)
-        arr = np.asarray(value) if value is not None else None
-        if arr is None or arr.shape != shape or not np.issubdtype(arr.dtype, np.number):
-            raise FrameError(f"{name}: must be a numeric array of shape {shape}, got {getattr(arr, 'shape', None)}")
-        if not np.all(np.isfinite(arr)):
-            raise FrameError(f"{name}: contains NaN or infinite values")
-    K = np.asarray(frame.K, float)
+        try:
+            arr = np.asarray(value, dtype=float) if value is not None else None
+        except (TypeError, ValueError):
+            arr = None
+        if arr is None or arr.shape != shape:
+            raise FrameError(f"{name}: must be a numeric array of shape {shape}, got {getattr(np.asarray(value), 'shape', None)}")
+        arrays.append(arr)
+    K, T, a1, a2 = arrays
+    # one finiteness test for all four (the sum of finite values is finite, ~1e300 apart)
+    if not math.isfinite(float(K.sum() + T.sum() + a1.sum() + a2.sum())):
+        for name, arr in zip(("K", "T_world_camera", "a1", "a2"), arrays):
+            if not np.all(np.isfinite(arr)):
+                raise FrameError(f"{name}: contains NaN or infinite values")
     if K[0, 0] <= 0 or K[1, 1] <= 0:
         raise FrameError("K: focal lengths must be > 0")
-    R = np.asarray(frame.T_world_camera, float)[:3, :3]
+    R = T[:3, :3]
     # |R Rᵀ - I| ≤ 1e-3 elementwise (np.allclose(atol=1e-3) less its call overhead)
     if not float(np.abs(R @ R.T - _EYE3).max()) <= 1e-3:
         raise FrameError("T_world_camera: rotation part is not orthonormal")

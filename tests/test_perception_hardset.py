@@ -8,6 +8,7 @@ of the frames with at least half of the rope in view give a good estimate; frame
 (ψ p95 ≤ 0.5°, a p95 ≤ 5 %) hold on the good estimates. pytest -s prints the per-sequence table.
 The set is rendered once for the module (~20 s): those tests are `slow`; the cues' own tests are not.
 """
+import dataclasses
 import math
 
 import cv2
@@ -18,7 +19,7 @@ from mission.servo import ServoSettings, ShapeServo
 from perception.classify import rope_support, split_blobs, surface_height
 from perception.pipeline import RopeEstimate, RopePipeline
 from perception.segment import is_red
-from perception.settings import PerceptionSettings, SegmentationSettings
+from perception.settings import PerceptionSettings, QualitySettings, SegmentationSettings
 from perception.sources import hard_set
 from perception.sources.synthetic import LABEL_LITTER, SyntheticCamera, attachments_for, robot1_position, rope_points
 
@@ -133,7 +134,6 @@ def test_one_bad_frame_does_not_lock_the_tracker_onto_litter(sequences):
     assert pipe.debug.roi is not None  # tracking: a region of interest
     frame = hidden.samples[0].frame
     # the hidden frame as if it came right after (same time base), the litter in the rope's place
-    import dataclasses
     bad = pipe.process(dataclasses.replace(frame, t=rope.samples[3].frame.t + 1 / 30))
     assert not bad.good and (bad.endpoints_only or not bad.ok)
     nxt = rope.samples[4].frame
@@ -141,6 +141,85 @@ def test_one_bad_frame_does_not_lock_the_tracker_onto_litter(sequences):
     assert pipe.debug.searched_whole and not pipe.debug.retried_whole  # cold: the whole image searched
     assert pipe.debug.anchor is not None and pipe.debug.anchor.start != "warm"
     assert est.good
+
+
+# -- the independent set's capture (issue 14), reproduced: `litter_capture` ------------------------------
+CUES_OFF = QualitySettings(blob_half_width=0.0, surface_clearance=0.0, min_support=0.0, min_inlier_share=0.0,
+                           max_rms=1.0, max_jump_deg=180.0, max_jump_a2=100.0, min_span=0.0)
+PRE_ISSUE = "ffba436"  # the estimator before issue 14 (git history)
+
+
+def _captured(sc) -> int:
+    """Frames reported good whose ψ is more than 5° off: the plane turned onto the litter."""
+    return sum(e > hard_set.WRONG_PSI_DEG for e in sc.psi_err)
+
+
+@pytest.mark.slow
+def test_litter_capture_captures_the_estimator_without_its_cues(sequences):
+    """A red crate of 6 % of the image floating just beyond the rope's lowest point, 20 cm off its plane,
+    under a 3.0 m rope (the independent set's failure): with the rope-or-not-rope cues off, every frame is
+    reported good with ψ 10-50° off; with them, none is wrong. Each cue alone is safe: the blob cue keeps
+    the estimate, the water's height and the support flag the frames instead."""
+    seq = sequences["litter_capture"]
+    off = hard_set.score(lambda L: RopePipeline(PerceptionSettings(rope_length=L, quality=CUES_OFF)), [seq])[0]
+    assert off.good_but_wrong == off.frames and _captured(off) == off.frames, off.line()
+    on = hard_set.score(lambda L: RopePipeline(PerceptionSettings(rope_length=L)), [seq])[0]
+    assert on.good_but_wrong == 0 and on.good_share == 1.0, on.line()
+    for alone in (dict(surface_clearance=0.0, min_support=0.0), dict(blob_half_width=0.0, min_support=0.0),
+                  dict(blob_half_width=0.0, surface_clearance=0.0)):
+        q = dataclasses.replace(QualitySettings(), **alone)
+        sc = hard_set.score(lambda L: RopePipeline(PerceptionSettings(rope_length=L, quality=q)), [seq])[0]
+        assert sc.good_but_wrong == 0, (alone, sc.line())
+
+
+def _pre_issue_pipeline(tmp_path):
+    """perception/ as it was before issue 14 (git archive of PRE_ISSUE), importable as `perception_pre`."""
+    import shutil
+    import subprocess
+    import sys
+    import tarfile
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parents[1]
+    git = shutil.which("git")
+    if git is None:
+        pytest.skip("git is not installed: the pre-issue estimator comes from the repository's history")
+    tar = tmp_path / "pre.tar"
+    done = subprocess.run([git, "-C", str(root), "archive", "-o", str(tar), PRE_ISSUE, "perception"],
+                          capture_output=True, text=True)
+    if done.returncode != 0:
+        pytest.skip(f"commit {PRE_ISSUE} is not in this clone (shallow?): {done.stderr.strip()}")
+    with tarfile.open(tar) as t:
+        t.extractall(tmp_path, filter="data")
+    pkg = tmp_path / "perception_pre"
+    (tmp_path / "perception").rename(pkg)
+    for f in pkg.rglob("*.py"):
+        f.write_text(f.read_text().replace("from perception.", "from perception_pre.")
+                     .replace("from perception import", "from perception_pre import")
+                     .replace("import perception.", "import perception_pre."))
+    sys.path.insert(0, str(tmp_path))
+    try:
+        import perception_pre.pipeline as pre
+        import perception_pre.settings as pre_settings
+        import perception_pre.sources as pre_sources
+    finally:
+        sys.path.remove(str(tmp_path))
+    return pre, pre_settings, pre_sources
+
+
+@pytest.mark.slow
+def test_the_pre_issue_estimator_is_captured_where_this_one_is_not(sequences, tmp_path):
+    """The same sequence through the estimator of commit ffba436 (before issue 14): most frames reported
+    good with ψ off by more than 5° — the independent set's failure (ψ 15-30° off, `ok: true`)."""
+    pre, pre_settings, pre_sources = _pre_issue_pipeline(tmp_path)
+    seq = sequences["litter_capture"]
+    pipe = pre.RopePipeline(pre_settings.PerceptionSettings(rope_length=seq.rope_length))
+    sc = hard_set.SequenceScore("litter_capture (pre-issue)")
+    for sample in seq.samples:
+        frame = pre_sources.Frame(**{f.name: getattr(sample.frame, f.name) for f in dataclasses.fields(sample.frame)})
+        hard_set.score_one(sc, pipe.process(frame), sample)
+    print("\n" + sc.line())
+    assert sc.good_but_wrong >= 0.75 * sc.frames and _captured(sc) >= 0.75 * sc.frames, sc.line()
 
 
 def test_low_quality_estimates_freeze_the_servo():

@@ -49,7 +49,11 @@ WRONG_PSI_DEG = 5.0
 WRONG_A = 0.20
 SEQUENCES = ("litter_lowest_1", "litter_lowest_3", "litter_lowest_5", "litter_lowest_10", "litter_beyond",
              "two_litter", "occluded_part", "occluded_full_litter", "litter_only", "no_rope", "out_of_view_part",
-             "glare", "camera_yawed", "rope_3m", "thick_rope")
+             "glare", "camera_yawed", "rope_3m", "thick_rope", "litter_capture")
+# the independent set's capture (issue 14), as `litter_capture` renders it: a red floating object of
+# `share` of the image, `beyond` [m] past the lowest point towards robot 2 and `side` [m] off the rope's
+# plane, its height `height` x its radius (a crate or a buoy, not a flat sheet)
+CAPTURE = {"share": 0.06, "beyond": 0.25, "side": 0.2, "height": 0.6}
 
 
 @dataclass
@@ -120,6 +124,7 @@ class _Look:
 _LOOKS = {
     "rope_3m": _Look(3.0, (165.0, 18.0, 30.0), 0.012, (48.0, 84.0, 70.0), 0.15, (190.0, 24.0, 40.0)),
     "thick_rope": _Look(L_DEFAULT, (225.0, 60.0, 20.0), 0.020, (28.0, 40.0, 52.0), 0.05, (230.0, 25.0, 35.0)),
+    "litter_capture": _Look(3.0, (165.0, 18.0, 30.0), 0.012, (48.0, 84.0, 70.0), 0.15, (200.0, 22.0, 30.0)),
 }
 
 
@@ -170,6 +175,7 @@ def render_sequence(name: str, n_frames: int = 12, seed: int = 0, cameras: dict 
     gps = rng.normal(size=3)
     gps *= GPS_ERROR / np.linalg.norm(gps)
     yaw_off = 0.0
+    side = rng.choice([-1.0, 1.0])
     if name in ("litter_only", "no_rope"):
         yaw_off = math.radians(110.0) * rng.choice([-1.0, 1.0])
     elif name == "out_of_view_part":
@@ -178,7 +184,7 @@ def render_sequence(name: str, n_frames: int = 12, seed: int = 0, cameras: dict 
         yaw_off = math.radians(rng.uniform(15.0, 30.0)) * rng.choice([-1.0, 1.0])
     share = {"litter_lowest_1": 0.01, "litter_lowest_3": 0.03, "litter_lowest_5": 0.05, "litter_lowest_10": 0.10,
              "litter_beyond": 0.05, "occluded_full_litter": 0.05, "litter_only": 0.05, "rope_3m": 0.05,
-             "thick_rope": 0.05, "no_rope": 0.0}.get(name, 0.03)
+             "thick_rope": 0.05, "no_rope": 0.0, "litter_capture": CAPTURE["share"]}.get(name, 0.03)
     glare_spots = [(rng.uniform(0.15, 0.85), rng.uniform(0.3, 0.9), rng.uniform(25, 70)) for _ in range(3)]
     # on the rope in view (the camera sees its arc from ~0.5, the lowest point, to ~0.8 of the way to A2)
     glare_on_rope = [(rng.uniform(0.55, 0.75), rng.uniform(20, 35)) for _ in range(2)]  # (arc share, radius px)
@@ -201,12 +207,17 @@ def render_sequence(name: str, n_frames: int = 12, seed: int = 0, cameras: dict 
             g = a1[:2] + 1.3 * look_dir
         if name == "litter_beyond":
             g = g - 0.25 * y_t[:2]
+        if name == "litter_capture":
+            g = g - CAPTURE["beyond"] * y_t[:2] + CAPTURE["side"] * side * x_t[:2]
         litter: list = []
         if share > 0 and name != "no_rope":
             if radius is None:
                 radius = radius_for_share(cam, T, g, share)
             # a floating bag or sheet, 4 cm high (its top 2.8 cm above the water): 5 cm below the rope
-            litter.append(Blob.floating(g, (radius, 0.8 * radius, 0.02), yaw=psi, rgb=look.litter_rgb))
+            if name == "litter_capture":  # a crate or a buoy: as tall as `height` x its radius
+                litter.append(Blob.floating(g, (radius, radius, CAPTURE["height"] * radius), yaw=psi, rgb=look.litter_rgb))
+            else:
+                litter.append(Blob.floating(g, (radius, 0.8 * radius, 0.02), yaw=psi, rgb=look.litter_rgb))
         if name == "two_litter":
             litter.append(Blob.floating(g + 0.35 * y_t[:2] + 0.05 * x_t[:2], (0.09, 0.035, 0.035), yaw=psi + 0.3,
                                         rgb=look.litter_rgb))

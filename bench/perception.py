@@ -222,6 +222,7 @@ def accuracy(name, rows):
 
 def main() -> None:
     t_start = time.perf_counter()
+    load0 = os.getloadavg()[0]
     print(f"rope estimator benchmark: 640x480, one core (OMP_NUM_THREADS={os.environ.get('OMP_NUM_THREADS')}, "
           f"cv2 threads {cv2.getNumThreads()})")
     frames = render_frames()
@@ -314,7 +315,31 @@ def main() -> None:
         good = sum(sc.good_half for sc in hard_scores[name].values())
         print(f"  total: good but wrong {wrong}; good on {good}/{half} frames with at least half of the rope in view "
               f"({100 * good / max(half, 1):.1f} %)")
-    print(f"\nbenchmark took {time.perf_counter() - t_start:.0f} s")
+    load = os.getloadavg()[0]
+    print(f"\nbenchmark took {time.perf_counter() - t_start:.0f} s; 1-min load average at the end {load:.1f} "
+          f"on {os.cpu_count()} cores (at the start {load0:.1f})")
+    # the verdict on the default settings' variant (issue 14's targets)
+    name = "project (stride 2)"
+    p95 = pct(results[name][0], 95)
+    speed50 = pct(results["baseline"][0], 50) / pct(results[name][0], 50)
+    speed95 = pct(results["baseline"][0], 95) / p95
+    scores = hard_scores[name].values()
+    wrong = sum(sc.good_but_wrong for sc in scores)
+    half = sum(sc.half_in_view for sc in scores)
+    good = sum(sc.good_half for sc in scores)
+    psi = np.concatenate([sc.psi_err for sc in scores])
+    a = np.concatenate([sc.a_err for sc in scores])
+    no_rope_fits = sum(sc.frames - sc.flagged for sc in scores if sc.with_rope == 0)
+    checks = {"p95 <= 2 ms": p95 <= 2.0, "speed-up >= 10x": min(speed50, speed95) >= 10.0, "good but wrong 0": wrong == 0,
+              "good >= 95 %": good >= 0.95 * half, "no-rope frames flagged": no_rope_fits == 0,
+              "psi p95 <= 0.5 deg": pct(psi, 95) <= 0.5, "a p95 <= 5 %": pct(a, 95) <= 5.0}
+    quiet = max(load, load0) <= 0.75 * (os.cpu_count() or 1)
+    failed = [k for k, ok in checks.items() if not ok]
+    print(f"VERDICT {'PASS' if not failed else 'FAIL (' + ', '.join(failed) + ')'}: {name} p95 {p95:.2f} ms "
+          f"(p50 {pct(results[name][0], 50):.2f}), {min(speed50, speed95):.1f}x the baseline; hard set good but wrong "
+          f"{wrong}, good {good}/{half}, psi p95 {pct(psi, 95):.3f} deg, a p95 {pct(a, 95):.2f} %"
+          + ("" if quiet else f" -- UNDER LOAD (load {max(load, load0):.1f} on {os.cpu_count()} cores): "
+                                "the times are not this machine's; re-measure quiet"))
 
 
 if __name__ == "__main__":

@@ -132,31 +132,35 @@ def rope_support(points_world: np.ndarray, rgb: np.ndarray, depth: np.ndarray, d
     if len(points_world) == 0:
         return 0, 0
     R, t = T_world_camera[:3, :3], T_world_camera[:3, 3]
-    pc = (points_world - t) @ R
-    zc = pc[:, 2]
+    # pixel coordinates by K: (u·z, v·z, z) = K p_C, p_C = Rᵀ (p_W - t)
+    uvz = (points_world - t) @ (np.asarray(K, float) @ R.T).T
+    zc = uvz[:, 2]
     h, w = depth.shape
     r = radius_px
     with np.errstate(divide="ignore", invalid="ignore"):
-        u = np.rint(K[0, 0] * pc[:, 0] / zc + K[0, 2])
-        v = np.rint(K[1, 1] * pc[:, 1] / zc + K[1, 2])
-    inside = (zc > max(depth_min, 1e-3)) & (u >= r) & (u < w - r) & (v >= r) & (v < h - r)
+        u = np.rint(uvz[:, 0] / zc)
+        v = np.rint(uvz[:, 1] / zc)
+    # inside the image by r pixels: |u - (w-1)/2| <= (w-1)/2 - r (NaN compares False)
+    inside = (zc > max(depth_min, 1e-3)) & (np.abs(u - 0.5 * (w - 1)) <= 0.5 * (w - 1) - r) & (
+        np.abs(v - 0.5 * (h - 1)) <= 0.5 * (h - 1) - r)
     if not inside.any():
         return 0, 0
     zc = zc[inside]
     # a sparse neighbourhood: every second pixel out to ±r (the rope is ≥ 3 px wide where it matters),
     # as offsets into the flattened image
-    idx = (v[inside].astype(np.int64) * w + u[inside].astype(np.int64))[:, None] + _offsets(r, w)[None]
+    idx = (v[inside] * w + u[inside]).astype(np.int64)[:, None] + _offsets(r, w)
     red_px = is_red(rgb.reshape(-1, 3)[idx.ravel()]).reshape(idx.shape)
     d = depth.ravel()[idx] * depth_scale
     # seen: red at the rope's depth (or red without a depth). Looking along the rope, a rope shifted
     # along its own image (e.g. lower, nearer) still lands on red pixels: the depth tells them apart
     zcol = zc[:, None]
-    red = (red_px & ((d <= 0) | (np.abs(d - zcol) < depth_tol))).any(1)
+    none = d <= 0
+    red = (red_px & (none | (np.abs(d - zcol) < depth_tol))).any(1)
     # hidden (something nearer: an occluder) or unknown (no depth: glare, dropouts) over most of the
     # neighbourhood; a few dropped pixels (2 % of all) do not excuse a missing rope
-    nearer_or_none = ((d <= 0) | (d < zcol - occluder_margin)).mean(1) > 0.5
+    nearer_or_none = np.count_nonzero(none | (d < zcol - occluder_margin), axis=1) > 0.5 * idx.shape[1]
     seen = int(np.count_nonzero(red))
-    contradicted = int(np.count_nonzero(~red & ~nearer_or_none))
+    contradicted = int(np.count_nonzero(~(red | nearer_or_none)))
     return seen, contradicted
 
 

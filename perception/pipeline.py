@@ -2,24 +2,33 @@
 
 Stages (paper, Methods "Parabola shape estimation", with the fixes of DESIGN.md §5):
 
-1. segment   HSV red mask (perception.segment), of the region of interest the last frame's rope leaves
-             (perception.track) or of the whole image
-2. deproject mask pixels with a valid depth -> camera points (perception.cloud)
-3. voxel     voxel-grid centroids, camera frame, moved from the rope's visible surface onto its axis
-             (perception.cloud.to_axis, `rope_diameter`); then to the world frame with T_world_camera
-4. gate      ellipsoid |p - A1| + |p - A2| ≤ L + margin (rejects litter away from the rope)
-5. plane     planes through A1 and pairs of points, most inliers, least-squares refit (perception.plane);
+1. segment   HSV red mask (perception.segment) of the region of interest the last frame's rope leaves
+             (perception.track), or, on a cold frame, of the region the red of the whole image lies in,
+             found on a coarse grid (perception.track.coarse_region); red regions thicker than the rope
+             are set aside (perception.classify.split_blobs: litter)
+2. cloud     mask pixels with a valid depth -> camera points (perception.cloud) -> voxel-grid centroids,
+             moved from the rope's visible surface onto its axis (perception.cloud.to_axis,
+             `rope_diameter`); then to the world frame with T_world_camera
+3. gate      ellipsoid |p - A1| + |p - A2| ≤ L + margin (rejects litter away from the rope), and not on
+             the water (perception.classify.surface_height)
+4. plane     planes through A1 and pairs of points, most inliers, least-squares refit (perception.plane);
              from the last frame's plane when its inliers still hold
-6. anchor    A2 located on the catenary through A1 fitted to the rope points, robot 2's GPS A2 as a
+5. anchor    A2 located on the catenary through A1 fitted to the rope points, robot 2's GPS A2 as a
              prior of its own precision (perception.anchor); the plane refitted to that catenary's
              points -> ψ, roll. The pipeline keeps the last located catenary (perception.track): the next
              frame's fit starts from it when ≥ WARM_SHARE of the points it fitted still fit it and
              ≤ WARM_MAX_GAP has passed (frames come as a sequence); a bad frame, an unlocated A2 or a gap
              starts the next frame cold (whole image, plane candidates, RANSAC start)
-7. fit       points to frame P (planner.frames.world_to_parabola at the estimated ψ), weighted
+6. fit       points to frame P (planner.frames.world_to_parabola at the estimated ψ), weighted
              parabola fit with A1 (w_m), depth points (w_d), A2 (w_p) and the length band, exact
              (perception.fit); depth points with |residual| > fit_tol are dropped and the fit repeated
              (flying pixels and litter in the rope plane right under the rope).
+7. quality   the fitted rope must be seen in the image (perception.classify.rope_support), and its
+             support, inliers, residual, span and jump from the last frame give `Quality` and
+             `low_quality`
+8. track     what the next frame starts from (perception.track.Track)
+
+Each stage is a method of RopePipeline on the frame's `_Work`; their times are `debug.stage_ms`.
 
 Frame P has the axes of the tool frame at the estimated yaw (z up, no roll): the fit uses the points'
 (y, z) in P, i.e. the rope projected horizontally onto P's y-z plane, as the servo's reference is
@@ -571,10 +580,12 @@ class RopePipeline:
         # the rope's length the kept points span (arc length along the fitted curve between the
         # outermost ones): a short piece, e.g. the rope mostly out of view, does not fix its shape
         if len(used):
-            step = np.diff(pred, axis=0)
-            arc = np.concatenate([[0.0], np.cumsum(np.sqrt(np.einsum("ij,ij->i", step, step)))])
+            step = pred[1:] - pred[:-1]
+            arc = np.empty(len(pred))
+            arc[0] = 0.0
+            np.cumsum(np.sqrt(np.einsum("ij,ij->i", step, step)), out=arc[1:])
             yu = (used - a1) @ h
-            span = float(np.interp(-yu.min(), -ys, arc) - np.interp(-yu.max(), -ys, arc))
+            span = float(np.interp(-float(yu.min()), -ys, arc) - np.interp(-float(yu.max()), -ys, arc))
         else:
             span = 0.0
         quality = Quality(support=support, inlier_share=len(used) / max(len(w.pts), 1), rms=rms, span=span,

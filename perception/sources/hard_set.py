@@ -23,6 +23,11 @@ above the water (the hook skims it; litter's top is ~3 cm above it). Litter is t
 - ``rope_3m``                   an independent rope: a 3.0 m catenary (the estimator told 3.0 m), 12 mm
                                 thick, darker red; greener, rougher water; litter 5 % of another red
 - ``thick_rope``                a 20 mm rope of an orange red, low sun (dark water), litter 5 %
+- ``litter_capture``            the independent set's failure (issue 14): the 3.0 m darker rope over
+                                greener water, a red crate or buoy (as tall as 0.6 of its radius) of
+                                6 % of the image floating 25 cm beyond the lowest point and 20 cm off
+                                the rope's plane (`CAPTURE`); the estimator before issue 14 reports
+                                every frame good with ψ 10-50° off
 
 Scoring (`score`), per sequence: frames, frames with the rope in view (any part), frames with at
 least half of it in view, frames flagged (not ok, endpoints only or low quality), frames reported

@@ -126,6 +126,9 @@ class Observation:
     peer: Optional[PeerPose] = None
     peer_alive: bool = False             # the peer's liveliness token is present
     peer_clock_offset: Optional[float] = None   # s, peer clock minus ours, measured by the link
+    #: s, the peer's clock minus ours as shown by its authentic poses that the link refused for their
+    #: time (stale or from the future: a stepped clock), lately; None when none were
+    peer_refused_skew: Optional[float] = None
     correction: Optional[Correction] = None
     commands: Sequence[Command] = ()
     plan: Optional[Any] = None           # a PlanLike with robot trajectories, or None
@@ -136,3 +139,9 @@ class Observation:
     #: a standing fault of this robot's own shell (e.g. the flight log cannot be written): the core
     #: aborts once (HOLD when commanding) and refuses prepare while it lasts
     fault: Optional[str] = None
+    #: a plan amendment received in flight, already composed and checked by the shell's worker
+    #: (mission/amendments.py `VettedAmendment`); None: none new
+    amendment: Optional[Any] = None
+    #: the digest of the plan the peer says it flies (its State), None when not known: after an
+    #: amendment's switch both must fly the same one (mission/runner_core.py)
+    peer_plan_digest: Optional[str] = None

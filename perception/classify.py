@@ -36,11 +36,19 @@ from perception.segment import Roi
 
 
 def split_blobs(mask: np.ndarray, depth: np.ndarray, depth_scale: float, fx: float, stride: int,
-                origin: tuple[int, int], blob_half_width: float, far: float = 4.0, max_grow_px: int = 61,
-                mask_depth: np.ndarray | None = None) -> np.ndarray | None:
+                origin: tuple[int, int], blob_half_width: float, far: float = 4.0, max_grow_px: int = 61) -> np.ndarray:
     """The blob part of a red mask (uint8 0/255, mask pixel (i, j) = image pixel (u0 + s·j, v0 + s·i),
     s = `stride`, (u0, v0) = `origin`): a uint8 mask, 255 where the red region is thicker than the rope
-    (module docstring, cue 1), or None when there is no such region. `blob_half_width` [m]; `fx` [px]
+    (module docstring, cue 1); all 0 when there is none (`blob_mask`: None then)."""
+    blob = blob_mask(mask, depth, depth_scale, fx, stride, origin, blob_half_width, far, max_grow_px)
+    return np.zeros_like(mask) if blob is None else blob
+
+
+def blob_mask(mask: np.ndarray, depth: np.ndarray, depth_scale: float, fx: float, stride: int,
+              origin: tuple[int, int], blob_half_width: float, far: float = 4.0, max_grow_px: int = 61,
+              mask_depth: np.ndarray | None = None) -> np.ndarray | None:
+    """`split_blobs`, None when there is no blob (the usual frame: no mask to allocate and test).
+    `blob_half_width` [m]; `fx` [px]
     the focal length; `far` [m]: blobs farther than this are not looked for (they are outside the
     rope's gate anyway). `mask_depth`: the depth at the mask's pixels (`perception.cloud.mask_depth`;
     computed from `depth` when not given).
@@ -178,4 +186,4 @@ def roi_origin(roi: Roi | None) -> tuple[int, int]:
     return (0, 0) if roi is None else (roi[0], roi[1])
 
 
-__all__ = ["split_blobs", "surface_height", "rope_support", "roi_origin"]
+__all__ = ["split_blobs", "blob_mask", "surface_height", "rope_support", "roi_origin"]

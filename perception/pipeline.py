@@ -5,7 +5,7 @@ Stages (paper, Methods "Parabola shape estimation", with the fixes of DESIGN.md 
 1. segment   HSV red mask (perception.segment) of the region of interest the last frame's rope leaves
              (perception.track), or, on a cold frame, of the region the red of the whole image lies in,
              found on a coarse grid (perception.track.coarse_region); red regions thicker than the rope
-             are set aside (perception.classify.split_blobs: litter)
+             are set aside (perception.classify.blob_mask: litter)
 2. cloud     mask pixels with a valid depth -> camera points (perception.cloud) -> voxel-grid centroids,
              moved from the rope's visible surface onto its axis (perception.cloud.to_axis,
              `rope_diameter`); then to the world frame with T_world_camera
@@ -49,7 +49,7 @@ from dataclasses import dataclass, field
 import cv2
 import numpy as np
 
-from perception.classify import rope_support, split_blobs, surface_height
+from perception.classify import blob_mask, rope_support, surface_height
 from perception.cloud import deproject_mask, ellipsoid_gate, mask_depth, to_axis, to_world, voxel_centroids
 from perception.fit import ParabolaFit, ParabolaFitter, _g_scalar
 from perception.kalman import ShapeKalman
@@ -321,7 +321,7 @@ class RopePipeline:
         w.rope_mask = mask
         q = s.quality
         if q.blob_half_width > 0:  # red regions thicker than the rope are litter (perception.classify)
-            blob = split_blobs(mask, w.frame.depth, w.scale, float(w.K[0, 0]), seg.stride, w.origin,
+            blob = blob_mask(mask, w.frame.depth, w.scale, float(w.K[0, 0]), seg.stride, w.origin,
                                q.blob_half_width, mask_depth=w.mask_depth)
             if blob is not None:
                 dbg.not_rope_mask = blob
@@ -526,14 +526,6 @@ class RopePipeline:
         # the next frame starts from this one: its catenary, its plane and the image region of its rope
         plane_fraction = float(np.count_nonzero(np.abs((pts - w.a1) @ plane.normal) < g.plane_tol)) / len(pts)
         roi = next_roi(w.used, w.T, w.K, w.frame.rgb.shape[:2], seg.stride, seg.roi_margin_px)
-        blob = w.dbg.not_rope_mask
-        if roi is not None and blob is not None and w.roi is not None:
-            # with the blobs of this region (litter next to the rope): the next frame's region need not grow
-            # to take them in again (a growth segments the region's border strips once more)
-            x, y, bw, bh = cv2.boundingRect(blob)
-            if bw:
-                st, (u0, v0) = seg.stride, w.origin
-                roi = _union(roi, (u0 + st * x, v0 + st * y, u0 + st * (x + bw), v0 + st * (y + bh)))
         self._track = Track(w.t, located.theta, located.fit_fraction, plane.normal, plane_fraction, roi,
                             w.whole_t if math.isfinite(w.whole_t) else w.t)
 

@@ -253,7 +253,7 @@ def test_split_blobs_keeps_the_thin_rope_and_takes_the_blob():
     depth[:] = 250
     line4 = np.zeros_like(mask)
     cv2.line(line4, (20, 10), (300, 230), 255, 40)
-    assert split_blobs(line4, depth, 0.001, 615.0, 1, (0, 0), 0.02) is None
+    assert not split_blobs(line4, depth, 0.001, 615.0, 1, (0, 0), 0.02).any()
 
 
 def test_surface_height_and_rope_support_on_a_rendered_frame():

@@ -208,7 +208,7 @@ def render_sequence(name: str, n_frames: int = 12, seed: int = 0, cameras: dict 
     gps = rng.normal(size=3)
     gps *= GPS_ERROR / np.linalg.norm(gps)
     yaw_off = 0.0
-    side = rng.choice([-1.0, 1.0])
+    side = rng.choice([-1.0, 1.0]) if name == "litter_capture" else 1.0  # (no draw for the others: as before)
     if name in ("litter_only", "no_rope"):
         yaw_off = math.radians(110.0) * rng.choice([-1.0, 1.0])
     elif name == "out_of_view_part":

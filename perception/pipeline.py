@@ -300,10 +300,10 @@ class RopePipeline:
         if seg.roi_margin_px <= 0:
             mask, w.whole_t = red_mask(rgb, seg), w.t  # regions off: always the whole image
         elif roi is None:
-            # the whole image, coarsely (1/16 of the mask's pixels): the region its red lies in, with the
+            # the whole image, coarsely (every COARSE_PX-th pixel): the region its red lies in, with the
             # tracked region when there is one (a refresh: the rope may have reappeared elsewhere)
             dbg.searched_whole, w.whole_t = True, w.t
-            found = coarse_region(rgb, seg, COARSE_FACTOR, seg.roi_margin_px)
+            found = coarse_region(rgb, seg, COARSE_PX, seg.roi_margin_px)
             if track is not None and track.roi is not None:
                 found = _union(found, _clip_roi(track.roi, rgb.shape))
             if found is None:  # no red anywhere: an empty mask of the whole image, nothing more to look at
@@ -596,7 +596,7 @@ class RopePipeline:
 
 
 _UNIT = {N_SUPPORT: np.linspace(0.0, 1.0, N_SUPPORT)}  # the support's samples along the rope, 0 (A1) to 1 (A2)
-COARSE_FACTOR = 4  # a cold frame looks at the whole image on every COARSE_FACTOR·stride-th pixel first
+COARSE_PX = 8  # a cold frame looks at the whole image on every COARSE_PX-th pixel first (of a 640 px wide one)
 
 
 def _wrap(angle: float) -> float:

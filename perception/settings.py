@@ -6,7 +6,7 @@ the file and the dotted key, e.g. ``robot1.yaml: perception.weights.w_d: must be
 
     perception:
       rope_length: 2.8                  # L [m]; the .npz file's rope_length overrides it
-      segmentation: {hue_low_max: 10, hue_high_min: 170, sat_min: 120, val_min: 60, open_px: 0, stride: 2,
+      segmentation: {hue_low_max: 10, hue_high_min: 170, sat_min: 120, val_min: 60, open_px: 0, stride: 4,
                      roi_margin_px: 64}  # segment the last frame's rope region grown by this; 0: whole image
       depth: {min: 0.2, max: 6.0}       # valid depth range [m]
       voxel_size: 0.01                  # [m], voxel grid in the camera frame
@@ -56,8 +56,8 @@ class SegmentationSettings:
     val_min: int = setting(60, "minimum value", min=0, max=255)
     open_px: int = setting(0, "morphological opening kernel; 0 = off (the gate does the cleaning)", unit="px",
                            min=0, max=15)
-    stride: int = setting(2, "segment every stride-th pixel and row (2: 4x fewer pixels; the rope stays >= 3 px "
-                             "wide to ~2.5 m)", min=1, max=8)
+    stride: int = setting(4, "segment every stride-th pixel and row of a 640 px wide image (4: 16x fewer pixels; "
+                             "a 12 mm rope is 3.7 px wide at 2 m, hit on most sampled rows)", min=1, max=8)
     # after a frame that located the rope, the next one segments only the image region of its rope
     # grown by this many pixels (perception.track; ~0.1 m at 1 m with fx 615): the rope moves a few
     # pixels per frame at 30 Hz. 0: the whole image every frame

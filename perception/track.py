@@ -97,13 +97,14 @@ def snap_roi(roi: Roi, image_shape: tuple[int, int], stride: int) -> Roi:
     return (u0, v0, u1, v1)
 
 
-def coarse_region(rgb: np.ndarray, seg: SegmentationSettings, factor: int, margin: int) -> Roi | None:
-    """The region the red pixels of the whole image lie in, found on a coarse grid (every
-    `factor`·stride-th pixel: 1/16 of the mask's pixels at factor 4), its bounding box grown by
-    `margin` px; None when the coarse grid has no red pixel. A coarse pixel stands for the
-    factor·stride pixels to its right and below, which the box includes. The rope's thin far end
-    may fall between the coarse pixels: `segment_region` grows the box where red reaches its border."""
-    cs = factor * seg.stride
+def coarse_region(rgb: np.ndarray, seg: SegmentationSettings, coarse_px: int, margin: int) -> Roi | None:
+    """The region the red pixels of the whole image lie in, found on a coarse grid (every `coarse_px`-th
+    pixel of a 640 px wide image, scaled to this one's width; at least the stride), its bounding box
+    grown by `margin` px; None when the coarse grid has no red pixel. A coarse pixel stands for the
+    pixels to its right and below, which the box includes. The rope's thin far end may fall between
+    the coarse pixels: `segment_region` grows the box where red reaches its border. The grid must be
+    finer than the rope where it is nearest (8 px: a 12 mm rope is 8 px wide at 0.9 m)."""
+    cs = max(seg.stride, int(round(coarse_px * rgb.shape[1] / 640.0)))
     mask = red_mask(rgb, seg, stride=cs)
     x, y, w, h = cv2.boundingRect(mask)
     if w == 0:

@@ -19,7 +19,7 @@ from perception.track import next_roi, segment_region
 from planner.frames import wrap_angle
 from tests.test_perception_warm import DT, L, _moving
 
-SEG = SegmentationSettings()
+SEG = SegmentationSettings(stride=2)  # the geometry below is on the stride-2 grid
 
 
 # -- the region of interest ------------------------------------------------------------------------
@@ -190,7 +190,7 @@ def test_the_overlay_places_a_regions_mask_where_it_was_taken(tmp_path):
     from perception.overlay import full_mask, save_overlay
 
     seq = _moving(seed=34, n=2, kind="litter_under")
-    pipe, _ = _pair()
+    pipe, _ = _pair(stride=2)
     pipe.process(seq[0][0])
     rgb = seq[1][0].rgb.copy()
     cv2.circle(rgb, (40, 60), 20, (210, 30, 20), -1)  # red litter far from the rope: outside the region

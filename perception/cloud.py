@@ -42,13 +42,19 @@ def deproject_mask(mask: np.ndarray, depth: np.ndarray, depth_scale: float, K: n
         return np.empty((0, 3))
     nz = nz.reshape(-1, 2)  # OpenCV 4 returns (N, 1, 2), OpenCV 5 (N, 2)
     jj, ii = nz[:, 0], nz[:, 1]
-    u = jj * stride + origin[0]
-    v = ii * stride + origin[1]
-    z = (depth[v, u] if mask_depth is None else mask_depth[ii, jj]) * depth_scale
+    if mask_depth is None:
+        z = depth[ii * stride + origin[1], jj * stride + origin[0]] * depth_scale
+    else:
+        z = mask_depth[ii, jj] * depth_scale
     keep = (z > z_min) & (z < z_max)
-    u, v, z = u[keep], v[keep], z[keep]
-    fx, fy, cx, cy = K[0, 0], K[1, 1], K[0, 2], K[1, 2]
-    return np.column_stack([(u - cx) * (z / fx), (v - cy) * (z / fy), z])
+    fx, fy, cx, cy = float(K[0, 0]), float(K[1, 1]), float(K[0, 2]), float(K[1, 2])
+    z = z[keep]
+    out = np.empty((len(z), 3))
+    # u = s·j + u0: (u - cx)·z/fx = (j - (cx - u0)/s)·z·s/fx
+    out[:, 0] = (nz[keep, 0] - (cx - origin[0]) / stride) * z * (stride / fx)
+    out[:, 1] = (nz[keep, 1] - (cy - origin[1]) / stride) * z * (stride / fy)
+    out[:, 2] = z
+    return out
 
 
 _KEY_LIMIT = 1 << 20  # |voxel index| below this per axis: the three pack into one int64 (below)

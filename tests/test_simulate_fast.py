@@ -83,12 +83,12 @@ def test_pilot_switch_or_dead_robot_ends_in_a_safe_hold_with_the_reason(channel,
 
 def test_sweep_is_reproducible_for_a_seed_and_varies_with_it(channel):
     sc, _ = channel
-    kw = dict(weights=[0.0, 1.5], servo=[True], runs=2)
-    a = run_ablation(sc, plan_scenario, seed=5, **kw)
-    b = run_ablation(sc, plan_scenario, seed=5, **kw)
-    c = run_ablation(sc, plan_scenario, seed=6, **kw)
-    assert a == b
-    assert [r.litter_offset for r in a] != [r.litter_offset for r in c]
+    a = run_ablation(sc, plan_scenario, weights=[0.0, 1.5], servo=[True], runs=2, seed=5)
+    b = run_ablation(sc, plan_scenario, weights=[0.0, 1.5], servo=[True], runs=1, seed=5)
+    assert b == [a[0], a[2]]               # the same seed flies the same runs, to the last number
+    # run i flies seed + i (the same for every weight: common random numbers); another seed, another litter
+    assert [r.seed for r in a] == [5, 6, 5, 6]
+    assert a[0].litter_offset == a[2].litter_offset != a[1].litter_offset
     rows = table(a)
     assert [(r.w, r.runs) for r in rows] == [(0.0, 2), (1.5, 2)]
     assert all(r.successes + r.failures == 2 for r in rows)

@@ -7,7 +7,7 @@ STAMP  := $(VENV)/.installed
 SCENARIO ?= config/scenarios/water_channel.yaml
 OUT    ?= out/simulate
 
-.PHONY: setup test test-fast lint simulate bench plan clean
+.PHONY: setup test test-fast test-parallel lint simulate bench plan clean
 
 setup: $(STAMP)
 
@@ -25,6 +25,11 @@ test: lint
 
 test-fast: $(STAMP)
 	$(BIN)/python -m pytest -q -m "not slow"
+
+# both tiers on two workers (pytest-xdist): the system tests one after the other on one of them
+# (tests/conftest.py), the unit tier and the compute-only slow tests on the other
+test-parallel: lint
+	$(BIN)/python -m pytest -n 2 --dist loadgroup
 
 lint: $(STAMP)
 	$(BIN)/python -m ruff check .

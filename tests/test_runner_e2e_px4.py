@@ -72,11 +72,15 @@ async def strict_duo(mock_vehicle_factory, link_net, tmp_path):
 
 
 async def test_flies_the_plan_with_px4s_rules_far_origins_and_a_side_by_side_hand_over(strict_duo, capsys):
+    """The plan flown end to end, open loop, judged from the autopilots' side: what PX4 received, where
+    the robots truly were (tracking, the attachment midpoint over the hook), when each started, and
+    how both ended (the plan's digest held, HOLD after the clean stop from finished)."""
     rigs, glink, signer, plan = strict_duo
     side = AutopilotSide(rigs, rigs[1].runner.cfg.world_origin)
     sampler = asyncio.create_task(side.run())
     try:
-        await fly_to_ready(rigs, glink, signer, plan)
+        pushed = await fly_to_ready(rigs, glink, signer, plan)
+        assert pushed.digest == plan.digest()
         t_prepare = time.time()
         for rig in rigs.values():   # the runner asked for its streams: LOCAL_POSITION_NED at 30 Hz
             assert rig.ap.rates_hz[32] == pytest.approx(30.0, rel=0.01)
@@ -88,6 +92,9 @@ async def test_flies_the_plan_with_px4s_rules_far_origins_and_a_side_by_side_han
         await asyncio.gather(sampler, return_exceptions=True)
     summaries = {r: await rig.finish() for r, rig in rigs.items()}
     report = []
+    for r, s in summaries.items():       # both held the plan's digest and ended holding
+        assert s.plan_digest == plan.digest()
+        assert rigs[r].ap.mode == "HOLD", f"robot{r} left in {rigs[r].ap.mode}"
     for r in rigs:
         # PX4's warm-up rule was met: OFFBOARD was entered (a young stream would have been refused)
         assert any(m == "OFFBOARD" for _, _, m in side.truth[r])
@@ -123,6 +130,39 @@ async def test_flies_the_plan_with_px4s_rules_far_origins_and_a_side_by_side_han
                   f"(limit {MIN_SEPARATION} m)")
     assert sep[transit].min() >= MIN_SEPARATION, report[-1]
     assert sep[transit].min() >= start_sep - 0.05, report[-1]    # no dip below the start poses' separation
+    # tracking: the true positions against the plan's own samples, after the first second (feed-forward start)
+    tau = w[during] - t0
+    truth = {1: np.asarray(p1)[during], 2: np.asarray(p2)[during]}
+    assert during.sum() > 0.8 * (plan.duration - 1.0) / 0.02 * 0.5
+    for r in (1, 2):
+        err = np.linalg.norm(truth[r] - np.array([plan.robot(r).sample(x)[0] for x in tau]), axis=1)
+        rms, mx = float(np.sqrt(np.mean(err ** 2))), float(err.max())
+        report.append(f"robot{r}: tracking RMS {rms * 100:.1f} cm, max {mx * 100:.1f} cm at plan time "
+                      f"{tau[int(np.argmax(err))]:.2f} s")
+        assert rms < 0.10 and mx < 0.25, report[-1]
+    # the midpoint of the attachment points follows the hook: horizontally p_hook, vertically
+    # p_hook + sag with sag = a d²/4 (plan arrays, not the robot trajectories)
+    mid = 0.5 * (truth[1] + truth[2]) - np.array([0, 0, plan.attach_offset])
+    hook = np.array([[np.interp(x, plan.t, plan.hook[:, k]) for k in range(3)] for x in tau])
+    sag = np.interp(tau, plan.t, plan.a * plan.d ** 2 / 4)
+    horiz = np.linalg.norm(mid[:, :2] - hook[:, :2], axis=1)
+    vert = mid[:, 2] - (hook[:, 2] + sag)
+    report.append(f"midpoint vs hook: horizontal RMS {np.sqrt(np.mean(horiz ** 2)) * 100:.1f} cm "
+                  f"max {horiz.max() * 100:.1f} cm; vertical (vs hook + sag) RMS {np.sqrt(np.mean(vert ** 2)) * 100:.1f} cm")
+    assert np.sqrt(np.mean(horiz ** 2)) < 0.10 and horiz.max() < 0.25, report[-1]
+    assert np.sqrt(np.mean(vert ** 2)) < 0.10, report[-1]
+    # the robots start within one setpoint period of each other (flight logs: the tick that entered
+    # "executing", wall clock), and each loop kept its period
+    starts = {}
+    for r, s in summaries.items():
+        rec = [tt for topic, tt, d in read_records(s.log_path) if topic == "state" and d["state"] == "executing"]
+        assert len(rec) == 1
+        starts[r] = rec[0]
+        assert 0.0 <= starts[r] - t0 < 0.02 + 0.005
+        report.append(f"robot{r} started {(starts[r] - t0) * 1e3:.1f} ms after t0; loop lateness p50 "
+                      f"{s.jitter['p50_ms']:.2f} ms p99 {s.jitter['p99_ms']:.2f} ms max {s.jitter['max_ms']:.2f} ms "
+                      f"over {s.ticks} ticks")
+    assert abs(starts[1] - starts[2]) < 1.0 / 50
     with capsys.disabled():
         print("\n  " + "\n  ".join(report))
 

@@ -11,8 +11,8 @@ and sequence are checked by the link before it is decoded) is vetted in ONE work
 setpoint loop: composing it costs ~50 ms and checking it ~15 ms on a desktop, several times that on
 a Pi, and a thread would hold the GIL against the loop. The loop only submits the job and, on a
 later tick, hands the result to the core. The worker is spawned (not forked: the Zenoh and MAVSDK
-threads must not be copied) and warmed at start, so the first amendment does not pay for the
-imports; `close` ends it.
+threads must not be copied), at a lower priority than the runner (`WORKER_NICE`), and warmed at
+start, so the first amendment does not pay for the imports; `close` ends it.
 
 The core's verdicts (events ``amendment_checked`` / ``amendment_rejected`` / ``amendment_dropped``)
 go out as PlanAcks by the amendment's digest, the vote the peer's core waits for, and again every
@@ -37,10 +37,20 @@ VOTE_REPEAT = 0.1
 MAX_SEEN = 256
 
 
-def _warm() -> bool:
-    """Import what `vet` needs in the worker (the first amendment then costs only its own work)."""
+#: The worker's niceness above the runner's: the setpoint loop has the CPU first, vetting takes the rest.
+WORKER_NICE = 10
+
+
+def _worker_init() -> None:
+    """In the worker: a lower priority than the runner's loop, then the imports `vet` needs (the first
+    amendment then costs only its own work)."""
+    import os
+
+    try:
+        os.nice(WORKER_NICE)
+    except OSError:        # not permitted: vet at the runner's priority
+        pass
     import planner.replan  # noqa: F401
-    return True
 
 
 class AmendmentIntake:
@@ -61,8 +71,9 @@ class AmendmentIntake:
     def start(self, link) -> None:
         self.sub = link.amendments()
         if not self.in_process:
-            self._pool = cf.ProcessPoolExecutor(max_workers=1, mp_context=multiprocessing.get_context("spawn"))
-            self._pool.submit(_warm)
+            self._pool = cf.ProcessPoolExecutor(max_workers=1, mp_context=multiprocessing.get_context("spawn"),
+                                                initializer=_worker_init)
+            self._pool.submit(int)        # start the worker now (spawn + imports), not at the first amendment
 
     def close(self) -> None:
         """End the worker (pending vets are cancelled: a stopping runner flies nothing more)."""

@@ -68,14 +68,15 @@ async def test_both_runners_switch_to_an_amendment_in_flight_without_a_setpoint_
                 assert isinstance(a, Amendment), a
                 return a
 
-            # first the attacker's forgery, then the ground's own amendment
+            # first the attacker's forgery, then the ground's own amendment. The ground is another
+            # computer in the field: here its planning runs in a thread, not in the runners' event loop
             with Attacker([link_net.endpoint("robot1"), link_net.endpoint("robot2")]) as att:
                 await asyncio.sleep(0.3)
-                forged, forged_digest = _forged(amendment(), link_net.prefix)
+                forged, forged_digest = _forged(await asyncio.to_thread(amendment), link_net.prefix)
                 for _ in range(3):
                     att.put(keys.amendment(link_net.prefix), forged, block=True)
                     await asyncio.sleep(0.05)
-            a = amendment()
+            a = await asyncio.to_thread(amendment)
             m0 = time.monotonic()
             sent_at = time.time()
             publish_amendment(glink, a)
@@ -112,21 +113,22 @@ async def test_both_runners_switch_to_an_amendment_in_flight_without_a_setpoint_
         refused = rigs[r].runner.refusals.totals
         assert sum(n for k, n in refused.items() if "amendment" in k) >= 3, refused
 
-    # -- the switch in the flight logs: same plan time on both, at the switch sample
+    # -- the switch in the flight logs: both on their first tick at or after the switch time
     from mission.flightlog import read_records
 
-    switched = {}
     for r in (1, 2):
-        recs = [rec for topic, _, rec in read_records(summaries[r].log_path) if topic == "events"]
-        (ev,) = [e for e in recs if e.get("kind") == "amendment_switched"]
-        switched[r] = ev["plan_time"]
-        assert not [e for e in recs if e.get("kind") == "amendment_checked" and e.get("digest") != a.digest()]
-    for r in (1, 2):      # on the first tick at or after the switch time (50 Hz; a tick may be late under load)
-        assert a.switch_time <= switched[r] < a.switch_time + 0.05, switched
+        recs = list(read_records(summaries[r].log_path))
+        events = [rec for topic, _, rec in recs if topic == "events"]
+        (ev,) = [e for e in events if e.get("kind") == "amendment_switched"]
+        assert not [e for e in events if e.get("kind") == "amendment_checked" and e.get("digest") != a.digest()]
+        # switched on the first tick at or after the switch time: every earlier tick flew a plan time before it
+        before = [rec["plan_time"] for topic, _, rec in recs if topic == "setpoint" and "plan_time" in rec
+                  and rec["plan_time"] < ev["plan_time"]]
+        assert ev["plan_time"] >= a.switch_time and max(before) < a.switch_time, (ev["plan_time"], max(before))
 
     # -- no setpoint gap over 25 ms at either mock, from the send through the switch and after it
     for r in (1, 2):
-        gaps = _gaps(rigs[r].ap, m0 - 0.2, m_switch + 1.0)
+        gaps = _gaps(rigs[r].ap, m0, m_switch + 1.0)
         baseline = _gaps(rigs[r].ap, m0 - 2.2, m0 - 1.0)    # the same run before any amendment (and attack)
         assert gaps.size > 50
         assert gaps.max() <= MAX_GAP, (

@@ -1,14 +1,18 @@
 """Issue 11's attacks, repeated against the real runners (real MAVSDK, mock PX4s, real Zenoh on
-loopback) and the real ground functions, by an attacker that is its own raw Zenoh client without
-the key (tests/fixtures/attacker.py). Each ends safely:
+loopback), by an attacker that is its own client of the link without the key: a raw Zenoh session
+or a process of its own (tests/fixtures/attacker.py; none of the project's link code). Each ends
+safely:
 
-- a dead peer is detected within 1 s whatever is forged (a duplicate liveliness token plus replayed
+- with both runners as their own processes (`mission run`, tests/fixtures/runner_procs.py) and the
+  shipped peer timeouts: a 50 MB and a 5 MB message on every key, garbage plans and commands cause
+  no setpoint gap over 100 ms at the mock PX4s, no abort or passive, no memory growth, no log flood;
+  forged corrections move nothing, forged "aborted" states and close poses abort nothing; and a
+  dead peer is detected within 1 s whatever is forged (a duplicate liveliness token plus replayed
   copies of the dead robot's own poses);
-- forged acknowledgements and states cannot make a push succeed or a start begin;
-- forged corrections move nothing, forged "aborted" states and close poses abort nothing;
-- 5 MB and 50 MB messages on every key, and garbage floods, cause no passive, no watchdog HOLD, no
-  memory growth and no log flood; every refusal is counted for the flight log;
-- the loop stalling until the setpoint watchdog holds is named a stall, never "pilot switched".
+- forged acknowledgements and states, with robot 2's runner holding another key, cannot make a push
+  succeed nor start robot 1 alone;
+- the loop stalling until the setpoint watchdog holds is named a stall, never "pilot switched";
+- a restarted runner refuses a recorded older plan and a stale abort.
 """
 import asyncio
 import threading
@@ -47,7 +51,6 @@ async def test_forged_acks_and_states_cannot_make_push_succeed_nor_start_robot_1
     "waiting_takeoff", "ready" and "executing" states with RTK fix and 99 % battery, unsigned and with
     a wrong MAC. The ground's push and start (what `mission push` / `mission start` run) fail naming
     robot 2, and robot 1 never executes nor enters OFFBOARD."""
-    from mission import ground
     from mission.link.auth import generate_key_file
 
     other_key = tmp_path / "other.key"

@@ -123,11 +123,20 @@ def parabola_world(a: float, b: float, psi: float, a1_W, d: float, n: int = 20) 
     return parabola_to_world(pts_P, np.asarray(a1_W, float), float(psi))
 
 
+def _path(traj: Any, ts: np.ndarray) -> np.ndarray:
+    """A trajectory's positions at times ts: interpolated in its own samples at once (a plan that
+    changes in flight, an amendment, is drawn within the runner's tick), else sampled one by one."""
+    t, pos = getattr(traj, "t", None), getattr(traj, "position", None)
+    if t is not None and pos is not None:
+        pos = np.asarray(pos, float)
+        return np.stack([np.interp(ts, t, pos[:, k]) for k in range(3)], axis=1)
+    return np.array([traj.sample(x)[0] for x in ts])
+
+
 def plan_entities(t: float, plan: Any, samples: int = 200) -> list:
     """The plan's paths: robot 1, robot 2 and the hook, as world line strips."""
     ts = np.linspace(0.0, float(plan.duration), samples)
-    out = [line_entity(t, f"plan/robot{i}", np.array([plan.robot(i).sample(x)[0] for x in ts]), f"robot{i}", 0.02)
-           for i in (1, 2)]
+    out = [line_entity(t, f"plan/robot{i}", _path(plan.robot(i), ts), f"robot{i}", 0.02) for i in (1, 2)]
     hook = np.asarray(plan.hook, float)
     out.append(line_entity(t, "plan/hook", hook[:: max(1, len(hook) // samples)], "hook", 0.02))
     return out

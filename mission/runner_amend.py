@@ -38,14 +38,17 @@ MAX_SEEN = 256
 
 
 #: The worker's niceness above the runner's: the setpoint loop has the CPU first, vetting takes the rest.
-WORKER_NICE = 10
+WORKER_NICE = 5
 
 
 def _worker_init() -> None:
     """In the worker: a lower priority than the runner's loop, then the imports `vet` needs (the first
     amendment then costs only its own work)."""
     import os
+    import signal
 
+    # the runner's stop (SIGINT / SIGTERM to its process group) ends this worker through `close`
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
     try:
         os.nice(WORKER_NICE)
     except OSError:        # not permitted: vet at the runner's priority

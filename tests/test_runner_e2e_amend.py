@@ -1,9 +1,12 @@
 """Two real runners accept a plan amendment while executing (real MAVSDK, two mock PX4s, real Zenoh on
 loopback, the ground's amendment sealed by its own Link): both vote, both switch at its switch time,
-the mocks see no setpoint gap over 25 ms while the amendment is vetted and flown, and the robots
-fly the amended plan. Before it, an attacker without the key (its own raw Zenoh client,
-tests/fixtures/attacker.py) puts a forged amendment that would move both robots 1.5 m sideways:
-neither votes for it nor switches, and the link counts it refused."""
+and the robots fly the amended plan. Before it, an attacker without the key (its own raw Zenoh
+client, tests/fixtures/attacker.py) puts a forged amendment that would move both robots 1.5 m
+sideways: neither votes for it nor switches, and the link counts it refused.
+
+The setpoint stream is measured where PX4 would see it, with both runners as their own `mission run`
+processes (tests/fixtures/runner_procs.py: the kernel's arrival stamp of every setpoint datagram at
+the mocks): no gap over 25 ms from the amendment's send until 1 s after both switched."""
 import asyncio
 import time
 
@@ -15,22 +18,15 @@ from mission.ground_replan import amendment_message, publish_amendment
 from mission.link import keys
 from mission.link.auth import sign
 from mission.link.session import Link
-from planner.replan import Amendment, LitterPrediction, amend
+from planner.replan import Amendment, LitterPrediction, ReplanSettings, amend
 from tests.fixtures.attacker import Attacker
+from tests.fixtures.runner_procs import runner_processes
 from tests.runner_e2e_rig import Track, fly_to_ready, make_robot, sample_truth, short_plan, wait_until
 
 pytestmark = [pytest.mark.slow, pytest.mark.timeout(120), pytest.mark.usefixtures("no_python_thread_leak")]
 
 #: largest gap between two new setpoints the mock accepts (s)
 MAX_GAP = 0.025
-
-
-def _gaps(ap, t_from: float, t_to: float) -> np.ndarray:
-    """Gaps (s) between the arrivals of NEW setpoints (position changed) at the mock in [t_from, t_to]
-    (monotonic): MAVSDK's own re-sends of the last setpoint do not count as setpoints."""
-    log = [(t, p) for t, p in list(ap.setpoint_log) if t_from <= t <= t_to]
-    times = [t for (t, p), (_, q) in zip(log[1:], log) if p != q]
-    return np.diff(times)
 
 
 def _forged(a: Amendment, prefix: str) -> bytes:
@@ -63,8 +59,8 @@ async def test_both_runners_switch_to_an_amendment_in_flight_without_a_setpoint_
 
             def amendment() -> Amendment:
                 now = time.time()
-                a = amend(plan, LitterPrediction(now, litter, np.array([0.05, 0.05])), now, t0=t0,
-                          base_digest=digest)
+                a = amend(plan, LitterPrediction(now, litter, np.array([0.05, 0.05])), now, ReplanSettings(lead=1.5),
+                          t0=t0, base_digest=digest)
                 assert isinstance(a, Amendment), a
                 return a
 
@@ -77,7 +73,6 @@ async def test_both_runners_switch_to_an_amendment_in_flight_without_a_setpoint_
                     att.put(keys.amendment(link_net.prefix), forged, block=True)
                     await asyncio.sleep(0.05)
             a = await asyncio.to_thread(amendment)
-            m0 = time.monotonic()
             sent_at = time.time()
             publish_amendment(glink, a)
             votes = {}
@@ -94,7 +89,6 @@ async def test_both_runners_switch_to_an_amendment_in_flight_without_a_setpoint_
                              f"both robots on the amended plan (votes {votes}, switch at {a.switch_time:.2f} s, "
                              f"sent at {sent_at - t0:.2f} s; "
                              f"{[(rig.runner.core.plan_digest[:8], rig.runner.reason) for rig in rigs.values()]})")
-            m_switch = time.monotonic()
             await wait_until(lambda: all(r.runner.state.value == "finished" for r in rigs.values()),
                              plan.duration + 5.0, "both robots finished")
         finally:
@@ -126,16 +120,6 @@ async def test_both_runners_switch_to_an_amendment_in_flight_without_a_setpoint_
                   and rec["plan_time"] < ev["plan_time"]]
         assert ev["plan_time"] >= a.switch_time and max(before) < a.switch_time, (ev["plan_time"], max(before))
 
-    # -- no setpoint gap over 25 ms at either mock, from the send through the switch and after it
-    for r in (1, 2):
-        gaps = _gaps(rigs[r].ap, m0, m_switch + 1.0)
-        baseline = _gaps(rigs[r].ap, m0 - 2.2, m0 - 1.0)    # the same run before any amendment (and attack)
-        assert gaps.size > 50
-        assert gaps.max() <= MAX_GAP, (
-            f"robot{r}: setpoint gap {gaps.max() * 1000:.1f} ms (p99 {np.percentile(gaps, 99) * 1000:.1f} ms) from "
-            f"the amendment's send to 1 s after its switch; before it, in the same run, the largest gap was "
-            f"{baseline.max() * 1000:.1f} ms (a timing test: re-run it alone on a loaded machine)")
-
     # -- after the switch the robots fly the amended plan, not the offline one
     t, p = track.arrays()
     after = (t >= t0 + a.ramp_end) & (t <= t0 + plan.duration - 0.5)
@@ -147,3 +131,32 @@ async def test_both_runners_switch_to_an_amendment_in_flight_without_a_setpoint_
         err_new = np.sqrt(np.mean(np.sum((p[r][after] - amended) ** 2, axis=1)))
         err_old = np.sqrt(np.mean(np.sum((p[r][after] - offline) ** 2, axis=1)))
         assert err_new < 0.12 and err_old > 2 * err_new, (r, err_new, err_old)
+
+
+async def test_runner_processes_switch_to_an_amendment_without_a_setpoint_gap_over_25_ms(tmp_path, link_net):
+    async with runner_processes(tmp_path, link_net) as duo:
+        t0 = await duo.executing()
+        plan = duo.plan
+        digest = plan.digest()
+        await wait_until(lambda: time.time() - t0 > 0.8, 5.0, "plan time 0.8 s")
+        litter = plan.litter_prior_arrays()[0][0] + [0.4, 0.0]
+        now = time.time()
+        # a 2 s lead: this test is about the stream while the amendment is vetted and flown, not the vetting's
+        # speed on a loaded machine (bench/replan.py measures that)
+        a = await asyncio.to_thread(amend, plan, LitterPrediction(now, litter, np.array([0.05, 0.05])), now,
+                                    ReplanSettings(lead=2.0), t0=t0, base_digest=digest)
+        assert isinstance(a, Amendment), a
+        m0 = time.monotonic()
+        publish_amendment(duo.glink, a)
+        await wait_until(lambda: all(duo.states[r].latest is not None and duo.states[r].latest.plan_digest
+                                     == a.digest() for r in (1, 2)), a.switch_time + 2.0 - (time.time() - t0),
+                         f"both runner processes on the amended plan ({duo.reason(1)!r}, {duo.reason(2)!r})")
+        await asyncio.sleep(1.0)
+        m1 = time.monotonic()
+        gaps = {r: duo.ap(r).largest_gap(m0, m1) for r in (1, 2)}
+        baseline = {r: duo.ap(r).largest_gap(m0 - 0.8, m0) for r in (1, 2)}
+        states = {r: duo.state(r) for r in (1, 2)}
+    for r in (1, 2):
+        assert states[r] == "executing", states
+        assert gaps[r] <= MAX_GAP, (f"robot{r}: setpoint gap {gaps[r] * 1e3:.1f} ms from the amendment's send "
+                                    f"to 1 s after the switch (before it: {baseline[r] * 1e3:.1f} ms)")

@@ -244,3 +244,24 @@ async def test_cancelled_while_opening_closes_the_session(link_net):
         await task
     async with Link(settings, "robot1") as again:   # same listen port: free only if closed
         assert again.session is not None
+
+
+async def test_refused_messages_are_counted_without_the_loop(link_net):
+    """A flood of garbage costs the receiver's event loop nothing: each refusal is counted in
+    Zenoh's receiving thread (while the loop is blocked here, the counts still grow), never handed
+    to the loop as a callback per message. The sender is a raw Zenoh session without the key."""
+    from tests.fixtures.attacker import Attacker
+
+    async with Link(link_net.settings("robot1"), "robot1") as r1:
+        sub = r1.states(2)
+        with Attacker([link_net.endpoint("robot1")]) as att:
+            await asyncio.sleep(0.5)                                  # the subscription reached it
+            loop = asyncio.get_running_loop()
+            for i in range(500):
+                att.put(keys.state(link_net.prefix, 2), b"garbage %d" % i, block=True)
+            deadline = time.monotonic() + 3.0
+            while sub.rejected < 500 and time.monotonic() < deadline:
+                time.sleep(0.01)                                      # the loop does not run meanwhile
+            pending = len(loop._ready)                                # callbacks queued for the loop
+        assert sub.rejected == 500 and r1.refusals.totals == {"unsigned states": 500}
+        assert pending < 10, f"{pending} callbacks queued for the loop by 500 refusals"

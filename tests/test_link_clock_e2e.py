@@ -2,8 +2,8 @@
 ground start (issue 11): no robot is ever left executing alone for more than 1 s.
 
 - robot 2's clock 80 ms ahead: both robots measure the same offset (symmetric exchange) and both
-  refuse the start; the ground returns at once with the reason and sends abort;
-- 50 ms ahead (at the limit): whatever each robot decides, the commit window ends a lone start;
+  refuse the start; the ground returns at once with the reason and sends abort; then, in the same
+  flight, 50 ms ahead (at the limit): whatever each robot decides, the commit window ends a lone start;
 - a +2 s step of robot 2's clock in flight: both hold within a second, each naming the clock offset
   (their poses are refused for their time), and robot 2's plan time (monotonic from t0) did not jump."""
 import asyncio
@@ -68,9 +68,12 @@ async def _both_measured(duo) -> dict:
     return {r: duo[r].runner.clock_offset.agreed() for r in (1, 2)}
 
 
-async def test_80_ms_apart_both_refuse_the_start_and_the_ground_says_why(mock_vehicle_factory, link_net, tmp_path):
-    async with skewed_duo(mock_vehicle_factory, link_net, tmp_path, [0.080]) as duo:
+async def test_80_then_50_ms_apart_never_leave_one_robot_executing_alone(mock_vehicle_factory, link_net, tmp_path):
+    """One flight, two starts: robot 2's clock 80 ms ahead, then 50 ms (at the limit)."""
+    offset = [0.080]
+    async with skewed_duo(mock_vehicle_factory, link_net, tmp_path, offset) as duo:
         await fly_to_ready(duo.rigs, duo.glink, duo.signer, duo.plan)
+        # 80 ms: both measure it alike, both refuse the start, the ground says why and sends abort
         seen = await _both_measured(duo)
         assert seen[1] == pytest.approx(0.080, abs=0.01) and seen[2] == pytest.approx(-0.080, abs=0.01)
         assert seen[1] == pytest.approx(-seen[2], abs=1e-3)            # one figure, agreed
@@ -83,18 +86,19 @@ async def test_80_ms_apart_both_refuse_the_start_and_the_ground_says_why(mock_ve
         await asyncio.sleep(1.5)
         stop.set()
         await tracker
-    # whichever robot answers first: robot 1 sees +80 ms, robot 2 -80 ms (measured: within 10 ms, as above)
-    said = re.search(r"robot[12] refused start: .*disagree by (-?\d+) ms", str(err.value))
-    assert said and abs(abs(int(said.group(1))) - 80) <= 10, str(err.value)
-    assert "abort sent to robot1 and robot2" in str(err.value)
-    assert returned_s < 10.0
-    assert not any("executing" in (a, b) for _, a, b in track)
+        # whichever robot answers first: robot 1 sees +80 ms, robot 2 -80 ms (measured: within 10 ms, as above)
+        said = re.search(r"robot[12] refused start: .*disagree by (-?\d+) ms", str(err.value))
+        assert said and abs(abs(int(said.group(1))) - 80) <= 10, str(err.value)
+        assert "abort sent to robot1 and robot2" in str(err.value)
+        assert returned_s < 10.0
+        assert not any("executing" in (a, b) for _, a, b in track)
 
-
-async def test_50_ms_apart_never_leaves_one_robot_executing_alone(mock_vehicle_factory, link_net, tmp_path):
-    async with skewed_duo(mock_vehicle_factory, link_net, tmp_path, [0.050]) as duo:
-        await fly_to_ready(duo.rigs, duo.glink, duo.signer, duo.plan)
-        await _both_measured(duo)
+        # 50 ms: whatever each robot decides, the commit window ends a lone start (a new run after
+        # the aborted one, same plan)
+        offset[0] = 0.050
+        await wait_until(lambda: all(duo[r].runner.clock_offset.agreed() is not None
+                                     and abs(abs(duo[r].runner.clock_offset.agreed()) - 0.050) < 0.01
+                                     for r in (1, 2)), 6.0, "both robots measuring 50 ms")
         track, stop = [], asyncio.Event()
         tracker = asyncio.create_task(_track_states(duo, track, stop))
         try:
@@ -105,7 +109,7 @@ async def test_50_ms_apart_never_leaves_one_robot_executing_alone(mock_vehicle_f
         await asyncio.sleep(2.0)
         stop.set()
         await tracker
-    print(f"\n  50 ms apart: {outcome}; longest alone {_longest_alone(track):.2f} s")
+    print(f"\n  80 ms apart: refused; 50 ms apart: {outcome}; longest alone {_longest_alone(track):.2f} s")
     assert _longest_alone(track) < 1.0
 
 

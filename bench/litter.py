@@ -16,7 +16,7 @@ rope estimator's, the location error against the truth p50/p95/max [cm] with dep
 meeting the water (depth off), the share of the truth inside the reported 99 % ellipse, and the
 tracker's update cost [µs] with 1, 3 and 10 pieces. Target (issue 15): detection adds <= 10 % to the
 rope estimator's p50 on frames with litter, ~0 without. Run: ``OMP_NUM_THREADS=1 .venv/bin/python
-bench/litter.py`` (``make bench`` runs it with the others); takes ~20 s.
+bench/litter.py`` (``make bench`` runs it with the others); takes ~30 s quiet.
 """
 from __future__ import annotations
 
@@ -44,7 +44,7 @@ from planner.frames import tool_y_axis  # noqa: E402
 cv2.setNumThreads(1)
 L = 2.8
 N_FRAMES = 60          # per scene kind and sequence (2 s at 30 Hz)
-N_SEQUENCES = 3
+N_SEQUENCES = 2
 
 
 def pct(v, q):

@@ -33,7 +33,10 @@ import numpy as np
 WORLD = "world"
 #: Foxglove's colours for our things (r, g, b, a in 0..1)
 COLORS = {"robot1": (0.12, 0.47, 0.71, 1.0), "robot2": (1.0, 0.5, 0.05, 1.0), "hook": (0.2, 0.63, 0.17, 1.0),
-          "estimate": (0.84, 0.15, 0.16, 1.0), "true": (0.1, 0.1, 0.1, 1.0), "litter": (0.9, 0.1, 0.1, 1.0)}
+          "estimate": (0.84, 0.15, 0.16, 1.0), "true": (0.1, 0.1, 0.1, 1.0), "litter": (0.9, 0.1, 0.1, 1.0),
+          "litter_track": (0.58, 0.4, 0.74, 0.6)}
+#: a litter track's drift is drawn as the path it predicts over this many seconds
+LITTER_DRIFT_S = 2.0
 #: at most this many geographic fixes per second and robot (the Map panel needs no more)
 FIX_RATE_HZ = 5.0
 #: robot frames at most this often (Foxglove interpolates transforms; each message costs the loop ~0.1 ms)
@@ -177,6 +180,8 @@ class FoxgloveMirror:
             if plan is not None and plan is not self._plan_shown:
                 self._plan_shown = plan
                 out.append(("/scene/plan", scene(plan_entities(t, plan))))
+        elif topic == "litter_tracks" and isinstance(record.get("tracks"), list):
+            out.append(("/scene/litter_tracks", scene(litter_track_entities(t, record["tracks"]))))
         elif topic == "peer" and _finite(record.get("position")):
             self._peer = np.asarray(record["position"], float)
         elif topic == "estimate" and record.get("ok") and self._own is not None \
@@ -192,9 +197,28 @@ class FoxgloveMirror:
         return out
 
 
+def litter_track_entities(t: float, tracks: list) -> list:
+    """Robot 1's confirmed litter tracks (mission.litter_tracker records): a sphere on the water, 2σ
+    across (at least 10 cm), and the drift it predicts over LITTER_DRIFT_S as a line."""
+    from mission.litter_status import sigma_xy
+
+    out = []
+    for tr in tracks:
+        if not tr.get("confirmed", True):
+            continue
+        x, y = tr["xy"]
+        vx, vy = tr["v"]
+        out.append(sphere_entity(t, f"litter_track/{tr['id']}", (x, y, 0.0), max(2.0 * sigma_xy(tr["cov"]), 0.1),
+                                 "litter_track"))
+        out.append(line_entity(t, f"litter_track/{tr['id']}/drift",
+                               np.array([[x, y, 0.0], [x + LITTER_DRIFT_S * vx, y + LITTER_DRIFT_S * vy, 0.0]]),
+                               "litter_track", 0.02))
+    return out
+
+
 def _finite(v) -> bool:
     return v is not None and len(v) == 3 and all(x is not None and math.isfinite(x) for x in v)
 
 
-__all__ = ["FoxgloveMirror", "frame_transform", "location_fix", "line_entity", "sphere_entity", "scene",
+__all__ = ["FoxgloveMirror", "litter_track_entities", "frame_transform", "location_fix", "line_entity", "sphere_entity", "scene",
            "parabola_world", "plan_entities", "timestamp", "quat_yaw", "WORLD"]

@@ -138,3 +138,25 @@ def test_the_real_time_simulations_camera_sees_the_worlds_litter_where_it_floats
     for lf in seen:
         (d,) = lf.detections
         assert np.linalg.norm(d.xy - truth) < 0.05, (d.xy, truth)
+
+
+def test_the_flight_logs_tracks_show_in_foxglove_as_spheres_with_their_drift(tmp_path):
+    """The litter_tracks records become /scene/litter_tracks: a sphere 2σ across on the water per confirmed
+    track and the drift it predicts over 2 s (mission.foxglove_scene)."""
+    from mission.foxglove_scene import FoxgloveMirror
+    from mission.frames import GeoPoint
+    from tests.test_foxglove_log import decoded
+
+    tr = {"id": 3, "t": 1.8e9, "xy": [1.0, 2.0], "v": [0.3, 0.0], "cov": [0.01, 0, 0, 0, 0.01, 0, 0, 1e-3, 0, 1e-3],
+          "n": 12, "last_seen": 1.8e9, "prior": True, "confirmed": True}
+    tentative = dict(tr, id=4, confirmed=False)
+    mirror = FoxgloveMirror(1, GeoPoint(47.0, 8.0, 400.0), plan=lambda: None)
+    with FlightLog(tmp_path / "robot1.mcap", mirror=mirror) as flog:
+        flog.log("litter_tracks", 1.8e9, {"t": 1.8e9, "frames": 12, "tracks": [tr, tentative]})
+    (_, _, update), = decoded(tmp_path / "robot1.mcap")["/scene/litter_tracks"]
+    ids = [e.id for e in update.entities]
+    assert ids == ["litter_track/3", "litter_track/3/drift"]                  # the tentative one not drawn
+    sphere = update.entities[0].spheres[0]
+    assert (sphere.pose.position.x, sphere.pose.position.y) == (1.0, 2.0) and sphere.size.x == 0.2
+    end = update.entities[1].lines[0].points[-1]
+    assert (end.x, end.y) == (1.6, 2.0)

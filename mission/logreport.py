@@ -189,6 +189,24 @@ def _servo_stats(recs: list[tuple[float, dict]]) -> Optional[dict]:
             "saturated_share": float(np.mean([bool(r.get("saturated")) for _, r in recs]))}
 
 
+def litter_stats(records: list[Record]) -> Optional[dict]:
+    """Robot 1's litter (topics ``litter``: the frames that saw litter, ``litter_tracks``): frames with
+    litter, detections, median detection cost [ms], and the last tracks message's confirmed tracks
+    {id, xy, v, n, prior} (None when neither was logged)."""
+    dets = _topic(records, "litter")
+    tracks = _topic(records, "litter_tracks")
+    if not dets and not tracks:
+        return None
+    ms = _scalars(dets, "ms")
+    ms = ms[np.isfinite(ms)]
+    last = tracks[-1][1] if tracks else {}
+    confirmed = [{k: tr.get(k) for k in ("id", "xy", "v", "n", "prior")} for tr in last.get("tracks", [])
+                 if tr.get("confirmed", True)]
+    return {"frames_with_litter": len(dets), "detections": sum(len(r.get("detections", [])) for _, r in dets),
+            "median_ms": float(np.median(ms)) if ms.size else None, "frames": last.get("frames"),
+            "tracks": confirmed}
+
+
 def _utc(t: float) -> str:
     return _dt.datetime.fromtimestamp(t, _dt.timezone.utc).isoformat(timespec="milliseconds").replace("+00:00", "Z")
 
@@ -207,7 +225,9 @@ def summarize(records: Iterable[Record], name: Optional[str] = None, complete: b
     (|applied|), estimate {count, rate_hz, ok_share, endpoints_only_share, median_ms},
     servo {count, error_rms {a, b, psi}, frozen_share, saturated_share}; run {stop, jitter,
     tick_time, skipped, state} as the runner logged it at its end; link_refused {"unsigned poses": 312,
-    ...}: what the link refused (mission.link.refusals), summed over the log. Times t are since `start`.
+    ...}: what the link refused (mission.link.refusals), summed over the log; litter (robot 1,
+    `litter_stats`: frames with litter, detections, median_ms, frames, the last confirmed tracks).
+    Times t are since `start`.
     """
     recs = _sorted(records)
     out: dict[str, Any] = {"file": name, **parse_log_name(name or ""), "complete": complete,
@@ -218,7 +238,7 @@ def summarize(records: Iterable[Record], name: Optional[str] = None, complete: b
                           "tracking", "correction", "estimate", "servo", "run"))
     if not recs:
         return _clean({**out, **none, "states": [], "aborts": [], "refused": [], "action_failures": [],
-                       "plans": [], "link_refused": {}})
+                       "plans": [], "link_refused": {}, "litter": None})
     start, end = recs[0][1], recs[-1][1]
     timeline = state_timeline(recs)
     out.update(none, start=start, end=end, start_utc=_utc(start), end_utc=_utc(end), duration=end - start,
@@ -241,6 +261,7 @@ def summarize(records: Iterable[Record], name: Optional[str] = None, complete: b
         out["estimate"] = _estimate_stats(_during(recs, "estimate", intervals), window)
         out["servo"] = _servo_stats(_during(recs, "servo", intervals))
     out["link_refused"] = link_refusals(recs)
+    out["litter"] = litter_stats(recs)
     runs = _topic(recs, "run")
     if runs:
         r = runs[-1][1]

@@ -30,13 +30,19 @@ def small_settings() -> PerceptionSettings:
     return ps.replace(synthetic=syn)
 
 
-def test_the_runner_tracks_the_drifting_piece_from_the_plans_prior_and_publishes_and_logs_it(tmp_path):
+def test_the_runner_tracks_the_drifting_piece_from_the_plans_prior_and_publishes_and_logs_it(tmp_path, capsys):
     ps = small_settings()
     cam = SyntheticCamera(ps)
     a1, a2 = attachments_for(HOOK, 1.5, PSI, 2.8)
     T = cam.camera_pose(robot1_position(a1), PSI)
     t_start = time.time()
     start_xy = HOOK[:2] - 0.3 * X_T
+    # the camera's clock: 1/15 s per frame, whatever this (shared, loaded) machine takes to render one;
+    # the worker stamps each frame with it, as it stamps the field's with the wall clock
+    clock = {"k": 0}
+
+    def camera_clock() -> float:
+        return t_start + clock["k"] / 15.0
 
     def truth(t: float) -> np.ndarray:
         return start_xy + DRIFT * (t - t_start)
@@ -44,10 +50,11 @@ def test_the_runner_tracks_the_drifting_piece_from_the_plans_prior_and_publishes
     rng = np.random.default_rng(0)
 
     def read_frame():
-        t = time.time()
+        t = camera_clock()
+        clock["k"] += 1
         return cam.render(T, a1, a2, 2.8, litter=[np.array([*truth(t), 0.0])], rng=rng, t=t - t_start)
 
-    worker = PerceptionWorker(read_frame, ps, rate_hz=15.0)
+    worker = PerceptionWorker(read_frame, ps, rate_hz=15.0, wall_clock=camera_clock)
     # the plan's prior: 0.6 m off, stated with 1 m uncertainty
     plan = SimpleNamespace(litter_priors=[{"xy": list(start_xy + (0.4, -0.45)), "sigma": 1.0}])
     tracking = LitterTracking(LitterTrackerSettings(), period=0.2)
@@ -55,23 +62,24 @@ def test_the_runner_tracks_the_drifting_piece_from_the_plans_prior_and_publishes
     with FlightLog(tmp_path, prefix="robot1") as flog:
         worker.start()
         try:
-            deadline = time.time() + 2.5
-            while time.time() < deadline:
-                now = time.time()
+            deadline = time.time() + 30.0               # (a loaded machine renders slowly)
+            while tracking.frames < 30 and time.time() < deadline:
+                now = camera_clock()
                 tracks = tracking.step(now, worker, plan, t_start, sent.append, flog.log)
                 time.sleep(0.02)                        # the runner's 50 Hz loop
         finally:
             worker.close()
         path = flog.path
     # (a piece away from the rope: seen on the frames the detector searches the whole image, every 2nd)
-    assert tracking.frames >= 10 and tracking.detections >= 0.4 * tracking.frames
+    assert tracking.frames >= 30 and tracking.detections >= 0.4 * tracking.frames
     (tr,) = [tr for tr in tracks if tr.confirmed]
     assert tr.prior and tr.id == 1
     err = float(np.linalg.norm(tr.xy - truth(tr.t)))
     assert err < 0.05, err
     assert np.linalg.norm(tr.v - DRIFT) < 0.12, tr.v
     # on the link, at its period; in the flight log, the tracks and the detections
-    assert 8 <= len(sent) <= 14 and all(isinstance(m, LitterTracks) for m in sent)
+    assert len(sent) >= 8 and all(isinstance(m, LitterTracks) for m in sent)
+    assert min(b.t - a.t for a, b in zip(sent, sent[1:])) >= 0.2 - 1e-6      # at most every period
     assert sent[-1].tracks[0]["id"] == 1 and tracking.frames - 6 <= sent[-1].frames <= tracking.frames
     records = list(read_records(path))
     topics = {topic for topic, _, _ in records}
@@ -79,6 +87,12 @@ def test_the_runner_tracks_the_drifting_piece_from_the_plans_prior_and_publishes
     dets = [r for topic, _, r in records if topic == "litter"]
     assert all(len(r["detections"]) == 1 and r["detections"][0]["method"] == "depth" for r in dets)
     assert max(r["ms"] for r in dets) < 50.0
+    # `mission log` says what was seen and where the tracks ended
+    from mission.cli import main
+
+    assert main(["log", str(path)]) == 0
+    (line,) = [ln for ln in capsys.readouterr().out.splitlines() if ln.strip().startswith("litter")]
+    assert f"{tracking.detections} detections in {len(dets)} frames" in line and "tracks at the end: 1 at (" in line
 
 
 def test_a_plan_with_other_priors_starts_the_tracks_again_an_amendment_keeping_them_does_not():

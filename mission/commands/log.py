@@ -196,6 +196,11 @@ def format_summary(s: dict[str, Any]) -> str:
             f"{es['count']} at {_num(es['rate_hz'], '.1f', ' Hz')}, ok {es['ok_share'] * 100:.0f} %, "
             f"endpoints only {es['endpoints_only_share'] * 100:.0f} %, median {_num(es['median_ms'], '.1f', ' ms')}")
         row("servo error", "none logged" if s["servo"] is None else _servo_text(s["servo"]))
+    lit = s.get("litter")
+    if lit is not None:
+        tracks = ", ".join(f"{tr['id']} at ({tr['xy'][0]:.2f}, {tr['xy'][1]:.2f}) m" for tr in lit["tracks"]) or "none"
+        row("litter", f"{lit['detections']} detections in {lit['frames_with_litter']} frames "
+            f"(median {_num(lit['median_ms'], '.2f', ' ms')}); tracks at the end: {tracks}")
     row("run", "no end record (the runner did not finish)" if s["run"] is None else _run_text(s["run"]))
     return "\n".join(lines)
 

@@ -37,18 +37,21 @@ async def test_the_ground_takes_robot_1s_tracks_and_refuses_forged_tampered_and_
     async with Link(link_net.settings("ground"), "ground") as glink, \
             Link(link_net.settings("robot1"), "robot1") as r1:
         sub = glink.litter_tracks()
-        with Attacker([link_net.endpoint("ground")]) as att:
+        with Attacker([link_net.endpoint("ground"), link_net.endpoint("robot1")]) as att:   # reaches both
             att.record(key)
             await asyncio.sleep(0.5)                                   # the sessions have met
-            genuine = tracks_at(time.time())
-            r1.publish_litter_tracks(genuine)
-            await wait_until(lambda: sub.latest is not None, 3.0, "robot 1's tracks at the ground")
+            deadline = time.monotonic() + 5.0                    # until both have heard robot 1
+            while not (sub.latest is not None and att.copies(key)) and time.monotonic() < deadline:
+                genuine = tracks_at(time.time())
+                r1.publish_litter_tracks(genuine)
+                await asyncio.sleep(0.1)
+            assert att.copies(key), "the attacker never heard robot 1"
+            await wait_until(lambda: sub.latest is not None and sub.latest.t == genuine.t, 2.0, "robot 1's tracks")
             assert sub.latest.tracks == genuine.tracks and sub.latest.frames == 30
-            await wait_until(lambda: att.copies(key), 2.0, "the attacker's copy")
             # now the attacker: a piece 10 m away, unsigned, with a made-up MAC, the genuine message
             # with its position changed, and the genuine bytes replayed
             fake = tracks_at(time.time(), xy=(11.0, 2.0)).to_bytes()
-            captured = att.copies(key)[0]
+            captured = att.copies(key)[-1]
             tampered = captured.replace(b'"xy":[1.0', b'"xy":[9.0') if b'"xy":[1.0' in captured else \
                 captured[:-20] + b"9" + captured[-19:]
             assert tampered != captured

@@ -568,9 +568,11 @@ class LitterTracking:
     Each frame's detections become `LitterObservation`s (source "camera") at the frame's time; a frame
     without litter still advances the tracks (prediction only). The tracks go on the link (sealed
     `LitterTracks`) and into the log (topic ``litter_tracks``) every `period` s, the detections of
-    each frame that saw litter into the log (topic ``litter``). A plan with other priors starts
-    the tracker again from them (``litter_priors``: xy, σ), at the plan's start time t0 when it
-    is known then (else at the next frame). Times are the runner's wall clock."""
+    each frame that saw litter into the log (topic ``litter``). The plan's priors (``litter_priors``:
+    xy, σ; a prior may carry its drift ``v`` [m/s] and ``sigma_v``, else the tracker's `current` ±
+    `sigma_current`) hold at the plan's start time t0: before the start is known, at this tick; again
+    at t0 once it is. A plan with other priors starts the tracker again. Times are the runner's wall
+    clock."""
 
     #: a prior's σ below this is taken as this [m]: a prior "exactly here" would never move
     MIN_PRIOR_SIGMA = 0.05
@@ -580,7 +582,7 @@ class LitterTracking:
 
         self.settings, self.period = settings, float(period)
         self.tracker = None
-        self._plan_key = None
+        self._plan_key: tuple = ((), None)      # (priors, t0) of the tracker held
         self._last_sent = -math.inf
         self.frames = 0
         self.detections = 0
@@ -588,15 +590,22 @@ class LitterTracking:
         self.detect_ms: list[float] = []
 
     def _tracker_for(self, plan, t0: Optional[float]):
-        from mission.litter_tracker import LitterTracker
+        from mission.litter_tracker import LitterPrior, LitterTracker
 
-        # other priors (a new plan's) start the tracker again; an amendment keeping them does not
+        # other priors (a new plan's) start the tracker again; an amendment keeping them does not. The
+        # priors hold at the plan's time 0: a tracker started before the start was known (the priors
+        # then held at its first frame, and a minute of transit grew them by the drift's uncertainty)
+        # starts again at t0 once it is known
         raw = getattr(plan, "litter_priors", None) if plan is not None else None
-        priors = tuple((tuple(float(v) for v in p["xy"]), max(float(p["sigma"]), self.MIN_PRIOR_SIGMA))
+        priors = tuple((tuple(float(v) for v in p["xy"]), max(float(p["sigma"]), self.MIN_PRIOR_SIGMA),
+                        None if p.get("v") is None else tuple(float(v) for v in p["v"]),
+                        None if p.get("sigma_v") is None else float(p["sigma_v"]))
                        for p in raw or ())
-        if self.tracker is None or priors != self._plan_key:
-            self.tracker = LitterTracker(list(priors), self.settings, t0=t0)
-            self._plan_key = priors
+        key = (priors, t0)
+        stale = self.tracker is None or priors != self._plan_key[0] or (t0 is not None and t0 != self._plan_key[1])
+        if stale:
+            self.tracker = LitterTracker([LitterPrior(*p) for p in priors], self.settings, t0=t0)
+            self._plan_key = key
         return self.tracker
 
     def step(self, now: float, perception, plan, t0: Optional[float], publish: Optional[Callable] = None,
@@ -617,6 +626,8 @@ class LitterTracking:
             if obs and log_record is not None:
                 log_record("litter", lf.t, {"t": lf.t, "ms": round(lf.ms, 3),
                                             "detections": [d.to_json() for d in lf.detections]})
+        if tracker.t is None:
+            tracker.predict(now)          # no frame yet: the priors hold from this tick
         # predicted to now for the link and the log, the filter itself left at its last frame (the
         # worker's next frames were grabbed before this tick)
         tracks = [tr.at(now) if now > tr.t else tr for tr in tracker.tracks]

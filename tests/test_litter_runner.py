@@ -174,3 +174,18 @@ def test_the_flight_logs_tracks_show_in_foxglove_as_spheres_with_their_drift(tmp
     assert (sphere.pose.position.x, sphere.pose.position.y) == (1.0, 2.0) and sphere.size.x == 0.2
     end = update.entities[1].lines[0].points[-1]
     assert (end.x, end.y) == (1.6, 2.0)
+
+
+def test_the_priors_hold_at_the_plans_start_not_at_the_first_frame_of_the_transit():
+    """Held before the start (t0 unknown), the tracker runs from the first frame; once the start is known
+    it starts again at t0 with the priors as stated (a minute of transit would have grown them)."""
+    tracking = LitterTracking(LitterTrackerSettings())
+    idle = SimpleNamespace(litter_frames=lambda: [])
+    plan = SimpleNamespace(litter_priors=[{"xy": [1.0, 2.0], "sigma": 0.5}])
+    tracking.step(100.0, idle, plan, None)
+    (before,) = tracking.step(160.0, idle, plan, None)               # a minute of transit
+    assert before.sigma_xy > 10.0
+    (at_start,) = tracking.step(161.0, idle, plan, 165.0)            # start accepted: t0 = 165 s
+    assert at_start.sigma_xy < 0.6 and np.allclose(at_start.xy, (1.0, 2.0))
+    (flying,) = tracking.step(166.0, idle, plan, 165.0)
+    assert flying.sigma_xy == pytest.approx(math.hypot(0.5, 0.5), rel=0.05)   # σ² = 0.5² + (1 s · 0.5 m/s)²

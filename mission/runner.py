@@ -325,6 +325,8 @@ class Runner:
             finally:
                 if self._perception is not None:
                     self._perception.close()
+                if counts := self.refusals.take():      # what was refused since the last periodic record
+                    flog.log("refusals", self.wall_clock(), {"counts": counts})
                 flog.log("run", self.wall_clock(), {"stop": self.stop_cause.text(self.stop_detail), "jitter": self.jitter.summary(),
                                                     "tick_time": self.tick_time.summary(),
                                                     "skipped": self.schedule.skipped if self.schedule else 0,
@@ -465,6 +467,7 @@ class Runner:
         failures, self._failures = tuple(self._failures), []
         return Observation(telemetry=tel, peer=peer, peer_alive=alive,
                            peer_clock_offset=self.clock_offset.agreed(), correction=correction,
+                           peer_refused_skew=self._peer_pose.clock_skew(1.0, now_mono),
                            commands=tuple(cmds), plan=self._plans.plan, failed_actions=failures,
                            peer_plan_votes=self._peer_votes_now(st), fault=self._fault,
                            amendment=self.amend.poll(self.core),

@@ -30,13 +30,19 @@ def small_settings() -> PerceptionSettings:
     return ps.replace(synthetic=syn)
 
 
-def test_the_runner_tracks_the_drifting_piece_from_the_plans_prior_and_publishes_and_logs_it(tmp_path):
+def test_the_runner_tracks_the_drifting_piece_from_the_plans_prior_and_publishes_and_logs_it(tmp_path, capsys):
     ps = small_settings()
     cam = SyntheticCamera(ps)
     a1, a2 = attachments_for(HOOK, 1.5, PSI, 2.8)
     T = cam.camera_pose(robot1_position(a1), PSI)
     t_start = time.time()
     start_xy = HOOK[:2] - 0.3 * X_T
+    # the camera's clock: 1/15 s per frame, whatever this (shared, loaded) machine takes to render one;
+    # the worker stamps each frame with it, as it stamps the field's with the wall clock
+    clock = {"k": 0}
+
+    def camera_clock() -> float:
+        return t_start + clock["k"] / 15.0
 
     def truth(t: float) -> np.ndarray:
         return start_xy + DRIFT * (t - t_start)
@@ -44,10 +50,11 @@ def test_the_runner_tracks_the_drifting_piece_from_the_plans_prior_and_publishes
     rng = np.random.default_rng(0)
 
     def read_frame():
-        t = time.time()
+        t = camera_clock()
+        clock["k"] += 1
         return cam.render(T, a1, a2, 2.8, litter=[np.array([*truth(t), 0.0])], rng=rng, t=t - t_start)
 
-    worker = PerceptionWorker(read_frame, ps, rate_hz=15.0)
+    worker = PerceptionWorker(read_frame, ps, rate_hz=15.0, wall_clock=camera_clock)
     # the plan's prior: 0.6 m off, stated with 1 m uncertainty
     plan = SimpleNamespace(litter_priors=[{"xy": list(start_xy + (0.4, -0.45)), "sigma": 1.0}])
     tracking = LitterTracking(LitterTrackerSettings(), period=0.2)
@@ -55,23 +62,24 @@ def test_the_runner_tracks_the_drifting_piece_from_the_plans_prior_and_publishes
     with FlightLog(tmp_path, prefix="robot1") as flog:
         worker.start()
         try:
-            deadline = time.time() + 2.5
-            while time.time() < deadline:
-                now = time.time()
+            deadline = time.time() + 30.0               # (a loaded machine renders slowly)
+            while tracking.frames < 30 and time.time() < deadline:
+                now = camera_clock()
                 tracks = tracking.step(now, worker, plan, t_start, sent.append, flog.log)
                 time.sleep(0.02)                        # the runner's 50 Hz loop
         finally:
             worker.close()
         path = flog.path
     # (a piece away from the rope: seen on the frames the detector searches the whole image, every 2nd)
-    assert tracking.frames >= 10 and tracking.detections >= 0.4 * tracking.frames
+    assert tracking.frames >= 30 and tracking.detections >= 0.4 * tracking.frames
     (tr,) = [tr for tr in tracks if tr.confirmed]
     assert tr.prior and tr.id == 1
     err = float(np.linalg.norm(tr.xy - truth(tr.t)))
     assert err < 0.05, err
     assert np.linalg.norm(tr.v - DRIFT) < 0.12, tr.v
     # on the link, at its period; in the flight log, the tracks and the detections
-    assert 8 <= len(sent) <= 14 and all(isinstance(m, LitterTracks) for m in sent)
+    assert len(sent) >= 8 and all(isinstance(m, LitterTracks) for m in sent)
+    assert min(b.t - a.t for a, b in zip(sent, sent[1:])) >= 0.2 - 1e-6      # at most every period
     assert sent[-1].tracks[0]["id"] == 1 and tracking.frames - 6 <= sent[-1].frames <= tracking.frames
     records = list(read_records(path))
     topics = {topic for topic, _, _ in records}
@@ -79,6 +87,12 @@ def test_the_runner_tracks_the_drifting_piece_from_the_plans_prior_and_publishes
     dets = [r for topic, _, r in records if topic == "litter"]
     assert all(len(r["detections"]) == 1 and r["detections"][0]["method"] == "depth" for r in dets)
     assert max(r["ms"] for r in dets) < 50.0
+    # `mission log` says what was seen and where the tracks ended
+    from mission.cli import main
+
+    assert main(["log", str(path)]) == 0
+    (line,) = [ln for ln in capsys.readouterr().out.splitlines() if ln.strip().startswith("litter")]
+    assert f"{tracking.detections} detections in {len(dets)} frames" in line and "tracks at the end: 1 at (" in line
 
 
 def test_a_plan_with_other_priors_starts_the_tracks_again_an_amendment_keeping_them_does_not():
@@ -138,3 +152,40 @@ def test_the_real_time_simulations_camera_sees_the_worlds_litter_where_it_floats
     for lf in seen:
         (d,) = lf.detections
         assert np.linalg.norm(d.xy - truth) < 0.05, (d.xy, truth)
+
+
+def test_the_flight_logs_tracks_show_in_foxglove_as_spheres_with_their_drift(tmp_path):
+    """The litter_tracks records become /scene/litter_tracks: a sphere 2σ across on the water per confirmed
+    track and the drift it predicts over 2 s (mission.foxglove_scene)."""
+    from mission.foxglove_scene import FoxgloveMirror
+    from mission.frames import GeoPoint
+    from tests.test_foxglove_log import decoded
+
+    tr = {"id": 3, "t": 1.8e9, "xy": [1.0, 2.0], "v": [0.3, 0.0], "cov": [0.01, 0, 0, 0, 0.01, 0, 0, 1e-3, 0, 1e-3],
+          "n": 12, "last_seen": 1.8e9, "prior": True, "confirmed": True}
+    tentative = dict(tr, id=4, confirmed=False)
+    mirror = FoxgloveMirror(1, GeoPoint(47.0, 8.0, 400.0), plan=lambda: None)
+    with FlightLog(tmp_path / "robot1.mcap", mirror=mirror) as flog:
+        flog.log("litter_tracks", 1.8e9, {"t": 1.8e9, "frames": 12, "tracks": [tr, tentative]})
+    (_, _, update), = decoded(tmp_path / "robot1.mcap")["/scene/litter_tracks"]
+    ids = [e.id for e in update.entities]
+    assert ids == ["litter_track/3", "litter_track/3/drift"]                  # the tentative one not drawn
+    sphere = update.entities[0].spheres[0]
+    assert (sphere.pose.position.x, sphere.pose.position.y) == (1.0, 2.0) and sphere.size.x == 0.2
+    end = update.entities[1].lines[0].points[-1]
+    assert (end.x, end.y) == (1.6, 2.0)
+
+
+def test_the_priors_hold_at_the_plans_start_not_at_the_first_frame_of_the_transit():
+    """Held before the start (t0 unknown), the tracker runs from the first frame; once the start is known
+    it starts again at t0 with the priors as stated (a minute of transit would have grown them)."""
+    tracking = LitterTracking(LitterTrackerSettings())
+    idle = SimpleNamespace(litter_frames=lambda: [])
+    plan = SimpleNamespace(litter_priors=[{"xy": [1.0, 2.0], "sigma": 0.5}])
+    tracking.step(100.0, idle, plan, None)
+    (before,) = tracking.step(160.0, idle, plan, None)               # a minute of transit
+    assert before.sigma_xy > 10.0
+    (at_start,) = tracking.step(161.0, idle, plan, 165.0)            # start accepted: t0 = 165 s
+    assert at_start.sigma_xy < 0.6 and np.allclose(at_start.xy, (1.0, 2.0))
+    (flying,) = tracking.step(166.0, idle, plan, 165.0)
+    assert flying.sigma_xy == pytest.approx(math.hypot(0.5, 0.5), rel=0.05)   # σ² = 0.5² + (1 s · 0.5 m/s)²

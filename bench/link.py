@@ -237,7 +237,8 @@ async def runners_under_flood(net: LinkNet, tmp: Path) -> dict:
         t_end = time.monotonic()
         gaps = {r: (duo.ap(r).largest_gap(t_attack, t_end), duo.ap(r).largest_gap(t_attack - 1.5, t_attack))
                 for r in (1, 2)}
-        states = {r: (duo.state(r), duo.ap(r).mode) for r in (1, 2)}
+        states = {r: (duo.state(r) + (f" ({duo.reason(r)})" if duo.reason(r) else ""), duo.ap(r).mode)
+                  for r in (1, 2)}
     return {"gaps": gaps, "attack_s": t_end - 0.3 - t_attack, "states": states}
 
 

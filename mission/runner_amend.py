@@ -37,8 +37,9 @@ VOTE_REPEAT = 0.1
 MAX_SEEN = 256
 
 
-#: The worker's niceness above the runner's: the setpoint loop has the CPU first, vetting takes the rest.
-WORKER_NICE = 5
+#: The worker's niceness added to the runner's: the setpoint loop has the CPU first, vetting takes what is left
+#: (a vote too late only drops the amendment; a late setpoint is a gap PX4 sees).
+WORKER_NICE = 19
 
 
 def _worker_init() -> None:

@@ -160,3 +160,31 @@ async def test_runner_processes_switch_to_an_amendment_without_a_setpoint_gap_ov
         assert states[r] == "executing", states
         assert gaps[r] <= MAX_GAP, (f"robot{r}: setpoint gap {gaps[r] * 1e3:.1f} ms from the amendment's send "
                                     f"to 1 s after the switch (before it: {baseline[r] * 1e3:.1f} ms)")
+
+
+async def test_mission_start_replan_follows_the_flight_and_without_tracks_sends_nothing(tmp_path, link_net):
+    """`mission start --replan PLAN.json` as the operator runs it: both robots start, the ground follows
+    the flight until the plan's end; robot 1 has no camera here, so no litter track and no amendment:
+    the offline plan is flown to the end."""
+    import os
+    import subprocess
+    import sys
+
+    async with runner_processes(tmp_path, link_net) as duo:
+        plan_file = tmp_path / "plan.json"
+        duo.plan.save(plan_file)
+        ground_cfg = link_net.write_ground_config(tmp_path / "ground.yaml", start_lead_s=0.8)
+        await duo.on_link()
+        await duo.ready_to_start()
+        proc = await asyncio.create_subprocess_exec(
+            sys.executable, "-m", "mission", "start", "--config", str(ground_cfg), "--replan", str(plan_file),
+            stdout=subprocess.PIPE, stderr=subprocess.PIPE, env={**os.environ, "PYTHONPATH": "."})
+        out, err = await asyncio.wait_for(proc.communicate(), duo.plan.duration + 40.0)
+        states = {r: duo.state(r) for r in (1, 2)}
+        digests = {r: duo.states[r].latest.plan_digest for r in (1, 2)}
+    text = out.decode()
+    assert proc.returncode == 0, text + err.decode()
+    assert "both robots executing since t0" in text and "re-planning in flight" in text
+    assert "no amendment sent" in text, text
+    assert states == {1: "finished", 2: "finished"}, states
+    assert digests == {1: duo.plan.digest(), 2: duo.plan.digest()}

@@ -24,19 +24,14 @@ import pytest
 from mission import ground
 from mission.cli import EXIT_INTERRUPTED
 from mission.link import keys
-from mission.link.messages import PlanAck, Pose, State
 from mission.link.session import Link
-from tests.fixtures.attacker import Attacker, flood_steps, spawn
+from tests.fixtures.attacker import (Attacker, ack_json, correction_json, flood_steps, pose_json, spawn, state_json,
+                                     wrong_mac)
 from tests.fixtures.runner_procs import long_plan, refusal_line, runner_processes
 from tests.runner_e2e_rig import wait_mode, wait_until
 from tests.test_runner_e2e_faults import duo  # noqa: F401  (the two-runner fixture)
 
 pytestmark = [pytest.mark.slow, pytest.mark.timeout(90), pytest.mark.usefixtures("no_python_thread_leak")]
-
-
-def _forged_sig(payload: bytes) -> bytes:
-    """What an attacker who read the code but holds no key can make: the right header, a wrong MAC."""
-    return b"litter-signed/1\n" + b"ab" * 32 + b"\n" + b"1 %.6f\n" % time.time() + payload
 
 
 def _in_thread(fn, *args):
@@ -58,19 +53,18 @@ async def test_forged_acks_and_states_cannot_make_push_succeed_nor_start_robot_1
     links = {2: {**link_net.link_section("robot2"), "key_file": str(other_key)}}
     prefix = link_net.prefix
     async with runner_processes(tmp_path, link_net, links=links) as duo:
-        digest = duo.plan.digest()
+        digest = duo.plan.digest()                 # on plain TCP, the attacker reads it off the ground's plan
         await wait_until(lambda: duo.state(1) is not None and "robot2" in duo.glink.alive, 30.0,
                          "robot 1 on the link and robot 2's session up")
         for rig in duo.rigs.values():
             rig.ap.pilot_takeoff(1.6)
         with Attacker([link_net.endpoint("ground"), link_net.endpoint("robot1")]) as att:
             forged = []
-            ack = PlanAck(2, digest).to_bytes()
+            ack = ack_json(2, digest)
             for st in ("waiting_takeoff", "ready", "executing"):
-                state = State(robot=2, t=time.time(), state=st, plan_digest=digest, gps_fix="rtk_fixed",
-                              battery_percent=99.0).to_bytes()
-                forged += [(keys.state(prefix, 2), state), (keys.state(prefix, 2), _forged_sig(state))]
-            forged += [(keys.ack(prefix, 2), ack), (keys.ack(prefix, 2), _forged_sig(ack))]
+                state = state_json(2, st, digest)
+                forged += [(keys.state(prefix, 2), state), (keys.state(prefix, 2), wrong_mac(state))]
+            forged += [(keys.ack(prefix, 2), ack), (keys.ack(prefix, 2), wrong_mac(ack))]
             stop = threading.Event()
             robot1 = []
 
@@ -186,23 +180,21 @@ async def test_runner_processes_ride_out_floods_forgeries_and_a_masked_death(tmp
 
 async def _forge(duo, att, prefix: str) -> list[float]:
     """1 s of forgeries at 200 Hz; returns robot 2's setpoint distances from its plan (m, world)."""
-    corr = b'{"type":"correction","v":1,"t":%.3f,"seq":%d,"dp":[0.5,0.0,-0.5],"frozen":false}'
     forged = []
     for r in (1, 2):
-        p = duo.rigs[r].true_world()
-        close = Pose(robot=r, t=time.time(), position=list(p + [0.0, 0.1, 0.0]), velocity=[0, 0, 0],
-                     yaw=0.0, state="aborted").to_bytes()
-        st = State(robot=r, t=time.time(), state="aborted", reason="forged").to_bytes()
+        # robot r's peer, 0.1 m from robot r (a separation abort, were it believed), and "aborted"
+        close = pose_json(3 - r, duo.rigs[r].true_world() + [0.0, 0.1, 0.0], state="aborted")
+        st = state_json(r, "aborted", reason="forged")
         forged += [(keys.pose(prefix, 3 - r), close), (keys.state(prefix, r), st),
-                   (keys.state(prefix, r), _forged_sig(st))]
+                   (keys.state(prefix, r), wrong_mac(st))]
     stop = threading.Event()
 
     def forge():
         i = 0
         while not stop.is_set():
-            c = corr % (time.time(), 10 ** 6 + i)
+            c = correction_json(10 ** 6 + i)
             att.put(keys.correction(prefix), c)
-            att.put(keys.correction(prefix), _forged_sig(c))
+            att.put(keys.correction(prefix), wrong_mac(c))
             if i % 4 == 0:
                 for key, data in forged:
                     att.put(key, data)

@@ -19,7 +19,7 @@ from perception.track import next_roi, segment_region
 from planner.frames import wrap_angle
 from tests.test_perception_warm import DT, L, _moving
 
-SEG = SegmentationSettings()
+SEG = SegmentationSettings(stride=2)  # the geometry below is on the stride-2 grid
 
 
 # -- the region of interest ------------------------------------------------------------------------
@@ -133,9 +133,10 @@ def test_the_whole_image_is_segmented_again_after_the_refresh_time():
     track = pipe._track
     pipe._track = dataclasses.replace(track, whole_t=track.t - ROI_REFRESH)
     pipe.process(seq[2][0])
-    assert pipe.debug.roi is None
+    # the whole image searched (coarsely: perception.track.coarse_region), the rope's region segmented
+    assert pipe.debug.searched_whole
     pipe.process(dataclasses.replace(seq[2][0], t=seq[2][0].t + DT))
-    assert pipe.debug.roi is not None  # and regions again after it
+    assert pipe.debug.roi is not None and not pipe.debug.searched_whole  # and regions again after it
 
 
 # -- the rope plane's warm start and the eigenvector -------------------------------------------------
@@ -189,7 +190,7 @@ def test_the_overlay_places_a_regions_mask_where_it_was_taken(tmp_path):
     from perception.overlay import full_mask, save_overlay
 
     seq = _moving(seed=34, n=2, kind="litter_under")
-    pipe, _ = _pair()
+    pipe, _ = _pair(stride=2)
     pipe.process(seq[0][0])
     rgb = seq[1][0].rgb.copy()
     cv2.circle(rgb, (40, 60), 20, (210, 30, 20), -1)  # red litter far from the rope: outside the region

@@ -9,6 +9,7 @@ processes (tests/fixtures/runner_procs.py: the kernel's arrival stamp of every s
 the mocks): no gap over 25 ms from the amendment's send until 1 s after both switched."""
 import asyncio
 import time
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -25,6 +26,7 @@ from tests.runner_e2e_rig import Track, fly_to_ready, make_robot, sample_truth, 
 
 pytestmark = [pytest.mark.slow, pytest.mark.timeout(120), pytest.mark.usefixtures("no_python_thread_leak")]
 
+ROOT = Path(__file__).resolve().parents[1]
 #: largest gap between two new setpoints the mock accepts (s)
 MAX_GAP = 0.025
 
@@ -178,7 +180,7 @@ async def test_mission_start_replan_follows_the_flight_and_without_tracks_sends_
         await duo.ready_to_start()
         proc = await asyncio.create_subprocess_exec(
             sys.executable, "-m", "mission", "start", "--config", str(ground_cfg), "--replan", str(plan_file),
-            stdout=subprocess.PIPE, stderr=subprocess.PIPE, env={**os.environ, "PYTHONPATH": "."})
+            stdout=subprocess.PIPE, stderr=subprocess.PIPE, cwd=ROOT, env={**os.environ, "PYTHONPATH": str(ROOT)})
         out, err = await asyncio.wait_for(proc.communicate(), duo.plan.duration + 40.0)
         states = {r: duo.state(r) for r in (1, 2)}
         digests = {r: duo.states[r].latest.plan_digest for r in (1, 2)}

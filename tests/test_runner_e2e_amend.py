@@ -9,6 +9,7 @@ processes (tests/fixtures/runner_procs.py: the kernel's arrival stamp of every s
 the mocks): no gap over 25 ms from the amendment's send until 1 s after both switched."""
 import asyncio
 import time
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -25,6 +26,7 @@ from tests.runner_e2e_rig import Track, fly_to_ready, make_robot, sample_truth, 
 
 pytestmark = [pytest.mark.slow, pytest.mark.timeout(120), pytest.mark.usefixtures("no_python_thread_leak")]
 
+ROOT = Path(__file__).resolve().parents[1]
 #: largest gap between two new setpoints the mock accepts (s)
 MAX_GAP = 0.025
 
@@ -160,3 +162,31 @@ async def test_runner_processes_switch_to_an_amendment_without_a_setpoint_gap_ov
         assert states[r] == "executing", states
         assert gaps[r] <= MAX_GAP, (f"robot{r}: setpoint gap {gaps[r] * 1e3:.1f} ms from the amendment's send "
                                     f"to 1 s after the switch (before it: {baseline[r] * 1e3:.1f} ms)")
+
+
+async def test_mission_start_replan_follows_the_flight_and_without_tracks_sends_nothing(tmp_path, link_net):
+    """`mission start --replan PLAN.json` as the operator runs it: both robots start, the ground follows
+    the flight until the plan's end; robot 1 has no camera here, so no litter track and no amendment:
+    the offline plan is flown to the end."""
+    import os
+    import subprocess
+    import sys
+
+    async with runner_processes(tmp_path, link_net) as duo:
+        plan_file = tmp_path / "plan.json"
+        duo.plan.save(plan_file)
+        ground_cfg = link_net.write_ground_config(tmp_path / "ground.yaml", start_lead_s=0.8)
+        await duo.on_link()
+        await duo.ready_to_start()
+        proc = await asyncio.create_subprocess_exec(
+            sys.executable, "-m", "mission", "start", "--config", str(ground_cfg), "--replan", str(plan_file),
+            stdout=subprocess.PIPE, stderr=subprocess.PIPE, cwd=ROOT, env={**os.environ, "PYTHONPATH": str(ROOT)})
+        out, err = await asyncio.wait_for(proc.communicate(), duo.plan.duration + 40.0)
+        states = {r: duo.state(r) for r in (1, 2)}
+        digests = {r: duo.states[r].latest.plan_digest for r in (1, 2)}
+    text = out.decode()
+    assert proc.returncode == 0, text + err.decode()
+    assert "both robots executing since t0" in text and "re-planning in flight" in text
+    assert "no amendment sent" in text, text
+    assert states == {1: "finished", 2: "finished"}, states
+    assert digests == {1: duo.plan.digest(), 2: duo.plan.digest()}

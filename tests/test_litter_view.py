@@ -88,3 +88,20 @@ def test_detection_probability_is_per_frame():
     rng = np.random.default_rng(1)
     n = sum(len(v.sightings(T, [p], [False], np.zeros((0, 3)), np.zeros(3), 0.0, rng)) for _ in range(4000))
     assert n / 4000 == pytest.approx(0.3, abs=0.03)
+
+
+def test_the_rope_hanging_from_beside_the_camera_hides_only_what_is_behind_it():
+    # the rope starts at robot 1's attachment, a few cm from the camera, and hangs across to robot 2:
+    # a piece seen beside it (ahead of the rope's plane) is not hidden; one right behind it is
+    v = view()
+    T = v.camera_pose(P1, 0.0)
+    a1, a2 = P1 - [0, 0, 0.12], P1 - [0, 1.0, 0.12]
+    y = np.linspace(0.0, 1.0, 41)
+    rope = a1 - np.outer(y, [0, 1.0, 0]) - np.outer(1.2 * y * (1 - y), [0, 0, 1.0])   # sags 30 cm
+    cam, axis = T[:3, 3], T[:3, 2]
+    p = cam + axis * (-cam[2] / axis[2])                   # on the water, in the rope's vertical plane
+    ahead = p + [0.5, 0.0, 0.0]
+    assert v.visible(T, ahead, rope)[0]
+    behind_rope = cam + (rope[30] - cam) * (-cam[2] / (rope[30] - cam)[2])     # on the ray through a rope point
+    assert not v.visible(T, behind_rope, rope)[0]
+    assert a2[1] < P1[1]                                   # (robot 2 to robot 1's right, where it looks)

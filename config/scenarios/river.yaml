@@ -1,12 +1,14 @@
-# River: the water channel's sweep on moving water. The river flows towards -x (downstream) at
-# 0.3 m/s on its centreline, slower towards the banks (a parabolic profile across its 12 m), with
-# slow eddies. The hook sweeps upstream (+x) along the centreline, so the litter, carried down by the
-# current, comes towards it. The litter's position is a sighting when the plan starts (t = 0) with a
+# River: the rope drifts with the river and lets the litter catch up. The river flows towards -x
+# (downstream) at 0.3 m/s on its centreline, slower towards the banks (a parabolic profile across its
+# 12 m), with slow eddies. The hook starts 1.5 m downstream of the litter and skims the water
+# downstream at 0.15 m/s, so the litter closes in from behind at ~0.15 m/s: robot 1's camera (it looks
+# across at the rope and robot 2) sees it beside the rope for several seconds before it arrives,
+# time enough to re-aim. The litter's position is a sighting when the plan starts (t = 0) with a
 # stated 1-σ of 0.5 m; where it really floats is off by up to 1 m (`mission simulate --fast --runs N`
 # draws it per run in a 1 m disc around the prior), so the offline plan misses it unless the rest of
 # the hook path is re-aimed at the tracked litter in flight (`--replan on`).
 # World: x north (upstream, along the channel), y west, z up.
-description: "river: 0.3 m/s current towards -x, sweep upstream over the drifting litter, then forward ascent"
+description: "river: 0.3 m/s current towards -x, the hook drifting downstream at 0.15 m/s as the litter catches up, then ascent"
 rope:
   length: 2.8
   mass: 0.25
@@ -25,12 +27,11 @@ litter:
 weights: {w: 1.0, k_gr: 1.0, k_pos: 1.0}
 hook_reference:
   rate_hz: 50
-  start: [-4.0, 0.0, 0.0]
-  litter_tolerance: 0.3
+  start: [-1.5, 0.0, 0.0]     # 1.5 m downstream of the prior
   max_accel: 0.25
   segments:
-    - line: {velocity: [0.24, 0.0, 0.0], until: litter}
-    - line: {velocity: [0.24, 0.0, 0.1], duration: 10.0}
+    - line: {velocity: [-0.15, 0.0, 0.0], duration: 24.0}   # the litter (0.3 m/s) catches up in ~10 s
+    - line: {velocity: [-0.15, 0.0, 0.1], duration: 6.0}
 simulation:
   surface: water
   current:

@@ -11,8 +11,9 @@ Seen
       - it is in front of the camera, 0 < z_c, and within `max_range` [m] of it;
       - its projection u = K x_c / z_c falls inside the image (pinhole K of the simulated camera, the
         field's field of view at the scenario's image size: mission.sim.camera_feed);
-      - it is not hidden under the rope: the ray from the camera to it passes no closer than the
-        piece's radius to the rope (the catenary's points) in front of it;
+      - it is not hidden under the rope: no point of the rope (the catenary's points, radius
+        `rope_radius`: the rope and its hooks) in front of it is seen closer to its centre than the
+        rope's angular radius plus half the piece's (most of the piece would be behind the rope);
       - it is not on the hooks (a caught piece hangs with the rope, the detector classifies it as rope);
       - the detector does not miss it: probability `detect_prob` per frame.
 
@@ -59,33 +60,42 @@ class Sighting:
     range_m: float
 
 
-def _hidden_by_rope(cam: np.ndarray, target: np.ndarray, rope: np.ndarray, radius: float) -> bool:
-    """True when the segment camera -> target passes within `radius` [m] of a rope point before the target."""
+def _hidden_by_rope(cam: np.ndarray, target: np.ndarray, rope: np.ndarray, target_radius: float,
+                    rope_radius: float) -> bool:
+    """True when the rope covers the piece's centre in the image: some rope point in front of the piece
+    is seen less than (its angular radius + half the piece's) away from the piece's direction."""
     d = target - cam
-    length2 = float(d @ d)
-    if length2 <= 0.0:
+    dist = float(np.linalg.norm(d))
+    if dist <= 0.0 or len(rope) == 0:
         return False
-    s = (rope - cam) @ d / length2                    # where each rope point projects on the ray (0..1)
-    front = (s > 0.0) & (s < 1.0)
+    u = d / dist
+    r = np.asarray(rope, float) - cam
+    along = r @ u
+    front = (along > 1e-3) & (along < dist)
     if not np.any(front):
         return False
-    closest = cam + s[front, None] * d
-    return bool(np.min(np.linalg.norm(rope[front] - closest, axis=1)) < radius)
+    r = r[front]
+    rn = np.linalg.norm(r, axis=1)
+    angle = np.arccos(np.clip(r @ u / rn, -1.0, 1.0))
+    cover = np.arctan(rope_radius / rn) + 0.5 * math.atan(target_radius / dist)
+    return bool(np.any(angle < cover))
 
 
 class LitterView:
     """Robot 1's camera as a litter detector: `sightings(...)` per frame (see the module doc).
 
     `T_body_camera` (4,4): the camera mount; `K` (3,3) [px], `width`, `height` [px]: the image;
-    `radius` [m]: the pieces' radius (the simulated litter's)."""
+    `radius` [m]: the pieces' radius (the simulated litter's); `rope_radius` [m]: the rope's with its
+    hooks, as the camera sees them."""
 
     def __init__(self, settings: LitterViewSettings, T_body_camera: np.ndarray, K: np.ndarray, width: int,
-                 height: int, radius: float):
+                 height: int, radius: float, rope_radius: float = 0.02):
         self.settings = settings
         self.T_body_camera = np.asarray(T_body_camera, float)
         self.K = np.asarray(K, float)
         self.width, self.height = int(width), int(height)
         self.radius = float(radius)
+        self.rope_radius = float(rope_radius)
 
     def camera_pose(self, position: np.ndarray, yaw: float) -> np.ndarray:
         """T_world_camera from robot 1's position [m, W] and yaw [rad] (the body level, as in perception)."""
@@ -105,7 +115,7 @@ class LitterView:
         u = self.K @ (x_c / x_c[2])
         if not (0.0 <= u[0] < self.width and 0.0 <= u[1] < self.height):
             return False, rng
-        if _hidden_by_rope(cam, np.asarray(p, float), np.asarray(rope, float), self.radius):
+        if _hidden_by_rope(cam, np.asarray(p, float), np.asarray(rope, float), self.radius, self.rope_radius):
             return False, rng
         return True, rng
 

@@ -19,6 +19,12 @@ calls, exactly where the field's async shells sit:
                      peer's State (state + reason, latched as the link's last message) and pose state
                      into an abort
 
+Re-planning in flight (`FastOptions.replan`, `mission simulate --fast --replan on`): robot 1's litter
+detector without a camera (mission/sim/litter_view.py: the mount's frustum, pieces under the rope or
+on the hooks unseen, noise) feeds the litter tracker; the ground's replanner amends the plan and
+both cores vet, vote on and switch to it (mission/sim/fast_replan.py). Several pieces float in one
+world; the recording counts those caught (`caught`), and a flight is `captured` with every piece.
+
 Time: `now` = seconds since the simulation started (both robots share it: no clock skew); the plan's
 time is t = now - t0. Each robot ticks at its setpoint rate (50 Hz), the world at `physics_rate_hz`.
 

@@ -269,6 +269,14 @@ def _print_headline(summary: dict, rec, out: Path | None) -> None:
           f"  max roll {f(summary['max_roll_deg'], '.1f')} deg;  max tension {f(summary['tension']['max'], '.2f')} N")
     for a in summary["aborts"]:
         print(f"  STOP at t = {a['t']:.2f} s ({a['robot'] or 'ground'}): {a['reason']}")
+    if rec is not None and rec.meta.get("replan"):
+        sent = rec.meta.get("amendments") or []
+        switched = sum(e["what"] == "amendment_switched" and e["robot"] == "robot1" for e in rec.events)
+        refusals = ", ".join(f"{k} {v}" for k, v in sorted((rec.meta.get("replan_refusals") or {}).items()))
+        print(f"  re-planning    {len(sent)} amendment{'s' if len(sent) != 1 else ''} sent, {switched} flown; "
+              f"litter seen {rec.meta.get('sightings', 0)} times" + (f"; no amendment: {refusals}" if refusals else ""))
+    if rec is not None and rec.meta.get("pieces", 1) > 1:
+        print(f"  pieces caught  {rec.meta.get('caught', 0)} of {rec.meta['pieces']}")
     wall = rec.meta.get("wall_time") if rec is not None else None
     if wall:
         print(f"  simulated {rec.meta['sim_time']:.1f} s in {wall:.1f} s ({rec.meta['sim_time'] / wall:.0f}x real time)")

@@ -201,9 +201,10 @@ class _Filter:
     last_seen: float = math.nan
     created: float = math.nan
 
-    def advance(self, t: float, q: float) -> None:
+    def advance(self, t: float, q: float, FQ: tuple | None = None) -> None:
+        """To time `t`; `FQ`: (F, Q) of this step when the caller has it (every track takes the same)."""
         if t > self.t:
-            F, Q = transition(t - self.t, q)
+            F, Q = FQ if FQ is not None else transition(t - self.t, q)
             self.x = F @ self.x
             self.P = F @ self.P @ F.T + Q
             self.t = t
@@ -213,7 +214,10 @@ class _Filter:
 
     def correct(self, obs: LitterObservation, t: float) -> None:
         nu, S = self.innovation(obs)
-        K = np.linalg.solve(S, self.P[:2, :]).T          # P Hᵀ S⁻¹ (S symmetric)
+        a, b, d = S[0, 0], S[0, 1], S[1, 1]
+        S_inv = np.array([[d, -b], [-b, a]]) / (a * d - b * b)   # 2x2 in closed form (S symmetric)
+        PHt = self.P[:, :2]
+        K = PHt @ S_inv                                   # P Hᵀ S⁻¹
         self.x = self.x + K @ nu
         # Joseph form: stays symmetric positive definite whatever the rounding
         IKH = np.eye(4)
@@ -251,8 +255,12 @@ class LitterTracker:
             self.t = t
             self._seed(t)
         if t > self.t:
+            q = self.settings.q_accel
+            steps: dict[float, tuple] = {}            # (F, Q) per step length: one for all, usually
             for f in self._filters:
-                f.advance(t, self.settings.q_accel)
+                if t > f.t:
+                    dt = t - f.t
+                    f.advance(t, q, steps.get(dt) or steps.setdefault(dt, transition(dt, q)))
             self.t = t
         self._drop(self.t)
         return self.tracks

@@ -34,7 +34,9 @@ Location (`locate`, one piece: its pixels)
        floating piece above the water): o + s·d with s = (h_w + height - o_z) / d_z; a ray that does not
        come down to the water in front of the camera within `max_range` locates nothing.
     A piece located (from its depth) more than `max_height` above the water does not float: it is not
-    litter (the rope's far end seen end-on, a leg of robot 2), and is dropped.
+    litter (the rope's far end seen end-on, a leg of robot 2), and is dropped; so is a component
+    thinner on average (area / length, in metres at its range) than `blob_half_width` (a sliver of the
+    rope that the blob's growth took where the rope crosses near a piece).
 
 Covariance (first order, numerically: the location's Jacobian J with respect to its inputs
 x = (ū, v̄, z or the plane's height, the camera's roll, pitch and yaw), Σ_xy = J diag(σ²) Jᵀ + σ_pose² I):
@@ -81,8 +83,9 @@ class LitterDetectorSettings:
                                       "the image is searched for litter at this stride (of a 640 px wide image: "
                                       "scaled with the width); 0: not searched", unit="px", min=0, max=32)
     outside_roi_every: int = setting(2, "... on every this-many-th frame (2: 15 Hz at 30 Hz)", min=1, max=1000)
-    max_height: float = setting(0.2, "a piece located higher than this above the water is not floating litter "
-                                "(the rope, a robot)", unit="m", min=0.0, min_exclusive=True, max=100.0)
+    max_height: float = setting(0.12, "a piece located higher than this above the water is not floating litter "
+                                "(the rope near its lowest point, a robot); mind litter taller than twice this",
+                                unit="m", min=0.0, min_exclusive=True, max=100.0)
     max_range: float = setting(15.0, "farthest piece located (a ray grazing the water locates nothing)",
                                unit="m", min=0.1, max=1000.0)
 
@@ -203,8 +206,15 @@ class ColourLitterDetector:
             us = u0 + stride * (jj + x)
             vs = v0 + stride * (ii + y)
             det = locate(frame, us, vs, s, surface_z=surface_z, pixel_area=stride * stride)
-            if det is not None:
-                out.append(det)
+            if det is None:
+                continue
+            # its mean width (area / length) in metres at its range: a sliver of the rope that the blob's
+            # growth took along where the rope crosses near a piece is thinner than the rope's bound
+            width_px = stats[k, cv2.CC_STAT_AREA] * stride / max(w, h)
+            rng = float(np.linalg.norm(det.p - np.asarray(frame.T_world_camera, float)[:3, 3]))
+            if width_px * rng / float(frame.K[0, 0]) < self.blob_half_width:
+                continue
+            out.append(det)
         return out
 
 

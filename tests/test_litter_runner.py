@@ -85,7 +85,8 @@ def test_the_runner_tracks_the_drifting_piece_from_the_plans_prior_and_publishes
     topics = {topic for topic, _, _ in records}
     assert {"litter", "litter_tracks"} <= topics
     dets = [r for topic, _, r in records if topic == "litter"]
-    assert all(len(r["detections"]) == 1 and r["detections"][0]["method"] == "depth" for r in dets)
+    assert all(len(r["detections"]) == 1 and r["detections"][0]["method"] == "depth" for r in dets), \
+        [(d["xy"], d["z"], d["method"], d["pixels"], d["box"]) for r in dets for d in r["detections"] if len(r["detections"]) != 1 or d["method"] != "depth"]
     assert max(r["ms"] for r in dets) < 50.0
     # `mission log` says what was seen and where the tracks ended
     from mission.cli import main

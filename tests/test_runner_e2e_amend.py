@@ -61,7 +61,8 @@ async def test_both_runners_switch_to_an_amendment_in_flight_without_a_setpoint_
 
             def amendment() -> Amendment:
                 now = time.time()
-                a = amend(plan, LitterPrediction(now, litter, np.array([0.05, 0.05])), now, ReplanSettings(lead=1.5),
+                a = amend(plan, LitterPrediction(now, litter, np.array([0.05, 0.05])), now,
+                          ReplanSettings(lead=1.5, max_accel=1.0),
                           t0=t0, base_digest=digest)
                 assert isinstance(a, Amendment), a
                 return a

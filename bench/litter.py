@@ -12,7 +12,7 @@ segments only its rope's region); each frame then by the litter detector (percep
 - ``two``         both.
 
 Prints the detector's cost per frame p50/p95 [ms] (wall clock and the thread's CPU time) next to the
-rope estimator's, the location error against the truth p50/p95/max [cm] with depth and with the ray
+rope estimator's, the pieces found of those in view and the false detections (fp), the location error against the truth p50/p95/max [cm] with depth and with the ray
 meeting the water (depth off), the share of the truth inside the reported 99 % ellipse, and the
 tracker's update cost [µs] with 1, 3 and 10 pieces. Target (issue 15): detection adds <= 10 % to the
 rope estimator's p50 on frames with litter, ~0 without. Run: ``OMP_NUM_THREADS=1 .venv/bin/python
@@ -51,9 +51,18 @@ def pct(v, q):
     return float(np.percentile(v, q)) if len(v) else math.nan
 
 
+KINDS = ("none", "near", "away", "two")
+
+
+def in_view(cam, T, p) -> bool:
+    """Whether the piece's centre on the water projects into the image (in front of the camera)."""
+    u, v, z = cam._project(np.array([[p[0], p[1], 0.02]]), T)[0]
+    return bool(z > 0 and 0 <= u < cam.s.width and 0 <= v < cam.s.height)
+
+
 def sequence(cam, kind: str, seed: int):
-    """(frame, truths (K, 2)) of one sequence: the hook drifting, the rope turning slowly."""
-    rng = np.random.default_rng([seed, hash(kind) % 1000])
+    """(frame, truths (K, 2) of the pieces in view) of one sequence: the hook drifting, the rope turning."""
+    rng = np.random.default_rng([seed, KINDS.index(kind)])
     psi0, hook0 = rng.uniform(-math.pi, math.pi), np.array([rng.uniform(-3, 3), rng.uniform(-3, 3), 0.08])
     drift = rng.uniform(-0.2, 0.2, 2)
     for k in range(N_FRAMES):
@@ -70,7 +79,7 @@ def sequence(cam, kind: str, seed: int):
         T = cam.camera_pose(robot1_position(a1), psi)
         frame = cam.render(T, a1, a2, L, litter=[np.array([*p, 0.0]) for p in pieces], rng=rng, t=t)
         frame.t = t
-        yield frame, np.array(pieces).reshape(-1, 2)
+        yield frame, np.array([p for p in pieces if in_view(cam, T, p)]).reshape(-1, 2)
 
 
 def main() -> None:
@@ -82,12 +91,12 @@ def main() -> None:
     print(f"litter benchmark: 640x480, one core (OMP_NUM_THREADS={os.environ.get('OMP_NUM_THREADS')}, "
           f"cv2 threads {cv2.getNumThreads()}), {N_SEQUENCES} sequences x {N_FRAMES} frames per kind")
     print(f"\n{'kind':<6} {'estimator p50/p95 ms':>21} {'detector p50/p95 ms':>20} {'CPU p50':>8} "
-          f"{'found':>7} {'depth err p50/p95/max cm':>25} {'in 99 %':>8}")
+          f"{'found':>7} {'fp':>4} {'depth err p50/p95/max cm':>25} {'in 99 %':>8}")
     ray_err: list[float] = []
     ray_in: list[bool] = []
-    for kind in ("none", "near", "away", "two"):
+    for kind in KINDS:
         est_ms, det_ms, det_cpu, errs, inside = [], [], [], [], []
-        found = expected = 0
+        found = expected = false_pos = 0
         for seed in range(N_SEQUENCES):
             pipe = RopePipeline(ps)
             for frame, truths in sequence(cam, kind, seed):
@@ -105,23 +114,24 @@ def main() -> None:
                 for d in dets:
                     k = int(np.argmin(np.linalg.norm(truths - d.xy, axis=1))) if len(truths) else -1
                     if k < 0:
-                        errs.append(math.inf)
+                        false_pos += 1
                         continue
                     e = d.xy - truths[k]
                     errs.append(float(np.linalg.norm(e)) * 100)
                     inside.append(float(e @ np.linalg.solve(d.cov, e)) <= 9.21)
                 found += min(len(dets), len(truths))
+                false_pos += max(len(dets) - len(truths), 0) if len(truths) else 0
                 if kind == "two":
-                    for d in ray.detect(frame, pipe.debug):
+                    for d in (ray.detect(frame, pipe.debug) if len(truths) else ()):
                         k = int(np.argmin(np.linalg.norm(truths - d.xy, axis=1)))
                         e = d.xy - truths[k]
                         ray_err.append(float(np.linalg.norm(e)) * 100)
                         ray_in.append(float(e @ np.linalg.solve(d.cov, e)) <= 9.21)
-        share = f"{found}/{expected}" if expected else f"{len(errs)} fp"
+        share = f"{found}/{expected}"
         err = (f"{pct(errs, 50):6.1f}/{pct(errs, 95):5.1f}/{max(errs):5.1f}" if errs else "-")
         ins = f"{100 * np.mean(inside):5.0f} %" if inside else "-"
         print(f"{kind:<6} {pct(est_ms, 50):10.2f}/{pct(est_ms, 95):6.2f}   {pct(det_ms, 50):9.3f}/{pct(det_ms, 95):6.3f}"
-              f" {pct(det_cpu, 50):8.3f} {share:>7} {err:>25} {ins:>8}")
+              f" {pct(det_cpu, 50):8.3f} {share:>7} {false_pos:>4} {err:>25} {ins:>8}")
     print(f"\nray meeting the water (depth off), kind 'two': error p50/p95/max {pct(ray_err, 50):.1f}/"
           f"{pct(ray_err, 95):.1f}/{max(ray_err):.1f} cm, in 99 % ellipse {100 * np.mean(ray_in):.0f} %")
 

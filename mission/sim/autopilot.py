@@ -104,6 +104,70 @@ class _Sender:
         self.ap._sendto(buf)
 
 
+class ParamServer:
+    """PX4's parameter protocol for one mock (mission.sim.params; PX4 src/modules/mavlink/
+    mavlink_parameters.cpp): PARAM_REQUEST_LIST (the _HASH_CHECK first, then every parameter),
+    PARAM_REQUEST_READ by name or index, PARAM_SET (a type mismatch is answered with nothing, a value
+    outside PX4's range with the value kept), PARAM_ERROR for unknown names. A modelled parameter
+    (COM_OF_LOSS_T, COM_OBL_RC_ACT, ...) is applied to the vehicle's `Px4Params` as it is set.
+    Called with the mock's lock held."""
+
+    def __init__(self, table: "sim_params.ParamTable", vehicle: px4.Px4Vehicle, mav, send, name: str):
+        self.table, self.vehicle, self.mav, self.send, self.name = table, vehicle, mav, send, name
+
+    def handle(self, msg) -> None:
+        """Answer one PARAM_SET / PARAM_REQUEST_READ / PARAM_REQUEST_LIST addressed to this vehicle."""
+        mid = msg.get_msgId()
+        if mid == M.MAVLINK_MSG_ID_PARAM_REQUEST_LIST:
+            self._send_hash()
+            for name in self.table.names:
+                self._send_value(name)
+            return
+        if mid == M.MAVLINK_MSG_ID_PARAM_REQUEST_READ and msg.param_index >= 0:
+            name = self.table.name_at(msg.param_index)
+        else:
+            name = _param_name(msg.param_id)
+        if mid == M.MAVLINK_MSG_ID_PARAM_REQUEST_READ and name == sim_params.HASH_CHECK:
+            self._send_hash()
+            return
+        if name is None or name not in self.table:
+            self.send(self.mav.param_error_encode(msg.get_srcSystem(), msg.get_srcComponent(),
+                                                  (name or "").encode(), -1 if name else msg.param_index,
+                                                  M.MAV_PARAM_ERROR_DOES_NOT_EXIST))
+            return
+        if mid == M.MAVLINK_MSG_ID_PARAM_SET:
+            try:
+                if not self.set(name, msg.param_value, msg.param_type):
+                    log.info("%s: PARAM_SET %s: param types mismatch (type %d)", self.name, name, msg.param_type)
+                    return  # PX4 answers a type mismatch with nothing
+            except ValueError as exc:
+                log.info("%s: PARAM_SET refused: %s", self.name, exc)  # answered with the value kept
+        self._send_value(name)
+
+    def set(self, name: str, value: float, wire_type: int | None = None) -> bool:
+        """Store a parameter (from the wire when wire_type is given) and apply it to the vehicle;
+        False: the wire type does not match (KeyError: unknown, ValueError: outside PX4's range)."""
+        if wire_type is None:
+            self.table.set(name, value)
+        elif not self.table.set_from_wire(name, value, wire_type):
+            return False
+        spec = sim_params.PX4_PARAMS[name]
+        if spec.field is not None:
+            v = self.vehicle
+            v.params = dataclasses.replace(v.params, **{spec.field: spec.to_field(self.table[name])})
+        return True
+
+    def _send_value(self, name: str) -> None:
+        value, mav_type = self.table.wire(name)
+        self.send(self.mav.param_value_encode(name.encode(), value, mav_type, len(self.table), self.table.index(name)))
+
+    def _send_hash(self) -> None:
+        digest = zlib.crc32(repr(sorted(self.table.as_dict().items())).encode())
+        self.send(self.mav.param_value_encode(sim_params.HASH_CHECK.encode(),
+                                              sim_params.encode(digest, sim_params.UINT32), sim_params.UINT32,
+                                              len(self.table), 65535))
+
+
 class MockAutopilot:
     """One simulated PX4 vehicle speaking MAVLink 2 over UDP. Context manager, or start()/stop().
 
@@ -183,6 +247,7 @@ class MockAutopilot:
         self.commands_received: collections.deque[int] = collections.deque(maxlen=1000)
         self.statustexts: collections.deque[str] = collections.deque(maxlen=1000)
         self._mav = mavlink2.MAVLink(_Sender(self), srcSystem=sysid, srcComponent=M.MAV_COMP_ID_AUTOPILOT1)
+        self._param_server = ParamServer(self._params, self._px4, self._mav, self._send, self.name)
 
     # -- lifecycle ----------------------------------------------------------------------------------
     def start(self) -> "MockAutopilot":
@@ -348,7 +413,7 @@ class MockAutopilot:
     def set_param(self, name: str, value: float) -> None:
         """Set one of PARAMS (as PARAM_SET would; KeyError: unknown, ValueError: outside PX4's range)."""
         with self._lock:
-            self._set_param(name, value)
+            self._param_server.set(name, value)
 
     def param(self, name: str) -> float | int:
         """The current value of one of PARAMS."""
@@ -461,7 +526,7 @@ class MockAutopilot:
                 self._command(msg)
         elif mid in (M.MAVLINK_MSG_ID_PARAM_SET, M.MAVLINK_MSG_ID_PARAM_REQUEST_READ, M.MAVLINK_MSG_ID_PARAM_REQUEST_LIST):
             if self._for_me(msg):
-                self._param_message(msg)
+                self._param_server.handle(msg)
 
     def _command(self, msg) -> None:
         cmd = msg.command
@@ -530,57 +595,6 @@ class MockAutopilot:
 
     def _ack(self, msg, result: int) -> None:
         self._send(self._mav.command_ack_encode(msg.command, result, 0, 0, msg.get_srcSystem(), msg.get_srcComponent()))
-
-    # -- parameters (PX4's protocol: mission.sim.params; PX4 src/modules/mavlink/mavlink_parameters.cpp) --------
-    def _param_message(self, msg) -> None:
-        mid = msg.get_msgId()
-        if mid == M.MAVLINK_MSG_ID_PARAM_REQUEST_LIST:
-            self._send_param_hash()  # PX4 sends its _HASH_CHECK first, then every parameter
-            for name in self._params.names:
-                self._send_param(name)
-            return
-        if mid == M.MAVLINK_MSG_ID_PARAM_REQUEST_READ and msg.param_index >= 0:
-            name = self._params.name_at(msg.param_index)
-        else:
-            name = _param_name(msg.param_id)
-        if mid == M.MAVLINK_MSG_ID_PARAM_REQUEST_READ and name == sim_params.HASH_CHECK:
-            self._send_param_hash()
-            return
-        if name is None or name not in self._params:
-            self._send(self._mav.param_error_encode(msg.get_srcSystem(), msg.get_srcComponent(),
-                                                    (name or "").encode(), -1 if name else msg.param_index,
-                                                    M.MAV_PARAM_ERROR_DOES_NOT_EXIST))
-            return
-        if mid == M.MAVLINK_MSG_ID_PARAM_SET:
-            try:
-                if not self._set_param(name, msg.param_value, msg.param_type):
-                    log.info("%s: PARAM_SET %s: param types mismatch (type %d)", self.name, name, msg.param_type)
-                    return  # PX4 answers a type mismatch with nothing
-            except ValueError as exc:
-                log.info("%s: PARAM_SET refused: %s", self.name, exc)  # answered with the value kept
-        self._send_param(name)
-
-    def _set_param(self, name: str, value: float, wire_type: int | None = None) -> bool:
-        """Store a parameter (from the wire when wire_type is given) and apply it to the vehicle."""
-        if wire_type is None:
-            self._params.set(name, value)
-        elif not self._params.set_from_wire(name, value, wire_type):
-            return False
-        spec = sim_params.PX4_PARAMS[name]
-        if spec.field is not None:
-            self._px4.params = dataclasses.replace(self._px4.params, **{spec.field: spec.to_field(self._params[name])})
-        return True
-
-    def _send_param(self, name: str) -> None:
-        value, mav_type = self._params.wire(name)
-        self._send(self._mav.param_value_encode(name.encode(), value, mav_type, len(self._params),
-                                                self._params.index(name)))
-
-    def _send_param_hash(self) -> None:
-        digest = zlib.crc32(repr(sorted(self._params.as_dict().items())).encode())
-        self._send(self._mav.param_value_encode(sim_params.HASH_CHECK.encode(),
-                                                sim_params.encode(digest, sim_params.UINT32), sim_params.UINT32,
-                                                len(self._params), 65535))
 
     # -- outgoing messages ----------------------------------------------------------------------------
     def _reported_position(self) -> np.ndarray:

@@ -104,6 +104,122 @@ class _Sender:
         self.ap._sendto(buf)
 
 
+class MessageStreams:
+    """Which telemetry messages a mock streams, how often (Hz by message id), and when each is due
+    next (time.monotonic() s). PX4: MAV_CMD_SET_MESSAGE_INTERVAL changes a stream (interval < 0 off,
+    0 back to the default, else 1e6 / interval_us Hz, at most the physics rate); a mode or arming
+    change sends HEARTBEAT at once (`now`)."""
+
+    def __init__(self, rates_hz: dict[int, float], max_rate_hz: float):
+        self.rates = dict(rates_hz)
+        self.rates.setdefault(M.MAVLINK_MSG_ID_SYSTEM_TIME, 1.0)   # PX4 streams it at 1 Hz (mavlink_main.cpp)
+        self.defaults = dict(self.rates)
+        self.max_rate_hz = float(max_rate_hz)
+        self._next_due: dict[int, float] = {}
+
+    def now(self, msg_id: int) -> None:
+        """Send `msg_id` at the next tick."""
+        self._next_due[msg_id] = 0.0
+
+    def set_interval(self, msg_id: int, interval_us: float) -> bool:
+        """MAV_CMD_SET_MESSAGE_INTERVAL; False: not a stream of this autopilot (UNSUPPORTED)."""
+        if msg_id not in self.defaults:
+            return False
+        if interval_us < 0:
+            self.rates[msg_id] = 0.0
+        elif interval_us == 0:
+            self.rates[msg_id] = self.defaults[msg_id]
+        else:
+            self.rates[msg_id] = min(1e6 / interval_us, self.max_rate_hz)
+        self._next_due[msg_id] = 0.0
+        return True
+
+    def due(self, now: float) -> list[int]:
+        """The messages due at `now`, each scheduled again one period on (no burst after a stall)."""
+        out = []
+        for msg_id, rate in self.rates.items():
+            if rate <= 0:
+                continue
+            due = self._next_due.get(msg_id, 0.0)
+            if now >= due:
+                out.append(msg_id)
+                self._next_due[msg_id] = max(due + 1.0 / rate, now) if due else now + 1.0 / rate
+        return out
+
+
+class TelemetryEncoder:
+    """PX4's telemetry messages of one vehicle, encoded for MAVSDK: what the vehicle `v`
+    (`px4.Px4Vehicle`) reports, positions as its estimator does (`reported`: local NED, m) in the
+    frame of the EKF origin `home`; HOME_POSITION is where it stood at start (`home_position`)."""
+
+    def __init__(self, mav, home: GeoPoint, home_position: GeoPoint, sysid: int):
+        self.mav, self.home, self.home_position, self.sysid = mav, home, home_position, sysid
+
+    def encode(self, msg_id: int, v: px4.Px4Vehicle, reported: Callable[[], np.ndarray], boot_ms: int,
+               unix_offset_s: float):
+        """The message `msg_id`, or None (no position yet, or not a message of this autopilot)."""
+        s = v.state()
+        mav = self.mav
+        if msg_id == M.MAVLINK_MSG_ID_HEARTBEAT:
+            base = px4.base_mode_flags(v.mode, v.armed)
+            status = M.MAV_STATE_ACTIVE if v.armed else M.MAV_STATE_STANDBY
+            return mav.heartbeat_encode(M.MAV_TYPE_QUADROTOR, M.MAV_AUTOPILOT_PX4, base, v.custom_mode, status)
+        if msg_id == M.MAVLINK_MSG_ID_SYS_STATUS:
+            present = _SENSORS | _GPS | _PREARM
+            health = (_SENSORS if v.health.sensors_ok else 0) | (_GPS if v.position_valid and v.health.gps_fix_type >= 3 else 0)
+            health |= _PREARM if not v.arm_check() else 0
+            b = v.health.battery_fraction
+            return mav.sys_status_encode(present, present, health, 250, int(_cell_voltage(b) * 4 * 1000),
+                                         1000 if v.armed else 50, int(round(b * 100)), 0, 0, 0, 0, 0, 0)
+        if msg_id == M.MAVLINK_MSG_ID_EXTENDED_SYS_STATE:
+            return mav.extended_sys_state_encode(M.MAV_VTOL_STATE_UNDEFINED, v.landed_state)
+        if msg_id == M.MAVLINK_MSG_ID_LOCAL_POSITION_NED:
+            if not v.position_valid:
+                return None
+            return mav.local_position_ned_encode(boot_ms, *reported().tolist(), *s.velocity.tolist())
+        if msg_id == M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT:
+            if not v.position_valid:
+                return None
+            g = ned_to_geodetic(reported(), self.home)
+            hdg = int(round(math.degrees(s.yaw) * 100)) % 36000
+            vel = np.clip(np.round(s.velocity * 100), -32767, 32767).astype(int).tolist()
+            return mav.global_position_int_encode(boot_ms, _e7(g.lat_deg), _e7(g.lon_deg), int(round(g.alt_m * 1000)),
+                                                  int(round((g.alt_m - self.home_position.alt_m) * 1000)), *vel, hdg)
+        if msg_id == M.MAVLINK_MSG_ID_ATTITUDE:
+            roll, pitch, yaw = s.attitude()
+            return mav.attitude_encode(boot_ms, roll, pitch, yaw, 0.0, 0.0, s.yaw_rate)
+        if msg_id == M.MAVLINK_MSG_ID_GPS_RAW_INT:
+            fix = v.health.gps_fix_type
+            p = reported()
+            g = ned_to_geodetic(p, self.home) if fix >= 2 else GeoPoint(0.0, 0.0, 0.0)
+            eph = {6: 2, 5: 30, 4: 50, 3: 70}.get(fix, 9999)  # cm
+            speed = int(round(math.hypot(s.velocity[0], s.velocity[1]) * 100))
+            cog = int(round(math.degrees(math.atan2(s.velocity[1], s.velocity[0])) * 100)) % 36000
+            return mav.gps_raw_int_encode(int(time.time() * 1e6), fix, _e7(g.lat_deg), _e7(g.lon_deg),
+                                          int(round(g.alt_m * 1000)), eph, int(eph * 1.5), speed, cog,
+                                          v.health.satellites)
+        if msg_id == M.MAVLINK_MSG_ID_BATTERY_STATUS:
+            b = v.health.battery_fraction
+            cells = [int(_cell_voltage(b) * 1000)] * 4 + [65535] * 6
+            return mav.battery_status_encode(0, M.MAV_BATTERY_FUNCTION_ALL, M.MAV_BATTERY_TYPE_LIPO, 32767, cells,
+                                             1000 if v.armed else 50, -1, -1, int(round(b * 100)))
+        if msg_id == M.MAVLINK_MSG_ID_HOME_POSITION:
+            h = self.home_position
+            x, y, z = (float(c) for c in geodetic_to_ned(h, self.home))
+            return mav.home_position_encode(_e7(h.lat_deg), _e7(h.lon_deg), int(round(h.alt_m * 1000)),
+                                            x, y, z, [1.0, 0.0, 0.0, 0.0], 0.0, 0.0, 0.0, int(time.time() * 1e6))
+        if msg_id == M.MAVLINK_MSG_ID_GPS_GLOBAL_ORIGIN:
+            h = self.home
+            return mav.gps_global_origin_encode(_e7(h.lat_deg), _e7(h.lon_deg), int(round(h.alt_m * 1000)),
+                                                int(time.time() * 1e6))
+        if msg_id == M.MAVLINK_MSG_ID_SYSTEM_TIME:
+            return mav.system_time_encode(int((time.time() + unix_offset_s) * 1e6), boot_ms)
+        if msg_id == M.MAVLINK_MSG_ID_AUTOPILOT_VERSION:
+            return mav.autopilot_version_encode(_CAPABILITIES, _PX4_VERSION, 0, 0, 0, [0] * 8, [0] * 8, [0] * 8,
+                                                0, 0, self.sysid)
+        return None
+
+
 class ParamServer:
     """PX4's parameter protocol for one mock (mission.sim.params; PX4 src/modules/mavlink/
     mavlink_parameters.cpp): PARAM_REQUEST_LIST (the _HASH_CHECK first, then every parameter),
@@ -218,14 +334,9 @@ class MockAutopilot:
         if params:
             self._px4.params = self._params.px4_params(self._px4.params)
         self._lock = threading.RLock()
-        self._rates = dict(DEFAULT_RATES_HZ)
-        self._rates.update(rates_hz or {})
-        self._default_rates = dict(self._rates)
-        for rates in (self._rates, self._default_rates):   # PX4 streams SYSTEM_TIME at 1 Hz (mavlink_main.cpp)
-            rates.setdefault(M.MAVLINK_MSG_ID_SYSTEM_TIME, 1.0)
+        self._streams = MessageStreams({**DEFAULT_RATES_HZ, **(rates_hz or {})}, physics_rate_hz)
         #: s added to this computer's clock in SYSTEM_TIME.time_unix_usec (PX4: GPS time; 0 = in sync)
         self.unix_time_offset_s = 0.0
-        self._next_due: dict[int, float] = {}
         self._force_provider: ForceProvider | None = None
         self._deny: dict[int, list] = {}  # command id -> [result, remaining count or None]
         self._mute_until = 0.0
@@ -248,6 +359,7 @@ class MockAutopilot:
         self.statustexts: collections.deque[str] = collections.deque(maxlen=1000)
         self._mav = mavlink2.MAVLink(_Sender(self), srcSystem=sysid, srcComponent=M.MAV_COMP_ID_AUTOPILOT1)
         self._param_server = ParamServer(self._params, self._px4, self._mav, self._send, self.name)
+        self._telemetry = TelemetryEncoder(self._mav, home, self.home_position, sysid)
 
     # -- lifecycle ----------------------------------------------------------------------------------
     def start(self) -> "MockAutopilot":
@@ -307,7 +419,7 @@ class MockAutopilot:
     def rates_hz(self) -> dict[int, float]:
         """Current stream rates by MAVLink message id (changed by MAV_CMD_SET_MESSAGE_INTERVAL)."""
         with self._lock:
-            return dict(self._rates)
+            return dict(self._streams.rates)
 
     @property
     def mode(self) -> str:
@@ -360,14 +472,14 @@ class MockAutopilot:
             if why:
                 return px4.Outcome(px4.TEMPORARILY_REJECTED, why)
             out = self._px4.rc_mode_switch(mode)
-            self._next_due[M.MAVLINK_MSG_ID_HEARTBEAT] = 0.0  # PX4 announces a mode change at once
+            self._streams.now(M.MAVLINK_MSG_ID_HEARTBEAT)  # PX4 announces a mode change at once
             return out
 
     def pilot_takeoff(self, altitude_m: float = 2.5) -> px4.Outcome:
         """The pilot arms in POSCTL and climbs to altitude_m above ground with the sticks."""
         with self._lock:
             out = self._px4.pilot_takeoff(altitude_m)
-            self._next_due[M.MAVLINK_MSG_ID_HEARTBEAT] = 0.0
+            self._streams.now(M.MAVLINK_MSG_ID_HEARTBEAT)
             return out
 
     def gps_glitch(self, offset_ned) -> None:
@@ -460,17 +572,12 @@ class MockAutopilot:
         if self.gps_noise_m > 0:
             self._noise = self._rng.normal(0.0, self.gps_noise_m, 3)
         if (self._px4.mode, self._px4.armed) != (prev_mode, prev_armed):
-            self._next_due[M.MAVLINK_MSG_ID_HEARTBEAT] = 0.0
+            self._streams.now(M.MAVLINK_MSG_ID_HEARTBEAT)
         for ev in self._px4.pop_events():
             self.statustexts.append(ev.text)
             self._send(self._mav.statustext_encode(ev.severity, ev.text.encode()[:50]))
-        for msg_id, rate in self._rates.items():
-            if rate <= 0:
-                continue
-            due = self._next_due.get(msg_id, 0.0)
-            if now >= due:
-                self._send_message(msg_id)
-                self._next_due[msg_id] = max(due + 1.0 / rate, now) if due else now + 1.0 / rate
+        for msg_id in self._streams.due(now):
+            self._send_message(msg_id)
 
     # -- I/O ------------------------------------------------------------------------------------------
     def _sendto(self, buf: bytes) -> None:
@@ -563,7 +670,7 @@ class MockAutopilot:
             out = self._px4.set_mode("RETURN_TO_LAUNCH")
         elif cmd == M.MAV_CMD_REQUEST_MESSAGE:
             wanted = int(p[0])
-            ok = wanted in self._rates or wanted in _ON_REQUEST
+            ok = wanted in self._streams.rates or wanted in _ON_REQUEST
             self._ack(msg, px4.ACCEPTED if ok else px4.DENIED)
             if ok:
                 self._send_message(wanted)
@@ -573,25 +680,14 @@ class MockAutopilot:
             self._send_message(M.MAVLINK_MSG_ID_AUTOPILOT_VERSION)
             return
         elif cmd == M.MAV_CMD_SET_MESSAGE_INTERVAL:
-            wanted, interval_us = int(p[0]), p[1]
-            if wanted not in self._default_rates:
-                out = px4.UNSUPPORTED
-            else:
-                if interval_us < 0:
-                    self._rates[wanted] = 0.0
-                elif interval_us == 0:
-                    self._rates[wanted] = self._default_rates[wanted]
-                else:
-                    self._rates[wanted] = min(1e6 / interval_us, 1.0 / self._dt)
-                self._next_due[wanted] = 0.0
-                out = px4.ACCEPTED
+            out = px4.ACCEPTED if self._streams.set_interval(int(p[0]), p[1]) else px4.UNSUPPORTED
         else:
             out = px4.UNSUPPORTED
         if isinstance(out, px4.Outcome):
             self._ack(msg, out.result)
         else:
             self._ack(msg, out)
-        self._next_due[M.MAVLINK_MSG_ID_HEARTBEAT] = 0.0  # mode/arming changes show at once
+        self._streams.now(M.MAVLINK_MSG_ID_HEARTBEAT)  # mode/arming changes show at once
 
     def _ack(self, msg, result: int) -> None:
         self._send(self._mav.command_ack_encode(msg.command, result, 0, 0, msg.get_srcSystem(), msg.get_srcComponent()))
@@ -603,72 +699,10 @@ class MockAutopilot:
         return self._px4.model.estimated_position() + self._noise
 
     def _send_message(self, msg_id: int) -> None:
-        v = self._px4
-        s = v.state()
         boot_ms = int((time.monotonic() - self._t0) * 1000) & 0xFFFFFFFF
-        mav = self._mav
-        if msg_id == M.MAVLINK_MSG_ID_HEARTBEAT:
-            base = px4.base_mode_flags(v.mode, v.armed)
-            status = M.MAV_STATE_ACTIVE if v.armed else M.MAV_STATE_STANDBY
-            msg = mav.heartbeat_encode(M.MAV_TYPE_QUADROTOR, M.MAV_AUTOPILOT_PX4, base, v.custom_mode, status)
-        elif msg_id == M.MAVLINK_MSG_ID_SYS_STATUS:
-            present = _SENSORS | _GPS | _PREARM
-            health = (_SENSORS if v.health.sensors_ok else 0) | (_GPS if v.position_valid and v.health.gps_fix_type >= 3 else 0)
-            health |= _PREARM if not v.arm_check() else 0
-            b = v.health.battery_fraction
-            msg = mav.sys_status_encode(present, present, health, 250, int(_cell_voltage(b) * 4 * 1000),
-                                        1000 if v.armed else 50, int(round(b * 100)), 0, 0, 0, 0, 0, 0)
-        elif msg_id == M.MAVLINK_MSG_ID_EXTENDED_SYS_STATE:
-            msg = mav.extended_sys_state_encode(M.MAV_VTOL_STATE_UNDEFINED, v.landed_state)
-        elif msg_id == M.MAVLINK_MSG_ID_LOCAL_POSITION_NED:
-            if not v.position_valid:
-                return
-            p = self._reported_position()
-            msg = mav.local_position_ned_encode(boot_ms, *p.tolist(), *s.velocity.tolist())
-        elif msg_id == M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT:
-            if not v.position_valid:
-                return
-            p = self._reported_position()
-            g = ned_to_geodetic(p, self.home)
-            hdg = int(round(math.degrees(s.yaw) * 100)) % 36000
-            vel = np.clip(np.round(s.velocity * 100), -32767, 32767).astype(int).tolist()
-            msg = mav.global_position_int_encode(boot_ms, _e7(g.lat_deg), _e7(g.lon_deg), int(round(g.alt_m * 1000)),
-                                                 int(round((g.alt_m - self.home_position.alt_m) * 1000)), *vel, hdg)
-        elif msg_id == M.MAVLINK_MSG_ID_ATTITUDE:
-            roll, pitch, yaw = s.attitude()
-            msg = mav.attitude_encode(boot_ms, roll, pitch, yaw, 0.0, 0.0, s.yaw_rate)
-        elif msg_id == M.MAVLINK_MSG_ID_GPS_RAW_INT:
-            fix = v.health.gps_fix_type
-            p = self._reported_position()
-            g = ned_to_geodetic(p, self.home) if fix >= 2 else GeoPoint(0.0, 0.0, 0.0)
-            eph = {6: 2, 5: 30, 4: 50, 3: 70}.get(fix, 9999)  # cm
-            speed = int(round(math.hypot(s.velocity[0], s.velocity[1]) * 100))
-            cog = int(round(math.degrees(math.atan2(s.velocity[1], s.velocity[0])) * 100)) % 36000
-            msg = mav.gps_raw_int_encode(int(time.time() * 1e6), fix, _e7(g.lat_deg), _e7(g.lon_deg),
-                                         int(round(g.alt_m * 1000)), eph, int(eph * 1.5), speed, cog,
-                                         v.health.satellites)
-        elif msg_id == M.MAVLINK_MSG_ID_BATTERY_STATUS:
-            b = v.health.battery_fraction
-            cells = [int(_cell_voltage(b) * 1000)] * 4 + [65535] * 6
-            msg = mav.battery_status_encode(0, M.MAV_BATTERY_FUNCTION_ALL, M.MAV_BATTERY_TYPE_LIPO, 32767, cells,
-                                            1000 if v.armed else 50, -1, -1, int(round(b * 100)))
-        elif msg_id == M.MAVLINK_MSG_ID_HOME_POSITION:
-            h = self.home_position
-            x, y, z = (float(c) for c in geodetic_to_ned(h, self.home))
-            msg = mav.home_position_encode(_e7(h.lat_deg), _e7(h.lon_deg), int(round(h.alt_m * 1000)),
-                                           x, y, z, [1.0, 0.0, 0.0, 0.0], 0.0, 0.0, 0.0, int(time.time() * 1e6))
-        elif msg_id == M.MAVLINK_MSG_ID_GPS_GLOBAL_ORIGIN:
-            h = self.home
-            msg = mav.gps_global_origin_encode(_e7(h.lat_deg), _e7(h.lon_deg), int(round(h.alt_m * 1000)),
-                                               int(time.time() * 1e6))
-        elif msg_id == M.MAVLINK_MSG_ID_SYSTEM_TIME:
-            msg = mav.system_time_encode(int((time.time() + self.unix_time_offset_s) * 1e6), boot_ms)
-        elif msg_id == M.MAVLINK_MSG_ID_AUTOPILOT_VERSION:
-            msg = mav.autopilot_version_encode(_CAPABILITIES, _PX4_VERSION, 0, 0, 0, [0] * 8, [0] * 8, [0] * 8,
-                                               0, 0, self.sysid)
-        else:
-            return
-        self._send(msg)
+        msg = self._telemetry.encode(msg_id, self._px4, self._reported_position, boot_ms, self.unix_time_offset_s)
+        if msg is not None:
+            self._send(msg)
 
 
 def _e7(deg: float) -> int:

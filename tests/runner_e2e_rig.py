@@ -250,5 +250,36 @@ async def fly_with_process(rigs: dict, glink, signer, plan: Plan, states2) -> No
     assert rigs[1].ap.mode == "OFFBOARD" and rigs[2].ap.mode == "OFFBOARD"
 
 
-__all__ = ["running_pair", "start_mission_run", "end_process", "fly_with_process", "threads_started_since", "prepare_both", "wait_mode", "BASE", "short_plan", "robot_config_dict", "RobotRig", "make_robot", "wait_until", "Track",
+@dataclass
+class ProcessFlight:
+    """Robot 2 as a `mission run` process in flight: the process, the ground's link, signer and
+    robot 2's State subscription; the process's output once it has ended (`out`, `err`)."""
+
+    proc: subprocess.Popen
+    glink: object = None
+    signer: object = None
+    states2: object = None
+    out: str = ""
+    err: str = ""
+
+
+@contextlib.asynccontextmanager
+async def robot2_process_in_flight(rigs: dict, link_net, plan: Plan):
+    """Robot 1 in this loop, robot 2 a real `mission run` process, 1 s into the run (`fly_with_process`);
+    on the way out the process is killed if it still runs and its output kept."""
+    from mission import ground
+    from mission.link.session import Link
+
+    flight = ProcessFlight(start_mission_run(rigs[2].cfg.source))
+    try:
+        async with Link(link_net.settings("ground"), "ground") as glink:
+            flight.glink, flight.states2 = glink, glink.states(2)
+            flight.signer = ground.GroundSigner.from_settings(link_net.settings("ground"))
+            await fly_with_process(rigs, glink, flight.signer, plan, flight.states2)
+            yield flight
+    finally:
+        flight.out, flight.err = end_process(flight.proc)
+
+
+__all__ = ["ProcessFlight", "robot2_process_in_flight", "running_pair", "start_mission_run", "end_process", "fly_with_process", "threads_started_since", "prepare_both", "wait_mode", "BASE", "short_plan", "robot_config_dict", "RobotRig", "make_robot", "wait_until", "Track",
            "sample_truth", "fly_to_ready", "SHORT_SCENARIO"]

@@ -12,11 +12,9 @@ from pathlib import Path
 
 import pytest
 
-from mission import cli, ground
+from mission import cli
 from mission.flightlog import read_records
-from mission.link.session import Link
-from tests.runner_e2e_rig import (end_process, fly_with_process, make_robot, short_plan, start_mission_run,
-                                 wait_mode, wait_until)
+from tests.runner_e2e_rig import make_robot, robot2_process_in_flight, short_plan, wait_mode, wait_until
 
 ROOT = Path(__file__).resolve().parents[1]
 pytestmark = [pytest.mark.slow, pytest.mark.timeout(60)]
@@ -35,25 +33,20 @@ def test_bad_config_exits_2_naming_the_key(tmp_path, capsys):
 async def test_sigint_stops_a_flying_runner_into_hold(mock_vehicle_factory, link_net, tmp_path):
     plan = short_plan()
     rigs = {r: make_robot(r, plan, mock_vehicle_factory, link_net, tmp_path) for r in (1, 2)}
-    signer = ground.GroundSigner.from_settings(link_net.settings("ground"))
-    proc = start_mission_run(rigs[2].cfg.source)
-    try:
-        async with Link(link_net.settings("ground"), "ground") as glink:
-            states2 = glink.states(2)
-            await fly_with_process(rigs, glink, signer, plan, states2)
-            assert proc.poll() is None
-            t = time.monotonic()
-            proc.send_signal(signal.SIGINT)
-            await asyncio.gather(wait_mode(rigs[2].ap, "HOLD", 2.0), wait_mode(rigs[1].ap, "HOLD", 2.0))
-            both_hold_s = time.monotonic() - t
-            st = await states2.wait_for(lambda s: s.state == "aborted", 2.0)
-            assert "runner stopped" in st.reason
-            await wait_until(lambda: proc.poll() is not None, 10.0, "the runner process to exit")
-            assert rigs[1].runner.state.value == "aborted" and "robot 2" in rigs[1].runner.reason
-            assert both_hold_s < 1.0
-            await rigs[1].finish()
-    finally:
-        out, err = end_process(proc)
+    async with robot2_process_in_flight(rigs, link_net, plan) as flight:
+        proc = flight.proc
+        assert proc.poll() is None
+        t = time.monotonic()
+        proc.send_signal(signal.SIGINT)
+        await asyncio.gather(wait_mode(rigs[2].ap, "HOLD", 2.0), wait_mode(rigs[1].ap, "HOLD", 2.0))
+        both_hold_s = time.monotonic() - t
+        st = await flight.states2.wait_for(lambda s: s.state == "aborted", 2.0)
+        assert "runner stopped" in st.reason
+        await wait_until(lambda: proc.poll() is not None, 10.0, "the runner process to exit")
+        assert rigs[1].runner.state.value == "aborted" and "robot 2" in rigs[1].runner.reason
+        assert both_hold_s < 1.0
+        await rigs[1].finish()
+    out, err = flight.out, flight.err
     assert proc.returncode == cli.EXIT_INTERRUPTED, err[-2000:]
     assert "stopped in state aborted" in out
     log_path = out.rsplit("flight log ", 1)[1].strip()

@@ -15,7 +15,6 @@ import pytest
 
 from mission import ground
 from mission.flightlog import read_records
-from mission.link.session import Link
 from tests.runner_e2e_rig import fly_to_ready, make_robot, prepare_both, running_pair, short_plan, wait_mode, wait_until
 from tests.test_frames import destination, great_circle_ned
 
@@ -227,21 +226,14 @@ async def test_offboard_refused_until_prepares_time_is_up_reports_px4s_reason(mo
     params = px4.Px4Params(offboard_warmup_s=30.0)
     rigs = {r: make_robot(r, plan, mock_vehicle_factory, link_net, tmp_path, px4_params=params,
                           limits={"min_separation": MIN_SEPARATION}) for r in (1, 2)}
-    signer = ground.GroundSigner.from_settings(link_net.settings("ground"))
-    async with Link(link_net.settings("ground"), "ground") as glink:
-        for rig in rigs.values():
-            rig.start(connect_timeout=20.0)
-        try:
-            await fly_to_ready(rigs, glink, signer, plan)
-            n0 = {r: len(rig.ap.commands_received) for r, rig in rigs.items()}
-            await prepare_both(rigs, glink, signer, plan)
-            await wait_until(lambda: all(r.runner.state.value == "aborted" for r in rigs.values()), 10.0,
-                             "both aborted")
-            for r, rig in rigs.items():
-                assert "no offboard signal" in rig.runner.reason, rig.runner.reason
-                sent = [c for c in list(rig.ap.commands_received)[n0[r]:] if c not in MESSAGE_REQUESTS]
-                assert 3 <= sent.count(176) <= 8 and set(sent) == {176}, sent   # retried, nothing else
-                assert rig.ap.mode == "POSCTL"
-        finally:
-            for rig in rigs.values():
-                await rig.finish()
+    async with running_pair(rigs, link_net) as (glink, signer):
+        await fly_to_ready(rigs, glink, signer, plan)
+        n0 = {r: len(rig.ap.commands_received) for r, rig in rigs.items()}
+        await prepare_both(rigs, glink, signer, plan)
+        await wait_until(lambda: all(r.runner.state.value == "aborted" for r in rigs.values()), 10.0,
+                         "both aborted")
+        for r, rig in rigs.items():
+            assert "no offboard signal" in rig.runner.reason, rig.runner.reason
+            sent = [c for c in list(rig.ap.commands_received)[n0[r]:] if c not in MESSAGE_REQUESTS]
+            assert 3 <= sent.count(176) <= 8 and set(sent) == {176}, sent   # retried, nothing else
+            assert rig.ap.mode == "POSCTL"

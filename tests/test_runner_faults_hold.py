@@ -17,8 +17,8 @@ import pytest
 from mission import cli, ground
 from mission.flightlog import FlightLog, read_records
 from mission.link.session import Link
-from tests.runner_e2e_rig import (end_process, fly_with_process, make_robot, short_plan, start_mission_run,
-                                 wait_mode, wait_until)
+from tests.runner_e2e_rig import (make_robot, robot2_process_in_flight, running_pair, short_plan, wait_mode,
+                                 wait_until)
 
 ROOT = Path(__file__).resolve().parents[1]
 pytestmark = pytest.mark.timeout(90)
@@ -69,36 +69,31 @@ async def test_disk_full_while_flying_holds_both_publishes_the_reason_and_the_lo
         mock_vehicle_factory, link_net, tmp_path):
     plan = short_plan()
     rigs = {r: make_robot(r, plan, mock_vehicle_factory, link_net, tmp_path) for r in (1, 2)}
-    signer = ground.GroundSigner.from_settings(link_net.settings("ground"))
-    proc = start_mission_run(rigs[2].cfg.source)
-    try:
-        async with Link(link_net.settings("ground"), "ground") as glink:
-            states2 = glink.states(2)
-            await fly_with_process(rigs, glink, signer, plan, states2)
-            (log2,) = (tmp_path / "logs").glob("robot2-*.mcap")
-            # the medium is full: no byte more for this process's files (the kernel answers EFBIG)
-            size = log2.stat().st_size
-            resource.prlimit(proc.pid, resource.RLIMIT_FSIZE, (size, size))
-            t = time.monotonic()
-            st = await states2.wait_for(lambda s: s.state == "aborted", 5.0)
-            await wait_mode(rigs[2].ap, "HOLD", 2.0)
-            await wait_mode(rigs[1].ap, "HOLD", 2.0)
-            hold_s = time.monotonic() - t
-            assert "flight log" in st.reason and "File too large" in st.reason and str(log2) in st.reason
-            await wait_until(lambda: rigs[1].runner.state.value == "aborted", 2.0, "robot 1 aborted too")
-            assert "robot 2" in rigs[1].runner.reason
-            await asyncio.sleep(0.5)
-            assert proc.poll() is None                                  # still running, still answering
-            assert (await states2.wait_for(lambda s: True, 2.0)).state == "aborted"
-            # what was written is readable, up to the run's executing state
-            states = [d["state"] for topic, _, d in read_records(log2) if topic == "state"]
-            assert "executing" in states
-            print(f"disk full -> both in HOLD after {hold_s:.2f} s")
-            proc.send_signal(signal.SIGINT)
-            await wait_until(lambda: proc.poll() is not None, 10.0, "the runner process to exit")
-            await rigs[1].finish()
-    finally:
-        out, err = end_process(proc)
+    async with robot2_process_in_flight(rigs, link_net, plan) as flight:
+        proc, states2 = flight.proc, flight.states2
+        (log2,) = (tmp_path / "logs").glob("robot2-*.mcap")
+        # the medium is full: no byte more for this process's files (the kernel answers EFBIG)
+        size = log2.stat().st_size
+        resource.prlimit(proc.pid, resource.RLIMIT_FSIZE, (size, size))
+        t = time.monotonic()
+        st = await states2.wait_for(lambda s: s.state == "aborted", 5.0)
+        await wait_mode(rigs[2].ap, "HOLD", 2.0)
+        await wait_mode(rigs[1].ap, "HOLD", 2.0)
+        hold_s = time.monotonic() - t
+        assert "flight log" in st.reason and "File too large" in st.reason and str(log2) in st.reason
+        await wait_until(lambda: rigs[1].runner.state.value == "aborted", 2.0, "robot 1 aborted too")
+        assert "robot 2" in rigs[1].runner.reason
+        await asyncio.sleep(0.5)
+        assert proc.poll() is None                                  # still running, still answering
+        assert (await states2.wait_for(lambda s: True, 2.0)).state == "aborted"
+        # what was written is readable, up to the run's executing state
+        states = [d["state"] for topic, _, d in read_records(log2) if topic == "state"]
+        assert "executing" in states
+        print(f"disk full -> both in HOLD after {hold_s:.2f} s")
+        proc.send_signal(signal.SIGINT)
+        await wait_until(lambda: proc.poll() is not None, 10.0, "the runner process to exit")
+        await rigs[1].finish()
+    err = flight.err
     assert proc.returncode == cli.EXIT_INTERRUPTED, err[-3000:]
     assert "cannot write the flight log" in err and "HOLD" in err
 
@@ -110,37 +105,30 @@ async def test_an_unexpected_exception_holds_first_then_ends_the_run_with_the_re
 
     plan = short_plan()
     rigs = {r: make_robot(r, plan, mock_vehicle_factory, link_net, tmp_path) for r in (1, 2)}
-    signer = ground.GroundSigner.from_settings(link_net.settings("ground"))
-    async with Link(link_net.settings("ground"), "ground") as glink:
-        for rig in rigs.values():
-            rig.start(connect_timeout=20.0)
-        try:
-            await fly_to_ready(rigs, glink, signer, plan)
-            await ground.start(glink, signer, lead_s=0.6, timeout=20.0, confirm_timeout=3.0)
-            await asyncio.sleep(0.5)
-            core = rigs[1].runner.core
-            real_tick = core.tick
+    async with running_pair(rigs, link_net) as (glink, signer):
+        await fly_to_ready(rigs, glink, signer, plan)
+        await ground.start(glink, signer, lead_s=0.6, timeout=20.0, confirm_timeout=3.0)
+        await asyncio.sleep(0.5)
+        core = rigs[1].runner.core
+        real_tick = core.tick
 
-            def broken(now, obs):           # a bug in our own code, mid-flight
-                if core.state.value == "executing":
-                    raise ZeroDivisionError("a bug")
-                return real_tick(now, obs)
+        def broken(now, obs):           # a bug in our own code, mid-flight
+            if core.state.value == "executing":
+                raise ZeroDivisionError("a bug")
+            return real_tick(now, obs)
 
-            core.tick = broken
-            with caplog.at_level("INFO", logger="mission.runner"):
-                await wait_mode(rigs[1].ap, "HOLD", 3.0)
-                with pytest.raises(ZeroDivisionError):
-                    await asyncio.wait_for(rigs[1].task, 8.0)
-            # the runner held it (not PX4's offboard-loss failsafe nor the setpoint watchdog)
-            assert "robot1: stopped: vehicle in HOLD" in caplog.text
-            assert "internal error: ZeroDivisionError: a bug: holding and stopping" in caplog.text
-            rigs[1].task = None
-            assert rigs[1].runner.stop_cause.text(rigs[1].runner.stop_detail) == "internal error: ZeroDivisionError: a bug"
-            await wait_until(lambda: rigs[2].runner.state.value == "aborted", 3.0, "robot 2 told")
-            await wait_mode(rigs[2].ap, "HOLD", 3.0)
-        finally:
-            for rig in rigs.values():
-                await rig.finish()
+        core.tick = broken
+        with caplog.at_level("INFO", logger="mission.runner"):
+            await wait_mode(rigs[1].ap, "HOLD", 3.0)
+            with pytest.raises(ZeroDivisionError):
+                await asyncio.wait_for(rigs[1].task, 8.0)
+        # the runner held it (not PX4's offboard-loss failsafe nor the setpoint watchdog)
+        assert "robot1: stopped: vehicle in HOLD" in caplog.text
+        assert "internal error: ZeroDivisionError: a bug: holding and stopping" in caplog.text
+        rigs[1].task = None
+        assert rigs[1].runner.stop_cause.text(rigs[1].runner.stop_detail) == "internal error: ZeroDivisionError: a bug"
+        await wait_until(lambda: rigs[2].runner.state.value == "aborted", 3.0, "robot 2 told")
+        await wait_mode(rigs[2].ap, "HOLD", 3.0)
 
 
 @pytest.mark.slow

@@ -6,13 +6,13 @@ import time
 
 import numpy as np
 import pytest
-from mavsdk.asyncio import ComponentType, Configuration, Mavsdk
 from mavsdk.asyncio.plugins.action import ActionAsync, ActionError, ActionResult
 from mavsdk.asyncio.plugins.offboard import OffboardAsync, OffboardError, OffboardResult, PositionNedYaw, VelocityNedYaw
 from mavsdk.asyncio.plugins.telemetry import FixType, FlightMode, LandedState, TelemetryAsync
 
 from mission.frames import geodetic_to_ned
 from mission.sim.px4 import MODES, Px4Params
+from tests.fixtures.autopilot import mavsdk_system
 
 pytestmark = [pytest.mark.slow, pytest.mark.timeout(60)]
 
@@ -33,10 +33,7 @@ class Link:
 
 @contextlib.asynccontextmanager
 async def mavsdk_to(ap):
-    async with Mavsdk(Configuration.create_with_component_type(ComponentType.GROUND_STATION)) as sdk:
-        await sdk.add_any_connection(f"udpin://127.0.0.1:{ap.port}")
-        system = await sdk.first_autopilot(timeout_s=10.0)
-        assert system is not None, "MAVSDK did not discover the mock"
+    async with mavsdk_system(ap) as system:
         link = Link(system)
         try:
             yield link

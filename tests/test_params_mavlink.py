@@ -18,22 +18,19 @@ import contextlib
 import time
 
 import pytest
-from mavsdk.asyncio import ComponentType, Configuration, Mavsdk
 from mavsdk.asyncio.plugins.offboard import OffboardAsync, PositionNedYaw
 from mavsdk.asyncio.plugins.param import ParamAsync, ParamError, ParamResult
 
 from mission.sim import params as P
 from mission.sim.px4 import Px4Params
+from tests.fixtures.autopilot import mavsdk_system
 
 pytestmark = [pytest.mark.slow, pytest.mark.timeout(90)]
 
 
 @contextlib.asynccontextmanager
 async def param_plugin(ap):
-    async with Mavsdk(Configuration.create_with_component_type(ComponentType.GROUND_STATION)) as sdk:
-        await sdk.add_any_connection(f"udpin://127.0.0.1:{ap.port}")
-        system = await sdk.first_autopilot(timeout_s=10.0)
-        assert system is not None, "MAVSDK did not discover the mock"
+    async with mavsdk_system(ap) as system:
         plugin = ParamAsync(system)
         offboard = OffboardAsync(system)
         try:

@@ -86,9 +86,14 @@ def main() -> int:
     print(f"  camera : true shape to plan a RMS {shape_c:.4f} 1/m ({100 * shape_c / a_mean:.2f} %)")
     print(f"  perfect: true shape to plan a RMS {shape_p:.4f} 1/m ({100 * shape_p / a_mean:.2f} %); outcome {per['outcome']}")
     ok = rel <= EST_TARGET and excess <= SHAPE_MARGIN
-    print(f"VERDICT {'PASS' if ok else 'FAIL'}: estimate a RMS {100 * rel:.2f} % of mean a (target <= {100 * EST_TARGET:.0f} %); "
+    # a flight stopped early (an abort, e.g. a control loop starved on a loaded machine) is not the plan's
+    # whole flight: its figures cover only part of it
+    stopped = [f"{name} stopped at {f['aborts'][0]['t']:.1f} s ({f['aborts'][0]['reason']})"
+               for name, f in (("camera", cam), ("perfect", per)) if f.get("aborts")]
+    print(f"VERDICT {'PASS' if ok else 'FAIL'}{' (INCOMPLETE: ' + '; '.join(stopped) + ')' if stopped else ''}: "
+          f"estimate a RMS {100 * rel:.2f} % of mean a (target <= {100 * EST_TARGET:.0f} %); "
           f"shape error camera - perfect {100 * excess:+.2f} % of mean a (target <= +{100 * SHAPE_MARGIN:.0f} %)")
-    return 0 if ok else 1
+    return 0 if ok and not stopped else 1
 
 
 if __name__ == "__main__":

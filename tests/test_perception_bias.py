@@ -164,3 +164,25 @@ def test_no_bias_in_a_at_the_simulation_camera():
     assert abs(fixed.mean()) < 0.6 and np.abs(fixed).max() < 1.5, fixed
     surface = _sim_camera_errors(0.0)  # the points left on the surface: the sag reads high
     assert surface.mean() > fixed.mean() + 0.7, (surface, fixed)
+
+
+def test_the_simulation_camera_keeps_the_fields_mask_resolution():
+    """The simulation renders 320x240 (a quarter of the RealSense's pixels): its estimator segments at
+    half the field's stride and margin, so the mask sees the rope through as many pixels per degree."""
+    import dataclasses
+
+    from mission.sim.camera_feed import camera_perception_settings
+    from mission.sim.settings import SimSettings
+    from perception.settings import SegmentationSettings
+
+    field = PerceptionSettings.from_yaml("config/robot1.yaml")
+    sim = camera_perception_settings(field, SimSettings(), L)
+    scale = sim.synthetic.width / field.realsense.width
+    assert scale == 0.5 and sim.synthetic.fx == pytest.approx(field.synthetic.fx * scale)
+    assert sim.segmentation.stride * field.realsense.width == field.segmentation.stride * sim.synthetic.width
+    assert sim.segmentation.roi_margin_px == field.segmentation.roi_margin_px // 2
+    one = field.replace(segmentation=SegmentationSettings(stride=1, roi_margin_px=0))
+    kept = camera_perception_settings(one, SimSettings(), L).segmentation  # never below 1; regions off stay off
+    assert (kept.stride, kept.roi_margin_px) == (1, 0)
+    assert dataclasses.replace(sim.segmentation, stride=field.segmentation.stride,
+                               roi_margin_px=field.segmentation.roi_margin_px) == field.segmentation

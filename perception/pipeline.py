@@ -187,6 +187,7 @@ class _Work:
     roi: Roi | None = None  # the region segmented (None: the whole image)
     origin: tuple[int, int] = (0, 0)
     whole_t: float = math.nan  # when the whole image was last searched (perception.track.Track.whole_t)
+    grown: bool = False  # the tracked region grew this frame (red reached its border)
     rope_mask: np.ndarray | None = None  # the red mask less its blobs
     mask_depth: np.ndarray | None = None  # the depth at the mask's pixels
     n_pixels: int = 0  # rope-mask pixels with a valid depth
@@ -313,7 +314,9 @@ class RopePipeline:
             else:
                 mask, roi = segment_region(rgb, seg, found, seg.roi_margin_px, max(seg.roi_margin_px // 4, 2 * seg.stride))
         else:  # grown where red pixels reach its border (the rope may go on outside): perception.track
+            start = roi
             mask, roi = segment_region(rgb, seg, roi, seg.roi_margin_px, max(seg.roi_margin_px // 4, 2 * seg.stride))
+            w.grown = roi != start
         w.roi = dbg.roi = roi
         w.origin = (0, 0) if roi is None else roi[:2]
         dbg.mask, dbg.mask_stride = mask, seg.stride
@@ -526,6 +529,10 @@ class RopePipeline:
         # the next frame starts from this one: its catenary, its plane and the image region of its rope
         plane_fraction = float(np.count_nonzero(np.abs((pts - w.a1) @ plane.normal) < g.plane_tol)) / len(pts)
         roi = next_roi(w.used, w.T, w.K, w.frame.rgb.shape[:2], seg.stride, seg.roi_margin_px)
+        if w.grown and roi is not None and w.roi is not None:
+            # this frame's region had to grow (red at its border: litter against the rope): the next one
+            # starts from the grown region, not from the rope's again (it would grow the same way)
+            roi = _union(roi, w.roi)
         self._track = Track(w.t, located.theta, located.fit_fraction, plane.normal, plane_fraction, roi,
                             w.whole_t if math.isfinite(w.whole_t) else w.t)
 

@@ -7,8 +7,9 @@ glare, the camera yawed, an independent 3.0 m rope, a thick rope), in one run, s
 sequences at 30 Hz (the rope moves and turns), processed in order as a camera delivers them: the
 project's pipeline warm-starts each frame's anchor fit from the previous frame's (the count is printed).
 
-- project  perception.pipeline.RopePipeline with the default settings (segmentation stride 2), and
-           the same with stride 1 (full-resolution segmentation);
+- project  perception.pipeline.RopePipeline with the default settings (segmentation stride 4), the
+           same with stride 2 (the default before issue 14's speed work) and without regions of
+           interest (the whole image every frame);
 - baseline the textbook version (DESIGN.md §5): HSV mask (two hue ranges, whole image), whole-image
            deprojection then the mask,
            open3d voxel grid, open3d generic RANSAC plane (no gate, no line constraint), and a CasADi
@@ -54,6 +55,8 @@ N_SEQUENCES = 4  # per scene kind
 N_PER_SEQUENCE = 15  # frames per sequence (0.5 s at 30 Hz)
 REPEAT = 3  # the project's pipeline runs the whole set of sequences this often (the statistics need samples)
 N_HARD = 10  # frames per hard-set sequence
+STRIDE = SegmentationSettings().stride
+DEFAULT = f"project (stride {STRIDE})"  # the default settings: the verdict's variant
 
 
 def render_frames():
@@ -214,9 +217,9 @@ def main() -> None:
     print(f"  rendered {len(frames)} frames (grass, water + litter, litter under the hook; hard set: "
           f"{len(hard_set.SEQUENCES)} sequences of {N_HARD})")
     variants = {
-        "project (stride 2)": RopePipeline(PerceptionSettings(rope_length=L)),
-        "project (stride 1)": RopePipeline(PerceptionSettings(rope_length=L, segmentation=SegmentationSettings(stride=1))),
-        "project (stride 2, no ROI)": RopePipeline(PerceptionSettings(
+        DEFAULT: RopePipeline(PerceptionSettings(rope_length=L)),
+        "project (stride 2)": RopePipeline(PerceptionSettings(rope_length=L, segmentation=SegmentationSettings(stride=2))),
+        f"project (stride {STRIDE}, no ROI)": RopePipeline(PerceptionSettings(
             rope_length=L, segmentation=SegmentationSettings(roi_margin_px=0))),
     }
     base = Baseline(PerceptionSettings(rope_length=L))
@@ -304,7 +307,7 @@ def main() -> None:
     print(f"\nbenchmark took {time.perf_counter() - t_start:.0f} s; 1-min load average at the end {load:.1f} "
           f"on {os.cpu_count()} cores (at the start {load0:.1f})")
     # the verdict on the default settings' variant (issue 14's targets)
-    name = "project (stride 2)"
+    name = DEFAULT
     p95 = pct(results[name][0], 95)
     speed50 = pct(results["baseline"][0], 50) / pct(results[name][0], 50)
     speed95 = pct(results["baseline"][0], 95) / p95

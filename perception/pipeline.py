@@ -638,8 +638,11 @@ def _is_number(v) -> bool:
 
 def _saturated(rgb: np.ndarray) -> bool:
     """More than half of the image (sampled) at full brightness on every channel."""
-    sample = rgb[::8, ::8]
-    return bool(np.mean(np.all(sample >= 250, axis=-1)) > 0.5)
+    h, w = rgb.shape[0] // 8, rgb.shape[1] // 8
+    if h == 0 or w == 0:
+        return False
+    sample = cv2.resize(rgb[:8 * h, :8 * w], (w, h), interpolation=cv2.INTER_NEAREST)  # pixel (8i, 8j)
+    return cv2.countNonZero(cv2.inRange(sample, (250, 250, 250), (255, 255, 255))) > 0.5 * h * w
 
 
 class FilteredPipeline:

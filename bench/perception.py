@@ -324,7 +324,8 @@ def main() -> None:
     quiet = max(load, load0) <= 0.75 * (os.cpu_count() or 1)
     failed = [k for k, ok in checks.items() if not ok]
     print(f"VERDICT {'PASS' if not failed else 'FAIL (' + ', '.join(failed) + ')'}: {name} p95 {p95:.2f} ms "
-          f"(p50 {pct(results[name][0], 50):.2f}), {min(speed50, speed95):.1f}x the baseline; hard set good but wrong "
+          f"(p50 {pct(results[name][0], 50):.2f}; CPU p50 {pct(results[name][3], 50):.2f}, p95 "
+          f"{pct(results[name][3], 95):.2f}), {min(speed50, speed95):.1f}x the baseline; hard set good but wrong "
           f"{wrong}, good {good}/{half}, psi p95 {pct(psi, 95):.3f} deg, a p95 {pct(a, 95):.2f} %"
           + ("" if quiet else f" -- UNDER LOAD (load {max(load, load0):.1f} on {os.cpu_count()} cores): "
                                 "the times are not this machine's; re-measure quiet"))

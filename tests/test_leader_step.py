@@ -202,7 +202,8 @@ class HaltShadowed(FastSimulation):
         pose = None if r2.pose is None else Pose(2, self.now, tuple(r2.pose[0]), (0.0, 0.0, 0.0), r2.pose[1],
                                                  r2.state.value)
         run._peer_state = SimpleNamespace(latest=state)
-        run._peer_pose = SimpleNamespace(latest=pose, age=lambda now: self.now - r2.last_pose_t)
+        run._peer_pose = SimpleNamespace(latest=pose, age=lambda now: self.now - r2.last_pose_t,
+                                        clock_skew=lambda within_s, now: None)
         run._cmd_sub = run._peer_acks = _Drained()
         run._plans = SimpleNamespace(plan=None)
         field = run._observe(None, SimpleNamespace(alive={"robot2"} if r2.alive else set()), self.now, self.now)

@@ -220,6 +220,58 @@ class TelemetryEncoder:
         return None
 
 
+class Wind:
+    """Air velocity acting on a vehicle through drag (m/s, NED): a steady wind, plus a gust that
+    lasts until a time (time.monotonic() s)."""
+
+    def __init__(self):
+        self.steady = np.zeros(3)
+        self.gust = np.zeros(3)
+        self.gust_until: float | None = None
+
+    def set(self, v: np.ndarray, duration_s: float | None, now: float) -> np.ndarray:
+        """The steady wind (duration_s None) or a gust for duration_s; the air velocity now."""
+        if duration_s is None:
+            self.steady = v
+        else:
+            self.gust, self.gust_until = v, now + duration_s
+        return self.steady + (self.gust if self.gust_until is not None else 0.0)
+
+    def expired(self, now: float) -> np.ndarray | None:
+        """The steady wind once a gust has ended (None: nothing changed)."""
+        if self.gust_until is None or now < self.gust_until:
+            return None
+        self.gust_until = None
+        return self.steady.copy()
+
+
+class CommandDenials:
+    """MAV_CMD ids to answer with a given MAV_RESULT instead of obeying (a test's fault), each a
+    number of times or until allowed again."""
+
+    def __init__(self):
+        self._deny: dict[int, list] = {}  # command id -> [result, remaining count or None]
+
+    def deny(self, command: int, result: int, count: int | None) -> None:
+        self._deny[int(command)] = [int(result), count]
+
+    def allow(self, commands: Iterable[int] | None = None) -> None:
+        for c in (list(self._deny) if commands is None else commands):
+            self._deny.pop(int(c), None)
+
+    def take(self, command: int) -> int | None:
+        """The result to answer `command` with (one use counted), or None: obey it."""
+        if command not in self._deny:
+            return None
+        result, count = self._deny[command]
+        if count is not None:
+            if count <= 1:
+                del self._deny[command]
+            else:
+                self._deny[command][1] = count - 1
+        return result
+
+
 class ParamServer:
     """PX4's parameter protocol for one mock (mission.sim.params; PX4 src/modules/mavlink/
     mavlink_parameters.cpp): PARAM_REQUEST_LIST (the _HASH_CHECK first, then every parameter),
@@ -287,6 +339,10 @@ class ParamServer:
 class MockAutopilot:
     """One simulated PX4 vehicle speaking MAVLink 2 over UDP. Context manager, or start()/stop().
 
+    (About 400 lines: the socket, the thread, the lock, the commands and the injected faults share
+    one state; the protocol pieces are the classes above: ParamServer, MessageStreams,
+    TelemetryEncoder, CommandDenials, Wind.)
+
     port, host: where it sends (MAVSDK's ``udpin://host:port``). home: its EKF origin (lat, lon in
     degrees, alt in m AMSL), the origin of its local NED; it stands at `position_ned` at start (on the
     ground, disarmed, HOLD), which is its HOME_POSITION (`home_position`).
@@ -338,12 +394,10 @@ class MockAutopilot:
         #: s added to this computer's clock in SYSTEM_TIME.time_unix_usec (PX4: GPS time; 0 = in sync)
         self.unix_time_offset_s = 0.0
         self._force_provider: ForceProvider | None = None
-        self._deny: dict[int, list] = {}  # command id -> [result, remaining count or None]
+        self._denials = CommandDenials()
         self._mute_until = 0.0
         self._deaf_until = 0.0
-        self._wind_until: float | None = None
-        self._steady_wind = np.zeros(3)
-        self._gust = np.zeros(3)
+        self._wind = Wind()
         self._sock: socket.socket | None = None
         self._thread: threading.Thread | None = None
         self._stop = threading.Event()
@@ -456,12 +510,11 @@ class MockAutopilot:
             commands = [commands]
         with self._lock:
             for c in commands:
-                self._deny[int(c)] = [int(result), count]
+                self._denials.deny(c, result, count)
 
     def allow_commands(self, commands: Iterable[int] | None = None) -> None:
         with self._lock:
-            for c in (list(self._deny) if commands is None else commands):
-                self._deny.pop(int(c), None)
+            self._denials.allow(commands)
 
     def rc_mode_switch(self, mode: str) -> px4.Outcome:
         """The pilot flips the RC mode switch (e.g. "POSCTL"): obeyed at once, ends OFFBOARD. Refused
@@ -507,13 +560,7 @@ class MockAutopilot:
         if duration_s is not None and not duration_s > 0:
             raise ValueError(f"gust duration_s must be > 0, got {duration_s}")
         with self._lock:
-            if duration_s is None:
-                self._steady_wind = v
-                self._px4.model.wind_velocity = v + (self._gust if self._wind_until is not None else 0.0)
-            else:
-                self._gust = v
-                self._wind_until = time.monotonic() + duration_s
-                self._px4.model.wind_velocity = self._steady_wind + v
+            self._px4.model.wind_velocity = self._wind.set(v, duration_s, time.monotonic())
 
     def set_external_force_provider(self, provider: ForceProvider | None) -> None:
         """provider(true ModelState) -> force (N, NED) on the vehicle, called every physics step in the
@@ -564,9 +611,8 @@ class MockAutopilot:
             self._step_and_send(now, dt, force)
 
     def _step_and_send(self, now: float, dt: float, force: np.ndarray | None) -> None:
-        if self._wind_until is not None and now >= self._wind_until:
-            self._px4.model.wind_velocity = self._steady_wind.copy()
-            self._wind_until = None
+        if (steady := self._wind.expired(now)) is not None:
+            self._px4.model.wind_velocity = steady
         prev_mode, prev_armed = self._px4.mode, self._px4.armed
         self._px4.step(dt, force)
         if self.gps_noise_m > 0:
@@ -638,14 +684,8 @@ class MockAutopilot:
     def _command(self, msg) -> None:
         cmd = msg.command
         self.commands_received.append(cmd)
-        if cmd in self._deny:
-            result, count = self._deny[cmd]
-            if count is not None:
-                if count <= 1:
-                    del self._deny[cmd]
-                else:
-                    self._deny[cmd][1] = count - 1
-            self._ack(msg, result)
+        if (denied := self._denials.take(cmd)) is not None:
+            self._ack(msg, denied)
             return
         p = (msg.param1, msg.param2, msg.param3, msg.param4)
         p7 = msg.param7 if msg.get_msgId() == M.MAVLINK_MSG_ID_COMMAND_LONG else msg.z

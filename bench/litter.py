@@ -54,10 +54,11 @@ def pct(v, q):
 KINDS = ("none", "near", "away", "two")
 
 
-def in_view(cam, T, p) -> bool:
-    """Whether the piece's centre on the water projects into the image (in front of the camera)."""
+def in_view(cam, T, p, radius: float = 0.05) -> bool:
+    """Whether any of the piece (a sphere of `radius` [m] on the water at `p`) projects into the image."""
     u, v, z = cam._project(np.array([[p[0], p[1], 0.02]]), T)[0]
-    return bool(z > 0 and 0 <= u < cam.s.width and 0 <= v < cam.s.height)
+    r = radius * cam.s.fx / z if z > 0 else 0.0
+    return bool(z > 0 and -r <= u < cam.s.width + r and -r <= v < cam.s.height + r)
 
 
 def sequence(cam, kind: str, seed: int):

@@ -21,7 +21,7 @@ The colour detector
     When the estimator segmented only its rope's region of interest (perception.track), the rest of
     the image is searched too, coarsely (every `outside_roi_stride`-th pixel: the same red test and
     thickness cue, `perception.classify.split_blobs`) on every `outside_roi_every`-th frame, so a piece
-    away from the rope is seen at 15 Hz, not only on the estimator's whole-image frames (1 Hz).
+    away from the rope is seen at 10 Hz, not only on the estimator's whole-image frames (1 Hz).
 
 Location (`locate`, one piece: its pixels)
     1. with depth: the median camera z of the piece's pixels with a depth, z_m, and its pixel centroid
@@ -82,7 +82,7 @@ class LitterDetectorSettings:
     outside_roi_stride: int = setting(4, "when the rope estimator segments only its rope's region, the rest of "
                                       "the image is searched for litter at this stride (of a 640 px wide image: "
                                       "scaled with the width); 0: not searched", unit="px", min=0, max=32)
-    outside_roi_every: int = setting(2, "... on every this-many-th frame (2: 15 Hz at 30 Hz)", min=1, max=1000)
+    outside_roi_every: int = setting(3, "... on every this-many-th frame (3: 10 Hz at 30 Hz)", min=1, max=1000)
     max_height: float = setting(0.12, "a piece located higher than this above the water is not floating litter "
                                 "(the rope near its lowest point, a robot); mind litter taller than twice this",
                                 unit="m", min=0.0, min_exclusive=True, max=100.0)

@@ -70,8 +70,8 @@ def test_the_runner_tracks_the_drifting_piece_from_the_plans_prior_and_publishes
         finally:
             worker.close()
         path = flog.path
-    # (a piece away from the rope: seen on the frames the detector searches the whole image, every 2nd)
-    assert tracking.frames >= 30 and tracking.detections >= 0.4 * tracking.frames
+    # (a piece away from the rope: seen on the frames the detector searches the whole image, every 3rd)
+    assert tracking.frames >= 30 and tracking.detections >= 0.3 * tracking.frames
     (tr,) = [tr for tr in tracks if tr.confirmed]
     assert tr.prior and tr.id == 1
     err = float(np.linalg.norm(tr.xy - truth(tr.t)))

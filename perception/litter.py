@@ -238,8 +238,11 @@ def locate(frame: Any, us: np.ndarray, vs: np.ndarray, s: LitterDetectorSettings
     radius_px = math.sqrt(pixels / math.pi)              # of a disc of that area
     sigma_px = max(radius_px / 3.0, 1.0)
     h_w = float(surface_z) if math.isfinite(surface_z) else s.water_z
-    z = np.asarray(frame.depth[vs, us], np.float64) * float(frame.depth_scale)
-    z = z[z > 0]
+    # the depth of at most ~256 of its pixels (a regular subsample: the median does not need more)
+    step = max(1, len(us) // 256)
+    z = frame.depth[vs[::step], us[::step]]
+    n_sampled = len(z)
+    z = z[z > 0].astype(np.float64) * float(frame.depth_scale)
     att = math.radians(s.attitude_sigma_deg)
     box = (int(us.min()), int(vs.min()), int(us.max()) + 1, int(vs.max()) + 1)
     R, o = T[:3, :3], T[:3, 3]
@@ -248,7 +251,7 @@ def locate(frame: Any, us: np.ndarray, vs: np.ndarray, s: LitterDetectorSettings
     # J: d p / d (u, v, z or h, θx, θy, θz) [m per px, m per m, m per rad]; small world-frame rotations
     # θ of the camera turn a world vector w by θ × w
     J = np.empty((3, 6))
-    if s.use_depth and len(z) >= max(s.min_depth_share * len(us), 3):
+    if s.use_depth and len(z) >= max(s.min_depth_share * n_sampled, 3):
         z_m = float(np.median(z))
         r = radius_px * z_m / fx                           # the piece's half-width [m]
         z_c = z_m + s.centre_depth_factor * r

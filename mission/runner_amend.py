@@ -21,8 +21,11 @@ go out as PlanAcks by the amendment's digest, the vote the peer's core waits for
 from __future__ import annotations
 
 import concurrent.futures as cf
+import contextlib
 import logging
 import multiprocessing
+import signal
+import threading
 from typing import Any, Iterable, Mapping, Optional
 
 from mission.amendments import VettedAmendment, vet
@@ -57,6 +60,28 @@ def _worker_init() -> None:
     import planner.replan  # noqa: F401
 
 
+@contextlib.contextmanager
+def _sigint_ignored_by_children():
+    """Processes started inside the block inherit SIGINT ignored.
+
+    Ctrl-C reaches the runner's whole process group, and a SIGINT landing while the spawned worker
+    still boots (before `_worker_init` runs) printed a KeyboardInterrupt traceback. A spawned child
+    does not inherit the signal mask, but it keeps an ignored disposition across exec, and Python does
+    not install its KeyboardInterrupt handler over an ignored SIGINT. SIGINT is blocked around the
+    swap, so a Ctrl-C meanwhile reaches the runner's own handler once it is back. Main thread only
+    (elsewhere the worker's initializer alone ignores it)."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    blocked = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})
+    handler = signal.signal(signal.SIGINT, signal.SIG_IGN)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGINT, handler)
+        signal.pthread_sigmask(signal.SIG_SETMASK, blocked)
+
+
 class AmendmentIntake:
     """Amendments off the link, vetted off the loop, handed to the core one per tick."""
 
@@ -75,9 +100,10 @@ class AmendmentIntake:
     def start(self, link) -> None:
         self.sub = link.amendments()
         if not self.in_process:
-            self._pool = cf.ProcessPoolExecutor(max_workers=1, mp_context=multiprocessing.get_context("spawn"),
-                                                initializer=_worker_init)
-            self._pool.submit(int)        # start the worker now (spawn + imports), not at the first amendment
+            with _sigint_ignored_by_children():
+                self._pool = cf.ProcessPoolExecutor(max_workers=1, mp_context=multiprocessing.get_context("spawn"),
+                                                    initializer=_worker_init)
+                self._pool.submit(int)    # start the worker now (spawn + imports), not at the first amendment
 
     def close(self) -> None:
         """End the worker (pending vets are cancelled: a stopping runner flies nothing more)."""

@@ -21,7 +21,7 @@ The colour detector
     When the estimator segmented only its rope's region of interest (perception.track), the rest of
     the image is searched too, coarsely (every `outside_roi_stride`-th pixel: the same red test and
     thickness cue, `perception.classify.split_blobs`) on every `outside_roi_every`-th frame, so a piece
-    away from the rope is seen at 15 Hz, not only on the estimator's whole-image frames (1 Hz).
+    away from the rope is seen at 10 Hz, not only on the estimator's whole-image frames (1 Hz).
 
 Location (`locate`, one piece: its pixels)
     1. with depth: the median camera z of the piece's pixels with a depth, z_m, and its pixel centroid
@@ -34,7 +34,9 @@ Location (`locate`, one piece: its pixels)
        floating piece above the water): o + s·d with s = (h_w + height - o_z) / d_z; a ray that does not
        come down to the water in front of the camera within `max_range` locates nothing.
     A piece located (from its depth) more than `max_height` above the water does not float: it is not
-    litter (the rope's far end seen end-on, a leg of robot 2), and is dropped.
+    litter (the rope's far end seen end-on, a leg of robot 2), and is dropped; so is a component
+    thinner on average (area / length, in metres at its range) than `blob_half_width` (a sliver of the
+    rope that the blob's growth took where the rope crosses near a piece).
 
 Covariance (first order, numerically: the location's Jacobian J with respect to its inputs
 x = (ū, v̄, z or the plane's height, the camera's roll, pitch and yaw), Σ_xy = J diag(σ²) Jᵀ + σ_pose² I):
@@ -80,9 +82,10 @@ class LitterDetectorSettings:
     outside_roi_stride: int = setting(4, "when the rope estimator segments only its rope's region, the rest of "
                                       "the image is searched for litter at this stride (of a 640 px wide image: "
                                       "scaled with the width); 0: not searched", unit="px", min=0, max=32)
-    outside_roi_every: int = setting(2, "... on every this-many-th frame (2: 15 Hz at 30 Hz)", min=1, max=1000)
-    max_height: float = setting(0.2, "a piece located higher than this above the water is not floating litter "
-                                "(the rope, a robot)", unit="m", min=0.0, min_exclusive=True, max=100.0)
+    outside_roi_every: int = setting(3, "... on every this-many-th frame (3: 10 Hz at 30 Hz)", min=1, max=1000)
+    max_height: float = setting(0.12, "a piece located higher than this above the water is not floating litter "
+                                "(the rope near its lowest point, a robot); mind litter taller than twice this",
+                                unit="m", min=0.0, min_exclusive=True, max=100.0)
     max_range: float = setting(15.0, "farthest piece located (a ray grazing the water locates nothing)",
                                unit="m", min=0.1, max=1000.0)
 
@@ -203,8 +206,15 @@ class ColourLitterDetector:
             us = u0 + stride * (jj + x)
             vs = v0 + stride * (ii + y)
             det = locate(frame, us, vs, s, surface_z=surface_z, pixel_area=stride * stride)
-            if det is not None:
-                out.append(det)
+            if det is None:
+                continue
+            # its mean width (area / length) in metres at its range: a sliver of the rope that the blob's
+            # growth took along where the rope crosses near a piece is thinner than the rope's bound
+            width_px = stats[k, cv2.CC_STAT_AREA] * stride / max(w, h)
+            rng = float(np.linalg.norm(det.p - np.asarray(frame.T_world_camera, float)[:3, 3]))
+            if width_px * rng / float(frame.K[0, 0]) < self.blob_half_width:
+                continue
+            out.append(det)
         return out
 
 
@@ -228,8 +238,11 @@ def locate(frame: Any, us: np.ndarray, vs: np.ndarray, s: LitterDetectorSettings
     radius_px = math.sqrt(pixels / math.pi)              # of a disc of that area
     sigma_px = max(radius_px / 3.0, 1.0)
     h_w = float(surface_z) if math.isfinite(surface_z) else s.water_z
-    z = np.asarray(frame.depth[vs, us], np.float64) * float(frame.depth_scale)
-    z = z[z > 0]
+    # the depth of at most ~256 of its pixels (a regular subsample: the median does not need more)
+    step = max(1, len(us) // 256)
+    z = frame.depth[vs[::step], us[::step]]
+    n_sampled = len(z)
+    z = z[z > 0].astype(np.float64) * float(frame.depth_scale)
     att = math.radians(s.attitude_sigma_deg)
     box = (int(us.min()), int(vs.min()), int(us.max()) + 1, int(vs.max()) + 1)
     R, o = T[:3, :3], T[:3, 3]
@@ -238,7 +251,7 @@ def locate(frame: Any, us: np.ndarray, vs: np.ndarray, s: LitterDetectorSettings
     # J: d p / d (u, v, z or h, θx, θy, θz) [m per px, m per m, m per rad]; small world-frame rotations
     # θ of the camera turn a world vector w by θ × w
     J = np.empty((3, 6))
-    if s.use_depth and len(z) >= max(s.min_depth_share * len(us), 3):
+    if s.use_depth and len(z) >= max(s.min_depth_share * n_sampled, 3):
         z_m = float(np.median(z))
         r = radius_px * z_m / fx                           # the piece's half-width [m]
         z_c = z_m + s.centre_depth_factor * r

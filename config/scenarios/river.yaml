@@ -30,7 +30,8 @@ hook_reference:
   start: [-1.5, 0.0, 0.0]     # 1.5 m downstream of the prior
   max_accel: 0.25
   segments:
-    - line: {velocity: [-0.15, 0.0, 0.0], duration: 24.0}   # the litter (0.3 m/s) catches up in ~10 s
+    - line: {velocity: [-0.15, 0.0, 0.0], duration: 36.0}   # the litter (0.3 m/s less the downwash
+                                                            # pushing it back) catches up in 10-30 s
     - line: {velocity: [-0.15, 0.0, 0.1], duration: 6.0}
 simulation:
   surface: water

@@ -49,7 +49,7 @@ class RunResult:
     pieces: int = 1                            # pieces in the water
     amendments: int = 0                        # amendments sent
     sim_time: float = 0.0                      # s simulated
-    wall_time: float = 0.0                     # s it took
+    wall_time: float = dataclasses.field(default=0.0, compare=False)   # s it took (the machine's, not the run's)
 
     @property
     def success(self) -> bool:

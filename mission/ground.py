@@ -179,8 +179,10 @@ class PushResult:
     ack_s: dict[int, float] = field(default_factory=dict)   #: seconds from put to each ack
 
 
-#: After a robot rejected a pushed plan, the others' answers are awaited at most this long (s).
-REJECTION_GRACE_S = 0.5
+#: After a robot rejected a pushed plan, the others' answers are awaited at most this long (s): the
+#: operator reads every robot's verdict at once. A rule that fails early (the geofence) answers well
+#: before a robot that runs every rule; 0.5 s was too short for that on a loaded 2-core machine.
+REJECTION_GRACE_S = 2.0
 
 #: Runner states in which a new plan is checked (mission.runner_core: plans are considered only
 #: while the runner waits; waiting_autopilot: once the autopilot is ready).

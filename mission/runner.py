@@ -59,6 +59,7 @@ Stalls: if this runner's loop stalls so long that the vehicle's own setpoint wat
 from __future__ import annotations
 
 import asyncio
+import gc
 import logging
 import math
 import time
@@ -372,6 +373,12 @@ class Runner:
             self._perception.use_scene(lambda: self.scene)
         if self._perception is not None:
             self._perception.start()
+        # Python's full (gen 2) garbage collection walks every tracked object: with MAVSDK, Zenoh,
+        # numpy and a plan loaded it held the GIL 36-47 ms, a setpoint gap PX4 sees (measured in
+        # tests/test_runner_e2e_amend.py). What exists now lives for the whole run: collect once,
+        # before the first tick, and move it out of the collector's reach (gc.freeze).
+        gc.collect()
+        gc.freeze()
         period = 1.0 / cfg.setpoint_rate_hz
         self.schedule = sched = DeadlineSchedule(period, loop.time())
         self.started.set()
@@ -529,6 +536,7 @@ class Runner:
         decision = self.core.tick(now, obs)
         if any(ev.kind == "start_accepted" for ev in decision.events):
             self.mission_clock.anchor(now, now_mono)   # plan time on the monotonic clock from here on
+            gc.freeze()    # the plan flown (and what came with it) out of the collector's reach too; O(1)
         if any(ev.kind == "state" and ev.data.get("state") == CoreState.TRANSIT.value for ev in decision.events):
             # a run begins (again, after a finished or aborted one): the vehicle's setpoint stream,
             # closed for good when the last run left OFFBOARD, may stream again

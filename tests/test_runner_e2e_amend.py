@@ -31,10 +31,10 @@ ROOT = Path(__file__).resolve().parents[1]
 #: largest gap between two new setpoints the mock accepts (s)
 MAX_GAP = 0.025
 #: the same, for the runners as their own processes. Issue 15 asks 25 ms; on this 2-core machine,
-#: quiet, the runners measure 30-63 ms once, when the vetted amendment comes back from the worker
-#: (the setpoint thread waits 35-45 ms to run; cause not found yet, see the issue's note). Until
-#: then this test holds the bound the link keeps under a flood (100 ms), and the 25 ms target is
-#: reported open, not claimed.
+#: quiet, the runners measured 45-63 ms once, when the vetted amendment came back: Python's full
+#: garbage collection (36-47 ms). With the runner's gc.freeze it is 29-40 ms; the rest is not found
+#: yet (see the issue's note). Until then this test holds the bound the link keeps under a flood
+#: (100 ms), and the 25 ms target is reported open, not claimed.
 PROCESS_MAX_GAP = 0.1
 
 

@@ -34,6 +34,7 @@ import datetime as _dt
 import json
 import math
 import os
+import threading
 import time
 from pathlib import Path
 from typing import Any, Callable, Iterable, Optional
@@ -133,6 +134,11 @@ class FlightLog:
         self._last_flush = self._last_fsync = monotonic()
         self._pending = 0
         self._closed = False
+        # fsync off the loop: on a busy disk (or a Pi's SD card) one fsync can take a second, and in
+        # the tick it stalled the control loop 0.99 s (CI's real-time flight); its error is raised by
+        # the next flush
+        self._fsync_thread: Optional[threading.Thread] = None
+        self._fsync_error: Optional[OSError] = None
         #: why writing stopped (an OSError's message naming the file), None while it works
         self.error: Optional[str] = None
         #: called once with `error` when a write fails (set by the runner)
@@ -249,17 +255,30 @@ class FlightLog:
             self._pending = 0
             now = self._monotonic()
             self._last_flush = now
-            if self._fsync_interval is not None and now - self._last_fsync >= self._fsync_interval:
-                os.fsync(self._file.fileno())
+            if self._fsync_error is not None:
+                raise self._fsync_error
+            if (self._fsync_interval is not None and now - self._last_fsync >= self._fsync_interval
+                    and not (self._fsync_thread is not None and self._fsync_thread.is_alive())):
                 self._last_fsync = now
+                self._fsync_thread = threading.Thread(target=self._fsync, args=(self._file.fileno(),),
+                                                      name="flightlog-fsync", daemon=True)
+                self._fsync_thread.start()
         except OSError as exc:
             self._failed(exc)
+
+    def _fsync(self, fd: int) -> None:
+        try:
+            os.fsync(fd)
+        except OSError as exc:
+            self._fsync_error = exc
 
     def close(self) -> None:
         """Write the summary (index, statistics) and close the file."""
         if self._closed:
             return
         self._closed = True
+        if self._fsync_thread is not None:
+            self._fsync_thread.join()     # the file stays open until its last background fsync ends
         try:
             self._writer.finish()
             self._file.flush()

@@ -131,3 +131,46 @@ def test_sigkill_while_writing_leaves_a_readable_prefix(tmp_path):
     records = _kill_child(tmp_path, 400, "spin")
     seqs = [r["seq"] for topic, _, r in records if topic == "telemetry"]
     assert len(seqs) >= 400 - 26 and seqs == list(range(len(seqs)))
+
+
+def test_the_periodic_fsync_runs_off_the_loggers_thread_and_its_error_is_reported(tmp_path, monkeypatch):
+    """An fsync on a busy disk (or an SD card) can take a second: in the tick it stalled the control
+    loop 0.99 s. It runs in a thread of its own; a failed fsync ends the log with the error named."""
+    import os
+    import threading
+
+    real_fsync, calls, release = os.fsync, [], threading.Event()
+
+    def slow_fsync(fd):
+        calls.append(threading.current_thread())
+        release.wait(10.0)           # a disk that takes its time
+        real_fsync(fd)
+
+    monkeypatch.setattr(os, "fsync", slow_fsync)
+    clock = [0.0]
+    with FlightLog(tmp_path / "a.mcap", fsync_interval=5.0, monotonic=lambda: clock[0]) as flog:
+        flog.log("telemetry", 1.0, {"x": 1.0})
+        clock[0] = 6.0
+        flog.flush()                 # returns while the fsync still waits
+        assert len(calls) == 1 and calls[0] is not threading.current_thread()
+        clock[0] = 12.0
+        flog.flush()                 # one fsync at a time
+        assert len(calls) == 1
+        release.set()
+    assert flog.error is None and [r for r in read_records(tmp_path / "a.mcap") if r[0] == "telemetry"]
+
+    def failing_fsync(fd):
+        raise OSError(5, "Input/output error")
+
+    monkeypatch.setattr(os, "fsync", failing_fsync)
+    clock[0] = 0.0
+    flog = FlightLog(tmp_path / "b.mcap", fsync_interval=5.0, monotonic=lambda: clock[0])
+    errors = []
+    flog.on_error = errors.append
+    clock[0] = 6.0
+    flog.flush()
+    flog._fsync_thread.join()
+    flog.flush()
+    assert flog.error is not None and "Input/output error" in flog.error and errors == [flog.error]
+    monkeypatch.setattr(os, "fsync", real_fsync)
+    flog.close()

@@ -218,21 +218,14 @@ async def under_attack(net: LinkNet) -> tuple[list[float], list[float], dict, fl
 
 async def runners_under_flood(net: LinkNet, tmp: Path) -> dict:
     """Part 5: {robot: (gap during the attack s, gap in the 1.5 s before s)}, attack seconds, states."""
-    from tests.fixtures.attacker import flood_steps, spawn
+    from tests.fixtures.attacker import flood_steps, run_to_end
     from tests.fixtures.runner_procs import long_plan, runner_processes
 
     async with runner_processes(tmp, net, plan=long_plan()) as duo:
         await duo.executing()
         await asyncio.sleep(1.5)
         t_attack = time.monotonic()
-        proc = spawn([net.endpoint("robot1"), net.endpoint("robot2")], flood_steps(net.prefix), nice=19)
-        try:
-            while proc.poll() is None:
-                await asyncio.sleep(0.05)
-        finally:
-            if proc.poll() is None:
-                proc.kill()
-            proc.wait()
+        await run_to_end([net.endpoint("robot1"), net.endpoint("robot2")], flood_steps(net.prefix), nice=19)
         await asyncio.sleep(0.3)
         t_end = time.monotonic()
         gaps = {r: (duo.ap(r).largest_gap(t_attack, t_end), duo.ap(r).largest_gap(t_attack - 1.5, t_attack))

@@ -25,7 +25,7 @@ from mission import ground
 from mission.cli import EXIT_INTERRUPTED
 from mission.link import keys
 from mission.link.session import Link
-from tests.fixtures.attacker import (Attacker, ack_json, correction_json, flood_steps, pose_json, spawn, state_json,
+from tests.fixtures.attacker import (Attacker, ack_json, correction_json, flood_steps, pose_json, run_to_end, state_json,
                                      wrong_mac)
 from tests.fixtures.runner_procs import long_plan, refusal_line, runner_processes
 from tests.runner_e2e_rig import wait_mode, wait_until
@@ -114,15 +114,8 @@ async def test_runner_processes_ride_out_floods_forgeries_and_a_masked_death(tmp
         steps = flood_steps(prefix)
         cpu0 = {r: duo.cpu_s(r) for r in (1, 2)}
         t_attack = time.monotonic()
-        proc = spawn(endpoints, steps, nice=19)   # its own CPU is another computer's in the field
-        try:
-            while proc.poll() is None:
-                await asyncio.sleep(0.05)
-        finally:
-            if proc.poll() is None:
-                proc.kill()
-            proc.wait()
-        assert proc.returncode == 0
+        # its own CPU is another computer's in the field
+        assert await run_to_end(endpoints, steps, nice=19) == 0
         await asyncio.sleep(0.3)
         t_end = time.monotonic()
         gaps = {r: duo.ap(r).largest_gap(t_attack, t_end) for r in (1, 2)}
